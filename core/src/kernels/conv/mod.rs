@@ -1,0 +1,134 @@
+//! int8 2-D convolution (TFLite `CONV_2D` / `DEPTHWISE_CONV_2D` semantics, grouped in between).
+//!
+//! Activations NHWC int8 per-tensor affine; weights OHWI `[out, kh, kw, in / groups]` int8,
+//! symmetric per output channel; bias i32 at `input_scale · weight_scale[c]`.
+//!
+//! `acc[co] = bias[co] + Σ_{ky,kx,ci} (x[iy, ix, g·Cg + ci] − zp_in) · w[co, ky, kx, ci]` over the
+//! taps inside the input (outside taps contribute nothing, i.e. padding with the input zero
+//! point, as TFLite does), then `out = clamp(zp_out + M[co]·acc, act_min, act_max)`.
+//! Depthwise convolution is `groups == in_channels` with `in / groups == 1`; its channel
+//! multiplier is `out / in` (TFLite's `[1, kh, kw, out]` depthwise weights transpose to
+//! `[out, kh, kw, 1]`).
+//!
+//! Overflow: the accumulation depth `kh·kw·(in / groups)` is capped at
+//! [`MAX_ACCUMULATION_DEPTH`](super::MAX_ACCUMULATION_DEPTH), so the product sum fits in i32.
+
+pub mod reference;
+pub mod simd;
+
+use super::simd_util::scratch_bytes_for;
+use super::MAX_ACCUMULATION_DEPTH;
+use crate::error::{Error, Result};
+use crate::tensor::{check_len, check_zero_point_i8, conv_output_size, Padding, Requant, Shape4};
+
+/// Geometry of a convolution.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Conv2dParams {
+    /// Vertical stride.
+    pub stride_h: usize,
+    /// Horizontal stride.
+    pub stride_w: usize,
+    /// Vertical dilation.
+    pub dilation_h: usize,
+    /// Horizontal dilation.
+    pub dilation_w: usize,
+    /// Explicit padding.
+    pub padding: Padding,
+    /// Channel groups (1 = dense, in_channels = depthwise).
+    pub groups: usize,
+}
+
+impl Default for Conv2dParams {
+    fn default() -> Self {
+        Conv2dParams { stride_h: 1, stride_w: 1, dilation_h: 1, dilation_w: 1, padding: Padding::default(), groups: 1 }
+    }
+}
+
+/// A checked convolution: shapes, borrowed weights, bias and requantization.
+#[derive(Debug, Clone, Copy)]
+pub struct Conv2dPlan<'a> {
+    /// Input shape (NHWC).
+    pub input: Shape4,
+    /// Filter shape (OHWI).
+    pub filter: Shape4,
+    /// Output shape (NHWC).
+    pub output: Shape4,
+    /// Geometry.
+    pub params: Conv2dParams,
+    /// Input zero point.
+    pub input_zero_point: i32,
+    /// Weights, OHWI.
+    pub weights: &'a [i8],
+    /// Optional bias, one per output channel.
+    pub bias: Option<&'a [i32]>,
+    /// Output requantization.
+    pub requant: Requant<'a>,
+    /// Scratch bytes `eval` needs.
+    pub scratch_bytes: usize,
+}
+
+impl<'a> Conv2dPlan<'a> {
+    /// Checks everything once. `requant` holds TFLite-style per-channel (or per-tensor) multiplier
+    /// and shift arrays, e.g. from [`crate::tensor::per_channel_multipliers`].
+    pub fn new(
+        params: Conv2dParams,
+        input: Shape4,
+        input_zero_point: i32,
+        filter: Shape4,
+        weights: &'a [i8],
+        bias: Option<&'a [i32]>,
+        requant: Requant<'a>,
+    ) -> Result<Self> {
+        input.elements()?;
+        check_len(weights.len(), filter.elements()?)?;
+        check_zero_point_i8(input_zero_point)?;
+        let groups = params.groups;
+        if groups == 0 || input.c % groups != 0 || filter.n % groups != 0 {
+            return Err(Error::InvalidGroups);
+        }
+        if filter.c * groups != input.c {
+            return Err(Error::ShapeMismatch);
+        }
+        let p = params.padding;
+        let oh = conv_output_size(input.h, p.top, p.bottom, filter.h, params.stride_h, params.dilation_h)?;
+        let ow = conv_output_size(input.w, p.left, p.right, filter.w, params.stride_w, params.dilation_w)?;
+        let output = Shape4::new(input.n, oh, ow, filter.n);
+        output.elements()?;
+        if filter.h * filter.w * filter.c > MAX_ACCUMULATION_DEPTH {
+            return Err(Error::AccumulationTooDeep);
+        }
+        if let Some(b) = bias {
+            check_len(b.len(), filter.n)?;
+        }
+        requant.validate(filter.n)?;
+        let scratch_bytes = simd::scratch_elems(input, filter, groups).map_or(0, |(i16s, i32s)| {
+            scratch_bytes_for::<i16>(i16s) + scratch_bytes_for::<i32>(i32s)
+        });
+        Ok(Conv2dPlan { input, filter, output, params, input_zero_point, weights, bias, requant, scratch_bytes })
+    }
+
+    /// True when this is a depthwise convolution (one input channel per group).
+    pub fn is_depthwise(&self) -> bool {
+        self.params.groups == self.input.c && self.filter.c == 1
+    }
+
+    /// Multiply-accumulates per inference (for throughput figures).
+    pub fn macs(&self) -> u64 {
+        let o = self.output;
+        (o.n * o.h * o.w * o.c) as u64 * (self.filter.h * self.filter.w * self.filter.c) as u64
+    }
+
+    pub(crate) fn check_io(&self, input: &[i8], output: &[i8]) -> Result<()> {
+        check_len(input.len(), self.input.n * self.input.h * self.input.w * self.input.c)?;
+        check_len(output.len(), self.output.n * self.output.h * self.output.w * self.output.c)
+    }
+}
+
+/// Runs the convolution on the fast path (or the reference under `force-scalar`).
+pub fn eval(plan: &Conv2dPlan<'_>, input: &[i8], output: &mut [i8], scratch: &mut [u8]) -> Result<()> {
+    if cfg!(feature = "force-scalar") {
+        reference::eval(plan, input, output)
+    } else {
+        simd::eval(plan, input, output, scratch)
+    }
+}

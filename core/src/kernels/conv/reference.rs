@@ -1,0 +1,43 @@
+//! The specification: plain loops, no cleverness, never optimized.
+
+use super::Conv2dPlan;
+use crate::error::Result;
+
+/// Reference convolution (see the module docs for the formula).
+pub fn eval(plan: &Conv2dPlan<'_>, input: &[i8], output: &mut [i8]) -> Result<()> {
+    plan.check_io(input, output)?;
+    let (is, fs, os, p) = (plan.input, plan.filter, plan.output, plan.params);
+    let out_per_group = fs.n / p.groups;
+    for b in 0..os.n {
+        for oy in 0..os.h {
+            for ox in 0..os.w {
+                for co in 0..os.c {
+                    let g = co / out_per_group;
+                    let mut acc: i32 = 0;
+                    for ky in 0..fs.h {
+                        let iy = (oy * p.stride_h + ky * p.dilation_h) as isize - p.padding.top as isize;
+                        if iy < 0 || iy >= is.h as isize {
+                            continue;
+                        }
+                        for kx in 0..fs.w {
+                            let ix = (ox * p.stride_w + kx * p.dilation_w) as isize - p.padding.left as isize;
+                            if ix < 0 || ix >= is.w as isize {
+                                continue;
+                            }
+                            for ci in 0..fs.c {
+                                let x = input[is.offset(b, iy as usize, ix as usize, g * fs.c + ci)] as i32;
+                                let w = plan.weights[fs.offset(co, ky, kx, ci)] as i32;
+                                acc += (x - plan.input_zero_point) * w;
+                            }
+                        }
+                    }
+                    if let Some(bias) = plan.bias {
+                        acc = acc.wrapping_add(bias[co]);
+                    }
+                    output[os.offset(b, oy, ox, co)] = plan.requant.apply(acc, co);
+                }
+            }
+        }
+    }
+    Ok(())
+}

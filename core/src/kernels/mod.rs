@@ -1,0 +1,21 @@
+//! int8 kernels, one folder per op family. Each has `plan` (checks and precomputes, states its
+//! scratch), `eval` (the public entry: the `wide` fast path, or the reference under
+//! `force-scalar`), `reference::eval` (the specification) and `simd::eval`.
+
+pub mod concat;
+pub mod conv;
+pub mod elementwise;
+pub mod fully_connected;
+pub mod grid_sample;
+pub mod lut;
+pub mod pool;
+pub mod resize;
+pub mod transpose_conv;
+
+pub(crate) mod simd_util;
+
+/// The deepest accumulation any int8 kernel accepts: with `|x − zp| ≤ 255` and `|w| ≤ 128`, one
+/// product is at most 32 640 in magnitude, and 65 536 of them sum to at most 2 139 095 040 <
+/// 2^31 − 1, so the i32 accumulator cannot overflow before the bias is added (the bias add wraps,
+/// as TFLite's int32 add does).
+pub const MAX_ACCUMULATION_DEPTH: usize = 65_536;

@@ -1,0 +1,150 @@
+//! Small `wide` helpers shared by the fast paths. Loads go through fixed-size arrays from
+//! `chunks_exact`, so no bounds check survives and nothing can panic.
+
+use wide::{i16x16, i32x8, i8x16};
+
+/// Sign-extends 16 int8 values to i16 lanes.
+#[inline(always)]
+pub fn widen_i8x16(chunk: &[i8]) -> i16x16 {
+    let mut a = [0i8; 16];
+    a.copy_from_slice(&chunk[..16]);
+    i16x16::from_i8x16(i8x16::from(a))
+}
+
+/// Loads 16 i16 values.
+#[inline(always)]
+pub fn load_i16x16(chunk: &[i16]) -> i16x16 {
+    let mut a = [0i16; 16];
+    a.copy_from_slice(&chunk[..16]);
+    i16x16::from(a)
+}
+
+/// Loads 8 i32 values.
+#[inline(always)]
+pub fn load_i32x8(chunk: &[i32]) -> i32x8 {
+    let mut a = [0i32; 8];
+    a.copy_from_slice(&chunk[..8]);
+    i32x8::from(a)
+}
+
+/// Sign-extends 8 int8 values to i32 lanes.
+#[inline(always)]
+pub fn widen_i8x8_to_i32(chunk: &[i8]) -> i32x8 {
+    let mut a = [0i32; 8];
+    for (d, &s) in a.iter_mut().zip(chunk) {
+        *d = s as i32;
+    }
+    i32x8::from(a)
+}
+
+/// Takes `count` elements of `T` off the front of a byte scratch buffer (after aligning it),
+/// without `unsafe`; returns them and the rest, or `None` if the buffer is too small.
+pub fn take_scratch<T: bytemuck::Pod>(bytes: &mut [u8], count: usize) -> Option<(&mut [T], &mut [u8])> {
+    let align = core::mem::align_of::<T>();
+    let misalign = bytes.as_ptr() as usize % align;
+    let skip = if misalign == 0 { 0 } else { align - misalign };
+    let bytes = bytes.get_mut(skip..)?;
+    let need = count.checked_mul(core::mem::size_of::<T>())?;
+    if bytes.len() < need {
+        return None;
+    }
+    let (head, tail) = bytes.split_at_mut(need);
+    Some((bytemuck::try_cast_slice_mut(head).ok()?, tail))
+}
+
+/// Scratch bytes needed to take `count` elements of `T` from any starting alignment.
+pub const fn scratch_bytes_for<T>(count: usize) -> usize {
+    count * core::mem::size_of::<T>() + core::mem::align_of::<T>() - 1
+}
+
+/// Dot products of one i16 patch (length padded to a multiple of 16, at least the rows' length)
+/// with four int8 rows of equal length `k`, each row offset by `−row_zp` (an i16 in −255..=255
+/// after the subtraction, so every `pmaddwd` pair sum fits in i32).
+#[inline(always)]
+pub fn dot4(patch: &[i16], row_zp: i32, rows: [&[i8]; 4]) -> [i32; 4] {
+    let k = rows[0].len();
+    let full = k / 16;
+    let zp = i16x16::splat(row_zp as i16);
+    let mut acc = [i32x8::ZERO; 4];
+    for j in 0..full {
+        let pv = load_i16x16(&patch[j * 16..]);
+        for r in 0..4 {
+            acc[r] += pv.dot(widen_i8x16(&rows[r][j * 16..]) - zp);
+        }
+    }
+    let mut out = [0i32; 4];
+    for r in 0..4 {
+        let mut s = acc[r].reduce_add();
+        for t in full * 16..k {
+            s += patch[t] as i32 * (rows[r][t] as i32 - row_zp);
+        }
+        out[r] = s;
+    }
+    out
+}
+
+/// One-row version of [`dot4`].
+#[inline(always)]
+pub fn dot1(patch: &[i16], row_zp: i32, row: &[i8]) -> i32 {
+    let k = row.len();
+    let full = k / 16;
+    let zp = i16x16::splat(row_zp as i16);
+    let mut acc = i32x8::ZERO;
+    for j in 0..full {
+        acc += load_i16x16(&patch[j * 16..]).dot(widen_i8x16(&row[j * 16..]) - zp);
+    }
+    let mut s = acc.reduce_add();
+    for t in full * 16..k {
+        s += patch[t] as i32 * (row[t] as i32 - row_zp);
+    }
+    s
+}
+
+/// `MultiplyByQuantizedMultiplier` on eight lanes with one (multiplier, shift), bit-identical to
+/// [`crate::fixed::multiply_by_quantized_multiplier`] for `multiplier >= 0`.
+///
+/// Double rounding needs no 64-bit arithmetic shift (which `wide`'s `i64x4` does not have on
+/// AVX2, where its `>>` is logical): gemmlowp's nudged, truncating division equals
+/// `(a·b + 2^30) >> 31` for either sign of `a·b` (the negative nudge `1 − 2^30` plus the
+/// `2^31 − 1` that turns truncation into flooring is `2^30` again), and the low 32 bits of that
+/// shift are the same for a logical and an arithmetic shift. The `i32::MIN · i32::MIN`
+/// saturation cannot occur with a non-negative multiplier.
+#[inline(always)]
+pub fn mbqm_x8(x: i32x8, multiplier: i32, shift: i32) -> i32x8 {
+    #[cfg(feature = "single-rounding")]
+    {
+        let a = x.to_array();
+        let mut o = [0i32; 8];
+        for (d, &v) in o.iter_mut().zip(&a) {
+            *d = crate::fixed::single_rounding(v, multiplier, shift);
+        }
+        i32x8::from(o)
+    }
+    #[cfg(not(feature = "single-rounding"))]
+    {
+        let left = shift.max(0);
+        let right = (-shift).max(0).min(31);
+        let xs = x << left;
+        let arr = xs.to_array();
+        let m = wide::i32x4::splat(multiplier);
+        let lo = wide::i32x4::from([arr[0], arr[1], arr[2], arr[3]]).mul_widen(m) + wide::i64x4::splat(1 << 30);
+        let hi = wide::i32x4::from([arr[4], arr[5], arr[6], arr[7]]).mul_widen(m) + wide::i64x4::splat(1 << 30);
+        let lo: [i32; 8] = bytemuck::cast(lo >> 31);
+        let hi: [i32; 8] = bytemuck::cast(hi >> 31);
+        // The low half of each i64: the even i32 on little-endian targets, the odd one otherwise.
+        const L: usize = if cfg!(target_endian = "little") { 0 } else { 1 };
+        let h = i32x8::from([lo[L], lo[2 + L], lo[4 + L], lo[6 + L], hi[L], hi[2 + L], hi[4 + L], hi[6 + L]]);
+        rounding_divide_by_pot_x8(h, right)
+    }
+}
+
+/// gemmlowp's `RoundingDivideByPOT` on eight lanes (`exponent` in 0..=31).
+#[inline(always)]
+pub fn rounding_divide_by_pot_x8(x: i32x8, exponent: i32) -> i32x8 {
+    use wide::{CmpGt, CmpLt};
+    let mask = i32x8::splat(((1i64 << exponent) - 1) as i32);
+    let remainder = x & mask;
+    // Comparison masks are −1 for true: subtracting them adds one.
+    let threshold = (mask >> 1) - x.cmp_lt(i32x8::ZERO);
+    (x >> exponent) - remainder.cmp_gt(threshold)
+}

@@ -1,0 +1,20 @@
+//! `xalign-core`: the int8 inference core of xalign.
+//!
+//! `no_std`, no `alloc`: every kernel takes caller-provided slices, plans check shapes and
+//! quantization once, and evaluation allocates nothing. See `docs/quantization.md` for the number
+//! formats and rounding rules, and `../shared/DESIGN.md` for the architecture.
+//!
+//! Every kernel family lives in `kernels/<op>/`: `mod.rs` is the plan and the public entry,
+//! `reference.rs` the plain scalar specification, `simd.rs` the `wide` fast path, bit-identical to
+//! the reference. The `force-scalar` feature routes every public `eval` to the reference.
+#![cfg_attr(not(test), no_std)]
+#![forbid(unsafe_code)]
+#![warn(missing_docs)]
+
+pub mod error;
+pub mod fixed;
+pub mod kernels;
+pub mod tensor;
+
+pub use error::{Error, Result};
+pub use tensor::{Activation, Padding, Shape4};
