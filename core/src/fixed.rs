@@ -362,6 +362,8 @@ mod tests {
         assert_eq!(requantize(1000, q.multiplier, q.shift, 10, -128, 127), 127);
         assert_eq!(requantize(-1000, q.multiplier, q.shift, 10, -128, 127), -128);
         assert_eq!(requantize(3, q.multiplier, q.shift, 0, -128, 127), 2);
-        assert_eq!(requantize(-3, q.multiplier, q.shift, 0, -128, 127), -2);
+        // -1.5 rounds to -1: gemmlowp rounds negative ties toward zero.
+        assert_eq!(requantize(-3, q.multiplier, q.shift, 0, -128, 127), -1);
+        assert_eq!(requantize(-5, q.multiplier, q.shift, 0, -128, 127), -2);
     }
 }

@@ -314,6 +314,8 @@ mod tests {
         assert!(per_channel_multipliers(0.5, &[0.1, -1.0], 0.2, &mut m, &mut s).is_err());
         assert_eq!((m, s), ([7; 2], [7; 2]));
         per_channel_multipliers(0.5, &[0.1, 0.2], 0.2, &mut m, &mut s).unwrap();
-        assert_eq!(s, [-2, -1]);
+        // 0.5·0.1/0.2 = 0.25 = 0.5·2^-1 and 0.5·0.2/0.2 = 0.5·2^0.
+        assert_eq!(s, [-1, 0]);
+        assert_eq!(m, [1 << 30, 1 << 30]);
     }
 }
