@@ -1,1 +1,136 @@
+//! Shared bench fixtures: the model's conv shapes and deterministic data for them.
 
+use xalign_core::kernels::conv::{Conv2dParams, Conv2dPlan};
+use xalign_core::tensor::Requant;
+use xalign_core::{Padding, Shape4};
+
+/// One benchmarked convolution shape.
+#[derive(Debug, Clone)]
+pub struct ConvShape {
+    /// Criterion ID, also used by the ONNX Runtime peer script.
+    pub id: &'static str,
+    /// Input height and width.
+    pub hw: (usize, usize),
+    /// Input channels.
+    pub cin: usize,
+    /// Output channels.
+    pub cout: usize,
+    /// Square kernel size.
+    pub k: usize,
+    /// Groups (cin for depthwise).
+    pub groups: usize,
+}
+
+/// The shapes issue #2 names: the camera encoder's 3×3, the BEV 1×1, a depthwise 3×3, and the
+/// paper's fuser conv (camera 80 + LiDAR 256 channels → 256).
+pub fn conv_shapes() -> Vec<ConvShape> {
+    vec![
+        ConvShape {
+            id: "3x3_64to64_64x176",
+            hw: (64, 176),
+            cin: 64,
+            cout: 64,
+            k: 3,
+            groups: 1,
+        },
+        ConvShape {
+            id: "1x1_256to256_128x128",
+            hw: (128, 128),
+            cin: 256,
+            cout: 256,
+            k: 1,
+            groups: 1,
+        },
+        ConvShape {
+            id: "dw3x3_256_128x128",
+            hw: (128, 128),
+            cin: 256,
+            cout: 256,
+            k: 3,
+            groups: 256,
+        },
+        ConvShape {
+            id: "3x3_336to256_128x128",
+            hw: (128, 128),
+            cin: 336,
+            cout: 256,
+            k: 3,
+            groups: 1,
+        },
+    ]
+}
+
+/// Data and requantization arrays for one shape.
+pub struct ConvFixture {
+    /// The shape.
+    pub shape: ConvShape,
+    /// NHWC input.
+    pub input: Vec<i8>,
+    /// OHWI weights.
+    pub weights: Vec<i8>,
+    /// Bias.
+    pub bias: Vec<i32>,
+    multipliers: Vec<i32>,
+    shifts: Vec<i32>,
+}
+
+fn lcg(seed: &mut u64) -> i8 {
+    *seed = seed
+        .wrapping_mul(6364136223846793005)
+        .wrapping_add(1442695040888963407);
+    (*seed >> 56) as i8
+}
+
+impl ConvFixture {
+    /// Deterministic pseudo-random data.
+    pub fn new(shape: &ConvShape) -> Self {
+        let mut s = 7u64;
+        let (h, w) = shape.hw;
+        let input = (0..h * w * shape.cin).map(|_| lcg(&mut s)).collect();
+        let weights = (0..shape.cout * shape.k * shape.k * (shape.cin / shape.groups))
+            .map(|_| lcg(&mut s))
+            .collect();
+        let bias = (0..shape.cout).map(|i| (i as i32 - 100) * 37).collect();
+        ConvFixture {
+            shape: shape.clone(),
+            input,
+            weights,
+            bias,
+            multipliers: vec![1_518_500_250; shape.cout],
+            shifts: vec![-9; shape.cout],
+        }
+    }
+
+    /// The plan (SAME padding, stride 1).
+    pub fn plan(&self) -> Conv2dPlan<'_> {
+        let s = &self.shape;
+        let p = s.k / 2;
+        let params = Conv2dParams {
+            padding: Padding::same_all(p),
+            groups: s.groups,
+            ..Conv2dParams::default()
+        };
+        let rq = Requant {
+            multipliers: &self.multipliers,
+            shifts: &self.shifts,
+            output_zero_point: -3,
+            act_min: -128,
+            act_max: 127,
+        };
+        Conv2dPlan::new(
+            params,
+            Shape4::new(1, s.hw.0, s.hw.1, s.cin),
+            5,
+            Shape4::new(s.cout, s.k, s.k, s.cin / s.groups),
+            &self.weights,
+            Some(&self.bias),
+            rq,
+        )
+        .expect("bench shapes are valid")
+    }
+
+    /// Output element count.
+    pub fn output_len(&self) -> usize {
+        self.shape.hw.0 * self.shape.hw.1 * self.shape.cout
+    }
+}

@@ -86,17 +86,23 @@ pub fn quantize_multiplier(real: f64) -> Result<QuantizedMultiplier> {
     }
     if shift > 30 {
         if cfg!(feature = "single-rounding") {
-            return Ok(QuantizedMultiplier { multiplier: i32::MAX, shift: 30 });
+            return Ok(QuantizedMultiplier {
+                multiplier: i32::MAX,
+                shift: 30,
+            });
         }
         return Err(Error::InvalidMultiplier);
     }
-    Ok(QuantizedMultiplier { multiplier: q_fixed as i32, shift })
+    Ok(QuantizedMultiplier {
+        multiplier: q_fixed as i32,
+        shift,
+    })
 }
 
 /// TFLite's `QuantizeMultiplierSmallerThanOneExp`: as [`quantize_multiplier`] for `real < 1`
 /// (so `shift <= 0`); used by add and sub.
 pub fn quantize_multiplier_smaller_than_one(real: f64) -> Result<QuantizedMultiplier> {
-    if !(real < 1.0) {
+    if real.is_nan() || real >= 1.0 {
         return Err(Error::InvalidMultiplier);
     }
     let q = quantize_multiplier(real)?;
@@ -157,7 +163,11 @@ pub fn multiply_by_quantized_multiplier(x: i32, multiplier: i32, shift: i32) -> 
 /// TFLite's `MultiplyByQuantizedMultiplierSmallerThanOneExp` (add/sub). With double rounding it is
 /// the same as [`multiply_by_quantized_multiplier`] with a non-positive shift.
 #[inline]
-pub fn multiply_by_quantized_multiplier_smaller_than_one(x: i32, multiplier: i32, shift: i32) -> i32 {
+pub fn multiply_by_quantized_multiplier_smaller_than_one(
+    x: i32,
+    multiplier: i32,
+    shift: i32,
+) -> i32 {
     multiply_by_quantized_multiplier(x, multiplier, shift)
 }
 
@@ -167,7 +177,10 @@ pub fn double_rounding(x: i32, multiplier: i32, shift: i32) -> i32 {
     let left = if shift > 0 { shift } else { 0 };
     let right = if shift > 0 { 0 } else { -shift };
     let shifted = x.wrapping_mul(1i32.wrapping_shl(left as u32));
-    rounding_divide_by_pot(saturating_rounding_doubling_high_mul(shifted, multiplier), right)
+    rounding_divide_by_pot(
+        saturating_rounding_doubling_high_mul(shifted, multiplier),
+        right,
+    )
 }
 
 /// The single-rounding formula, available whatever the feature selection.
@@ -183,7 +196,14 @@ pub fn single_rounding(x: i32, multiplier: i32, shift: i32) -> i32 {
 /// `[act_min, act_max]`. The zero-point add wraps like TFLite's int32 add (it cannot overflow for
 /// `|M·acc| < 2^31 − 128`, which holds whenever the result is not clamped anyway).
 #[inline]
-pub fn requantize(acc: i32, multiplier: i32, shift: i32, zero_point: i32, act_min: i32, act_max: i32) -> i32 {
+pub fn requantize(
+    acc: i32,
+    multiplier: i32,
+    shift: i32,
+    zero_point: i32,
+    act_min: i32,
+    act_max: i32,
+) -> i32 {
     multiply_by_quantized_multiplier(acc, multiplier, shift)
         .wrapping_add(zero_point)
         .clamp(act_min, act_max)
@@ -216,7 +236,16 @@ mod tests {
 
     #[test]
     fn frexp_matches_definition() {
-        for &x in &[1.0f64, 0.5, 0.75, 3.0, 1e-10, 1e10, f64::MIN_POSITIVE, 5e-324] {
+        for &x in &[
+            1.0f64,
+            0.5,
+            0.75,
+            3.0,
+            1e-10,
+            1e10,
+            f64::MIN_POSITIVE,
+            5e-324,
+        ] {
             let (m, e) = frexp(x);
             assert!((0.5..1.0).contains(&m), "{x}");
             assert_eq!(m * libm::pow(2.0, e as f64), x);
@@ -234,15 +263,51 @@ mod tests {
 
     #[test]
     fn quantize_multiplier_known_values() {
-        assert_eq!(quantize_multiplier(0.0).unwrap(), QuantizedMultiplier { multiplier: 0, shift: 0 });
-        assert_eq!(quantize_multiplier(1.0).unwrap(), QuantizedMultiplier { multiplier: 1 << 30, shift: 1 });
-        assert_eq!(quantize_multiplier(0.5).unwrap(), QuantizedMultiplier { multiplier: 1 << 30, shift: 0 });
-        assert_eq!(quantize_multiplier(0.25).unwrap(), QuantizedMultiplier { multiplier: 1 << 30, shift: -1 });
+        assert_eq!(
+            quantize_multiplier(0.0).unwrap(),
+            QuantizedMultiplier {
+                multiplier: 0,
+                shift: 0
+            }
+        );
+        assert_eq!(
+            quantize_multiplier(1.0).unwrap(),
+            QuantizedMultiplier {
+                multiplier: 1 << 30,
+                shift: 1
+            }
+        );
+        assert_eq!(
+            quantize_multiplier(0.5).unwrap(),
+            QuantizedMultiplier {
+                multiplier: 1 << 30,
+                shift: 0
+            }
+        );
+        assert_eq!(
+            quantize_multiplier(0.25).unwrap(),
+            QuantizedMultiplier {
+                multiplier: 1 << 30,
+                shift: -1
+            }
+        );
         // Rounds up to 2^31 and renormalizes.
         let just_below_one = 1.0 - 1e-12;
-        assert_eq!(quantize_multiplier(just_below_one).unwrap(), QuantizedMultiplier { multiplier: 1 << 30, shift: 1 });
+        assert_eq!(
+            quantize_multiplier(just_below_one).unwrap(),
+            QuantizedMultiplier {
+                multiplier: 1 << 30,
+                shift: 1
+            }
+        );
         // Tiny multipliers flush to zero.
-        assert_eq!(quantize_multiplier(1e-12).unwrap(), QuantizedMultiplier { multiplier: 0, shift: 0 });
+        assert_eq!(
+            quantize_multiplier(1e-12).unwrap(),
+            QuantizedMultiplier {
+                multiplier: 0,
+                shift: 0
+            }
+        );
         assert!(quantize_multiplier(-1.0).is_err());
         assert!(quantize_multiplier(f64::NAN).is_err());
         assert!(quantize_multiplier(f64::INFINITY).is_err());
@@ -255,7 +320,10 @@ mod tests {
             let q = quantize_multiplier(x).unwrap();
             assert!((1 << 30..=i32::MAX).contains(&q.multiplier), "{x}");
             let back = q.multiplier as f64 * libm::pow(2.0, (q.shift - 31) as f64);
-            assert!((back - x).abs() <= libm::pow(2.0, (q.shift - 32) as f64), "{x}");
+            assert!(
+                (back - x).abs() <= libm::pow(2.0, (q.shift - 32) as f64),
+                "{x}"
+            );
             x *= 1.37;
         }
     }
@@ -265,21 +333,47 @@ mod tests {
         // 2^30 needs shift 31: rejected with double rounding.
         let r = quantize_multiplier(libm::pow(2.0, 30.0));
         if cfg!(feature = "single-rounding") {
-            assert_eq!(r.unwrap(), QuantizedMultiplier { multiplier: i32::MAX, shift: 30 });
+            assert_eq!(
+                r.unwrap(),
+                QuantizedMultiplier {
+                    multiplier: i32::MAX,
+                    shift: 30
+                }
+            );
         } else {
             assert_eq!(r, Err(Error::InvalidMultiplier));
         }
         assert_eq!(quantize_multiplier(libm::pow(2.0, 29.0)).unwrap().shift, 30);
-        assert_eq!(quantize_multiplier(libm::pow(2.0, -31.0)).unwrap().shift, -30);
-        assert_eq!(quantize_multiplier(libm::pow(2.0, -32.0)).unwrap().shift, -31);
-        assert_eq!(quantize_multiplier(libm::pow(2.0, -33.0)).unwrap().multiplier, 0);
+        assert_eq!(
+            quantize_multiplier(libm::pow(2.0, -31.0)).unwrap().shift,
+            -30
+        );
+        assert_eq!(
+            quantize_multiplier(libm::pow(2.0, -32.0)).unwrap().shift,
+            -31
+        );
+        assert_eq!(
+            quantize_multiplier(libm::pow(2.0, -33.0))
+                .unwrap()
+                .multiplier,
+            0
+        );
     }
 
     #[test]
     fn srdhm_edges() {
-        assert_eq!(saturating_rounding_doubling_high_mul(i32::MIN, i32::MIN), i32::MAX);
-        assert_eq!(saturating_rounding_doubling_high_mul(i32::MAX, i32::MAX), i32::MAX - 1);
-        assert_eq!(saturating_rounding_doubling_high_mul(i32::MIN, i32::MAX), -i32::MAX);
+        assert_eq!(
+            saturating_rounding_doubling_high_mul(i32::MIN, i32::MIN),
+            i32::MAX
+        );
+        assert_eq!(
+            saturating_rounding_doubling_high_mul(i32::MAX, i32::MAX),
+            i32::MAX - 1
+        );
+        assert_eq!(
+            saturating_rounding_doubling_high_mul(i32::MIN, i32::MAX),
+            -i32::MAX
+        );
         assert_eq!(saturating_rounding_doubling_high_mul(0, i32::MIN), 0);
         // 1 * 2^30 / 2^31 = 0.5 -> 1, but -0.5 -> 0: gemmlowp's nudge rounds negative ties
         // toward zero.
@@ -307,14 +401,46 @@ mod tests {
     #[test]
     fn double_rounding_matches_i128_model_at_edges() {
         let xs = [
-            i32::MIN, i32::MIN + 1, -(1 << 30), -65536, -32768, -255, -128, -3, -2, -1, 0, 1, 2, 3,
-            127, 255, 32767, 65536, 1 << 30, i32::MAX - 1, i32::MAX,
+            i32::MIN,
+            i32::MIN + 1,
+            -(1 << 30),
+            -65536,
+            -32768,
+            -255,
+            -128,
+            -3,
+            -2,
+            -1,
+            0,
+            1,
+            2,
+            3,
+            127,
+            255,
+            32767,
+            65536,
+            1 << 30,
+            i32::MAX - 1,
+            i32::MAX,
         ];
-        let ms = [0, 1, 1 << 30, (1 << 30) + 1, (1 << 30) - 1, i32::MAX, i32::MAX - 1, 1_518_500_250];
+        let ms = [
+            0,
+            1,
+            1 << 30,
+            (1 << 30) + 1,
+            (1 << 30) - 1,
+            i32::MAX,
+            i32::MAX - 1,
+            1_518_500_250,
+        ];
         for shift in -31..=30 {
             for &x in &xs {
                 for &m in &ms {
-                    assert_eq!(double_rounding(x, m, shift), model_double(x, m, shift), "x={x} m={m} shift={shift}");
+                    assert_eq!(
+                        double_rounding(x, m, shift),
+                        model_double(x, m, shift),
+                        "x={x} m={m} shift={shift}"
+                    );
                 }
             }
         }
@@ -325,14 +451,20 @@ mod tests {
         // Deterministic LCG sweep over the whole input space.
         let mut s: u64 = 0x9E37_79B9_7F4A_7C15;
         let mut next = || {
-            s = s.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            s = s
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
             (s >> 32) as u32
         };
         for _ in 0..200_000 {
             let x = next() as i32 >> (next() % 32);
             let m = ((next() >> 1) | (1 << 30)) as i32;
             let shift = (next() % 62) as i32 - 31;
-            assert_eq!(double_rounding(x, m, shift), model_double(x, m, shift), "x={x} m={m} shift={shift}");
+            assert_eq!(
+                double_rounding(x, m, shift),
+                model_double(x, m, shift),
+                "x={x} m={m} shift={shift}"
+            );
         }
     }
 
@@ -340,7 +472,9 @@ mod tests {
     fn single_rounding_matches_i128_model() {
         let mut s: u64 = 42;
         let mut next = || {
-            s = s.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            s = s
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
             (s >> 32) as u32
         };
         for _ in 0..200_000 {
@@ -360,7 +494,10 @@ mod tests {
     fn requantize_clamps() {
         let q = quantize_multiplier(0.5).unwrap();
         assert_eq!(requantize(1000, q.multiplier, q.shift, 10, -128, 127), 127);
-        assert_eq!(requantize(-1000, q.multiplier, q.shift, 10, -128, 127), -128);
+        assert_eq!(
+            requantize(-1000, q.multiplier, q.shift, 10, -128, 127),
+            -128
+        );
         assert_eq!(requantize(3, q.multiplier, q.shift, 0, -128, 127), 2);
         // -1.5 rounds to -1: gemmlowp rounds negative ties toward zero.
         assert_eq!(requantize(-3, q.multiplier, q.shift, 0, -128, 127), -1);

@@ -18,3 +18,9 @@ pub mod tensor;
 
 pub use error::{Error, Result};
 pub use tensor::{Activation, Padding, Shape4};
+
+/// True when the crate was built with `force-scalar`: every public `eval` runs the reference.
+pub const FORCE_SCALAR: bool = cfg!(feature = "force-scalar");
+
+/// True when the crate was built with `single-rounding` (TFLite's `TFLITE_SINGLE_ROUNDING`).
+pub const SINGLE_ROUNDING: bool = cfg!(feature = "single-rounding");

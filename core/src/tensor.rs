@@ -53,7 +53,10 @@ impl Shape4 {
 /// Checks a slice length against a shape's element count.
 pub fn check_len(len: usize, expected: usize) -> Result<()> {
     if len != expected {
-        return Err(Error::BufferLength { expected, actual: len });
+        return Err(Error::BufferLength {
+            expected,
+            actual: len,
+        });
     }
     Ok(())
 }
@@ -61,7 +64,10 @@ pub fn check_len(len: usize, expected: usize) -> Result<()> {
 /// Checks the scratch buffer size.
 pub fn check_scratch(len: usize, needed: usize) -> Result<()> {
     if len < needed {
-        return Err(Error::ScratchTooSmall { needed, actual: len });
+        return Err(Error::ScratchTooSmall {
+            needed,
+            actual: len,
+        });
     }
     Ok(())
 }
@@ -82,12 +88,22 @@ pub struct Padding {
 impl Padding {
     /// Symmetric padding.
     pub const fn same_all(p: usize) -> Self {
-        Padding { top: p, bottom: p, left: p, right: p }
+        Padding {
+            top: p,
+            bottom: p,
+            left: p,
+            right: p,
+        }
     }
 
     /// TFLite's SAME padding for one spatial dim: `out = ceil(in / stride)`, total padding
     /// `max((out − 1)·stride + eff_k − in, 0)`, the smaller half before.
-    pub fn tflite_same_1d(input: usize, kernel: usize, stride: usize, dilation: usize) -> (usize, usize) {
+    pub fn tflite_same_1d(
+        input: usize,
+        kernel: usize,
+        stride: usize,
+        dilation: usize,
+    ) -> (usize, usize) {
         let eff_k = (kernel.saturating_sub(1)) * dilation + 1;
         let out = input.div_ceil(stride.max(1));
         let total = ((out.saturating_sub(1)) * stride + eff_k).saturating_sub(input);
@@ -96,11 +112,21 @@ impl Padding {
 }
 
 /// Output size of a strided, dilated window: `(in + pad − eff_k) / stride + 1`.
-pub fn conv_output_size(input: usize, pad_before: usize, pad_after: usize, kernel: usize, stride: usize, dilation: usize) -> Result<usize> {
+pub fn conv_output_size(
+    input: usize,
+    pad_before: usize,
+    pad_after: usize,
+    kernel: usize,
+    stride: usize,
+    dilation: usize,
+) -> Result<usize> {
     if kernel == 0 || stride == 0 || dilation == 0 {
         return Err(Error::InvalidStride);
     }
-    let eff_k = (kernel - 1).checked_mul(dilation).ok_or(Error::SizeOverflow)? + 1;
+    let eff_k = (kernel - 1)
+        .checked_mul(dilation)
+        .ok_or(Error::SizeOverflow)?
+        + 1;
     let padded = input
         .checked_add(pad_before)
         .and_then(|v| v.checked_add(pad_after))
@@ -205,19 +231,34 @@ impl QuantParams {
 /// `M[c] = input_scale · weight_scale[c] / output_scale`, computed in f64 from the f32 scales as
 /// TFLite's `PopulateConvolutionQuantizationParams` does. A single weight scale fills a
 /// per-tensor array of length 1.
-pub fn per_channel_multipliers(input_scale: f32, weight_scales: &[f32], output_scale: f32, multipliers: &mut [i32], shifts: &mut [i32]) -> Result<()> {
+pub fn per_channel_multipliers(
+    input_scale: f32,
+    weight_scales: &[f32],
+    output_scale: f32,
+    multipliers: &mut [i32],
+    shifts: &mut [i32],
+) -> Result<()> {
     check_scale(input_scale)?;
     check_scale(output_scale)?;
     if multipliers.len() != weight_scales.len() || shifts.len() != weight_scales.len() {
-        return Err(Error::QuantArrayLength { expected: weight_scales.len(), actual: multipliers.len().min(shifts.len()) });
+        return Err(Error::QuantArrayLength {
+            expected: weight_scales.len(),
+            actual: multipliers.len().min(shifts.len()),
+        });
     }
     // Validate everything first so a failure leaves the caller's arrays untouched.
     for &ws in weight_scales {
         check_scale(ws)?;
         crate::fixed::quantize_multiplier(input_scale as f64 * ws as f64 / output_scale as f64)?;
     }
-    for ((m, s), &ws) in multipliers.iter_mut().zip(shifts.iter_mut()).zip(weight_scales) {
-        let q = crate::fixed::quantize_multiplier(input_scale as f64 * ws as f64 / output_scale as f64)?;
+    for ((m, s), &ws) in multipliers
+        .iter_mut()
+        .zip(shifts.iter_mut())
+        .zip(weight_scales)
+    {
+        let q = crate::fixed::quantize_multiplier(
+            input_scale as f64 * ws as f64 / output_scale as f64,
+        )?;
         *m = q.multiplier;
         *s = q.shift;
     }
@@ -226,8 +267,13 @@ pub fn per_channel_multipliers(input_scale: f32, weight_scales: &[f32], output_s
 
 /// Checks per-channel (length `channels`) or per-tensor (length 1) multiplier/shift arrays.
 pub fn check_requant_arrays(multipliers: &[i32], shifts: &[i32], channels: usize) -> Result<()> {
-    if multipliers.len() != shifts.len() || (multipliers.len() != channels && multipliers.len() != 1) {
-        return Err(Error::QuantArrayLength { expected: channels, actual: multipliers.len() });
+    if multipliers.len() != shifts.len()
+        || (multipliers.len() != channels && multipliers.len() != 1)
+    {
+        return Err(Error::QuantArrayLength {
+            expected: channels,
+            actual: multipliers.len(),
+        });
     }
     for (&m, &s) in multipliers.iter().zip(shifts) {
         crate::fixed::validate_multiplier(m, s)?;
@@ -273,7 +319,14 @@ impl Requant<'_> {
     #[inline]
     pub fn apply(&self, acc: i32, c: usize) -> i8 {
         let (m, s) = self.channel(c);
-        crate::fixed::requantize(acc, m, s, self.output_zero_point, self.act_min, self.act_max) as i8
+        crate::fixed::requantize(
+            acc,
+            m,
+            s,
+            self.output_zero_point,
+            self.act_min,
+            self.act_max,
+        ) as i8
     }
 }
 
@@ -293,7 +346,10 @@ mod tests {
     fn activation_ranges() {
         assert_eq!(Activation::None.int8_range(0.1, 5).unwrap(), (-128, 127));
         assert_eq!(Activation::Relu.int8_range(0.1, 5).unwrap(), (5, 127));
-        assert_eq!(Activation::Relu6.int8_range(0.1, -128).unwrap(), (-128, -68));
+        assert_eq!(
+            Activation::Relu6.int8_range(0.1, -128).unwrap(),
+            (-128, -68)
+        );
         assert_eq!(Activation::Relu.int8_range(0.1, 127).unwrap(), (127, 127));
         assert!(Activation::MinMax(1.0, 0.0).int8_range(0.1, 0).is_err());
         assert!(Activation::Relu.int8_range(0.0, 0).is_err());
@@ -303,8 +359,14 @@ mod tests {
     #[test]
     fn shape_elements() {
         assert_eq!(Shape4::new(1, 2, 3, 4).elements().unwrap(), 24);
-        assert_eq!(Shape4::new(0, 2, 3, 4).elements(), Err(Error::ZeroDimension));
-        assert_eq!(Shape4::new(usize::MAX, 2, 3, 4).elements(), Err(Error::SizeOverflow));
+        assert_eq!(
+            Shape4::new(0, 2, 3, 4).elements(),
+            Err(Error::ZeroDimension)
+        );
+        assert_eq!(
+            Shape4::new(usize::MAX, 2, 3, 4).elements(),
+            Err(Error::SizeOverflow)
+        );
     }
 
     #[test]

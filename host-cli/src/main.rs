@@ -1,1 +1,94 @@
-fn main(){}
+//! `xalign`: the host command line. Today it describes the int8 core and runs a built-in
+//! pipeline on generated data, checking the fast path against the reference as it goes; the
+//! reference-model issue turns the default into a BEV segmentation demo.
+
+use clap::{Parser, Subcommand};
+use std::process::ExitCode;
+
+mod pipeline;
+
+#[derive(Parser)]
+#[command(
+    name = "xalign",
+    version,
+    about = "int8 inference for X-Align BEV map segmentation"
+)]
+struct Cli {
+    #[command(subcommand)]
+    command: Option<Command>,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Run the built-in int8 pipeline on generated data (the default).
+    Demo {
+        /// BEV height and width of the generated feature map.
+        #[arg(long, default_value_t = 64)]
+        size: usize,
+        /// Timed repetitions.
+        #[arg(long, default_value_t = 5)]
+        repeat: usize,
+        /// Seed of the generated data.
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+    },
+    /// List the int8 kernels in the core and their conformance tier.
+    Kernels,
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    match cli.command.unwrap_or(Command::Demo {
+        size: 64,
+        repeat: 5,
+        seed: 1,
+    }) {
+        Command::Kernels => {
+            print_kernels();
+            ExitCode::SUCCESS
+        }
+        Command::Demo { size, repeat, seed } => {
+            print_kernels();
+            println!();
+            match pipeline::run(size, repeat.max(1), seed) {
+                Ok(report) => {
+                    print!("{report}");
+                    ExitCode::SUCCESS
+                }
+                Err(e) => {
+                    eprintln!("xalign: {e}");
+                    ExitCode::FAILURE
+                }
+            }
+        }
+    }
+}
+
+fn print_kernels() {
+    println!(
+        "xalign {} — int8, no_std, no-heap inference core for X-Align BEV segmentation",
+        env!("CARGO_PKG_VERSION")
+    );
+    println!(
+        "fast path: {}",
+        if xalign_core::FORCE_SCALAR {
+            "reference (force-scalar)"
+        } else {
+            "wide SIMD"
+        }
+    );
+    println!("int8 kernels (NHWC activations, OHWI per-channel weights):");
+    for (name, what) in [
+        ("conv2d", "any kernel, stride, dilation, asymmetric padding, groups, depthwise ×M; bit-exact with TFLite"),
+        ("transpose_conv2d", "stride, padding, output padding, dilation; bit-exact with TFLite"),
+        ("fully_connected / matmul", "per-tensor or per-channel, batched activation × activation; bit-exact with TFLite"),
+        ("add / mul", "4-D broadcasting, TFLite int8 requantization; bit-exact with TFLite"),
+        ("max / average pool", "bit-exact with TFLite"),
+        ("resize", "nearest and bilinear, half-pixel / align-corners; bit-exact with TFLite"),
+        ("grid_sample", "bilinear / nearest over a plan-time grid, zero padding, align_corners 0/1"),
+        ("concat", "any axis, per-input requantization tables"),
+        ("lut", "sigmoid, tanh, GELU (erf and tanh), SiLU, hard-swish, clamps"),
+    ] {
+        println!("  {name:<26} {what}");
+    }
+}

@@ -22,7 +22,14 @@ macro_rules! simd_matches_reference {
     ($name:ident, $cases:expr, $strategy:expr, $body:expr) => {
         #[test]
         fn $name() {
-            let mut runner = TestRunner::new_with_rng(Config { cases: $cases, failure_persistence: None, ..Config::default() }, TestRng::deterministic_rng(RngAlgorithm::ChaCha));
+            let mut runner = TestRunner::new_with_rng(
+                Config {
+                    cases: $cases,
+                    failure_persistence: None,
+                    ..Config::default()
+                },
+                TestRng::deterministic_rng(RngAlgorithm::ChaCha),
+            );
             runner.run(&$strategy, $body).unwrap();
         }
     };
@@ -37,7 +44,13 @@ fn requant(channels: usize) -> impl Strategy<Value = (Vec<i32>, Vec<i32>, i32, i
     let per = prop_oneof![Just(1usize), Just(channels)];
     (per, any::<i8>(), -128i32..=127, 0i32..=255).prop_flat_map(|(n, zp, lo, span)| {
         let hi = (lo + span).min(127);
-        (prop::collection::vec((1i32 << 30)..i32::MAX, n), prop::collection::vec(-31i32..=8, n), Just(zp as i32), Just(lo), Just(hi))
+        (
+            prop::collection::vec((1i32 << 30)..i32::MAX, n),
+            prop::collection::vec(-31i32..=8, n),
+            Just(zp as i32),
+            Just(lo),
+            Just(hi),
+        )
     })
 }
 
@@ -55,7 +68,19 @@ struct ConvCase {
 
 fn conv_case() -> impl Strategy<Value = ConvCase> {
     // groups: 0 = dense, 1 = grouped (2 or 3), 2 = depthwise with multiplier 1..3
-    (0usize..3, 1usize..=3, 1usize..=7, 1usize..=7, 1usize..=3, 1usize..=3, 1usize..=3, 1usize..=3, [0usize..=3, 0usize..=3, 0usize..=3, 0usize..=3], 0usize..=6, 0usize..=6)
+    (
+        0usize..3,
+        1usize..=3,
+        1usize..=7,
+        1usize..=7,
+        1usize..=3,
+        1usize..=3,
+        1usize..=3,
+        1usize..=3,
+        [0usize..=3, 0usize..=3, 0usize..=3, 0usize..=3],
+        0usize..=6,
+        0usize..=6,
+    )
         .prop_flat_map(|(gk, n, kh, kw, sh, sw, dh, dw, pads, eh, ew)| {
             let ch = match gk {
                 0 => (1usize..=67, Just(1usize), 1usize..=19).boxed(),
@@ -65,48 +90,129 @@ fn conv_case() -> impl Strategy<Value = ConvCase> {
             (Just((n, kh, kw, sh, sw, dh, dw, pads, eh, ew)), ch)
         })
         .prop_flat_map(|((n, kh, kw, sh, sw, dh, dw, p, eh, ew), (cg, g, og))| {
-            let (groups, cin, cout, fc) = if g == 0 { (cg, cg, cg * og, 1) } else { (g, cg * g, og * g, cg) };
-            let pad = Padding { top: p[0], bottom: p[1], left: p[2], right: p[3] };
+            let (groups, cin, cout, fc) = if g == 0 {
+                (cg, cg, cg * og, 1)
+            } else {
+                (g, cg * g, og * g, cg)
+            };
+            let pad = Padding {
+                top: p[0],
+                bottom: p[1],
+                left: p[2],
+                right: p[3],
+            };
             let h = ((kh - 1) * dh + 1 + eh).saturating_sub(p[0] + p[1]).max(1);
             let w = ((kw - 1) * dw + 1 + ew).saturating_sub(p[2] + p[3]).max(1);
-            let params = conv::Conv2dParams { stride_h: sh, stride_w: sw, dilation_h: dh, dilation_w: dw, padding: pad, groups };
+            let params = conv::Conv2dParams {
+                stride_h: sh,
+                stride_w: sw,
+                dilation_h: dh,
+                dilation_w: dw,
+                padding: pad,
+                groups,
+            };
             let input = Shape4::new(n, h, w, cin);
             let filter = Shape4::new(cout, kh, kw, fc);
-            (Just(params), Just(input), Just(filter), any::<i8>(), bytes(n * h * w * cin), bytes(cout * kh * kw * fc), prop::collection::vec(-100_000i32..100_000, cout), requant(cout))
+            (
+                Just(params),
+                Just(input),
+                Just(filter),
+                any::<i8>(),
+                bytes(n * h * w * cin),
+                bytes(cout * kh * kw * fc),
+                prop::collection::vec(-100_000i32..100_000, cout),
+                requant(cout),
+            )
         })
-        .prop_map(|(params, input, filter, zp, x, w, bias, rq)| ConvCase { params, input, filter, zp: zp as i32, x, w, bias, rq })
+        .prop_map(|(params, input, filter, zp, x, w, bias, rq)| ConvCase {
+            params,
+            input,
+            filter,
+            zp: zp as i32,
+            x,
+            w,
+            bias,
+            rq,
+        })
 }
 
-simd_matches_reference!(conv_simd_equals_reference, 160, conv_case(), |c: ConvCase| {
-    let rq = Requant { multipliers: &c.rq.0, shifts: &c.rq.1, output_zero_point: c.rq.2, act_min: c.rq.3, act_max: c.rq.4 };
-    let plan = conv::Conv2dPlan::new(c.params, c.input, c.zp, c.filter, &c.w, Some(&c.bias), rq).unwrap();
-    let n = plan.output.n * plan.output.h * plan.output.w * plan.output.c;
-    let (mut a, mut b) = (vec![0i8; n], vec![1i8; n]);
-    let mut scratch = vec![0u8; plan.scratch_bytes];
-    conv::reference::eval(&plan, &c.x, &mut a).unwrap();
-    conv::simd::eval(&plan, &c.x, &mut b, &mut scratch).unwrap();
-    prop_assert_eq!(a, b);
-    Ok(())
-});
+simd_matches_reference!(
+    conv_simd_equals_reference,
+    160,
+    conv_case(),
+    |c: ConvCase| {
+        let rq = Requant {
+            multipliers: &c.rq.0,
+            shifts: &c.rq.1,
+            output_zero_point: c.rq.2,
+            act_min: c.rq.3,
+            act_max: c.rq.4,
+        };
+        let plan =
+            conv::Conv2dPlan::new(c.params, c.input, c.zp, c.filter, &c.w, Some(&c.bias), rq)
+                .unwrap();
+        let n = plan.output.n * plan.output.h * plan.output.w * plan.output.c;
+        let (mut a, mut b) = (vec![0i8; n], vec![1i8; n]);
+        let mut scratch = vec![0u8; plan.scratch_bytes];
+        conv::reference::eval(&plan, &c.x, &mut a).unwrap();
+        conv::simd::eval(&plan, &c.x, &mut b, &mut scratch).unwrap();
+        prop_assert_eq!(a, b);
+        Ok(())
+    }
+);
 
 simd_matches_reference!(
     transpose_conv_simd_equals_reference,
     128,
-    (1usize..=2, 1usize..=6, 1usize..=6, 1usize..=5, 1usize..=5, 1usize..=3, 1usize..=3, 1usize..=2, 1usize..=35, 1usize..=9, [0usize..=2, 0usize..=2, 0usize..=2, 0usize..=2]).prop_flat_map(|(n, h, w, kh, kw, sh, sw, d, cin, cout, p)| {
-        let params = transpose_conv::TransposeConvParams {
-            stride_h: sh,
-            stride_w: sw,
-            dilation_h: d,
-            dilation_w: d,
-            padding: Padding { top: p[0], bottom: p[1], left: p[2], right: p[3] },
-            output_padding_h: (sh.max(d) - 1).min(1),
-            output_padding_w: 0,
-        };
-        (Just(params), Just(Shape4::new(n, h, w, cin)), Just(Shape4::new(cout, kh, kw, cin)), any::<i8>(), bytes(n * h * w * cin), bytes(cout * kh * kw * cin), requant(cout))
-    }),
+    (
+        1usize..=2,
+        1usize..=6,
+        1usize..=6,
+        1usize..=5,
+        1usize..=5,
+        1usize..=3,
+        1usize..=3,
+        1usize..=2,
+        1usize..=35,
+        1usize..=9,
+        [0usize..=2, 0usize..=2, 0usize..=2, 0usize..=2]
+    )
+        .prop_flat_map(|(n, h, w, kh, kw, sh, sw, d, cin, cout, p)| {
+            let params = transpose_conv::TransposeConvParams {
+                stride_h: sh,
+                stride_w: sw,
+                dilation_h: d,
+                dilation_w: d,
+                padding: Padding {
+                    top: p[0],
+                    bottom: p[1],
+                    left: p[2],
+                    right: p[3],
+                },
+                output_padding_h: (sh.max(d) - 1).min(1),
+                output_padding_w: 0,
+            };
+            (
+                Just(params),
+                Just(Shape4::new(n, h, w, cin)),
+                Just(Shape4::new(cout, kh, kw, cin)),
+                any::<i8>(),
+                bytes(n * h * w * cin),
+                bytes(cout * kh * kw * cin),
+                requant(cout),
+            )
+        }),
     |(params, is, fs, zp, x, w, rq)| {
-        let rq = Requant { multipliers: &rq.0, shifts: &rq.1, output_zero_point: rq.2, act_min: rq.3, act_max: rq.4 };
-        let Ok(plan) = transpose_conv::TransposeConvPlan::new(params, is, zp as i32, fs, &w, None, rq) else {
+        let rq = Requant {
+            multipliers: &rq.0,
+            shifts: &rq.1,
+            output_zero_point: rq.2,
+            act_min: rq.3,
+            act_max: rq.4,
+        };
+        let Ok(plan) =
+            transpose_conv::TransposeConvPlan::new(params, is, zp as i32, fs, &w, None, rq)
+        else {
             // Padding larger than the full output: a typed error, nothing to compare.
             return Ok(());
         };
@@ -123,11 +229,32 @@ simd_matches_reference!(
 simd_matches_reference!(
     matmul_simd_equals_reference,
     160,
-    (1usize..=3, 1usize..=5, 1usize..=67, 1usize..=23).prop_flat_map(|(bt, r, d, u)| (Just((bt, r, d, u)), any::<i8>(), any::<i8>(), bytes(bt * r * d), bytes(bt * u * d), prop::collection::vec(-50_000i32..50_000, u), requant(u))),
+    (1usize..=3, 1usize..=5, 1usize..=67, 1usize..=23).prop_flat_map(|(bt, r, d, u)| (
+        Just((bt, r, d, u)),
+        any::<i8>(),
+        any::<i8>(),
+        bytes(bt * r * d),
+        bytes(bt * u * d),
+        prop::collection::vec(-50_000i32..50_000, u),
+        requant(u)
+    )),
     |((bt, r, d, u), zl, zr, l, rh, bias, rq)| {
-        let rq = Requant { multipliers: &rq.0, shifts: &rq.1, output_zero_point: rq.2, act_min: rq.3, act_max: rq.4 };
-        let shape = fully_connected::MatMulShape { batches: bt, rows: r, depth: d, units: u };
-        let plan = fully_connected::MatMulPlan::matmul(shape, zl as i32, zr as i32, Some(&bias), rq).unwrap();
+        let rq = Requant {
+            multipliers: &rq.0,
+            shifts: &rq.1,
+            output_zero_point: rq.2,
+            act_min: rq.3,
+            act_max: rq.4,
+        };
+        let shape = fully_connected::MatMulShape {
+            batches: bt,
+            rows: r,
+            depth: d,
+            units: u,
+        };
+        let plan =
+            fully_connected::MatMulPlan::matmul(shape, zl as i32, zr as i32, Some(&bias), rq)
+                .unwrap();
         let (mut a, mut b) = (vec![0i8; bt * r * u], vec![1i8; bt * r * u]);
         let mut scratch = vec![0u8; plan.scratch_bytes];
         fully_connected::reference::eval_matmul(&plan, &l, &rh, &mut a).unwrap();
@@ -145,13 +272,31 @@ fn bshape(full: [usize; 4], mask: u8) -> Shape4 {
 simd_matches_reference!(
     add_mul_simd_equals_reference,
     256,
-    ([1usize..=3, 1usize..=4, 1usize..=4, 1usize..=67], 0u8..16, 0u8..16, any::<bool>(), [0.001f32..2.0, 0.001f32..2.0, 0.001f32..2.0], [any::<i8>(), any::<i8>(), any::<i8>()], -128i32..=0, 0i32..=127).prop_flat_map(|(full, ma, mb, add, s, z, lo, hi)| {
-        let (a, b) = (bshape(full, ma), bshape(full, mb));
-        (Just((a, b, add, s, z, lo, hi)), bytes(a.n * a.h * a.w * a.c), bytes(b.n * b.h * b.w * b.c))
-    }),
+    (
+        [1usize..=3, 1usize..=4, 1usize..=4, 1usize..=67],
+        0u8..16,
+        0u8..16,
+        any::<bool>(),
+        [0.001f32..2.0, 0.001f32..2.0, 0.001f32..2.0],
+        [any::<i8>(), any::<i8>(), any::<i8>()],
+        -128i32..=0,
+        0i32..=127
+    )
+        .prop_flat_map(|(full, ma, mb, add, s, z, lo, hi)| {
+            let (a, b) = (bshape(full, ma), bshape(full, mb));
+            (
+                Just((a, b, add, s, z, lo, hi)),
+                bytes(a.n * a.h * a.w * a.c),
+                bytes(b.n * b.h * b.w * b.c),
+            )
+        }),
     |((sa, sb, add, s, z, lo, hi), a, b)| {
         let (z0, z1, z2) = (z[0] as i32, z[1] as i32, z[2] as i32);
-        let op = if add { AddParams::from_scales(s[0], z0, s[1], z1, s[2], z2).map(BinaryOp::Add) } else { MulParams::from_scales(s[0], z0, s[1], z1, s[2], z2).map(BinaryOp::Mul) };
+        let op = if add {
+            AddParams::from_scales(s[0], z0, s[1], z1, s[2], z2).map(BinaryOp::Add)
+        } else {
+            MulParams::from_scales(s[0], z0, s[1], z1, s[2], z2).map(BinaryOp::Mul)
+        };
         let plan = BinaryPlan::new(op.unwrap(), sa, sb, lo, hi).unwrap();
         let n = plan.output.n * plan.output.h * plan.output.w * plan.output.c;
         let (mut x, mut y) = (vec![0i8; n], vec![1i8; n]);
@@ -165,12 +310,45 @@ simd_matches_reference!(
 simd_matches_reference!(
     pool_simd_equals_reference,
     160,
-    (any::<bool>(), 1usize..=3, 1usize..=7, 1usize..=7, 1usize..=3, 1usize..=3, [0usize..=3, 0usize..=3, 0usize..=3, 0usize..=3], 1usize..=9, 1usize..=9, 1usize..=67, -128i32..=0, 0i32..=127).prop_flat_map(|(max, n, fh, fw, sh, sw, p, h, w, c, lo, hi)| {
-        let p = Padding { top: p[0] % fh, bottom: p[1] % fh, left: p[2] % fw, right: p[3] % fw };
-        let (h, w) = (h.max(fh), w.max(fw));
-        let params = PoolParams { kind: if max { PoolKind::Max } else { PoolKind::Average }, filter_h: fh, filter_w: fw, stride_h: sh, stride_w: sw, padding: p };
-        (Just((params, Shape4::new(n, h, w, c), lo, hi)), bytes(n * h * w * c))
-    }),
+    (
+        any::<bool>(),
+        1usize..=3,
+        1usize..=7,
+        1usize..=7,
+        1usize..=3,
+        1usize..=3,
+        [0usize..=3, 0usize..=3, 0usize..=3, 0usize..=3],
+        1usize..=9,
+        1usize..=9,
+        1usize..=67,
+        -128i32..=0,
+        0i32..=127
+    )
+        .prop_flat_map(|(max, n, fh, fw, sh, sw, p, h, w, c, lo, hi)| {
+            let p = Padding {
+                top: p[0] % fh,
+                bottom: p[1] % fh,
+                left: p[2] % fw,
+                right: p[3] % fw,
+            };
+            let (h, w) = (h.max(fh), w.max(fw));
+            let params = PoolParams {
+                kind: if max {
+                    PoolKind::Max
+                } else {
+                    PoolKind::Average
+                },
+                filter_h: fh,
+                filter_w: fw,
+                stride_h: sh,
+                stride_w: sw,
+                padding: p,
+            };
+            (
+                Just((params, Shape4::new(n, h, w, c), lo, hi)),
+                bytes(n * h * w * c),
+            )
+        }),
     |((params, is, lo, hi), x)| {
         let plan = PoolPlan::new(params, is, lo, hi).unwrap();
         let n = plan.output.n * plan.output.h * plan.output.w * plan.output.c;
@@ -185,9 +363,26 @@ simd_matches_reference!(
 simd_matches_reference!(
     resize_simd_equals_reference,
     160,
-    (any::<bool>(), 0u8..3, 1usize..=3, 1usize..=9, 1usize..=9, 1usize..=17, 1usize..=17, 1usize..=67).prop_flat_map(|(bil, mode, n, h, w, oh, ow, c)| (Just((bil, mode, Shape4::new(n, h, w, c), oh, ow)), bytes(n * h * w * c))),
+    (
+        any::<bool>(),
+        0u8..3,
+        1usize..=3,
+        1usize..=9,
+        1usize..=9,
+        1usize..=17,
+        1usize..=17,
+        1usize..=67
+    )
+        .prop_flat_map(|(bil, mode, n, h, w, oh, ow, c)| (
+            Just((bil, mode, Shape4::new(n, h, w, c), oh, ow)),
+            bytes(n * h * w * c)
+        )),
     |((bil, mode, is, oh, ow), x)| {
-        let m = if bil { ResizeMethod::Bilinear } else { ResizeMethod::Nearest };
+        let m = if bil {
+            ResizeMethod::Bilinear
+        } else {
+            ResizeMethod::Nearest
+        };
         let plan = ResizePlan::new(is, oh, ow, m, mode == 1, mode == 2).unwrap();
         let n = plan.output.n * oh * ow * is.c;
         let (mut a, mut b) = (vec![0i8; n], vec![1i8; n]);
@@ -201,14 +396,47 @@ simd_matches_reference!(
 simd_matches_reference!(
     grid_sample_simd_equals_reference,
     128,
-    (any::<bool>(), any::<bool>(), 1usize..=2, 1usize..=8, 1usize..=8, 1usize..=6, 1usize..=6, 1usize..=67, any::<i8>(), any::<i8>(), 0.01f32..1.0, 0.01f32..1.0).prop_flat_map(|(bil, ac, n, h, w, oh, ow, c, zi, zo, si, so)| {
-        // Grid values beyond [-1, 1] so every side of the input is left.
-        (Just((bil, ac, Shape4::new(n, h, w, c), oh, ow, zi, zo, si, so)), bytes(n * h * w * c), prop::collection::vec(-1.6f32..1.6, oh * ow * 2))
-    }),
+    (
+        any::<bool>(),
+        any::<bool>(),
+        1usize..=2,
+        1usize..=8,
+        1usize..=8,
+        1usize..=6,
+        1usize..=6,
+        1usize..=67,
+        any::<i8>(),
+        any::<i8>(),
+        0.01f32..1.0,
+        0.01f32..1.0
+    )
+        .prop_flat_map(|(bil, ac, n, h, w, oh, ow, c, zi, zo, si, so)| {
+            // Grid values beyond [-1, 1] so every side of the input is left.
+            (
+                Just((bil, ac, Shape4::new(n, h, w, c), oh, ow, zi, zo, si, so)),
+                bytes(n * h * w * c),
+                prop::collection::vec(-1.6f32..1.6, oh * ow * 2),
+            )
+        }),
     |((bil, ac, is, oh, ow, zi, zo, si, so), x, grid)| {
         let mut table = vec![GridTap::default(); GridSamplePlan::table_len(oh, ow)];
-        let mode = if bil { SampleMode::Bilinear } else { SampleMode::Nearest };
-        let plan = GridSamplePlan::new(is, QuantParams::new(si, zi as i32).unwrap(), QuantParams::new(so, zo as i32).unwrap(), &grid, oh, ow, mode, ac, &mut table).unwrap();
+        let mode = if bil {
+            SampleMode::Bilinear
+        } else {
+            SampleMode::Nearest
+        };
+        let plan = GridSamplePlan::new(
+            is,
+            QuantParams::new(si, zi as i32).unwrap(),
+            QuantParams::new(so, zo as i32).unwrap(),
+            &grid,
+            oh,
+            ow,
+            mode,
+            ac,
+            &mut table,
+        )
+        .unwrap();
         let n = is.n * oh * ow * is.c;
         let (mut a, mut b) = (vec![0i8; n], vec![1i8; n]);
         grid_sample::reference::eval(&plan, &x, &mut a).unwrap();
@@ -221,25 +449,53 @@ simd_matches_reference!(
 simd_matches_reference!(
     concat_simd_equals_reference,
     128,
-    (0u8..4, 1usize..=5, [1usize..=3, 1usize..=4, 1usize..=4, 1usize..=19]).prop_flat_map(|(ax, k, base)| {
-        let shapes = prop::collection::vec((1usize..=5, 0.01f32..1.0, any::<i8>(), any::<bool>()), k);
-        (Just((ax, base)), shapes)
-    }).prop_flat_map(|((ax, base), parts)| {
-        let axis = [Axis::N, Axis::H, Axis::W, Axis::C][ax as usize];
-        let ins: Vec<(Shape4, QuantParams)> = parts
-            .iter()
-            .map(|&(len, s, z, same)| {
-                let mut d = base;
-                d[ax as usize] = len;
-                let q = if same { QuantParams { scale: 0.5, zero_point: 3 } } else { QuantParams { scale: s, zero_point: z as i32 } };
-                (Shape4::new(d[0], d[1], d[2], d[3]), q)
-            })
-            .collect();
-        let data = ins.iter().map(|(s, _)| bytes(s.n * s.h * s.w * s.c)).collect::<Vec<_>>();
-        (Just((axis, ins)), data)
-    }),
+    (
+        0u8..4,
+        1usize..=5,
+        [1usize..=3, 1usize..=4, 1usize..=4, 1usize..=19]
+    )
+        .prop_flat_map(|(ax, k, base)| {
+            let shapes =
+                prop::collection::vec((1usize..=5, 0.01f32..1.0, any::<i8>(), any::<bool>()), k);
+            (Just((ax, base)), shapes)
+        })
+        .prop_flat_map(|((ax, base), parts)| {
+            let axis = [Axis::N, Axis::H, Axis::W, Axis::C][ax as usize];
+            let ins: Vec<(Shape4, QuantParams)> = parts
+                .iter()
+                .map(|&(len, s, z, same)| {
+                    let mut d = base;
+                    d[ax as usize] = len;
+                    let q = if same {
+                        QuantParams {
+                            scale: 0.5,
+                            zero_point: 3,
+                        }
+                    } else {
+                        QuantParams {
+                            scale: s,
+                            zero_point: z as i32,
+                        }
+                    };
+                    (Shape4::new(d[0], d[1], d[2], d[3]), q)
+                })
+                .collect();
+            let data = ins
+                .iter()
+                .map(|(s, _)| bytes(s.n * s.h * s.w * s.c))
+                .collect::<Vec<_>>();
+            (Just((axis, ins)), data)
+        }),
     |((axis, ins), data)| {
-        let plan = ConcatPlan::new(axis, &ins, QuantParams { scale: 0.5, zero_point: 3 }).unwrap();
+        let plan = ConcatPlan::new(
+            axis,
+            &ins,
+            QuantParams {
+                scale: 0.5,
+                zero_point: 3,
+            },
+        )
+        .unwrap();
         let n = plan.output.n * plan.output.h * plan.output.w * plan.output.c;
         let refs: Vec<&[i8]> = data.iter().map(|v| v.as_slice()).collect();
         let (mut a, mut b) = (vec![0i8; n], vec![1i8; n]);
@@ -250,12 +506,36 @@ simd_matches_reference!(
     }
 );
 
-simd_matches_reference!(lut_simd_equals_reference, 64, (0u8..6, 0.005f32..0.5, any::<i8>(), 0.005f32..0.5, any::<i8>(), bytes(300)), |(f, si, zi, so, zo, x)| {
-    let f = [LutFunction::Sigmoid, LutFunction::Tanh, LutFunction::Gelu, LutFunction::Silu, LutFunction::HardSwish, LutFunction::GeluTanh][f as usize];
-    let plan = LutPlan::new(f, QuantParams::new(si, zi as i32).unwrap(), QuantParams::new(so, zo as i32).unwrap()).unwrap();
-    let (mut a, mut b) = (vec![0i8; x.len()], vec![1i8; x.len()]);
-    lut::reference::eval(&plan, &x, &mut a).unwrap();
-    lut::simd::eval(&plan, &x, &mut b).unwrap();
-    prop_assert_eq!(a, b);
-    Ok(())
-});
+simd_matches_reference!(
+    lut_simd_equals_reference,
+    64,
+    (
+        0u8..6,
+        0.005f32..0.5,
+        any::<i8>(),
+        0.005f32..0.5,
+        any::<i8>(),
+        bytes(300)
+    ),
+    |(f, si, zi, so, zo, x)| {
+        let f = [
+            LutFunction::Sigmoid,
+            LutFunction::Tanh,
+            LutFunction::Gelu,
+            LutFunction::Silu,
+            LutFunction::HardSwish,
+            LutFunction::GeluTanh,
+        ][f as usize];
+        let plan = LutPlan::new(
+            f,
+            QuantParams::new(si, zi as i32).unwrap(),
+            QuantParams::new(so, zo as i32).unwrap(),
+        )
+        .unwrap();
+        let (mut a, mut b) = (vec![0i8; x.len()], vec![1i8; x.len()]);
+        lut::reference::eval(&plan, &x, &mut a).unwrap();
+        lut::simd::eval(&plan, &x, &mut b).unwrap();
+        prop_assert_eq!(a, b);
+        Ok(())
+    }
+);

@@ -39,7 +39,10 @@ pub fn widen_i8x8_to_i32(chunk: &[i8]) -> i32x8 {
 
 /// Takes `count` elements of `T` off the front of a byte scratch buffer (after aligning it),
 /// without `unsafe`; returns them and the rest, or `None` if the buffer is too small.
-pub fn take_scratch<T: bytemuck::Pod>(bytes: &mut [u8], count: usize) -> Option<(&mut [T], &mut [u8])> {
+pub fn take_scratch<T: bytemuck::Pod>(
+    bytes: &mut [u8],
+    count: usize,
+) -> Option<(&mut [T], &mut [u8])> {
     let align = core::mem::align_of::<T>();
     let misalign = bytes.as_ptr() as usize % align;
     let skip = if misalign == 0 { 0 } else { align - misalign };
@@ -123,17 +126,28 @@ pub fn mbqm_x8(x: i32x8, multiplier: i32, shift: i32) -> i32x8 {
     #[cfg(not(feature = "single-rounding"))]
     {
         let left = shift.max(0);
-        let right = (-shift).max(0).min(31);
+        let right = (-shift).clamp(0, 31);
         let xs = x << left;
         let arr = xs.to_array();
         let m = wide::i32x4::splat(multiplier);
-        let lo = wide::i32x4::from([arr[0], arr[1], arr[2], arr[3]]).mul_widen(m) + wide::i64x4::splat(1 << 30);
-        let hi = wide::i32x4::from([arr[4], arr[5], arr[6], arr[7]]).mul_widen(m) + wide::i64x4::splat(1 << 30);
+        let lo = wide::i32x4::from([arr[0], arr[1], arr[2], arr[3]]).mul_widen(m)
+            + wide::i64x4::splat(1 << 30);
+        let hi = wide::i32x4::from([arr[4], arr[5], arr[6], arr[7]]).mul_widen(m)
+            + wide::i64x4::splat(1 << 30);
         let lo: [i32; 8] = bytemuck::cast(lo >> 31);
         let hi: [i32; 8] = bytemuck::cast(hi >> 31);
         // The low half of each i64: the even i32 on little-endian targets, the odd one otherwise.
         const L: usize = if cfg!(target_endian = "little") { 0 } else { 1 };
-        let h = i32x8::from([lo[L], lo[2 + L], lo[4 + L], lo[6 + L], hi[L], hi[2 + L], hi[4 + L], hi[6 + L]]);
+        let h = i32x8::from([
+            lo[L],
+            lo[2 + L],
+            lo[4 + L],
+            lo[6 + L],
+            hi[L],
+            hi[2 + L],
+            hi[4 + L],
+            hi[6 + L],
+        ]);
         rounding_divide_by_pot_x8(h, right)
     }
 }

@@ -60,7 +60,11 @@ fn axis_index(a: Axis) -> usize {
 
 impl ConcatPlan {
     /// Checks that all non-axis dims agree and builds the requantization tables.
-    pub fn new(axis: Axis, inputs: &[(Shape4, QuantParams)], output_q: QuantParams) -> Result<Self> {
+    pub fn new(
+        axis: Axis,
+        inputs: &[(Shape4, QuantParams)],
+        output_q: QuantParams,
+    ) -> Result<Self> {
         if inputs.is_empty() {
             return Err(Error::ZeroDimension);
         }
@@ -87,7 +91,14 @@ impl ConcatPlan {
                 let mut t = [0i8; 256];
                 for (v, e) in t.iter_mut().enumerate() {
                     let x = v as u8 as i8 as i32;
-                    *e = requantize(x - q.zero_point, m.multiplier, m.shift, output_q.zero_point, -128, 127) as i8;
+                    *e = requantize(
+                        x - q.zero_point,
+                        m.multiplier,
+                        m.shift,
+                        output_q.zero_point,
+                        -128,
+                        127,
+                    ) as i8;
                 }
                 tables[i] = Some(t);
             }
@@ -96,7 +107,13 @@ impl ConcatPlan {
         od[ax] = total;
         let output = Shape4::new(od[0], od[1], od[2], od[3]);
         output.elements()?;
-        Ok(ConcatPlan { inputs: shapes, count: inputs.len(), output, axis, tables })
+        Ok(ConcatPlan {
+            inputs: shapes,
+            count: inputs.len(),
+            output,
+            axis,
+            tables,
+        })
     }
 
     /// (outer count, inner block length) of input `i`: the output is `outer` repetitions of the

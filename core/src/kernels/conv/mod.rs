@@ -40,7 +40,14 @@ pub struct Conv2dParams {
 
 impl Default for Conv2dParams {
     fn default() -> Self {
-        Conv2dParams { stride_h: 1, stride_w: 1, dilation_h: 1, dilation_w: 1, padding: Padding::default(), groups: 1 }
+        Conv2dParams {
+            stride_h: 1,
+            stride_w: 1,
+            dilation_h: 1,
+            dilation_w: 1,
+            padding: Padding::default(),
+            groups: 1,
+        }
     }
 }
 
@@ -90,8 +97,22 @@ impl<'a> Conv2dPlan<'a> {
             return Err(Error::ShapeMismatch);
         }
         let p = params.padding;
-        let oh = conv_output_size(input.h, p.top, p.bottom, filter.h, params.stride_h, params.dilation_h)?;
-        let ow = conv_output_size(input.w, p.left, p.right, filter.w, params.stride_w, params.dilation_w)?;
+        let oh = conv_output_size(
+            input.h,
+            p.top,
+            p.bottom,
+            filter.h,
+            params.stride_h,
+            params.dilation_h,
+        )?;
+        let ow = conv_output_size(
+            input.w,
+            p.left,
+            p.right,
+            filter.w,
+            params.stride_w,
+            params.dilation_w,
+        )?;
         let output = Shape4::new(input.n, oh, ow, filter.n);
         output.elements()?;
         if filter.h * filter.w * filter.c > MAX_ACCUMULATION_DEPTH {
@@ -104,7 +125,17 @@ impl<'a> Conv2dPlan<'a> {
         let scratch_bytes = simd::scratch_elems(input, filter, groups).map_or(0, |(i16s, i32s)| {
             scratch_bytes_for::<i16>(i16s) + scratch_bytes_for::<i32>(i32s)
         });
-        Ok(Conv2dPlan { input, filter, output, params, input_zero_point, weights, bias, requant, scratch_bytes })
+        Ok(Conv2dPlan {
+            input,
+            filter,
+            output,
+            params,
+            input_zero_point,
+            weights,
+            bias,
+            requant,
+            scratch_bytes,
+        })
     }
 
     /// True when this is a depthwise convolution (one input channel per group).
@@ -119,13 +150,24 @@ impl<'a> Conv2dPlan<'a> {
     }
 
     pub(crate) fn check_io(&self, input: &[i8], output: &[i8]) -> Result<()> {
-        check_len(input.len(), self.input.n * self.input.h * self.input.w * self.input.c)?;
-        check_len(output.len(), self.output.n * self.output.h * self.output.w * self.output.c)
+        check_len(
+            input.len(),
+            self.input.n * self.input.h * self.input.w * self.input.c,
+        )?;
+        check_len(
+            output.len(),
+            self.output.n * self.output.h * self.output.w * self.output.c,
+        )
     }
 }
 
 /// Runs the convolution on the fast path (or the reference under `force-scalar`).
-pub fn eval(plan: &Conv2dPlan<'_>, input: &[i8], output: &mut [i8], scratch: &mut [u8]) -> Result<()> {
+pub fn eval(
+    plan: &Conv2dPlan<'_>,
+    input: &[i8],
+    output: &mut [i8],
+    scratch: &mut [u8],
+) -> Result<()> {
     if cfg!(feature = "force-scalar") {
         reference::eval(plan, input, output)
     } else {

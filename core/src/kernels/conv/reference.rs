@@ -15,17 +15,20 @@ pub fn eval(plan: &Conv2dPlan<'_>, input: &[i8], output: &mut [i8]) -> Result<()
                     let g = co / out_per_group;
                     let mut acc: i32 = 0;
                     for ky in 0..fs.h {
-                        let iy = (oy * p.stride_h + ky * p.dilation_h) as isize - p.padding.top as isize;
+                        let iy =
+                            (oy * p.stride_h + ky * p.dilation_h) as isize - p.padding.top as isize;
                         if iy < 0 || iy >= is.h as isize {
                             continue;
                         }
                         for kx in 0..fs.w {
-                            let ix = (ox * p.stride_w + kx * p.dilation_w) as isize - p.padding.left as isize;
+                            let ix = (ox * p.stride_w + kx * p.dilation_w) as isize
+                                - p.padding.left as isize;
                             if ix < 0 || ix >= is.w as isize {
                                 continue;
                             }
                             for ci in 0..fs.c {
-                                let x = input[is.offset(b, iy as usize, ix as usize, g * fs.c + ci)] as i32;
+                                let x = input[is.offset(b, iy as usize, ix as usize, g * fs.c + ci)]
+                                    as i32;
                                 let w = plan.weights[fs.offset(co, ky, kx, ci)] as i32;
                                 acc += (x - plan.input_zero_point) * w;
                             }

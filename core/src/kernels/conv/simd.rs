@@ -13,7 +13,11 @@ use crate::kernels::simd_util::{dot1, dot4, load_i32x8, take_scratch};
 use crate::tensor::{check_scratch, Shape4};
 
 /// (i16 elements, i32 elements) of scratch the fast path takes, or None if it needs none.
-pub(crate) fn scratch_elems(input: Shape4, filter: Shape4, groups: usize) -> Option<(usize, usize)> {
+pub(crate) fn scratch_elems(
+    input: Shape4,
+    filter: Shape4,
+    groups: usize,
+) -> Option<(usize, usize)> {
     let taps = filter.h * filter.w;
     if groups == input.c && filter.c == 1 {
         // Transposed weights, accumulators and the expanded input row, all i32.
@@ -25,7 +29,12 @@ pub(crate) fn scratch_elems(input: Shape4, filter: Shape4, groups: usize) -> Opt
 }
 
 /// Fast-path convolution.
-pub fn eval(plan: &Conv2dPlan<'_>, input: &[i8], output: &mut [i8], scratch: &mut [u8]) -> Result<()> {
+pub fn eval(
+    plan: &Conv2dPlan<'_>,
+    input: &[i8],
+    output: &mut [i8],
+    scratch: &mut [u8],
+) -> Result<()> {
     plan.check_io(input, output)?;
     check_scratch(scratch.len(), plan.scratch_bytes)?;
     if plan.is_depthwise() {
@@ -36,15 +45,24 @@ pub fn eval(plan: &Conv2dPlan<'_>, input: &[i8], output: &mut [i8], scratch: &mu
 }
 
 fn scratch_err(plan: &Conv2dPlan<'_>, have: usize) -> Error {
-    Error::ScratchTooSmall { needed: plan.scratch_bytes, actual: have }
+    Error::ScratchTooSmall {
+        needed: plan.scratch_bytes,
+        actual: have,
+    }
 }
 
-fn grouped(plan: &Conv2dPlan<'_>, input: &[i8], output: &mut [i8], scratch: &mut [u8]) -> Result<()> {
+fn grouped(
+    plan: &Conv2dPlan<'_>,
+    input: &[i8],
+    output: &mut [i8],
+    scratch: &mut [u8],
+) -> Result<()> {
     let (is, fs, os, p) = (plan.input, plan.filter, plan.output, plan.params);
     let have = scratch.len();
     let k = fs.h * fs.w * fs.c;
     let k_pad = k.div_ceil(16) * 16;
-    let (patch, _) = take_scratch::<i16>(scratch, p.groups * k_pad).ok_or_else(|| scratch_err(plan, have))?;
+    let (patch, _) =
+        take_scratch::<i16>(scratch, p.groups * k_pad).ok_or_else(|| scratch_err(plan, have))?;
     patch.fill(0);
     let zp = plan.input_zero_point;
     let out_per_group = fs.n / p.groups;
@@ -53,9 +71,11 @@ fn grouped(plan: &Conv2dPlan<'_>, input: &[i8], output: &mut [i8], scratch: &mut
             for ox in 0..os.w {
                 // Gather the receptive field of every group.
                 for ky in 0..fs.h {
-                    let iy = (oy * p.stride_h + ky * p.dilation_h) as isize - p.padding.top as isize;
+                    let iy =
+                        (oy * p.stride_h + ky * p.dilation_h) as isize - p.padding.top as isize;
                     for kx in 0..fs.w {
-                        let ix = (ox * p.stride_w + kx * p.dilation_w) as isize - p.padding.left as isize;
+                        let ix = (ox * p.stride_w + kx * p.dilation_w) as isize
+                            - p.padding.left as isize;
                         let tap = (ky * fs.w + kx) * fs.c;
                         let inside = iy >= 0 && iy < is.h as isize && ix >= 0 && ix < is.w as isize;
                         for g in 0..p.groups {
@@ -78,7 +98,16 @@ fn grouped(plan: &Conv2dPlan<'_>, input: &[i8], output: &mut [i8], scratch: &mut
                     let mut co = g * out_per_group;
                     let end = co + out_per_group;
                     while co + 4 <= end {
-                        let accs = dot4(pg, 0, [row(plan, co, k), row(plan, co + 1, k), row(plan, co + 2, k), row(plan, co + 3, k)]);
+                        let accs = dot4(
+                            pg,
+                            0,
+                            [
+                                row(plan, co, k),
+                                row(plan, co + 1, k),
+                                row(plan, co + 2, k),
+                                row(plan, co + 3, k),
+                            ],
+                        );
                         for (j, acc) in accs.into_iter().enumerate() {
                             out_px[co + j] = finish(plan, acc, co + j);
                         }
@@ -110,13 +139,19 @@ fn finish(plan: &Conv2dPlan<'_>, acc: i32, co: usize) -> i8 {
     plan.requant.apply(acc, co)
 }
 
-fn depthwise(plan: &Conv2dPlan<'_>, input: &[i8], output: &mut [i8], scratch: &mut [u8]) -> Result<()> {
+fn depthwise(
+    plan: &Conv2dPlan<'_>,
+    input: &[i8],
+    output: &mut [i8],
+    scratch: &mut [u8],
+) -> Result<()> {
     let (is, fs, os, p) = (plan.input, plan.filter, plan.output, plan.params);
     let have = scratch.len();
     let taps = fs.h * fs.w;
     let cout = fs.n;
     let mult = cout / is.c;
-    let (wt, rest) = take_scratch::<i32>(scratch, taps * cout).ok_or_else(|| scratch_err(plan, have))?;
+    let (wt, rest) =
+        take_scratch::<i32>(scratch, taps * cout).ok_or_else(|| scratch_err(plan, have))?;
     let (acc, rest) = take_scratch::<i32>(rest, cout).ok_or_else(|| scratch_err(plan, have))?;
     let (xe, _) = take_scratch::<i32>(rest, cout).ok_or_else(|| scratch_err(plan, have))?;
     // [co][tap] -> [tap][co], once per call (cout·taps moves against os.h·os.w·cout·taps MACs).
@@ -132,12 +167,14 @@ fn depthwise(plan: &Conv2dPlan<'_>, input: &[i8], output: &mut [i8], scratch: &m
             for ox in 0..os.w {
                 acc.fill(0);
                 for ky in 0..fs.h {
-                    let iy = (oy * p.stride_h + ky * p.dilation_h) as isize - p.padding.top as isize;
+                    let iy =
+                        (oy * p.stride_h + ky * p.dilation_h) as isize - p.padding.top as isize;
                     if iy < 0 || iy >= is.h as isize {
                         continue;
                     }
                     for kx in 0..fs.w {
-                        let ix = (ox * p.stride_w + kx * p.dilation_w) as isize - p.padding.left as isize;
+                        let ix = (ox * p.stride_w + kx * p.dilation_w) as isize
+                            - p.padding.left as isize;
                         if ix < 0 || ix >= is.w as isize {
                             continue;
                         }
@@ -150,7 +187,8 @@ fn depthwise(plan: &Conv2dPlan<'_>, input: &[i8], output: &mut [i8], scratch: &m
                         let wrow = &wt[(ky * fs.w + kx) * cout..(ky * fs.w + kx + 1) * cout];
                         for j in 0..full {
                             let r = j * 8..j * 8 + 8;
-                            let a = load_i32x8(&acc[r.clone()]) + load_i32x8(&xe[r.clone()]) * load_i32x8(&wrow[r.clone()]);
+                            let a = load_i32x8(&acc[r.clone()])
+                                + load_i32x8(&xe[r.clone()]) * load_i32x8(&wrow[r.clone()]);
                             acc[r].copy_from_slice(&a.to_array());
                         }
                         for co in full * 8..cout {
@@ -167,4 +205,3 @@ fn depthwise(plan: &Conv2dPlan<'_>, input: &[i8], output: &mut [i8], scratch: &m
     }
     Ok(())
 }
-

@@ -12,7 +12,9 @@ pub mod reference;
 pub mod simd;
 
 use crate::error::{Error, Result};
-use crate::fixed::{quantize_multiplier, quantize_multiplier_smaller_than_one, validate_multiplier};
+use crate::fixed::{
+    quantize_multiplier, quantize_multiplier_smaller_than_one, validate_multiplier,
+};
 use crate::tensor::{check_activation_range, check_len, check_scale, check_zero_point_i8, Shape4};
 
 /// TFLite's int8 add parameters (`ArithmeticParams` for add).
@@ -50,7 +52,9 @@ impl AddParams {
         let twice_max = 2.0 * (s1.max(s2) as f64);
         let m1 = quantize_multiplier_smaller_than_one(s1 as f64 / twice_max)?;
         let m2 = quantize_multiplier_smaller_than_one(s2 as f64 / twice_max)?;
-        let mo = quantize_multiplier_smaller_than_one(twice_max / ((1 << left_shift) as f64 * so as f64))?;
+        let mo = quantize_multiplier_smaller_than_one(
+            twice_max / ((1 << left_shift) as f64 * so as f64),
+        )?;
         Ok(AddParams {
             input1_offset: -zp1,
             input2_offset: -zp2,
@@ -88,7 +92,13 @@ impl MulParams {
             check_scale(s)?;
         }
         let m = quantize_multiplier(s1 as f64 * s2 as f64 / so as f64)?;
-        Ok(MulParams { input1_offset: -zp1, input2_offset: -zp2, output_multiplier: m.multiplier, output_shift: m.shift, output_offset: zpo })
+        Ok(MulParams {
+            input1_offset: -zp1,
+            input2_offset: -zp2,
+            output_multiplier: m.multiplier,
+            output_shift: m.shift,
+            output_offset: zpo,
+        })
     }
 }
 
@@ -136,7 +146,12 @@ impl BinaryPlan {
     pub fn new(op: BinaryOp, a: Shape4, b: Shape4, act_min: i32, act_max: i32) -> Result<Self> {
         a.elements()?;
         b.elements()?;
-        let output = Shape4::new(broadcast_dim(a.n, b.n)?, broadcast_dim(a.h, b.h)?, broadcast_dim(a.w, b.w)?, broadcast_dim(a.c, b.c)?);
+        let output = Shape4::new(
+            broadcast_dim(a.n, b.n)?,
+            broadcast_dim(a.h, b.h)?,
+            broadcast_dim(a.w, b.w)?,
+            broadcast_dim(a.c, b.c)?,
+        );
         output.elements()?;
         check_activation_range(act_min, act_max)?;
         match op {
@@ -161,7 +176,14 @@ impl BinaryPlan {
                 validate_multiplier(p.output_multiplier, p.output_shift)?;
             }
         }
-        Ok(BinaryPlan { a, b, output, op, act_min, act_max })
+        Ok(BinaryPlan {
+            a,
+            b,
+            output,
+            op,
+            act_min,
+            act_max,
+        })
     }
 
     pub(crate) fn check_io(&self, a: &[i8], b: &[i8], out: &[i8]) -> Result<()> {
@@ -174,7 +196,10 @@ impl BinaryPlan {
     /// The scalar element function shared by both paths (the specification of one element).
     #[inline]
     pub fn element(&self, x1: i8, x2: i8) -> i8 {
-        use crate::fixed::{multiply_by_quantized_multiplier as mbqm, multiply_by_quantized_multiplier_smaller_than_one as mbqm1};
+        use crate::fixed::{
+            multiply_by_quantized_multiplier as mbqm,
+            multiply_by_quantized_multiplier_smaller_than_one as mbqm1,
+        };
         let raw = match self.op {
             BinaryOp::Add(p) => {
                 let a = (p.input1_offset + x1 as i32) * (1 << p.left_shift);

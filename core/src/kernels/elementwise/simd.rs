@@ -60,5 +60,6 @@ fn lanes_op(plan: &BinaryPlan, x1: i32x8, x2: i32x8) -> i32x8 {
             mbqm_x8(prod, p.output_multiplier, p.output_shift) + i32x8::splat(p.output_offset)
         }
     };
-    raw.max(i32x8::splat(plan.act_min)).min(i32x8::splat(plan.act_max))
+    raw.max(i32x8::splat(plan.act_min))
+        .min(i32x8::splat(plan.act_max))
 }

@@ -41,7 +41,7 @@ impl MatMulShape {
         }
         let lim = i32::MAX as usize / 4;
         for e in [self.lhs_len(), self.rhs_len(), self.out_len()] {
-            if e.map_or(true, |e| e > lim) {
+            if e.is_none_or(|e| e > lim) {
                 return Err(Error::SizeOverflow);
             }
         }
@@ -51,7 +51,9 @@ impl MatMulShape {
         self.batches.checked_mul(self.rows)?.checked_mul(self.depth)
     }
     fn rhs_len(&self) -> Option<usize> {
-        self.batches.checked_mul(self.units)?.checked_mul(self.depth)
+        self.batches
+            .checked_mul(self.units)?
+            .checked_mul(self.depth)
     }
     fn out_len(&self) -> Option<usize> {
         self.batches.checked_mul(self.rows)?.checked_mul(self.units)
@@ -80,19 +82,47 @@ pub struct MatMulPlan<'a> {
 
 impl<'a> MatMulPlan<'a> {
     /// Plans a fully connected layer: `input [rows, depth]`, `weights [units, depth]`.
-    pub fn fully_connected(rows: usize, depth: usize, units: usize, input_zero_point: i32, weights: &'a [i8], weight_zero_point: i32, bias: Option<&'a [i32]>, requant: Requant<'a>) -> Result<Self> {
-        let shape = MatMulShape { batches: 1, rows, depth, units };
+    #[allow(clippy::too_many_arguments)] // mirrors TFLite's FullyConnectedParams one to one
+    pub fn fully_connected(
+        rows: usize,
+        depth: usize,
+        units: usize,
+        input_zero_point: i32,
+        weights: &'a [i8],
+        weight_zero_point: i32,
+        bias: Option<&'a [i32]>,
+        requant: Requant<'a>,
+    ) -> Result<Self> {
+        let shape = MatMulShape {
+            batches: 1,
+            rows,
+            depth,
+            units,
+        };
         let plan = Self::matmul(shape, input_zero_point, weight_zero_point, bias, requant)?;
         check_len(weights.len(), units * depth)?;
-        Ok(MatMulPlan { weights: Some(weights), ..plan })
+        Ok(MatMulPlan {
+            weights: Some(weights),
+            ..plan
+        })
     }
 
     /// Plans a batched activation × activation matmul; the right-hand side comes at eval.
-    pub fn matmul(shape: MatMulShape, lhs_zero_point: i32, rhs_zero_point: i32, bias: Option<&'a [i32]>, requant: Requant<'a>) -> Result<Self> {
+    pub fn matmul(
+        shape: MatMulShape,
+        lhs_zero_point: i32,
+        rhs_zero_point: i32,
+        bias: Option<&'a [i32]>,
+        requant: Requant<'a>,
+    ) -> Result<Self> {
         shape.check()?;
         check_zero_point_i8(lhs_zero_point)?;
         check_zero_point_i8(rhs_zero_point)?;
-        let max_depth = if rhs_zero_point == 0 { MAX_ACCUMULATION_DEPTH } else { MAX_DEPTH_ASYMMETRIC };
+        let max_depth = if rhs_zero_point == 0 {
+            MAX_ACCUMULATION_DEPTH
+        } else {
+            MAX_DEPTH_ASYMMETRIC
+        };
         if shape.depth > max_depth {
             return Err(Error::AccumulationTooDeep);
         }
@@ -101,7 +131,15 @@ impl<'a> MatMulPlan<'a> {
         }
         requant.validate(shape.units)?;
         let scratch_bytes = scratch_bytes_for::<i16>(shape.depth.div_ceil(16) * 16);
-        Ok(MatMulPlan { shape, lhs_zero_point, rhs_zero_point, weights: None, bias, requant, scratch_bytes })
+        Ok(MatMulPlan {
+            shape,
+            lhs_zero_point,
+            rhs_zero_point,
+            weights: None,
+            bias,
+            requant,
+            scratch_bytes,
+        })
     }
 
     /// Multiply-accumulates per call.
@@ -123,13 +161,24 @@ impl<'a> MatMulPlan<'a> {
 }
 
 /// Runs a fully connected layer planned with [`MatMulPlan::fully_connected`].
-pub fn eval(plan: &MatMulPlan<'_>, input: &[i8], output: &mut [i8], scratch: &mut [u8]) -> Result<()> {
+pub fn eval(
+    plan: &MatMulPlan<'_>,
+    input: &[i8],
+    output: &mut [i8],
+    scratch: &mut [u8],
+) -> Result<()> {
     let w = plan.bound_weights()?;
     eval_matmul(plan, input, w, output, scratch)
 }
 
 /// Runs a batched matmul with the right-hand side given as `[batches, units, depth]` rows.
-pub fn eval_matmul(plan: &MatMulPlan<'_>, lhs: &[i8], rhs: &[i8], output: &mut [i8], scratch: &mut [u8]) -> Result<()> {
+pub fn eval_matmul(
+    plan: &MatMulPlan<'_>,
+    lhs: &[i8],
+    rhs: &[i8],
+    output: &mut [i8],
+    scratch: &mut [u8],
+) -> Result<()> {
     if cfg!(feature = "force-scalar") {
         reference::eval_matmul(plan, lhs, rhs, output)
     } else {

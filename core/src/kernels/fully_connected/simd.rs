@@ -8,14 +8,23 @@ use crate::kernels::simd_util::{dot1, dot4, take_scratch};
 use crate::tensor::check_scratch;
 
 /// Fast-path batched matmul.
-pub fn eval_matmul(plan: &MatMulPlan<'_>, lhs: &[i8], rhs: &[i8], output: &mut [i8], scratch: &mut [u8]) -> Result<()> {
+pub fn eval_matmul(
+    plan: &MatMulPlan<'_>,
+    lhs: &[i8],
+    rhs: &[i8],
+    output: &mut [i8],
+    scratch: &mut [u8],
+) -> Result<()> {
     plan.check_io(lhs, rhs, output)?;
     check_scratch(scratch.len(), plan.scratch_bytes)?;
     let s = plan.shape;
     let d = s.depth;
     let d_pad = d.div_ceil(16) * 16;
     let have = scratch.len();
-    let (row, _) = take_scratch::<i16>(scratch, d_pad).ok_or(Error::ScratchTooSmall { needed: plan.scratch_bytes, actual: have })?;
+    let (row, _) = take_scratch::<i16>(scratch, d_pad).ok_or(Error::ScratchTooSmall {
+        needed: plan.scratch_bytes,
+        actual: have,
+    })?;
     row.fill(0);
     let finish = |acc: i32, u: usize| -> i8 {
         let acc = match plan.bias {
@@ -35,7 +44,12 @@ pub fn eval_matmul(plan: &MatMulPlan<'_>, lhs: &[i8], rhs: &[i8], output: &mut [
             let zr = plan.rhs_zero_point;
             let mut u = 0;
             while u + 4 <= s.units {
-                let rows = [&rb[u * d..(u + 1) * d], &rb[(u + 1) * d..(u + 2) * d], &rb[(u + 2) * d..(u + 3) * d], &rb[(u + 3) * d..(u + 4) * d]];
+                let rows = [
+                    &rb[u * d..(u + 1) * d],
+                    &rb[(u + 1) * d..(u + 2) * d],
+                    &rb[(u + 2) * d..(u + 3) * d],
+                    &rb[(u + 3) * d..(u + 4) * d],
+                ];
                 for (j, acc) in dot4(row, zr, rows).into_iter().enumerate() {
                     out[u + j] = finish(acc, u + j);
                 }

@@ -78,7 +78,17 @@ impl<'a> GridSamplePlan<'a> {
 
     /// Builds the tap table from the grid and checks the quantization.
     #[allow(clippy::too_many_arguments)]
-    pub fn new(input: Shape4, input_q: QuantParams, output_q: QuantParams, grid: &[f32], out_h: usize, out_w: usize, mode: SampleMode, align_corners: bool, table: &'a mut [GridTap]) -> Result<Self> {
+    pub fn new(
+        input: Shape4,
+        input_q: QuantParams,
+        output_q: QuantParams,
+        grid: &[f32],
+        out_h: usize,
+        out_w: usize,
+        mode: SampleMode,
+        align_corners: bool,
+        table: &'a mut [GridTap],
+    ) -> Result<Self> {
         input.elements()?;
         let output = Shape4::new(input.n, out_h, out_w, input.c);
         output.elements()?;
@@ -88,7 +98,10 @@ impl<'a> GridSamplePlan<'a> {
         check_len(grid.len(), out_h * out_w * 2)?;
         let needed = out_h * out_w;
         if table.len() < needed {
-            return Err(Error::TableTooSmall { needed, actual: table.len() });
+            return Err(Error::TableTooSmall {
+                needed,
+                actual: table.len(),
+            });
         }
         check_scale(input_q.scale)?;
         check_scale(output_q.scale)?;
@@ -118,30 +131,57 @@ impl<'a> GridSamplePlan<'a> {
                     let (x, y) = (libm::rintf(fx) as i64, libm::rintf(fy) as i64);
                     let i = corner(y, x);
                     let wgt = if i == GridTap::OUTSIDE { 0 } else { 1 << 14 };
-                    GridTap { index: [i, GridTap::OUTSIDE, GridTap::OUTSIDE, GridTap::OUTSIDE], weight: [wgt, 0, 0, 0] }
+                    GridTap {
+                        index: [i, GridTap::OUTSIDE, GridTap::OUTSIDE, GridTap::OUTSIDE],
+                        weight: [wgt, 0, 0, 0],
+                    }
                 }
                 SampleMode::Bilinear => {
                     let (x0, y0) = (libm::floorf(fx), libm::floorf(fy));
                     let (ax, ay) = ((fx - x0) as f64, (fy - y0) as f64);
                     let (x0, y0) = (x0 as i64, y0 as i64);
-                    let cs = [(y0, x0, (1.0 - ay) * (1.0 - ax)), (y0, x0 + 1, (1.0 - ay) * ax), (y0 + 1, x0, ay * (1.0 - ax)), (y0 + 1, x0 + 1, ay * ax)];
+                    let cs = [
+                        (y0, x0, (1.0 - ay) * (1.0 - ax)),
+                        (y0, x0 + 1, (1.0 - ay) * ax),
+                        (y0 + 1, x0, ay * (1.0 - ax)),
+                        (y0 + 1, x0 + 1, ay * ax),
+                    ];
                     let mut tap = GridTap::default();
                     for (k, &(y, x, wf)) in cs.iter().enumerate() {
                         let i = corner(y, x);
                         tap.index[k] = i;
-                        tap.weight[k] = if i == GridTap::OUTSIDE { 0 } else { crate::fixed::round_half_away(wf * 16384.0) as i16 };
+                        tap.weight[k] = if i == GridTap::OUTSIDE {
+                            0
+                        } else {
+                            crate::fixed::round_half_away(wf * 16384.0) as i16
+                        };
                     }
                     tap
                 }
             };
         }
-        Ok(GridSamplePlan { input, output, taps: &table[..needed], input_zero_point: input_q.zero_point, output_zero_point: output_q.zero_point, multiplier: m.multiplier, shift: m.shift })
+        Ok(GridSamplePlan {
+            input,
+            output,
+            taps: &table[..needed],
+            input_zero_point: input_q.zero_point,
+            output_zero_point: output_q.zero_point,
+            multiplier: m.multiplier,
+            shift: m.shift,
+        })
     }
 
     /// Requantizes one accumulator.
     #[inline]
     pub(crate) fn finish(&self, acc: i32) -> i8 {
-        crate::fixed::requantize(acc, self.multiplier, self.shift, self.output_zero_point, -128, 127) as i8
+        crate::fixed::requantize(
+            acc,
+            self.multiplier,
+            self.shift,
+            self.output_zero_point,
+            -128,
+            127,
+        ) as i8
     }
 
     pub(crate) fn check_io(&self, input: &[i8], output: &[i8]) -> Result<()> {

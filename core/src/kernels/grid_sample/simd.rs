@@ -24,7 +24,8 @@ pub fn eval(plan: &GridSamplePlan<'_>, input: &[i8], output: &mut [i8]) -> Resul
                         continue;
                     }
                     let base = (b * plane + tap.index[k] as usize) * is.c + j * 8;
-                    acc += (widen_i8x8_to_i32(&input[base..base + 8]) - i32x8::splat(zp)) * i32x8::splat(tap.weight[k] as i32);
+                    acc += (widen_i8x8_to_i32(&input[base..base + 8]) - i32x8::splat(zp))
+                        * i32x8::splat(tap.weight[k] as i32);
                 }
                 for (d, &v) in out[j * 8..j * 8 + 8].iter_mut().zip(&acc.to_array()) {
                     *d = plan.finish(v);

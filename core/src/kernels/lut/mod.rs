@@ -65,7 +65,8 @@ impl LutPlan {
         let mut table = [0i8; 256];
         for (i, e) in table.iter_mut().enumerate() {
             let q = i as u8 as i8 as i32;
-            let y = f.apply(input.scale as f64 * (q - input.zero_point) as f64) / output.scale as f64;
+            let y =
+                f.apply(input.scale as f64 * (q - input.zero_point) as f64) / output.scale as f64;
             let y = if y.is_nan() { 0.0 } else { y.clamp(-1e6, 1e6) };
             *e = (round_half_away(y) as i32 + output.zero_point).clamp(-128, 127) as i8;
         }

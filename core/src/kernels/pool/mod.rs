@@ -60,17 +60,45 @@ impl PoolPlan {
         input.elements()?;
         check_activation_range(act_min, act_max)?;
         let p = params.padding;
-        let oh = conv_output_size(input.h, p.top, p.bottom, params.filter_h, params.stride_h, 1)?;
-        let ow = conv_output_size(input.w, p.left, p.right, params.filter_w, params.stride_w, 1)?;
-        if p.top >= params.filter_h || p.bottom >= params.filter_h || p.left >= params.filter_w || p.right >= params.filter_w {
+        let oh = conv_output_size(
+            input.h,
+            p.top,
+            p.bottom,
+            params.filter_h,
+            params.stride_h,
+            1,
+        )?;
+        let ow = conv_output_size(
+            input.w,
+            p.left,
+            p.right,
+            params.filter_w,
+            params.stride_w,
+            1,
+        )?;
+        if p.top >= params.filter_h
+            || p.bottom >= params.filter_h
+            || p.left >= params.filter_w
+            || p.right >= params.filter_w
+        {
             return Err(Error::InvalidPadding);
         }
-        if params.filter_h.checked_mul(params.filter_w).is_none_or(|n| n > (1 << 24)) {
+        if params
+            .filter_h
+            .checked_mul(params.filter_w)
+            .is_none_or(|n| n > (1 << 24))
+        {
             return Err(Error::AccumulationTooDeep);
         }
         let output = Shape4::new(input.n, oh, ow, input.c);
         output.elements()?;
-        Ok(PoolPlan { input, output, params, act_min, act_max })
+        Ok(PoolPlan {
+            input,
+            output,
+            params,
+            act_min,
+            act_max,
+        })
     }
 
     /// In-bounds window `[y0, y1) × [x0, x1)` of output pixel (oy, ox), in input coordinates.
@@ -89,7 +117,11 @@ impl PoolPlan {
     /// TFLite's rounded average.
     #[inline]
     pub(crate) fn average(&self, acc: i32, count: i32) -> i8 {
-        let avg = if acc > 0 { (acc + count / 2) / count } else { (acc - count / 2) / count };
+        let avg = if acc > 0 {
+            (acc + count / 2) / count
+        } else {
+            (acc - count / 2) / count
+        };
         avg.clamp(self.act_min, self.act_max) as i8
     }
 

@@ -56,7 +56,14 @@ pub(crate) struct Lerp {
 
 impl ResizePlan {
     /// Checks sizes and flags (TFLite rejects align-corners together with half-pixel centers).
-    pub fn new(input: Shape4, out_h: usize, out_w: usize, method: ResizeMethod, align_corners: bool, half_pixel_centers: bool) -> Result<Self> {
+    pub fn new(
+        input: Shape4,
+        out_h: usize,
+        out_w: usize,
+        method: ResizeMethod,
+        align_corners: bool,
+        half_pixel_centers: bool,
+    ) -> Result<Self> {
         input.elements()?;
         let output = Shape4::new(input.n, out_h, out_w, input.c);
         output.elements()?;
@@ -76,17 +83,33 @@ impl ResizePlan {
                 (((1 << 10) * i + o / 2) / o) as i32
             }
         };
-        Ok(ResizePlan { input, output, method, align_corners, half_pixel_centers, scale_h10: scale(input.h, out_h), scale_w10: scale(input.w, out_w) })
+        Ok(ResizePlan {
+            input,
+            output,
+            method,
+            align_corners,
+            half_pixel_centers,
+            scale_h10: scale(input.h, out_h),
+            scale_w10: scale(input.w, out_w),
+        })
     }
 
     /// TFLite's `ComputeInterpolationValuesInteger`.
     #[inline]
     pub(crate) fn lerp(&self, value: usize, scale_10: i32, size: usize) -> Lerp {
         let v = value as i64 * scale_10 as i64;
-        let pos = if self.half_pixel_centers { v + (scale_10 / 2) as i64 - (1 << 9) } else { v };
+        let pos = if self.half_pixel_centers {
+            v + (scale_10 / 2) as i64 - (1 << 9)
+        } else {
+            v
+        };
         let lo = (pos / 1024).max(0); // truncating, like C
         let hi = ((pos + 1023) / 1024).min(size as i64 - 1).max(0);
-        Lerp { lo: (lo as usize).min(size - 1), hi: hi as usize, pos: pos as i32 }
+        Lerp {
+            lo: (lo as usize).min(size - 1),
+            hi: hi as usize,
+            pos: pos as i32,
+        }
     }
 
     pub(crate) fn lerp_y(&self, y: usize) -> Lerp {
@@ -107,7 +130,11 @@ impl ResizePlan {
         };
         let offset = if self.half_pixel_centers { 0.5f32 } else { 0.0 };
         let v = (value as f32 + offset) * scale;
-        let idx = if self.align_corners { libm::roundf(v) } else { libm::floorf(v) };
+        let idx = if self.align_corners {
+            libm::roundf(v)
+        } else {
+            libm::floorf(v)
+        };
         // Saturating float→int cast, then the same min/max TFLite applies.
         (idx as i64).clamp(0, in_size as i64 - 1) as usize
     }

@@ -28,8 +28,18 @@ pub fn eval(plan: &ResizePlan, input: &[i8], output: &mut [i8]) -> Result<()> {
                         let lx = plan.lerp_x(x);
                         let dy = ly.pos - (1 << 10) * ly.lo as i32;
                         let dx = lx.pos - (1 << 10) * lx.lo as i32;
-                        let w = [((1 << 10) - dy) * ((1 << 10) - dx), dy * ((1 << 10) - dx), ((1 << 10) - dy) * dx, dy * dx];
-                        let rows = [is.offset(b, ly.lo, lx.lo, 0), is.offset(b, ly.hi, lx.lo, 0), is.offset(b, ly.lo, lx.hi, 0), is.offset(b, ly.hi, lx.hi, 0)];
+                        let w = [
+                            ((1 << 10) - dy) * ((1 << 10) - dx),
+                            dy * ((1 << 10) - dx),
+                            ((1 << 10) - dy) * dx,
+                            dy * dx,
+                        ];
+                        let rows = [
+                            is.offset(b, ly.lo, lx.lo, 0),
+                            is.offset(b, ly.hi, lx.lo, 0),
+                            is.offset(b, ly.lo, lx.hi, 0),
+                            is.offset(b, ly.hi, lx.hi, 0),
+                        ];
                         let full = c / 8;
                         for j in 0..full {
                             let mut s = i32x8::ZERO;

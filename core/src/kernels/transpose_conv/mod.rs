@@ -42,11 +42,27 @@ pub struct TransposeConvParams {
 
 impl Default for TransposeConvParams {
     fn default() -> Self {
-        TransposeConvParams { stride_h: 1, stride_w: 1, dilation_h: 1, dilation_w: 1, padding: Padding::default(), output_padding_h: 0, output_padding_w: 0 }
+        TransposeConvParams {
+            stride_h: 1,
+            stride_w: 1,
+            dilation_h: 1,
+            dilation_w: 1,
+            padding: Padding::default(),
+            output_padding_h: 0,
+            output_padding_w: 0,
+        }
     }
 }
 
-fn output_size(input: usize, kernel: usize, stride: usize, dilation: usize, pad_before: usize, pad_after: usize, output_padding: usize) -> Result<usize> {
+fn output_size(
+    input: usize,
+    kernel: usize,
+    stride: usize,
+    dilation: usize,
+    pad_before: usize,
+    pad_after: usize,
+    output_padding: usize,
+) -> Result<usize> {
     if stride == 0 || dilation == 0 || kernel == 0 {
         return Err(Error::InvalidStride);
     }
@@ -54,7 +70,10 @@ fn output_size(input: usize, kernel: usize, stride: usize, dilation: usize, pad_
         return Err(Error::InvalidPadding);
     }
     let lim = i32::MAX as i64 / 2;
-    let full = (input as i64 - 1) * stride as i64 + dilation as i64 * (kernel as i64 - 1) + 1 + output_padding as i64;
+    let full = (input as i64 - 1) * stride as i64
+        + dilation as i64 * (kernel as i64 - 1)
+        + 1
+        + output_padding as i64;
     let pads = pad_before as i64 + pad_after as i64;
     if input as i64 > lim || full > lim || pads > lim {
         return Err(Error::SizeOverflow);
@@ -91,7 +110,15 @@ pub struct TransposeConvPlan<'a> {
 
 impl<'a> TransposeConvPlan<'a> {
     /// Checks shapes and quantization once.
-    pub fn new(params: TransposeConvParams, input: Shape4, input_zero_point: i32, filter: Shape4, weights: &'a [i8], bias: Option<&'a [i32]>, requant: Requant<'a>) -> Result<Self> {
+    pub fn new(
+        params: TransposeConvParams,
+        input: Shape4,
+        input_zero_point: i32,
+        filter: Shape4,
+        weights: &'a [i8],
+        bias: Option<&'a [i32]>,
+        requant: Requant<'a>,
+    ) -> Result<Self> {
         input.elements()?;
         check_len(weights.len(), filter.elements()?)?;
         check_zero_point_i8(input_zero_point)?;
@@ -99,8 +126,24 @@ impl<'a> TransposeConvPlan<'a> {
             return Err(Error::ShapeMismatch);
         }
         let p = params.padding;
-        let oh = output_size(input.h, filter.h, params.stride_h, params.dilation_h, p.top, p.bottom, params.output_padding_h)?;
-        let ow = output_size(input.w, filter.w, params.stride_w, params.dilation_w, p.left, p.right, params.output_padding_w)?;
+        let oh = output_size(
+            input.h,
+            filter.h,
+            params.stride_h,
+            params.dilation_h,
+            p.top,
+            p.bottom,
+            params.output_padding_h,
+        )?;
+        let ow = output_size(
+            input.w,
+            filter.w,
+            params.stride_w,
+            params.dilation_w,
+            p.left,
+            p.right,
+            params.output_padding_w,
+        )?;
         let output = Shape4::new(input.n, oh, ow, filter.n);
         output.elements()?;
         if filter.h * filter.w * filter.c > MAX_ACCUMULATION_DEPTH {
@@ -110,13 +153,31 @@ impl<'a> TransposeConvPlan<'a> {
             check_len(b.len(), filter.n)?;
         }
         requant.validate(filter.n)?;
-        let scratch_bytes = scratch_bytes_for::<i16>((filter.h * filter.w * filter.c).div_ceil(16) * 16);
-        Ok(TransposeConvPlan { input, filter, output, params, input_zero_point, weights, bias, requant, scratch_bytes })
+        let scratch_bytes =
+            scratch_bytes_for::<i16>((filter.h * filter.w * filter.c).div_ceil(16) * 16);
+        Ok(TransposeConvPlan {
+            input,
+            filter,
+            output,
+            params,
+            input_zero_point,
+            weights,
+            bias,
+            requant,
+            scratch_bytes,
+        })
     }
 
     /// Input coordinate feeding output coordinate `o` through kernel tap `k`, if any.
     #[inline]
-    pub(crate) fn source(o: usize, k: usize, pad: usize, stride: usize, dilation: usize, size: usize) -> Option<usize> {
+    pub(crate) fn source(
+        o: usize,
+        k: usize,
+        pad: usize,
+        stride: usize,
+        dilation: usize,
+        size: usize,
+    ) -> Option<usize> {
         let t = o as isize + pad as isize - (k * dilation) as isize;
         if t < 0 || t % stride as isize != 0 {
             return None;
@@ -132,13 +193,24 @@ impl<'a> TransposeConvPlan<'a> {
     }
 
     pub(crate) fn check_io(&self, input: &[i8], output: &[i8]) -> Result<()> {
-        check_len(input.len(), self.input.n * self.input.h * self.input.w * self.input.c)?;
-        check_len(output.len(), self.output.n * self.output.h * self.output.w * self.output.c)
+        check_len(
+            input.len(),
+            self.input.n * self.input.h * self.input.w * self.input.c,
+        )?;
+        check_len(
+            output.len(),
+            self.output.n * self.output.h * self.output.w * self.output.c,
+        )
     }
 }
 
 /// Runs the transposed convolution (fast path, or reference under `force-scalar`).
-pub fn eval(plan: &TransposeConvPlan<'_>, input: &[i8], output: &mut [i8], scratch: &mut [u8]) -> Result<()> {
+pub fn eval(
+    plan: &TransposeConvPlan<'_>,
+    input: &[i8],
+    output: &mut [i8],
+    scratch: &mut [u8],
+) -> Result<()> {
     if cfg!(feature = "force-scalar") {
         reference::eval(plan, input, output)
     } else {
