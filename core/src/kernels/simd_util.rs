@@ -162,3 +162,109 @@ pub fn rounding_divide_by_pot_x8(x: i32x8, exponent: i32) -> i32x8 {
     let threshold = (mask >> 1) - x.cmp_lt(i32x8::ZERO);
     (x >> exponent) - remainder.cmp_gt(threshold)
 }
+
+/// Two patches against four rows at once (each weight chunk is widened once and used twice,
+/// each patch chunk loaded once and used four times): `out[p][r]`, same contract as [`dot4`].
+#[inline(always)]
+pub fn dot4x2(p0: &[i16], p1: &[i16], row_zp: i32, rows: [&[i8]; 4]) -> [[i32; 4]; 2] {
+    let k = rows[0].len();
+    let full = k / 16;
+    let zp = i16x16::splat(row_zp as i16);
+    let mut a0 = [i32x8::ZERO; 4];
+    let mut a1 = [i32x8::ZERO; 4];
+    for j in 0..full {
+        let v0 = load_i16x16(&p0[j * 16..]);
+        let v1 = load_i16x16(&p1[j * 16..]);
+        for r in 0..4 {
+            let w = widen_i8x16(&rows[r][j * 16..]) - zp;
+            a0[r] += v0.dot(w);
+            a1[r] += v1.dot(w);
+        }
+    }
+    let mut out = [[0i32; 4]; 2];
+    for r in 0..4 {
+        let (mut s0, mut s1) = (a0[r].reduce_add(), a1[r].reduce_add());
+        for t in full * 16..k {
+            let w = rows[r][t] as i32 - row_zp;
+            s0 += p0[t] as i32 * w;
+            s1 += p1[t] as i32 * w;
+        }
+        out[0][r] = s0;
+        out[1][r] = s1;
+    }
+    out
+}
+
+/// [`mbqm_x8`] with a multiplier and shift per lane (per-channel requantization).
+#[inline(always)]
+pub fn mbqm_x8_lanes(x: i32x8, multiplier: [i32; 8], shift: [i32; 8]) -> i32x8 {
+    #[cfg(feature = "single-rounding")]
+    {
+        let a = x.to_array();
+        let mut o = [0i32; 8];
+        for l in 0..8 {
+            o[l] = crate::fixed::single_rounding(a[l], multiplier[l], shift[l]);
+        }
+        i32x8::from(o)
+    }
+    #[cfg(not(feature = "single-rounding"))]
+    {
+        let mut left = [0i32; 8];
+        let mut right = [0i32; 8];
+        for l in 0..8 {
+            left[l] = shift[l].max(0);
+            right[l] = (-shift[l]).clamp(0, 31);
+        }
+        let arr = (x << i32x8::from(left)).to_array();
+        let m_lo = wide::i32x4::from([multiplier[0], multiplier[1], multiplier[2], multiplier[3]]);
+        let m_hi = wide::i32x4::from([multiplier[4], multiplier[5], multiplier[6], multiplier[7]]);
+        let lo = wide::i32x4::from([arr[0], arr[1], arr[2], arr[3]]).mul_widen(m_lo)
+            + wide::i64x4::splat(1 << 30);
+        let hi = wide::i32x4::from([arr[4], arr[5], arr[6], arr[7]]).mul_widen(m_hi)
+            + wide::i64x4::splat(1 << 30);
+        let lo: [i32; 8] = bytemuck::cast(lo >> 31);
+        let hi: [i32; 8] = bytemuck::cast(hi >> 31);
+        const L: usize = if cfg!(target_endian = "little") { 0 } else { 1 };
+        let h = i32x8::from([
+            lo[L],
+            lo[2 + L],
+            lo[4 + L],
+            lo[6 + L],
+            hi[L],
+            hi[2 + L],
+            hi[4 + L],
+            hi[6 + L],
+        ]);
+        // Rounding divide by a per-lane power of two (gemmlowp's formula, lane by lane).
+        use wide::{CmpGt, CmpLt};
+        let e = i32x8::from(right);
+        let ones = i32x8::splat(1);
+        // (1 << 31) − 1 wraps to i32::MAX as the scalar path's i64 arithmetic gives.
+        let mask = (ones << e) - ones;
+        let remainder = h & mask;
+        let threshold = (mask >> 1) - h.cmp_lt(i32x8::ZERO);
+        (h >> e) - remainder.cmp_gt(threshold)
+    }
+}
+
+/// Requantizes eight accumulators of channels `c0..c0 + 8` (bias already added) to int8.
+#[inline(always)]
+pub fn requant_x8(rq: &crate::tensor::Requant<'_>, acc: i32x8, c0: usize) -> [i8; 8] {
+    let mut m = [0i32; 8];
+    let mut s = [0i32; 8];
+    for l in 0..8 {
+        let (a, b) = rq.channel(c0 + l);
+        m[l] = a;
+        s[l] = b;
+    }
+    let v = mbqm_x8_lanes(acc, m, s) + i32x8::splat(rq.output_zero_point);
+    let v = v
+        .max(i32x8::splat(rq.act_min))
+        .min(i32x8::splat(rq.act_max))
+        .to_array();
+    let mut o = [0i8; 8];
+    for l in 0..8 {
+        o[l] = v[l] as i8;
+    }
+    o
+}

@@ -1,0 +1,72 @@
+#!/usr/bin/env python3
+"""One command, both engines, same run: xalign's criterion conv benches, then ONNX Runtime on the
+same shapes (ort_conv.py), then a ratio table of medians.
+
+    pip install -r benches/peers/requirements.txt
+    python3 benches/peers/compare.py                         # default target (x86-64 baseline: SSE2)
+    python3 benches/peers/compare.py --rustflags "-C target-cpu=native"
+
+Ratios > 1 mean xalign is faster. Criterion's median point estimate is used for xalign, the
+median of repeated session.run calls for ONNX Runtime.
+"""
+import argparse
+import json
+import os
+import subprocess
+import sys
+
+ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+
+
+def run_ours(rustflags, paths):
+    env = dict(os.environ, XALIGN_BENCH_PATHS=paths)
+    target = os.path.join(ROOT, "target")
+    if rustflags:
+        env["RUSTFLAGS"] = rustflags
+        target = os.path.join(ROOT, "target", "peers-" + "".join(c if c.isalnum() else "_" for c in rustflags))
+    env["CARGO_TARGET_DIR"] = target
+    subprocess.run(["cargo", "bench", "-p", "xalign-bench", "--bench", "conv"], cwd=ROOT, env=env, check=True,
+                   stdout=sys.stderr)
+    res = {}
+    base = os.path.join(target, "criterion", "conv")
+    for sid in os.listdir(base):
+        for path in ("simd", "reference"):
+            f = os.path.join(base, sid, path, "new", "estimates.json")
+            if os.path.exists(f):
+                res[(sid, path)] = json.load(open(f))["median"]["point_estimate"] / 1e6  # ms
+    return res
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--rustflags", default="")
+    ap.add_argument("--paths", default="simd,reference")
+    ap.add_argument("--reps", type=int, default=11)
+    a = ap.parse_args()
+    ours = run_ours(a.rustflags, a.paths)
+    out = subprocess.run([sys.executable, os.path.join(os.path.dirname(__file__), "ort_conv.py"), str(a.reps)],
+                         check=True, capture_output=True, text=True).stdout
+    ort = {}
+    for line in out.splitlines():
+        r = json.loads(line)
+        ort[(r["id"], r["variant"], r["threads"])] = r
+    print(f"xalign build: RUSTFLAGS={a.rustflags or '(none)'}; medians in ms, GMAC/s in brackets; ratio = ORT time / xalign time")
+    print()
+    print("| shape | xalign simd | xalign reference | ORT s8×s8 1T | ratio | ORT u8×s8 1T | ratio | ORT f32 1T | ratio | ORT s8×s8 2T | ORT u8×s8 2T |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|")
+    for sid in sorted({k[0] for k in ort}, key=lambda s: [k[0] for k in ort].index(s)):
+        gm = ort[(sid, "f32", 1)]["gmacs"] * ort[(sid, "f32", 1)]["median_ms"]  # GMAC·ms
+        def cell(ms):
+            return f"{ms:.2f} ({gm / ms:.1f})" if ms else "–"
+        s = ours.get((sid, "simd"))
+        r = ours.get((sid, "reference"))
+        row = [sid, cell(s), cell(r)]
+        for v in ("s8s8", "u8s8", "f32"):
+            t = ort[(sid, v, 1)]["median_ms"]
+            row += [cell(t), f"{t / s:.2f}×" if s else "–"]
+        row += [cell(ort[(sid, "s8s8", 2)]["median_ms"]), cell(ort[(sid, "u8s8", 2)]["median_ms"])]
+        print("| " + " | ".join(row) + " |")
+
+
+if __name__ == "__main__":
+    main()
