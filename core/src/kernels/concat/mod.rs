@@ -3,15 +3,16 @@
 //! TFLite's int8 concat requires every input to share the output's quantization; X-Align's fusers
 //! concatenate camera, LiDAR and pose features with different scales, so each input carries its
 //! own map. An input whose (scale, zero point) equals the output's is copied; any other goes
-//! through a 256-entry table built at plan time with the integer requantizer:
-//! `lut[q] = clamp(zp_out + MBQM(q − zp_in, s_in / s_out))` (TFLite's fixed-point rounding, no
-//! float at eval). Up to [`MAX_INPUTS`] inputs.
+//! through a 256-entry table built at plan time:
+//! `lut[q] = clamp(zp_out + round_half_away((q − zp_in) · s_in / s_out))` in f64 — TFLite's
+//! `ConcatenationWithScaling` formula, exact to ½ LSB (the fixed-point MBQM would double-round,
+//! up to 1 LSB off); no float at eval. Up to [`MAX_INPUTS`] inputs.
 
 pub mod reference;
 pub mod simd;
 
 use crate::error::{Error, Result};
-use crate::fixed::{quantize_multiplier, requantize};
+use crate::fixed::round_half_away;
 use crate::tensor::{check_len, QuantParams, Shape4};
 
 /// Inputs one concat can take (the fixed capacity keeps the plan allocation-free).
@@ -87,18 +88,12 @@ impl ConcatPlan {
             total = total.checked_add(d[ax]).ok_or(Error::SizeOverflow)?;
             shapes[i] = s;
             if q != output_q {
-                let m = quantize_multiplier(q.scale as f64 / output_q.scale as f64)?;
+                let ratio = q.scale as f64 / output_q.scale as f64;
                 let mut t = [0i8; 256];
                 for (v, e) in t.iter_mut().enumerate() {
                     let x = v as u8 as i8 as i32;
-                    *e = requantize(
-                        x - q.zero_point,
-                        m.multiplier,
-                        m.shift,
-                        output_q.zero_point,
-                        -128,
-                        127,
-                    ) as i8;
+                    let y = round_half_away((x - q.zero_point) as f64 * ratio) as i32;
+                    *e = y.saturating_add(output_q.zero_point).clamp(-128, 127) as i8;
                 }
                 tables[i] = Some(t);
             }
