@@ -315,6 +315,17 @@ impl Requant<'_> {
         }
     }
 
+    /// Adds channel `c`'s bias (wrapping, like TFLite's int32 add), then requantizes: the one
+    /// definition of a conv / FC output element that every path uses.
+    #[inline]
+    pub fn apply_biased(&self, acc: i32, bias: Option<&[i32]>, c: usize) -> i8 {
+        let acc = match bias {
+            Some(b) => acc.wrapping_add(b[c]),
+            None => acc,
+        };
+        self.apply(acc, c)
+    }
+
     /// Requantizes an accumulator of output channel `c` to int8.
     #[inline]
     pub fn apply(&self, acc: i32, c: usize) -> i8 {

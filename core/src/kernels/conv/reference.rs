@@ -34,10 +34,8 @@ pub fn eval(plan: &Conv2dPlan<'_>, input: &[i8], output: &mut [i8]) -> Result<()
                             }
                         }
                     }
-                    if let Some(bias) = plan.bias {
-                        acc = acc.wrapping_add(bias[co]);
-                    }
-                    output[os.offset(b, oy, ox, co)] = plan.requant.apply(acc, co);
+                    output[os.offset(b, oy, ox, co)] =
+                        plan.requant.apply_biased(acc, plan.bias, co);
                 }
             }
         }

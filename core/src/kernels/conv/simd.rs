@@ -168,11 +168,7 @@ fn row<'a>(plan: &Conv2dPlan<'a>, co: usize, k: usize) -> &'a [i8] {
 
 #[inline(always)]
 fn finish(plan: &Conv2dPlan<'_>, acc: i32, co: usize) -> i8 {
-    let acc = match plan.bias {
-        Some(b) => acc.wrapping_add(b[co]),
-        None => acc,
-    };
-    plan.requant.apply(acc, co)
+    plan.requant.apply_biased(acc, plan.bias, co)
 }
 
 fn depthwise(

@@ -21,10 +21,8 @@ pub fn eval_matmul(plan: &MatMulPlan<'_>, lhs: &[i8], rhs: &[i8], output: &mut [
                     let w = rhs[(b * s.units + u) * s.depth + d] as i32 - plan.rhs_zero_point;
                     acc += x * w;
                 }
-                if let Some(bias) = plan.bias {
-                    acc = acc.wrapping_add(bias[u]);
-                }
-                output[(b * s.rows + r) * s.units + u] = plan.requant.apply(acc, u);
+                output[(b * s.rows + r) * s.units + u] =
+                    plan.requant.apply_biased(acc, plan.bias, u);
             }
         }
     }

@@ -26,13 +26,7 @@ pub fn eval_matmul(
         actual: have,
     })?;
     row.fill(0);
-    let finish = |acc: i32, u: usize| -> i8 {
-        let acc = match plan.bias {
-            Some(b) => acc.wrapping_add(b[u]),
-            None => acc,
-        };
-        plan.requant.apply(acc, u)
-    };
+    let finish = |acc: i32, u: usize| plan.requant.apply_biased(acc, plan.bias, u);
     for b in 0..s.batches {
         let rb = &rhs[b * s.units * d..(b + 1) * s.units * d];
         for r in 0..s.rows {

@@ -41,10 +41,8 @@ pub fn eval(plan: &TransposeConvPlan<'_>, input: &[i8], output: &mut [i8]) -> Re
                             }
                         }
                     }
-                    if let Some(bias) = plan.bias {
-                        acc = acc.wrapping_add(bias[co]);
-                    }
-                    output[os.offset(b, oy, ox, co)] = plan.requant.apply(acc, co);
+                    output[os.offset(b, oy, ox, co)] =
+                        plan.requant.apply_biased(acc, plan.bias, co);
                 }
             }
         }

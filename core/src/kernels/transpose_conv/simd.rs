@@ -26,13 +26,7 @@ pub fn eval(
             actual: have,
         })?;
     patch.fill(0);
-    let finish = |acc: i32, co: usize| -> i8 {
-        let acc = match plan.bias {
-            Some(b) => acc.wrapping_add(b[co]),
-            None => acc,
-        };
-        plan.requant.apply(acc, co)
-    };
+    let finish = |acc: i32, co: usize| plan.requant.apply_biased(acc, plan.bias, co);
     for b in 0..os.n {
         for oy in 0..os.h {
             for ox in 0..os.w {
