@@ -3,9 +3,9 @@
 //! reference-model issue turns the default into a BEV segmentation demo.
 
 use clap::{Parser, Subcommand};
+use std::path::PathBuf;
 use std::process::ExitCode;
-
-mod pipeline;
+use xalign_cli::{onnx_test, pipeline};
 
 #[derive(Parser)]
 #[command(
@@ -34,6 +34,23 @@ enum Command {
     },
     /// List the int8 kernels in the core and their conformance tier.
     Kernels,
+    /// List the ONNX ops the f32 reference engine runs, one per line.
+    OnnxOps,
+    /// Run ONNX backend test cases (model.onnx + test_data_set_N/) on the f32 reference engine.
+    OnnxTest {
+        /// Case folders, or folders of case folders.
+        #[arg(required = true)]
+        paths: Vec<PathBuf>,
+        /// Write our outputs as DIR/<case>/test_data_set_N/output_K.pb.
+        #[arg(long, value_name = "DIR")]
+        save: Option<PathBuf>,
+        /// Exclusion list: one `case_name reason` per line.
+        #[arg(long, value_name = "FILE")]
+        exclude: Option<PathBuf>,
+        /// Fail on unsupported cases that are not excluded and on excluded cases that pass.
+        #[arg(long)]
+        strict: bool,
+    },
 }
 
 fn main() -> ExitCode {
@@ -47,6 +64,18 @@ fn main() -> ExitCode {
             print_kernels();
             ExitCode::SUCCESS
         }
+        Command::OnnxOps => {
+            for op in xalign_cli::reference::ops::SUPPORTED_OPS {
+                println!("{op}");
+            }
+            ExitCode::SUCCESS
+        }
+        Command::OnnxTest {
+            paths,
+            save,
+            exclude,
+            strict,
+        } => run_onnx_test(&paths, save.as_deref(), exclude.as_deref(), strict),
         Command::Demo { size, repeat, seed } => {
             print_kernels();
             println!();
@@ -60,6 +89,37 @@ fn main() -> ExitCode {
                     ExitCode::FAILURE
                 }
             }
+        }
+    }
+}
+
+fn run_onnx_test(
+    paths: &[PathBuf],
+    save: Option<&std::path::Path>,
+    exclude: Option<&std::path::Path>,
+    strict: bool,
+) -> ExitCode {
+    let exclusions = match exclude.map(onnx_test::read_exclusions).transpose() {
+        Ok(e) => e.unwrap_or_default(),
+        Err(e) => {
+            eprintln!("xalign: {e}");
+            return ExitCode::FAILURE;
+        }
+    };
+    let cases = match onnx_test::collect_cases(paths) {
+        Ok(c) => c,
+        Err(e) => {
+            eprintln!("xalign: {e}");
+            return ExitCode::FAILURE;
+        }
+    };
+    let stdout = std::io::stdout();
+    match onnx_test::run_all(&cases, save, &exclusions, strict, &mut stdout.lock()) {
+        Ok(s) if s.failed == 0 => ExitCode::SUCCESS,
+        Ok(_) => ExitCode::FAILURE,
+        Err(e) => {
+            eprintln!("xalign: {e}");
+            ExitCode::FAILURE
         }
     }
 }

@@ -1,0 +1,238 @@
+//! Resize, nearest and (multi)linear, with every coordinate transformation mode of opset 11–19
+//! and `keep_aspect_ratio_policy`. Cubic interpolation and antialiasing are not implemented and
+//! are reported as unsupported attribute values.
+
+use super::{float_tensor, norm_axis, Ctx};
+use crate::onnx::Error;
+use crate::reference::ops::shape::for_each_index;
+use crate::tensor::strides;
+
+/// One input tap of one output coordinate along one axis.
+type Taps = Vec<(usize, f64)>;
+
+pub fn resize(cx: &Ctx) -> Result<crate::tensor::Tensor, Error> {
+    let node = cx.node;
+    node.check_attrs(&[
+        "antialias",
+        "axes",
+        "coordinate_transformation_mode",
+        "cubic_coeff_a",
+        "exclude_outside",
+        "extrapolation_value",
+        "keep_aspect_ratio_policy",
+        "mode",
+        "nearest_mode",
+    ])?;
+    cx.count(1, 4)?;
+    let x = cx.input(0)?;
+    let r = x.rank();
+    let mode = node.string("mode", "nearest")?;
+    if mode != "nearest" && mode != "linear" {
+        return Err(node.unsupported_attr(
+            "mode",
+            format!("'{mode}' (nearest and linear are implemented)"),
+        ));
+    }
+    if node.int("antialias", 0)? != 0 {
+        return Err(node.unsupported_attr("antialias", "antialiasing is not implemented"));
+    }
+    if node.int("exclude_outside", 0)? != 0 {
+        return Err(node.unsupported_attr("exclude_outside", "only used by cubic, not implemented"));
+    }
+    let ctm = node.string("coordinate_transformation_mode", "half_pixel")?;
+    let nearest_mode = node.string("nearest_mode", "round_prefer_floor")?;
+    let extrapolation = node.float("extrapolation_value", 0.0)? as f64;
+    let policy = node.string("keep_aspect_ratio_policy", "stretch")?;
+    let axes: Vec<usize> = match node.ints("axes")? {
+        None => (0..r).collect(),
+        Some(a) => a
+            .iter()
+            .map(|&v| norm_axis(node, v, r))
+            .collect::<Result<_, _>>()?,
+    };
+    let nonempty = |i: usize| cx.opt(i).filter(|t| !t.is_empty());
+    let roi: Option<Vec<f64>> = match nonempty(1) {
+        Some(_) if ctm == "tf_crop_and_resize" => Some(cx.input(1)?.data.to_f64()),
+        _ => None,
+    };
+    let mut scale = vec![1.0f64; r];
+    let mut out_shape = x.shape.clone();
+    match (nonempty(2), nonempty(3)) {
+        (Some(s), None) => {
+            let s = s.data.to_f64();
+            if s.len() != axes.len() {
+                return Err(cx.err(format!("{} scales for {} axes", s.len(), axes.len())));
+            }
+            for (k, &a) in axes.iter().enumerate() {
+                if s[k].is_nan() || s[k] <= 0.0 || !s[k].is_finite() {
+                    return Err(cx.err(format!("scale {} must be finite and > 0", s[k])));
+                }
+                scale[a] = s[k];
+                let o = (x.shape[a] as f64 * s[k]).floor();
+                if o > (1u64 << 31) as f64 {
+                    return Err(cx.err("output too large"));
+                }
+                out_shape[a] = o as usize;
+            }
+        }
+        (None, Some(_)) => {
+            let sz = cx.int_list(3)?;
+            if sz.len() != axes.len() || sz.iter().any(|&v| !(0..=1 << 31).contains(&v)) {
+                return Err(cx.err(format!("sizes {sz:?} for {} axes", axes.len())));
+            }
+            let ratio = |k: usize, a: usize| sz[k] as f64 / x.shape[a] as f64;
+            match policy.as_str() {
+                "stretch" => {
+                    for (k, &a) in axes.iter().enumerate() {
+                        out_shape[a] = sz[k] as usize;
+                        scale[a] = ratio(k, a);
+                    }
+                }
+                "not_larger" | "not_smaller" => {
+                    let rs = axes.iter().enumerate().map(|(k, &a)| ratio(k, a));
+                    let s = if policy == "not_larger" {
+                        rs.fold(f64::INFINITY, f64::min)
+                    } else {
+                        rs.fold(0.0, f64::max)
+                    };
+                    for &a in &axes {
+                        scale[a] = s;
+                        // round half up, as the spec writes it
+                        out_shape[a] = (s * x.shape[a] as f64 + 0.5).floor() as usize;
+                    }
+                }
+                other => {
+                    return Err(node.invalid_attr("keep_aspect_ratio_policy", format!("'{other}'")))
+                }
+            }
+        }
+        _ => return Err(cx.err("exactly one of scales and sizes must be given")),
+    }
+    let mut taps: Vec<Vec<Option<Taps>>> = Vec::with_capacity(r);
+    for a in 0..r {
+        let (i_n, o_n) = (x.shape[a], out_shape[a]);
+        let mut axis_taps = Vec::with_capacity(o_n);
+        let roi_k = axes.iter().position(|&b| b == a);
+        for o in 0..o_n {
+            if !axes.contains(&a) || (scale[a] == 1.0 && i_n == o_n && ctm != "tf_crop_and_resize")
+            {
+                axis_taps.push(Some(vec![(o, 1.0)]));
+                continue;
+            }
+            let (s, of, inf) = (scale[a], o as f64, i_n as f64);
+            let xo = match ctm.as_str() {
+                "half_pixel" => (of + 0.5) / s - 0.5,
+                "half_pixel_symmetric" => {
+                    let adj = o_n as f64 / (s * inf);
+                    let center = inf / 2.0;
+                    center * (1.0 - adj) + (of + 0.5) / s - 0.5
+                }
+                "pytorch_half_pixel" => {
+                    if o_n > 1 {
+                        (of + 0.5) / s - 0.5
+                    } else {
+                        0.0
+                    }
+                }
+                "align_corners" => {
+                    // The resized length is in·scale, unrounded, as the ONNX reference has it
+                    // (with sizes given that is the size itself).
+                    let len = s * inf;
+                    if o_n == 1 || len <= 1.0 {
+                        0.0
+                    } else {
+                        of * (inf - 1.0) / (len - 1.0)
+                    }
+                }
+                "asymmetric" => of / s,
+                "tf_crop_and_resize" => {
+                    let roi = roi
+                        .as_ref()
+                        .ok_or_else(|| cx.err("tf_crop_and_resize needs roi"))?;
+                    let k = roi_k.unwrap_or(a);
+                    let na = roi.len() / 2;
+                    let (start, end) = (roi[k], roi[k + na]);
+                    if o_n > 1 {
+                        start * (inf - 1.0) + of * (end - start) * (inf - 1.0) / (o_n as f64 - 1.0)
+                    } else {
+                        0.5 * (start + end) * (inf - 1.0)
+                    }
+                }
+                other => {
+                    return Err(
+                        node.invalid_attr("coordinate_transformation_mode", format!("'{other}'"))
+                    )
+                }
+            };
+            if ctm == "tf_crop_and_resize" && (xo < 0.0 || xo > inf - 1.0) {
+                axis_taps.push(None);
+                continue;
+            }
+            axis_taps.push(Some(if mode == "nearest" {
+                let f = xo.floor();
+                let frac = xo - f;
+                let idx = match nearest_mode.as_str() {
+                    "round_prefer_floor" => {
+                        if frac <= 0.5 {
+                            f
+                        } else {
+                            f + 1.0
+                        }
+                    }
+                    "round_prefer_ceil" => {
+                        if frac < 0.5 {
+                            f
+                        } else {
+                            f + 1.0
+                        }
+                    }
+                    "floor" => f,
+                    "ceil" => xo.ceil(),
+                    other => return Err(node.invalid_attr("nearest_mode", format!("'{other}'"))),
+                };
+                vec![(idx.clamp(0.0, inf - 1.0) as usize, 1.0)]
+            } else {
+                let xc = xo.clamp(0.0, inf - 1.0);
+                let i0 = xc.floor();
+                let w = xc - i0;
+                let i0 = i0 as usize;
+                let i1 = (i0 + 1).min(i_n - 1);
+                vec![(i0, 1.0 - w), (i1, w)]
+            }));
+        }
+        taps.push(axis_taps);
+    }
+    let xv = cx.floats(0)?;
+    let in_st = strides(&x.shape);
+    let mut out = Vec::with_capacity(out_shape.iter().product());
+    for_each_index(&out_shape, |idx| {
+        let mut per_axis: Vec<&Taps> = Vec::with_capacity(r);
+        for a in 0..r {
+            match &taps[a][idx[a]] {
+                Some(t) => per_axis.push(t),
+                None => {
+                    out.push(extrapolation);
+                    return;
+                }
+            }
+        }
+        // Sum over the product of every axis's taps.
+        let mut acc = 0.0;
+        let combos: usize = per_axis.iter().map(|t| t.len()).product();
+        for mut c in 0..combos {
+            let (mut flat, mut w) = (0usize, 1.0f64);
+            for a in (0..r).rev() {
+                let t = per_axis[a];
+                let (i, wt) = t[c % t.len()];
+                c /= t.len();
+                flat += i * in_st[a];
+                w *= wt;
+            }
+            if w != 0.0 {
+                acc += w * xv[flat];
+            }
+        }
+        out.push(acc);
+    });
+    Ok(float_tensor(x.dtype(), out_shape, &out))
+}
