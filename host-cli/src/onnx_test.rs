@@ -31,15 +31,19 @@ pub struct CaseResult {
     pub max_abs: f64,
     /// Largest |ours − expected| / |expected| over elements with expected ≠ 0.
     pub max_rel: f64,
+    /// Largest |ours − expected| of an output divided by that output's largest |expected|: the
+    /// error relative to the signal, which near-zero elements cannot inflate.
+    pub max_rel_to_peak: f64,
     pub data_sets: usize,
 }
 
 impl fmt::Display for CaseResult {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         let errs = format!(
-            "max abs {:.2e}, max rel {:.2e}, {} data set{}",
+            "max abs {:.2e}, max rel {:.2e}, max abs/peak {:.2e}, {} data set{}",
             self.max_abs,
             self.max_rel,
+            self.max_rel_to_peak,
             self.data_sets,
             if self.data_sets == 1 { "" } else { "s" }
         );
@@ -115,8 +119,16 @@ fn read_tensor(path: &Path) -> Result<(String, Tensor), Error> {
     load::tensor_from_bytes(&bytes)
 }
 
-/// Compares one output; returns (max abs, max rel) or the reason it fails.
-pub fn compare(ours: &Tensor, want: &Tensor) -> Result<(f64, f64), String> {
+/// Errors of one output against its expected values.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct Errors {
+    pub max_abs: f64,
+    pub max_rel: f64,
+    pub max_rel_to_peak: f64,
+}
+
+/// Compares one output; returns its errors or the reason it fails.
+pub fn compare(ours: &Tensor, want: &Tensor) -> Result<Errors, String> {
     if ours.dtype() != want.dtype() {
         return Err(format!(
             "type {} where {} is expected",
@@ -132,7 +144,7 @@ pub fn compare(ours: &Tensor, want: &Tensor) -> Result<(f64, f64), String> {
     }
     if !ours.dtype().is_float() {
         return match (&ours.data, &want.data) {
-            (a, b) if a == b => Ok((0.0, 0.0)),
+            (a, b) if a == b => Ok(Errors::default()),
             (a, b) => {
                 let (x, y) = (a.to_f64(), b.to_f64());
                 let i = x.iter().zip(&y).position(|(p, q)| p != q).unwrap_or(0);
@@ -144,7 +156,7 @@ pub fn compare(ours: &Tensor, want: &Tensor) -> Result<(f64, f64), String> {
         };
     }
     let (a, b) = (ours.data.to_f64(), want.data.to_f64());
-    let (mut max_abs, mut max_rel) = (0.0f64, 0.0f64);
+    let (mut max_abs, mut max_rel, mut peak) = (0.0f64, 0.0f64, 0.0f64);
     let mut first_bad = None;
     for (i, (&x, &y)) in a.iter().zip(&b).enumerate() {
         if y.is_nan() || x.is_nan() {
@@ -161,6 +173,7 @@ pub fn compare(ours: &Tensor, want: &Tensor) -> Result<(f64, f64), String> {
         }
         let d = (x - y).abs();
         max_abs = max_abs.max(d);
+        peak = peak.max(y.abs());
         if y != 0.0 {
             max_rel = max_rel.max(d / y.abs());
         }
@@ -169,7 +182,11 @@ pub fn compare(ours: &Tensor, want: &Tensor) -> Result<(f64, f64), String> {
         }
     }
     match first_bad {
-        None => Ok((max_abs, max_rel)),
+        None => Ok(Errors {
+            max_abs,
+            max_rel,
+            max_rel_to_peak: if peak > 0.0 { max_abs / peak } else { max_abs },
+        }),
         Some(i) => Err(format!(
             "element {i} is {} where {} is expected (max abs {max_abs:.2e}, max rel {max_rel:.2e})",
             a[i], b[i]
@@ -188,6 +205,7 @@ pub fn run_case(dir: &Path, save: Option<&Path>) -> CaseResult {
         status: Status::Pass,
         max_abs: 0.0,
         max_rel: 0.0,
+        max_rel_to_peak: 0.0,
         data_sets: 0,
     };
     if let Err(e) = run_case_inner(dir, save, &name, &mut result) {
@@ -248,9 +266,10 @@ fn run_case_inner(
         for (k, (ours, p)) in outs.iter().zip(&expected).enumerate() {
             let (_, want) = read_tensor(p)?;
             match compare(ours, &want) {
-                Ok((a, r)) => {
-                    result.max_abs = result.max_abs.max(a);
-                    result.max_rel = result.max_rel.max(r);
+                Ok(e) => {
+                    result.max_abs = result.max_abs.max(e.max_abs);
+                    result.max_rel = result.max_rel.max(e.max_rel);
+                    result.max_rel_to_peak = result.max_rel_to_peak.max(e.max_rel_to_peak);
                 }
                 Err(why) => {
                     if result.status == Status::Pass {

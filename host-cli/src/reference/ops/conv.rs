@@ -191,6 +191,11 @@ pub fn conv(cx: &Ctx) -> Result<Tensor, Error> {
     let in_sp = &x.shape[2..];
     let g = forward_geometry(cx, in_sp, kernel_from(cx, w, in_sp.len())?, false)?;
     let bias = bias_of(cx, 2, m)?;
+    // Outputs and tap tables are bounded before anything is allocated (hostile attributes).
+    let mut out_shape = vec![n, m];
+    out_shape.extend_from_slice(&g.out);
+    super::shape::checked_count(cx, &out_shape)?;
+    super::shape::checked_count(cx, &[g.kernel.iter().product(), g.out.iter().product()])?;
     let xv = cx.floats(0)?;
     let wv = cx.floats(1)?;
     let maps = tap_maps(&g, in_sp);
@@ -333,6 +338,11 @@ pub fn conv_transpose(cx: &Ctx) -> Result<Tensor, Error> {
         }
     }
     let bias = bias_of(cx, 2, m)?;
+    // Outputs and tap tables are bounded before anything is allocated (hostile attributes).
+    let mut out_shape = vec![n, m];
+    out_shape.extend_from_slice(&out_sp);
+    super::shape::checked_count(cx, &out_shape)?;
+    super::shape::checked_count(cx, &[kernel.iter().product(), in_sp.iter().product()])?;
     let xv = cx.floats(0)?;
     let wv = cx.floats(1)?;
     let (isz, osz) = (
@@ -448,6 +458,7 @@ pub fn deform_conv(cx: &Ctx) -> Result<Tensor, Error> {
         )));
     }
     let bias = bias_of(cx, 3, m)?;
+    super::shape::checked_count(cx, &[n, m.max(c * taps), oh, ow])?;
     let mask = match cx.opt(4) {
         None => None,
         Some(mk) if mk.shape == [n, og * taps, oh, ow] => Some(cx.floats(4)?),

@@ -18,6 +18,7 @@ pub fn broadcast_all(cx: &Ctx, ts: &[&Tensor]) -> Result<(Vec<usize>, Vec<Vec<us
             ))
         })?;
     }
+    super::shape::checked_count(cx, &shape)?;
     let idx = ts
         .iter()
         .map(|t| broadcast_index(&t.shape, &shape))

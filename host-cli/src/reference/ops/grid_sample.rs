@@ -69,6 +69,7 @@ pub fn grid_sample(cx: &Ctx) -> Result<crate::tensor::Tensor, Error> {
         return Err(cx.err(format!("grid {:?} must be [{n}, Ho, Wo, 2]", grid.shape)));
     }
     let (ho, wo) = (grid.shape[1], grid.shape[2]);
+    super::shape::checked_count(cx, &[n, c, ho, wo])?;
     let default_mode = if cx.opset >= 20 { "linear" } else { "bilinear" };
     let linear = match node.string("mode", default_mode)?.as_str() {
         "bilinear" | "linear" => true,

@@ -113,6 +113,9 @@ pub fn matmul(cx: &Ctx) -> Result<Tensor, Error> {
     let bb = &b_shape[..b_shape.len() - 2];
     let batch = broadcast_shapes(ab, bb)
         .ok_or_else(|| cx.err(format!("batch dims {ab:?} and {bb:?} do not broadcast")))?;
+    let mut full = batch.clone();
+    full.extend([m, n]);
+    super::shape::checked_count(cx, &full)?;
     let ia = broadcast_index(ab, &batch);
     let ib = broadcast_index(bb, &batch);
     let (av, bv) = (cx.floats(0)?, cx.floats(1)?);

@@ -52,6 +52,9 @@ pub fn pool(cx: &Ctx) -> Result<Vec<Tensor>, Error> {
     let g = forward_geometry(cx, in_sp, kernel, ceil)?;
     let include_pad = cx.node.int("count_include_pad", 0)? != 0;
     let storage_order = cx.node.int("storage_order", 0)?;
+    let mut out_shape = vec![x.shape[0], x.shape[1]];
+    out_shape.extend_from_slice(&g.out);
+    super::shape::checked_count(cx, &out_shape)?;
     let (n, c) = (x.shape[0], x.shape[1]);
     let ns = in_sp.len();
     let isz: usize = in_sp.iter().product();

@@ -109,6 +109,7 @@ pub fn resize(cx: &Ctx) -> Result<crate::tensor::Tensor, Error> {
         _ => return Err(cx.err("exactly one of scales and sizes must be given")),
     }
     let mut taps: Vec<Vec<Option<Taps>>> = Vec::with_capacity(r);
+    super::shape::checked_count(cx, &out_shape)?;
     for a in 0..r {
         let (i_n, o_n) = (x.shape[a], out_shape[a]);
         let mut axis_taps = Vec::with_capacity(o_n);

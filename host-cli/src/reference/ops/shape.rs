@@ -10,7 +10,7 @@ use crate::tensor::{element_count, strides, DType, Data, Tensor};
 /// Largest output an op may make from values it reads (2^30 elements).
 pub const MAX_ELEMENTS: usize = 1 << 30;
 
-fn checked_count(cx: &Ctx, shape: &[usize]) -> Result<usize, Error> {
+pub(crate) fn checked_count(cx: &Ctx, shape: &[usize]) -> Result<usize, Error> {
     match element_count(shape) {
         Some(n) if n <= MAX_ELEMENTS => Ok(n),
         _ => Err(cx.err(format!(

@@ -1,0 +1,156 @@
+"""PyTorch exports of X-Align blocks as ONNX backend-test cases (model.onnx + test_data_set_0/).
+
+Each block is exported with the dynamo exporter (torch.onnx.export(..., dynamo=True), opset 19) and
+the expected outputs are PyTorch's own f32 outputs. `xalign onnx-test tests/golden/onnx/cases` runs
+them; tests/tests/onnx_golden.rs holds every case to max |ours - torch| / max |torch| <= 1e-5.
+
+Usage: python tests/golden/onnx/generate.py  (versions in requirements.txt; CPU only; ~1 min)."""
+import copy
+import os
+import shutil
+
+import numpy as np
+import onnx
+import timm.models.edgenext as edgenext
+import torch
+import torch.nn as nn
+import torch.nn.functional as F
+import torchvision.ops
+from onnx import numpy_helper
+
+OUT = os.path.join(os.path.dirname(os.path.abspath(__file__)), "cases")
+OPSET = 19
+
+
+class AttentionFuser(nn.Module):
+    """X-FA self-attention fuser: concat camera + LiDAR BEV, 3x3 stride-2 patch conv, 8-head
+    self-attention over the patch tokens, ConvTranspose back to the BEV size."""
+
+    def __init__(self, c=32, heads=8):
+        super().__init__()
+        self.patch = nn.Conv2d(2 * c, c, 3, stride=2, padding=1)
+        self.attn = nn.MultiheadAttention(c, heads, batch_first=True)
+        self.norm = nn.LayerNorm(c)
+        self.up = nn.ConvTranspose2d(c, c, 2, stride=2)
+
+    def forward(self, cam, lidar):
+        x = self.patch(torch.cat([cam, lidar], 1))
+        b, c, h, w = x.shape
+        t = x.flatten(2).transpose(1, 2)
+        a, _ = self.attn(t, t, t, need_weights=False)
+        t = self.norm(t + a)
+        return self.up(t.transpose(1, 2).reshape(b, c, h, w))
+
+
+class PoseDcnFuser(nn.Module):
+    """X-FF pose-driven DCN fuser: pose MLP -> embedding interpolated to the BEV size, concat with
+    camera and LiDAR BEV, a conv predicts 18 offsets + 9 mask logits, modulated deformable conv."""
+
+    def __init__(self, c=16, cp=8, h0=4, w0=4):
+        super().__init__()
+        self.cp, self.h0, self.w0 = cp, h0, w0
+        self.mlp = nn.Sequential(nn.Linear(16, 32), nn.ReLU(), nn.Linear(32, cp * h0 * w0))
+        self.offset = nn.Conv2d(2 * c + cp, 27, 3, padding=1)
+        with torch.no_grad():
+            self.offset.weight.mul_(4.0)  # offsets of a few pixels, not ~0
+        self.weight = nn.Parameter(torch.randn(c, 2 * c, 3, 3) * 0.1)
+        self.bias = nn.Parameter(torch.randn(c) * 0.1)
+
+    def forward(self, cam, lidar, pose):
+        b, _, h, w = cam.shape
+        e = self.mlp(pose.flatten(1)).reshape(b, self.cp, self.h0, self.w0)
+        e = F.interpolate(e, size=(h, w), mode="bilinear", align_corners=False)
+        feat = torch.cat([cam, lidar], 1)
+        om = self.offset(torch.cat([feat, e], 1))
+        offset, mask = om[:, :18], torch.sigmoid(om[:, 18:])
+        return torchvision.ops.deform_conv2d(feat, offset, self.weight, self.bias, padding=1, mask=mask)
+
+
+class SegmentationHead(nn.Module):
+    """BEVFusion BEVSegmentationHead: BEVGridTransform (grid_sample from the input BEV scope to the
+    output scope) then Conv-BN-ReLU x2 and a 1x1 classifier (BN in eval mode)."""
+
+    def __init__(self, c=16, classes=6, in_scope=((-51.2, 51.2, 0.8), (-51.2, 51.2, 0.8)),
+                 out_scope=((-50, 50, 2.0), (-50, 50, 2.0))):
+        super().__init__()
+        self.in_scope, self.out_scope = in_scope, out_scope
+        self.classifier = nn.Sequential(
+            nn.Conv2d(c, c, 3, padding=1, bias=False), nn.BatchNorm2d(c), nn.ReLU(True),
+            nn.Conv2d(c, c, 3, padding=1, bias=False), nn.BatchNorm2d(c), nn.ReLU(True),
+            nn.Conv2d(c, classes, 1))
+        for m in self.modules():
+            if isinstance(m, nn.BatchNorm2d):
+                nn.init.uniform_(m.weight, 0.5, 1.5)
+                nn.init.uniform_(m.bias, -0.2, 0.2)
+                m.running_mean.uniform_(-0.2, 0.2)
+                m.running_var.uniform_(0.5, 1.5)
+
+    def grid(self):
+        coords = []
+        for (imin, imax, _), (omin, omax, ostep) in zip(self.in_scope, self.out_scope):
+            v = torch.arange(omin + ostep / 2, omax, ostep)
+            coords.append((v - imin) / (imax - imin) * 2 - 1)
+        u, v = torch.meshgrid(coords, indexing="ij")
+        return torch.stack([v, u], dim=-1).unsqueeze(0)
+
+    def forward(self, x):
+        g = self.grid().to(x.dtype).expand(x.shape[0], -1, -1, -1)
+        x = F.grid_sample(x, g, mode="bilinear", align_corners=False)
+        return self.classifier(x)
+
+
+def sdta_block(dim=32):
+    block = edgenext.SplitTransposeBlock(dim, num_scales=2, num_heads=4, expand_ratio=4)
+    with torch.no_grad():  # layer scale of order 1 so the block is not an identity
+        block.gamma_xca.uniform_(0.5, 1.5)
+        block.gamma.uniform_(0.5, 1.5)
+    return block
+
+
+def run(model, inputs):
+    with torch.no_grad():
+        out = model(*inputs)
+    return (out,) if isinstance(out, torch.Tensor) else tuple(out)
+
+
+def export(name, model, inputs, input_names):
+    """Exports the f32 model; the expected outputs are the same model run in float64 (weights and
+    inputs are exactly their f32 values), rounded to f32 once: the function the file specifies,
+    without PyTorch's own f32 rounding. The f32 PyTorch outputs' distance to it is printed."""
+    model.eval()
+    out32 = run(model, inputs)
+    model64 = copy.deepcopy(model).double()
+    outputs = tuple(o.float() for o in run(model64, [t.double() for t in inputs]))
+    spread = max(float((a - b).abs().max() / b.abs().max()) for a, b in zip(out32, outputs))
+    d = os.path.join(OUT, name)
+    shutil.rmtree(d, ignore_errors=True)
+    os.makedirs(os.path.join(d, "test_data_set_0"))
+    path = os.path.join(d, "model.onnx")
+    torch.onnx.export(model, tuple(inputs), path, dynamo=True, opset_version=OPSET,
+                      input_names=input_names, external_data=False)
+    m = onnx.load(path)
+    onnx.checker.check_model(m)
+    for k, (t, decl) in enumerate(zip(inputs, m.graph.input)):
+        p = os.path.join(d, "test_data_set_0", f"input_{k}.pb")
+        open(p, "wb").write(numpy_helper.from_array(t.numpy(), decl.name).SerializeToString())
+    for k, (t, decl) in enumerate(zip(outputs, m.graph.output)):
+        p = os.path.join(d, "test_data_set_0", f"output_{k}.pb")
+        open(p, "wb").write(numpy_helper.from_array(t.numpy(), decl.name).SerializeToString())
+    ops = sorted({n.op_type for n in m.graph.node})
+    print(f"{name}: {len(m.graph.node)} nodes, ops {ops}; "
+          f"PyTorch f32 vs f64: max abs err / max abs = {spread:.2e}")
+
+
+def main():
+    torch.manual_seed(0)
+    bev = lambda c, h=16, w=16: torch.randn(1, c, h, w)
+    export("xalign_attention_fuser", AttentionFuser(), [bev(32), bev(32)], ["camera_bev", "lidar_bev"])
+    export("edgenext_sdta_block", sdta_block(), [bev(32)], ["x"])
+    pose = torch.eye(4).reshape(1, 16) + 0.1 * torch.randn(1, 16)
+    export("xalign_pose_dcn_fuser", PoseDcnFuser(), [bev(16), bev(16), pose],
+           ["camera_bev", "lidar_bev", "pose"])
+    export("bevfusion_segmentation_head", SegmentationHead(), [bev(16, 128, 128)], ["bev"])
+
+
+if __name__ == "__main__":
+    main()
