@@ -42,12 +42,18 @@ fn pytorch_exports_match_within_1e_5_of_peak() {
 
 #[test]
 fn passes_preserve_every_output() {
+    let mut shape_ops_folded = 0;
     for case in cases() {
         let graph = load::load_file(&case.join("model.onnx")).unwrap();
         let inputs = inputs_of(&case, &graph);
         let before = reference::run(&graph, &inputs).unwrap();
+        // Free dimensions (the dynamic-batch export) are fixed by the inputs at hand.
+        let fixed: HashMap<String, Vec<usize>> = inputs
+            .iter()
+            .map(|(n, t)| (n.clone(), t.shape.clone()))
+            .collect();
 
-        let shapes = passes::infer_shapes(&graph, &HashMap::new()).unwrap();
+        let shapes = passes::infer_shapes(&graph, &fixed).unwrap();
         for (o, t) in graph.outputs.iter().zip(&before) {
             assert_eq!(
                 shapes[&o.name].shape,
@@ -59,14 +65,25 @@ fn passes_preserve_every_output() {
             assert_eq!(shapes[&o.name].dtype, t.dtype());
         }
 
+        shape_ops_folded += graph.nodes.iter().filter(|n| n.op == "Shape").count();
         let mut folded = graph.clone();
-        passes::fold_constants(&mut folded, &HashMap::new()).unwrap();
+        passes::fold_constants(&mut folded, &fixed).unwrap();
         passes::fold_batch_norm(&mut folded);
         assert!(folded.nodes.len() <= graph.nodes.len());
+        // The shape arithmetic is gone once every dimension is known.
+        for n in &folded.nodes {
+            assert!(
+                !matches!(n.op.as_str(), "Shape" | "Size" | "ConstantOfShape"),
+                "{}: {} left after folding",
+                case.display(),
+                n.name
+            );
+        }
         let after = reference::run(&folded, &inputs).unwrap();
         for (a, b) in after.iter().zip(&before) {
             let e = onnx_test::compare(a, b).unwrap();
             assert!(e.max_rel_to_peak <= 1e-6, "{}: {e:?}", case.display());
         }
     }
+    assert!(shape_ops_folded > 0, "no case exercised Shape folding");
 }

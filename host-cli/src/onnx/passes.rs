@@ -19,7 +19,10 @@ fn shape_inputs(op: &str) -> &'static [usize] {
     match op {
         "Reshape" | "Expand" | "Tile" | "Split" | "Squeeze" | "Unsqueeze" => &[1],
         "ReduceMean" | "ReduceSum" | "ReduceMax" | "ReduceMin" | "ReduceProd" | "ReduceL2"
-        | "ReduceSumSquare" => &[1],
+        | "ReduceSumSquare" | "ReduceL1" | "ReduceLogSum" | "ReduceLogSumExp" => &[1],
+        "TopK" | "OneHot" => &[1],
+        // The number of non-zeros is the data itself.
+        "NonZero" => &[0],
         "Slice" => &[1, 2, 3, 4],
         "Pad" => &[1, 3],
         "ConstantOfShape" => &[0],

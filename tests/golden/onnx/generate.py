@@ -113,7 +113,7 @@ def run(model, inputs):
     return (out,) if isinstance(out, torch.Tensor) else tuple(out)
 
 
-def export(name, model, inputs, input_names):
+def export(name, model, inputs, input_names, dynamic_shapes=None):
     """Exports the f32 model; the expected outputs are the same model run in float64 (weights and
     inputs are exactly their f32 values), rounded to f32 once: the function the file specifies,
     without PyTorch's own f32 rounding. The f32 PyTorch outputs' distance to it is printed."""
@@ -127,7 +127,7 @@ def export(name, model, inputs, input_names):
     os.makedirs(os.path.join(d, "test_data_set_0"))
     path = os.path.join(d, "model.onnx")
     torch.onnx.export(model, tuple(inputs), path, dynamo=True, opset_version=OPSET,
-                      input_names=input_names, external_data=False)
+                      input_names=input_names, external_data=False, dynamic_shapes=dynamic_shapes)
     m = onnx.load(path)
     onnx.checker.check_model(m)
     for k, (t, decl) in enumerate(zip(inputs, m.graph.input)):
@@ -145,6 +145,13 @@ def main():
     torch.manual_seed(0)
     bev = lambda c, h=16, w=16: torch.randn(1, c, h, w)
     export("xalign_attention_fuser", AttentionFuser(), [bev(32), bev(32)], ["camera_bev", "lidar_bev"])
+    # The same fuser with a symbolic batch: the exporter emits Shape/Gather/Concat/Reshape
+    # arithmetic that constant folding must turn back into constants once the batch is known.
+    # (A sample batch of 2: torch.export specializes a dimension whose sample size is 1.)
+    batch = torch.export.Dim("batch", min=1, max=64)
+    two = lambda c: torch.randn(2, c, 16, 16)
+    export("xalign_attention_fuser_dynamic_batch", AttentionFuser(), [two(32), two(32)],
+           ["camera_bev", "lidar_bev"], dynamic_shapes=({0: batch}, {0: batch}))
     export("edgenext_sdta_block", sdta_block(), [bev(32)], ["x"])
     pose = torch.eye(4).reshape(1, 16) + 0.1 * torch.randn(1, 16)
     export("xalign_pose_dcn_fuser", PoseDcnFuser(), [bev(16), bev(16), pose],

@@ -49,8 +49,13 @@ pub fn unary(cx: &Ctx) -> Result<Tensor, Error> {
     let op = cx.node.op.as_str();
     match op {
         "Gelu" => cx.node.check_attrs(&["approximate"])?,
-        "LeakyRelu" => cx.node.check_attrs(&["alpha"])?,
+        "LeakyRelu" | "Elu" | "Celu" | "ThresholdedRelu" => cx.node.check_attrs(&["alpha"])?,
         "HardSigmoid" => cx.node.check_attrs(&["alpha", "beta"])?,
+        "Selu" => cx.node.check_attrs(&["alpha", "gamma"])?,
+        "Shrink" => cx.node.check_attrs(&["bias", "lambd"])?,
+        "IsInf" => cx
+            .node
+            .check_attrs(&["detect_negative", "detect_positive"])?,
         _ => cx.node.check_attrs(&[])?,
     }
     cx.count(1, 1)?;
@@ -76,6 +81,21 @@ pub fn unary(cx: &Ctx) -> Result<Tensor, Error> {
     }
     let alpha = |d: f32| cx.node.float("alpha", d).map(f64::from);
     let v = x.data.to_f64();
+    if op == "IsNaN" || op == "IsInf" {
+        let neg = cx.node.int("detect_negative", 1)? != 0;
+        let pos = cx.node.int("detect_positive", 1)? != 0;
+        let out = v
+            .iter()
+            .map(|&a| match op {
+                "IsNaN" => a.is_nan(),
+                _ => a.is_infinite() && ((a > 0.0 && pos) || (a < 0.0 && neg)),
+            })
+            .collect();
+        return Ok(Tensor {
+            shape: x.shape.clone(),
+            data: Data::Bool(out),
+        });
+    }
     let out: Vec<f64> = match op {
         "Abs" => v.iter().map(|a| a.abs()).collect(),
         "Ceil" => v.iter().map(|a| a.ceil()).collect(),
@@ -145,6 +165,60 @@ pub fn unary(cx: &Ctx) -> Result<Tensor, Error> {
             let al = alpha(0.2)?;
             let be = cx.node.float("beta", 0.5)? as f64;
             v.iter().map(|&a| (al * a + be).clamp(0.0, 1.0)).collect()
+        }
+        "Sinh" => v.iter().map(|a| a.sinh()).collect(),
+        "Cosh" => v.iter().map(|a| a.cosh()).collect(),
+        "Tan" => v.iter().map(|a| a.tan()).collect(),
+        "Asin" => v.iter().map(|a| a.asin()).collect(),
+        "Acos" => v.iter().map(|a| a.acos()).collect(),
+        "Atan" => v.iter().map(|a| a.atan()).collect(),
+        "Asinh" => v.iter().map(|a| a.asinh()).collect(),
+        "Acosh" => v.iter().map(|a| a.acosh()).collect(),
+        "Atanh" => v.iter().map(|a| a.atanh()).collect(),
+        // Round half to even, as the spec.
+        "Round" => v.iter().map(|a| a.round_ties_even()).collect(),
+        "Softsign" => v.iter().map(|a| a / (1.0 + a.abs())).collect(),
+        "Mish" => v
+            .iter()
+            .map(|&a| a * (if a > 30.0 { a } else { a.exp().ln_1p() }).tanh())
+            .collect(),
+        "Elu" => {
+            let al = alpha(1.0)?;
+            v.iter()
+                .map(|&a| if a < 0.0 { al * a.exp_m1() } else { a })
+                .collect()
+        }
+        "Celu" => {
+            let al = alpha(1.0)?;
+            v.iter()
+                .map(|&a| a.max(0.0) + (al * (a / al).exp_m1()).min(0.0))
+                .collect()
+        }
+        "Selu" => {
+            let al = alpha(1.673_263_2)?;
+            let ga = cx.node.float("gamma", 1.050_701)? as f64;
+            v.iter()
+                .map(|&a| ga * if a > 0.0 { a } else { al * a.exp_m1() })
+                .collect()
+        }
+        "ThresholdedRelu" => {
+            let al = alpha(1.0)?;
+            v.iter().map(|&a| if a > al { a } else { 0.0 }).collect()
+        }
+        "Shrink" => {
+            let bias = cx.node.float("bias", 0.0)? as f64;
+            let lambd = cx.node.float("lambd", 0.5)? as f64;
+            v.iter()
+                .map(|&a| {
+                    if a < -lambd {
+                        a + bias
+                    } else if a > lambd {
+                        a - bias
+                    } else {
+                        0.0
+                    }
+                })
+                .collect()
         }
         "HardSwish" => v
             .iter()
@@ -287,6 +361,96 @@ pub fn variadic(cx: &Ctx) -> Result<Tensor, Error> {
         shape,
         data: from_i128(dtype, &out),
     })
+}
+
+/// PRelu: `x < 0 ? slope·x : x`, the slope broadcast to X.
+pub fn prelu(cx: &Ctx) -> Result<Tensor, Error> {
+    cx.node.check_attrs(&[])?;
+    cx.count(2, 2)?;
+    let (x, slope) = (cx.input(0)?, cx.input(1)?);
+    let (shape, idx) = broadcast_all(cx, &[x, slope])?;
+    if shape != x.shape {
+        return Err(cx.err(format!(
+            "slope {:?} does not broadcast to X {:?}",
+            slope.shape, x.shape
+        )));
+    }
+    let (xv, sv) = (cx.floats(0)?, cx.floats(1)?);
+    let out: Vec<f64> = idx[0]
+        .iter()
+        .zip(&idx[1])
+        .map(|(&i, &j)| if xv[i] < 0.0 { sv[j] * xv[i] } else { xv[i] })
+        .collect();
+    Ok(float_tensor(x.dtype(), shape, &out))
+}
+
+/// Mod: `fmod=0` takes the sign of the divisor (Python `%`, `A − floor(A/B)·B`), `fmod=1` the
+/// sign of the dividend (C `fmod`). Float special cases follow the opset-28 text; integer
+/// division by zero is an error.
+pub fn modulo(cx: &Ctx) -> Result<Tensor, Error> {
+    cx.node.check_attrs(&["fmod"])?;
+    cx.count(2, 2)?;
+    let (a, b) = (cx.input(0)?, cx.input(1)?);
+    if a.dtype() != b.dtype() {
+        return Err(cx.err("input types differ"));
+    }
+    let fmod = cx.node.int("fmod", 0)? != 0;
+    let (shape, idx) = broadcast_all(cx, &[a, b])?;
+    if a.dtype().is_float() {
+        let (x, y) = (a.data.to_f64(), b.data.to_f64());
+        let out: Vec<f64> = idx[0]
+            .iter()
+            .zip(&idx[1])
+            .map(|(&i, &j)| {
+                if fmod {
+                    x[i] % y[j]
+                } else {
+                    python_mod(x[i], y[j])
+                }
+            })
+            .collect();
+        return Ok(float_tensor(a.dtype(), shape, &out));
+    }
+    let (x, y) = (ints_i128(&a.data), ints_i128(&b.data));
+    let mut out = Vec::with_capacity(idx[0].len());
+    for (&i, &j) in idx[0].iter().zip(&idx[1]) {
+        if y[j] == 0 {
+            return Err(cx.err("integer modulo by zero"));
+        }
+        let r = x[i] % y[j];
+        out.push(if !fmod && r != 0 && ((r < 0) != (y[j] < 0)) {
+            r + y[j]
+        } else {
+            r
+        });
+    }
+    Ok(Tensor {
+        shape,
+        data: from_i128(a.dtype(), &out),
+    })
+}
+
+fn python_mod(x: f64, y: f64) -> f64 {
+    if x.is_nan() || y.is_nan() || y == 0.0 || x.is_infinite() {
+        return f64::NAN;
+    }
+    if y.is_infinite() {
+        return if x == 0.0 {
+            0.0f64.copysign(y)
+        } else if (x > 0.0) == (y > 0.0) {
+            x
+        } else {
+            y
+        };
+    }
+    let r = x % y;
+    if r == 0.0 {
+        0.0f64.copysign(y)
+    } else if (r < 0.0) != (y < 0.0) {
+        r + y
+    } else {
+        r
+    }
 }
 
 pub fn compare(cx: &Ctx) -> Result<Tensor, Error> {

@@ -177,3 +177,194 @@ pub fn softmax(cx: &Ctx) -> Result<Tensor, Error> {
     }
     Ok(float_tensor(x.dtype(), x.shape.clone(), &out))
 }
+
+/// Normalizes each of `groups` blocks of `len` contiguous values to zero mean, unit variance
+/// (population variance, `eps` inside the root).
+fn standardize(v: &mut [f64], len: usize, eps: f64) {
+    for block in v.chunks_mut(len.max(1)) {
+        let n = block.len() as f64;
+        let mean = block.iter().sum::<f64>() / n;
+        let var = block.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / n;
+        let inv = 1.0 / (var + eps).sqrt();
+        block.iter_mut().for_each(|x| *x = (*x - mean) * inv);
+    }
+}
+
+pub fn instance_norm(cx: &Ctx) -> Result<Tensor, Error> {
+    cx.node.check_attrs(&["epsilon"])?;
+    cx.count(3, 3)?;
+    let x = cx.input(0)?;
+    if x.rank() < 2 {
+        return Err(cx.err("X needs a channel axis"));
+    }
+    let (n, c) = (x.shape[0], x.shape[1]);
+    let inner: usize = x.shape[2..].iter().product();
+    for i in 1..3 {
+        if cx.input(i)?.shape != [c] {
+            return Err(cx.err(format!("input {i} must be [{c}]")));
+        }
+    }
+    let (scale, bias) = (cx.floats(1)?, cx.floats(2)?);
+    let mut v = cx.floats(0)?;
+    standardize(&mut v, inner, cx.node.float("epsilon", 1e-5)? as f64);
+    for b in 0..n {
+        for ch in 0..c {
+            for e in &mut v[(b * c + ch) * inner..][..inner] {
+                *e = *e * scale[ch] + bias[ch];
+            }
+        }
+    }
+    Ok(float_tensor(x.dtype(), x.shape.clone(), &v))
+}
+
+/// GroupNormalization: opset 18 takes one scale and bias per group, opset 21 one per channel.
+pub fn group_norm(cx: &Ctx) -> Result<Tensor, Error> {
+    cx.node
+        .check_attrs(&["epsilon", "num_groups", "stash_type"])?;
+    cx.count(3, 3)?;
+    let x = cx.input(0)?;
+    if x.rank() < 2 {
+        return Err(cx.err("X needs a channel axis"));
+    }
+    let (n, c) = (x.shape[0], x.shape[1]);
+    let g = cx.node.int("num_groups", 0)?;
+    if g < 1 || c % g as usize != 0 {
+        return Err(cx
+            .node
+            .invalid_attr("num_groups", format!("{g} does not divide {c}")));
+    }
+    let g = g as usize;
+    let inner: usize = x.shape[2..].iter().product();
+    let per_channel = cx.opset >= 21;
+    let want = if per_channel { c } else { g };
+    for i in 1..3 {
+        if cx.input(i)?.shape != [want] {
+            return Err(cx.err(format!("input {i} must be [{want}] at opset {}", cx.opset)));
+        }
+    }
+    let (scale, bias) = (cx.floats(1)?, cx.floats(2)?);
+    let mut v = cx.floats(0)?;
+    standardize(
+        &mut v,
+        (c / g) * inner,
+        cx.node.float("epsilon", 1e-5)? as f64,
+    );
+    for b in 0..n {
+        for ch in 0..c {
+            let p = if per_channel { ch } else { ch / (c / g) };
+            for e in &mut v[(b * c + ch) * inner..][..inner] {
+                *e = *e * scale[p] + bias[p];
+            }
+        }
+    }
+    Ok(float_tensor(x.dtype(), x.shape.clone(), &v))
+}
+
+pub fn mean_variance_norm(cx: &Ctx) -> Result<Tensor, Error> {
+    cx.node.check_attrs(&["axes"])?;
+    cx.count(1, 1)?;
+    let x = cx.input(0)?;
+    let r = x.rank();
+    let axes: Vec<usize> = cx
+        .node
+        .ints("axes")?
+        .unwrap_or_else(|| vec![0, 2, 3])
+        .iter()
+        .map(|&a| norm_axis(cx.node, a, r))
+        .collect::<Result<_, _>>()?;
+    let v = cx.floats(0)?;
+    // Group elements by their coordinates off the normalized axes.
+    let st = crate::tensor::strides(&x.shape);
+    let key_shape: Vec<usize> = (0..r)
+        .map(|a| if axes.contains(&a) { 1 } else { x.shape[a] })
+        .collect();
+    let kst = crate::tensor::strides(&key_shape);
+    let groups: usize = key_shape.iter().product();
+    let mut sum = vec![0.0; groups];
+    let mut sq = vec![0.0; groups];
+    let mut cnt = vec![0usize; groups];
+    let key = |f: usize| -> usize {
+        (0..r)
+            .map(|a| {
+                if axes.contains(&a) {
+                    0
+                } else {
+                    (f / st[a]) % x.shape[a] * kst[a]
+                }
+            })
+            .sum()
+    };
+    for (f, &e) in v.iter().enumerate() {
+        let k = key(f);
+        sum[k] += e;
+        sq[k] += e * e;
+        cnt[k] += 1;
+    }
+    let out: Vec<f64> = v
+        .iter()
+        .enumerate()
+        .map(|(f, &e)| {
+            let k = key(f);
+            let mean = sum[k] / cnt[k] as f64;
+            let var = sq[k] / cnt[k] as f64 - mean * mean;
+            (e - mean) / (var.max(0.0).sqrt() + 1e-9)
+        })
+        .collect();
+    Ok(float_tensor(x.dtype(), x.shape.clone(), &out))
+}
+
+pub fn lp_norm(cx: &Ctx) -> Result<Tensor, Error> {
+    cx.node.check_attrs(&["axis", "p"])?;
+    cx.count(1, 1)?;
+    let x = cx.input(0)?;
+    let axis = norm_axis(cx.node, cx.node.int("axis", -1)?, x.rank())?;
+    let p = cx.node.int("p", 2)?;
+    if p != 1 && p != 2 {
+        return Err(cx.node.invalid_attr("p", format!("{p} (1 or 2)")));
+    }
+    let (outer, dim, inner) = (
+        x.shape[..axis].iter().product::<usize>(),
+        x.shape[axis],
+        x.shape[axis + 1..].iter().product::<usize>(),
+    );
+    let v = cx.floats(0)?;
+    let mut out = v.clone();
+    for o in 0..outer {
+        for i in 0..inner {
+            let at = |k: usize| (o * dim + k) * inner + i;
+            let norm = if p == 1 {
+                (0..dim).map(|k| v[at(k)].abs()).sum::<f64>()
+            } else {
+                (0..dim).map(|k| v[at(k)].powi(2)).sum::<f64>().sqrt()
+            };
+            for k in 0..dim {
+                out[at(k)] = if norm == 0.0 { 0.0 } else { v[at(k)] / norm };
+            }
+        }
+    }
+    Ok(float_tensor(x.dtype(), x.shape.clone(), &out))
+}
+
+pub fn hardmax(cx: &Ctx) -> Result<Tensor, Error> {
+    cx.node.check_attrs(&["axis"])?;
+    cx.count(1, 1)?;
+    let x = cx.input(0)?;
+    let axis = norm_axis(cx.node, cx.node.int("axis", -1)?, x.rank())?;
+    let (outer, dim, inner) = (
+        x.shape[..axis].iter().product::<usize>(),
+        x.shape[axis],
+        x.shape[axis + 1..].iter().product::<usize>(),
+    );
+    let v = cx.floats(0)?;
+    let mut out = vec![0.0; v.len()];
+    for o in 0..outer {
+        for i in 0..inner {
+            let at = |k: usize| (o * dim + k) * inner + i;
+            // The first maximum wins.
+            if let Some(best) = (0..dim).reduce(|b, k| if v[at(k)] > v[at(b)] { k } else { b }) {
+                out[at(best)] = 1.0;
+            }
+        }
+    }
+    Ok(float_tensor(x.dtype(), x.shape.clone(), &out))
+}

@@ -9,6 +9,7 @@ use crate::tensor::{strides, Data, Tensor};
 
 pub fn reduce(cx: &Ctx) -> Result<Tensor, Error> {
     let op = cx.node.op.as_str();
+    // ReduceLogSumExp sums exp(x) directly: fine for a referee in f64 (overflows past x ≈ 709).
     let axes_as_input = cx.opset >= if op == "ReduceSum" { 13 } else { 18 };
     let x = cx.input(0)?;
     let r = x.rank();
@@ -65,6 +66,8 @@ pub fn reduce(cx: &Ctx) -> Result<Tensor, Error> {
             "ReduceMin" if e.is_nan() || s.is_nan() => f64::NAN,
             "ReduceMin" => s.min(e),
             "ReduceL2" | "ReduceSumSquare" => *s + e * e,
+            "ReduceL1" => *s + e.abs(),
+            "ReduceLogSumExp" => *s + e.exp(),
             _ => *s + e,
         };
     });
@@ -72,6 +75,7 @@ pub fn reduce(cx: &Ctx) -> Result<Tensor, Error> {
     match op {
         "ReduceMean" => acc.iter_mut().for_each(|s| *s /= count as f64),
         "ReduceL2" => acc.iter_mut().for_each(|s| *s = s.sqrt()),
+        "ReduceLogSum" | "ReduceLogSumExp" => acc.iter_mut().for_each(|s| *s = s.ln()),
         _ => {}
     }
     let shape = if keep {
