@@ -212,11 +212,11 @@ fn errors_name_the_node_the_op_and_the_attribute() {
         other => panic!("{other:?}"),
     }
     let mut g = conv_bn_graph();
-    g.nodes[1].op = "InstanceNormalization".into();
+    g.nodes[1].op = "NonMaxSuppression".into();
     match reference::run(&g, &x) {
         Err(e @ Error::UnsupportedOp { .. }) => {
             assert!(
-                e.to_string().contains("'bn'") && e.to_string().contains("InstanceNormalization")
+                e.to_string().contains("'bn'") && e.to_string().contains("NonMaxSuppression")
             );
             assert!(e.is_unsupported());
         }
