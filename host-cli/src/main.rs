@@ -65,8 +65,13 @@ fn main() -> ExitCode {
             ExitCode::SUCCESS
         }
         Command::OnnxOps => {
+            use std::io::Write;
+            let mut out = std::io::stdout().lock();
+            // A closed pipe (`| head`) ends the listing quietly.
             for op in xalign_cli::reference::ops::SUPPORTED_OPS {
-                println!("{op}");
+                if writeln!(out, "{op}").is_err() {
+                    break;
+                }
             }
             ExitCode::SUCCESS
         }

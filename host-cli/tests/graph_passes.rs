@@ -215,9 +215,7 @@ fn errors_name_the_node_the_op_and_the_attribute() {
     g.nodes[1].op = "NonMaxSuppression".into();
     match reference::run(&g, &x) {
         Err(e @ Error::UnsupportedOp { .. }) => {
-            assert!(
-                e.to_string().contains("'bn'") && e.to_string().contains("NonMaxSuppression")
-            );
+            assert!(e.to_string().contains("'bn'") && e.to_string().contains("NonMaxSuppression"));
             assert!(e.is_unsupported());
         }
         other => panic!("{other:?}"),

@@ -19,9 +19,6 @@ use crate::tensor::{DType, Data, Tensor};
 
 /// Every op type this engine runs (the `ai.onnx` domain).
 pub const SUPPORTED_OPS: &[&str] = &[
-    "&[",
-    "&str]",
-    "=",
     "Abs",
     "Acos",
     "Acosh",
@@ -215,7 +212,7 @@ impl<'a> Ctx<'a> {
 /// Maps a possibly negative axis into `0..rank`.
 pub fn norm_axis(node: &Node, axis: i64, rank: usize) -> Result<usize, Error> {
     let r = rank as i64;
-    if axis < -r || axis >= r.max(1) && !(rank == 0 && axis == 0) {
+    if axis < -r || axis >= r {
         return Err(node.op_error(format!("axis {axis} out of range for rank {rank}")));
     }
     Ok(if axis < 0 {
@@ -335,5 +332,44 @@ pub fn run(node: &Node, opset: i64, inputs: &[Option<&Tensor>]) -> Result<Vec<Te
             op: node.op.clone(),
             domain: node.domain.clone(),
         }),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn bare(op: &str) -> Node {
+        Node {
+            name: "n".into(),
+            op: op.into(),
+            domain: String::new(),
+            inputs: vec![],
+            outputs: vec!["y".into()],
+            attrs: vec![],
+        }
+    }
+
+    #[test]
+    fn the_supported_list_is_exactly_what_dispatches() {
+        let mut sorted = SUPPORTED_OPS.to_vec();
+        sorted.sort();
+        sorted.dedup();
+        assert_eq!(sorted, SUPPORTED_OPS, "sorted, no duplicates");
+        for op in SUPPORTED_OPS {
+            assert!(op.chars().all(|c| c.is_ascii_alphanumeric()), "{op}");
+            // Without inputs every op fails, but never as an unknown op.
+            let r = run(&bare(op), 19, &[]);
+            assert!(
+                !matches!(r, Err(Error::UnsupportedOp { .. })),
+                "{op}: {r:?}"
+            );
+        }
+        for op in ["Loop", "If", "NonMaxSuppression", "QuantizeLinear", "Foo"] {
+            assert!(matches!(
+                run(&bare(op), 19, &[]),
+                Err(Error::UnsupportedOp { .. })
+            ));
+        }
     }
 }
