@@ -1,6 +1,11 @@
-//! Resize, nearest and (multi)linear, with every coordinate transformation mode of opset 11–19
-//! and `keep_aspect_ratio_policy`. Cubic interpolation and antialiasing are not implemented and
-//! are reported as unsupported attribute values.
+//! Resize: nearest, (multi)linear and cubic, with every coordinate transformation mode of opset
+//! 11–19, `keep_aspect_ratio_policy`, `exclude_outside` and antialiasing. Separable: each axis
+//! contributes (index, weight) taps and an output element sums over their product.
+//!
+//! Cubic is Keys' kernel with `cubic_coeff_a` (default −0.75) over the taps floor−1 … floor+2,
+//! indices clamped to the edge; `exclude_outside` zeroes taps outside the input and renormalizes.
+//! Antialiasing (linear and cubic, when downsampling) stretches the kernel by 1/scale and
+//! normalizes its weights, as the ONNX reference does.
 
 use super::{float_tensor, norm_axis, Ctx};
 use crate::onnx::Error;
@@ -27,18 +32,12 @@ pub fn resize(cx: &Ctx) -> Result<crate::tensor::Tensor, Error> {
     let x = cx.input(0)?;
     let r = x.rank();
     let mode = node.string("mode", "nearest")?;
-    if mode != "nearest" && mode != "linear" {
-        return Err(node.unsupported_attr(
-            "mode",
-            format!("'{mode}' (nearest and linear are implemented)"),
-        ));
+    if !["nearest", "linear", "cubic"].contains(&mode.as_str()) {
+        return Err(node.invalid_attr("mode", format!("'{mode}'")));
     }
-    if node.int("antialias", 0)? != 0 {
-        return Err(node.unsupported_attr("antialias", "antialiasing is not implemented"));
-    }
-    if node.int("exclude_outside", 0)? != 0 {
-        return Err(node.unsupported_attr("exclude_outside", "only used by cubic, not implemented"));
-    }
+    let antialias = node.int("antialias", 0)? != 0;
+    let exclude_outside = node.int("exclude_outside", 0)? != 0;
+    let cubic_a = node.float("cubic_coeff_a", -0.75)? as f64;
     let ctm = node.string("coordinate_transformation_mode", "half_pixel")?;
     let nearest_mode = node.string("nearest_mode", "round_prefer_floor")?;
     let extrapolation = node.float("extrapolation_value", 0.0)? as f64;
@@ -110,6 +109,10 @@ pub fn resize(cx: &Ctx) -> Result<crate::tensor::Tensor, Error> {
     }
     let mut taps: Vec<Vec<Option<Taps>>> = Vec::with_capacity(r);
     super::shape::checked_count(cx, &out_shape)?;
+    if antialias && axes.iter().any(|&a| scale[a] < 1.0 / 65536.0) {
+        // The stretched kernel would span more than 2^17 taps per output.
+        return Err(cx.err("antialiased downscale below 1/65536"));
+    }
     for a in 0..r {
         let (i_n, o_n) = (x.shape[a], out_shape[a]);
         let mut axis_taps = Vec::with_capacity(o_n);
@@ -192,13 +195,23 @@ pub fn resize(cx: &Ctx) -> Result<crate::tensor::Tensor, Error> {
                     other => return Err(node.invalid_attr("nearest_mode", format!("'{other}'"))),
                 };
                 vec![(idx.clamp(0.0, inf - 1.0) as usize, 1.0)]
-            } else {
+            } else if mode == "linear" && !antialias {
                 let xc = xo.clamp(0.0, inf - 1.0);
                 let i0 = xc.floor();
                 let w = xc - i0;
                 let i0 = i0 as usize;
                 let i1 = (i0 + 1).min(i_n - 1);
                 vec![(i0, 1.0 - w), (i1, w)]
+            } else {
+                kernel_taps(
+                    xo,
+                    i_n,
+                    &mode,
+                    if antialias { s.min(1.0) } else { 1.0 },
+                    antialias,
+                    exclude_outside,
+                    cubic_a,
+                )
             }));
         }
         taps.push(axis_taps);
@@ -236,4 +249,62 @@ pub fn resize(cx: &Ctx) -> Result<crate::tensor::Tensor, Error> {
         out.push(acc);
     });
     Ok(float_tensor(x.dtype(), out_shape, &out))
+}
+
+/// Taps of a linear or cubic kernel around `x` (unclamped) on an axis of `n` inputs. `scale` < 1
+/// stretches the kernel (antialiasing); weights are normalized when the kernel is stretched or
+/// taps are excluded.
+fn kernel_taps(
+    x: f64,
+    n: usize,
+    mode: &str,
+    scale: f64,
+    normalize: bool,
+    exclude_outside: bool,
+    a: f64,
+) -> Taps {
+    let f = x.floor();
+    let t = x - f;
+    let keys = |d: f64| {
+        let d = d.abs();
+        if d <= 1.0 {
+            ((a + 2.0) * d - (a + 3.0)) * d * d + 1.0
+        } else if d < 2.0 {
+            ((a * d - 5.0 * a) * d + 8.0 * a) * d - 4.0 * a
+        } else {
+            0.0
+        }
+    };
+    let reach = if mode == "cubic" { 2.0 } else { 1.0 };
+    let start = (-reach / scale).floor() as i64 + 1;
+    let end = 2 - start;
+    let mut taps: Vec<(i64, f64)> = (start..end)
+        .map(|i| {
+            let d = (i as f64 - t) * scale;
+            let w = if mode == "cubic" {
+                keys(d)
+            } else {
+                (1.0 - d.abs()).clamp(0.0, 1.0)
+            };
+            (f as i64 + i, w)
+        })
+        .collect();
+    let mut renorm = normalize;
+    if exclude_outside {
+        for (i, w) in &mut taps {
+            if *i < 0 || *i >= n as i64 {
+                *w = 0.0;
+            }
+        }
+        renorm = true;
+    }
+    if renorm {
+        let sum: f64 = taps.iter().map(|(_, w)| w).sum();
+        if sum != 0.0 {
+            taps.iter_mut().for_each(|(_, w)| *w /= sum);
+        }
+    }
+    taps.into_iter()
+        .map(|(i, w)| (i.clamp(0, n as i64 - 1) as usize, w))
+        .collect()
 }
