@@ -11,6 +11,7 @@ import shutil
 
 import numpy as np
 import onnx
+import onnxruntime as ort
 import timm.models.edgenext as edgenext
 import torch
 import torch.nn as nn
@@ -137,8 +138,13 @@ def export(name, model, inputs, input_names, dynamic_shapes=None):
         p = os.path.join(d, "test_data_set_0", f"output_{k}.pb")
         open(p, "wb").write(numpy_helper.from_array(t.numpy(), decl.name).SerializeToString())
     ops = sorted({n.op_type for n in m.graph.node})
-    print(f"{name}: {len(m.graph.node)} nodes, ops {ops}; "
-          f"PyTorch f32 vs f64: max abs err / max abs = {spread:.2e}")
+    # ONNX Runtime on the same file, as a second opinion on the semantics.
+    sess = ort.InferenceSession(path, providers=["CPUExecutionProvider"])
+    got = sess.run(None, {d.name: t.numpy() for d, t in zip(m.graph.input, inputs)})
+    ort_spread = max(float(np.abs(a - b.numpy()).max() / np.abs(b.numpy()).max())
+                     for a, b in zip(got, outputs))
+    print(f"{name}: {len(m.graph.node)} nodes, ops {ops}; max abs err / max abs against the f64 "
+          f"truth: PyTorch f32 {spread:.2e}, ONNX Runtime {ort_spread:.2e}")
 
 
 def main():
