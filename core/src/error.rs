@@ -55,6 +55,8 @@ pub enum Error {
     AccumulationTooDeep,
     /// Broadcasting between two shapes is not possible.
     IncompatibleBroadcast,
+    /// The output buffer's element type is not the one the plan was built for (int8 vs i16).
+    OutputTypeMismatch,
     /// Too many inputs for a fixed-capacity op (e.g. concat).
     TooManyInputs,
     /// A lookup table or coordinate table buffer is too small.
@@ -99,6 +101,9 @@ impl fmt::Display for Error {
                 f.write_str("accumulation depth could overflow the i32 accumulator")
             }
             Error::IncompatibleBroadcast => f.write_str("shapes cannot be broadcast together"),
+            Error::OutputTypeMismatch => {
+                f.write_str("output element type differs from the plan's (int8 vs i16)")
+            }
             Error::TooManyInputs => f.write_str("more inputs than the op's fixed capacity"),
             Error::TableTooSmall { needed, actual } => {
                 write!(f, "table holds {actual} entries, plan needs {needed}")

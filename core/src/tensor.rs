@@ -305,6 +305,19 @@ impl Requant<'_> {
         check_activation_range(self.act_min, self.act_max)
     }
 
+    /// Validates for an **i16** output (the offset conv of the deformable block): zero point and
+    /// clamp within -32768..=32767.
+    pub fn validate_i16(&self, channels: usize) -> Result<()> {
+        check_requant_arrays(self.multipliers, self.shifts, channels)?;
+        if !(-32768..=32767).contains(&self.output_zero_point) {
+            return Err(Error::InvalidZeroPoint);
+        }
+        if self.act_min > self.act_max || self.act_min < -32768 || self.act_max > 32767 {
+            return Err(Error::InvalidActivationRange);
+        }
+        Ok(())
+    }
+
     /// Multiplier and shift of output channel `c` (per-tensor arrays broadcast).
     #[inline]
     pub fn channel(&self, c: usize) -> (i32, i32) {
@@ -324,6 +337,24 @@ impl Requant<'_> {
             None => acc,
         };
         self.apply(acc, c)
+    }
+
+    /// [`Requant::apply_biased`] to an i16 output (plans built with [`Requant::validate_i16`]).
+    #[inline]
+    pub fn apply_biased_i16(&self, acc: i32, bias: Option<&[i32]>, c: usize) -> i16 {
+        let acc = match bias {
+            Some(b) => acc.wrapping_add(b[c]),
+            None => acc,
+        };
+        let (m, s) = self.channel(c);
+        crate::fixed::requantize(
+            acc,
+            m,
+            s,
+            self.output_zero_point,
+            self.act_min,
+            self.act_max,
+        ) as i16
     }
 
     /// Requantizes an accumulator of output channel `c` to int8.

@@ -162,6 +162,47 @@ simd_matches_reference!(
 );
 
 simd_matches_reference!(
+    conv_i16_simd_equals_reference_and_int8_is_its_clamp,
+    96,
+    conv_case(),
+    |c: ConvCase| {
+        let rq16 = Requant {
+            multipliers: &c.rq.0,
+            shifts: &c.rq.1,
+            output_zero_point: 0,
+            act_min: -32768,
+            act_max: 32767,
+        };
+        let plan =
+            conv::Conv2dPlan::new_i16(c.params, c.input, c.zp, c.filter, &c.w, Some(&c.bias), rq16)
+                .unwrap();
+        let n = plan.output.n * plan.output.h * plan.output.w * plan.output.c;
+        let (mut a, mut b) = (vec![0i16; n], vec![1i16; n]);
+        let mut scratch = vec![0u8; plan.scratch_bytes];
+        conv::reference::eval_i16(&plan, &c.x, &mut a).unwrap();
+        conv::eval_i16(&plan, &c.x, &mut b, &mut scratch).unwrap();
+        prop_assert_eq!(&a, &b);
+        // The int8 plan with the same multipliers is the i16 result clamped to int8.
+        let rq8 = Requant {
+            act_min: -128,
+            act_max: 127,
+            ..rq16
+        };
+        let p8 = conv::Conv2dPlan::new(c.params, c.input, c.zp, c.filter, &c.w, Some(&c.bias), rq8)
+            .unwrap();
+        let mut c8 = vec![0i8; n];
+        conv::reference::eval(&p8, &c.x, &mut c8).unwrap();
+        for (x8, x16) in c8.iter().zip(&a) {
+            prop_assert_eq!(*x8 as i16, (*x16).clamp(-128, 127));
+        }
+        // Writing into the wrong element type is refused.
+        let mut wrong = vec![0i8; n];
+        prop_assert!(conv::eval(&plan, &c.x, &mut wrong, &mut scratch).is_err());
+        Ok(())
+    }
+);
+
+simd_matches_reference!(
     transpose_conv_simd_equals_reference,
     128,
     (

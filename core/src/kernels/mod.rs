@@ -4,6 +4,7 @@
 
 pub mod concat;
 pub mod conv;
+pub mod deform;
 pub mod elementwise;
 pub mod fully_connected;
 pub mod grid_sample;

@@ -10,6 +10,11 @@
 //! multiplier is `out / in` (TFLite's `[1, kh, kw, out]` depthwise weights transpose to
 //! `[out, kh, kw, 1]`).
 //!
+//! Output type: int8 ([`Conv2dPlan::new`], [`eval`]) or i16 ([`Conv2dPlan::new_i16`],
+//! [`eval_i16`]) — the same accumulator and the same MultiplyByQuantizedMultiplier, clamped to the
+//! i16 range instead of int8. The deformable block's offset conv uses i16, because offsets of
+//! tens of pixels need more than 8 bits (docs/quantization.md, "Deformable convolution").
+//!
 //! Overflow: the accumulation depth `kh·kw·(in / groups)` is capped at
 //! [`MAX_ACCUMULATION_DEPTH`](super::MAX_ACCUMULATION_DEPTH), so the product sum fits in i32.
 
@@ -51,6 +56,15 @@ impl Default for Conv2dParams {
     }
 }
 
+/// Element type a plan writes.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ConvOutput {
+    /// int8, the default.
+    I8,
+    /// i16 (requantized straight from the i32 accumulators).
+    I16,
+}
+
 /// A checked convolution: shapes, borrowed weights, bias and requantization.
 #[derive(Debug, Clone, Copy)]
 pub struct Conv2dPlan<'a> {
@@ -72,6 +86,8 @@ pub struct Conv2dPlan<'a> {
     pub requant: Requant<'a>,
     /// Scratch bytes `eval` needs.
     pub scratch_bytes: usize,
+    /// What `eval` writes: int8 ([`eval`]) or i16 ([`eval_i16`]).
+    pub output_type: ConvOutput,
 }
 
 impl<'a> Conv2dPlan<'a> {
@@ -85,6 +101,51 @@ impl<'a> Conv2dPlan<'a> {
         weights: &'a [i8],
         bias: Option<&'a [i32]>,
         requant: Requant<'a>,
+    ) -> Result<Self> {
+        Self::build(
+            params,
+            input,
+            input_zero_point,
+            filter,
+            weights,
+            bias,
+            requant,
+            ConvOutput::I8,
+        )
+    }
+
+    /// Like [`Conv2dPlan::new`] for an i16 output: `requant` is checked against the i16 range.
+    pub fn new_i16(
+        params: Conv2dParams,
+        input: Shape4,
+        input_zero_point: i32,
+        filter: Shape4,
+        weights: &'a [i8],
+        bias: Option<&'a [i32]>,
+        requant: Requant<'a>,
+    ) -> Result<Self> {
+        Self::build(
+            params,
+            input,
+            input_zero_point,
+            filter,
+            weights,
+            bias,
+            requant,
+            ConvOutput::I16,
+        )
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    fn build(
+        params: Conv2dParams,
+        input: Shape4,
+        input_zero_point: i32,
+        filter: Shape4,
+        weights: &'a [i8],
+        bias: Option<&'a [i32]>,
+        requant: Requant<'a>,
+        output_type: ConvOutput,
     ) -> Result<Self> {
         input.elements()?;
         check_len(weights.len(), filter.elements()?)?;
@@ -121,7 +182,10 @@ impl<'a> Conv2dPlan<'a> {
         if let Some(b) = bias {
             check_len(b.len(), filter.n)?;
         }
-        requant.validate(filter.n)?;
+        match output_type {
+            ConvOutput::I8 => requant.validate(filter.n)?,
+            ConvOutput::I16 => requant.validate_i16(filter.n)?,
+        }
         let scratch_bytes = simd::scratch_elems(input, filter, groups).map_or(0, |(i16s, i32s)| {
             scratch_bytes_for::<i16>(i16s) + scratch_bytes_for::<i32>(i32s)
         });
@@ -135,6 +199,7 @@ impl<'a> Conv2dPlan<'a> {
             bias,
             requant,
             scratch_bytes,
+            output_type,
         })
     }
 
@@ -149,7 +214,10 @@ impl<'a> Conv2dPlan<'a> {
         (o.n * o.h * o.w * o.c) as u64 * (self.filter.h * self.filter.w * self.filter.c) as u64
     }
 
-    pub(crate) fn check_io(&self, input: &[i8], output: &[i8]) -> Result<()> {
+    pub(crate) fn check_io<T: ConvOut>(&self, input: &[i8], output: &[T]) -> Result<()> {
+        if T::TYPE != self.output_type {
+            return Err(Error::OutputTypeMismatch);
+        }
         check_len(
             input.len(),
             self.input.n * self.input.h * self.input.w * self.input.c,
@@ -158,6 +226,45 @@ impl<'a> Conv2dPlan<'a> {
             output.len(),
             self.output.n * self.output.h * self.output.w * self.output.c,
         )
+    }
+}
+
+/// An output element type of the convolution: how an accumulator becomes one.
+pub trait ConvOut: Copy + Default {
+    /// The plan output type that writes this element.
+    const TYPE: ConvOutput;
+    /// Bias, requantize and clamp output channel `c`.
+    fn finish(plan: &Conv2dPlan<'_>, acc: i32, c: usize) -> Self;
+}
+
+impl ConvOut for i8 {
+    const TYPE: ConvOutput = ConvOutput::I8;
+    #[inline(always)]
+    fn finish(plan: &Conv2dPlan<'_>, acc: i32, c: usize) -> i8 {
+        plan.requant.apply_biased(acc, plan.bias, c)
+    }
+}
+
+impl ConvOut for i16 {
+    const TYPE: ConvOutput = ConvOutput::I16;
+    #[inline(always)]
+    fn finish(plan: &Conv2dPlan<'_>, acc: i32, c: usize) -> i16 {
+        plan.requant.apply_biased_i16(acc, plan.bias, c)
+    }
+}
+
+/// Runs an i16-output convolution ([`Conv2dPlan::new_i16`]) on the fast path (or the reference
+/// under `force-scalar`). Depthwise i16 plans run the reference loops.
+pub fn eval_i16(
+    plan: &Conv2dPlan<'_>,
+    input: &[i8],
+    output: &mut [i16],
+    scratch: &mut [u8],
+) -> Result<()> {
+    if cfg!(feature = "force-scalar") || plan.is_depthwise() {
+        reference::eval_generic(plan, input, output)
+    } else {
+        simd::eval_grouped_generic(plan, input, output, scratch)
     }
 }
 

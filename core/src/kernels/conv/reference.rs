@@ -1,10 +1,24 @@
 //! The specification: plain loops, no cleverness, never optimized.
 
-use super::Conv2dPlan;
+use super::{Conv2dPlan, ConvOut};
 use crate::error::Result;
 
-/// Reference convolution (see the module docs for the formula).
+/// Reference convolution (see the module docs for the formula), int8 output.
 pub fn eval(plan: &Conv2dPlan<'_>, input: &[i8], output: &mut [i8]) -> Result<()> {
+    eval_generic(plan, input, output)
+}
+
+/// Reference i16-output convolution ([`super::Conv2dPlan::new_i16`]).
+pub fn eval_i16(plan: &Conv2dPlan<'_>, input: &[i8], output: &mut [i16]) -> Result<()> {
+    eval_generic(plan, input, output)
+}
+
+/// Reference convolution into either output type.
+pub fn eval_generic<T: ConvOut>(
+    plan: &Conv2dPlan<'_>,
+    input: &[i8],
+    output: &mut [T],
+) -> Result<()> {
     plan.check_io(input, output)?;
     let (is, fs, os, p) = (plan.input, plan.filter, plan.output, plan.params);
     let out_per_group = fs.n / p.groups;
@@ -34,8 +48,7 @@ pub fn eval(plan: &Conv2dPlan<'_>, input: &[i8], output: &mut [i8]) -> Result<()
                             }
                         }
                     }
-                    output[os.offset(b, oy, ox, co)] =
-                        plan.requant.apply_biased(acc, plan.bias, co);
+                    output[os.offset(b, oy, ox, co)] = T::finish(plan, acc, co);
                 }
             }
         }

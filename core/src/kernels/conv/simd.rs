@@ -7,7 +7,7 @@
 //! weight row, four output channels at a time. Depthwise convolutions vectorize over channels
 //! with weights transposed once per call to `[tap][channel]`.
 
-use super::Conv2dPlan;
+use super::{Conv2dPlan, ConvOut};
 use crate::error::{Error, Result};
 use crate::kernels::simd_util::{
     dot1, dot4, dot4x2, load_i32x8, requant_x8, take_scratch, widen_i8x8_to_i32,
@@ -53,6 +53,22 @@ pub fn eval(
     }
 }
 
+/// The dense/grouped fast path into either output type (depthwise plans are refused: i16
+/// depthwise runs the reference).
+pub fn eval_grouped_generic<T: ConvOut>(
+    plan: &Conv2dPlan<'_>,
+    input: &[i8],
+    output: &mut [T],
+    scratch: &mut [u8],
+) -> Result<()> {
+    plan.check_io(input, output)?;
+    check_scratch(scratch.len(), plan.scratch_bytes)?;
+    if plan.is_depthwise() {
+        return super::reference::eval_generic(plan, input, output);
+    }
+    grouped(plan, input, output, scratch)
+}
+
 fn scratch_err(plan: &Conv2dPlan<'_>, have: usize) -> Error {
     Error::ScratchTooSmall {
         needed: plan.scratch_bytes,
@@ -60,10 +76,10 @@ fn scratch_err(plan: &Conv2dPlan<'_>, have: usize) -> Error {
     }
 }
 
-fn grouped(
+fn grouped<T: ConvOut>(
     plan: &Conv2dPlan<'_>,
     input: &[i8],
-    output: &mut [i8],
+    output: &mut [T],
     scratch: &mut [u8],
 ) -> Result<()> {
     let (fs, os, p) = (plan.filter, plan.output, plan.params);
@@ -101,22 +117,22 @@ fn grouped(
                         if pair {
                             let accs = dot4x2(pg0, pg1, 0, rows);
                             for j in 0..4 {
-                                output[o0 + co + j] = finish(plan, accs[0][j], co + j);
-                                output[o0 + os.c + co + j] = finish(plan, accs[1][j], co + j);
+                                output[o0 + co + j] = T::finish(plan, accs[0][j], co + j);
+                                output[o0 + os.c + co + j] = T::finish(plan, accs[1][j], co + j);
                             }
                         } else {
                             let accs = dot4(pg0, 0, rows);
                             for j in 0..4 {
-                                output[o0 + co + j] = finish(plan, accs[j], co + j);
+                                output[o0 + co + j] = T::finish(plan, accs[j], co + j);
                             }
                         }
                         co += 4;
                     }
                     while co < end {
                         let r = row(plan, co, k);
-                        output[o0 + co] = finish(plan, dot1(pg0, 0, r), co);
+                        output[o0 + co] = T::finish(plan, dot1(pg0, 0, r), co);
                         if pair {
-                            output[o0 + os.c + co] = finish(plan, dot1(pg1, 0, r), co);
+                            output[o0 + os.c + co] = T::finish(plan, dot1(pg1, 0, r), co);
                         }
                         co += 1;
                     }
