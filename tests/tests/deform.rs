@@ -417,7 +417,9 @@ fn zero_offsets_and_full_mask_are_a_plain_convolution() {
     let input = Shape4::new(1, 6, 7, 4);
     let filter = Shape4::new(5, 3, 3, 4);
     let x: Vec<i8> = (0..168).map(|i| ((i * 37) % 255) as i8).collect();
-    let w: Vec<i8> = (0..180).map(|i| ((i * 53) % 200) as i8 - 100).collect();
+    let w: Vec<i8> = (0..180)
+        .map(|i| (((i * 53) % 200) as i32 - 100) as i8)
+        .collect();
     let bias: Vec<i32> = vec![100, -200, 300, 0, 5];
     let (mut m, mut s) = ([0i32; 5], [0i32; 5]);
     let s_w = [0.01f32; 5];
@@ -541,7 +543,10 @@ fn plan_errors() {
     let mut scratch = vec![0u8; ok.scratch_bytes];
     assert!(deform::eval(&ok, &x, &off, None, &mut out, &mut scratch).is_err());
     assert!(deform::eval(&ok, &x, &off[1..], Some(&mask), &mut out, &mut scratch).is_err());
-    assert!(deform::eval(&ok, &x, &off, Some(&mask), &mut out, &mut scratch[1..]).is_err());
+    if !xalign_core::FORCE_SCALAR {
+        // (The reference path needs no scratch.)
+        assert!(deform::eval(&ok, &x, &off, Some(&mask), &mut out, &mut scratch[1..]).is_err());
+    }
     assert!(out.iter().all(|&v| v == 9));
     deform::eval(&ok, &x, &off, Some(&mask), &mut out, &mut scratch).unwrap();
     assert!(OffsetScale::from_scale(1e30).is_err());
