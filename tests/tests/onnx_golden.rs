@@ -41,6 +41,20 @@ fn pytorch_exports_match_within_1e_5_of_peak() {
 }
 
 #[test]
+fn deform_conv_matches_torchvision_on_every_configuration() {
+    // tests/golden/onnx/deform: fractional and far offsets, offset groups 1/2, groups 1/2,
+    // stride 2, dilation 2, with and without mask, non-square inputs and kernel.
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("golden/onnx/deform");
+    let cases = onnx_test::collect_cases(&[root]).unwrap();
+    assert!(cases.len() >= 9);
+    for case in cases {
+        let r = onnx_test::run_case(&case, None);
+        assert_eq!(r.status, Status::Pass, "{r}");
+        assert!(r.max_rel_to_peak <= 1e-5, "{r}");
+    }
+}
+
+#[test]
 fn passes_preserve_every_output() {
     let mut shape_ops_folded = 0;
     for case in cases() {

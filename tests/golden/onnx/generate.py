@@ -20,6 +20,7 @@ import torchvision.ops
 from onnx import numpy_helper
 
 OUT = os.path.join(os.path.dirname(os.path.abspath(__file__)), "cases")
+OUT_DEFORM = os.path.join(os.path.dirname(os.path.abspath(__file__)), "deform")
 OPSET = 19
 
 
@@ -147,6 +148,62 @@ def export(name, model, inputs, input_names, dynamic_shapes=None):
           f"truth: PyTorch f32 {spread:.2e}, ONNX Runtime {ort_spread:.2e}")
 
 
+def deform_case(name, n, c, h, w, m, k, stride, pad, dil, groups, og, masked, offset_px, seed):
+    """One DeformConv node against torchvision.ops.deform_conv2d run in float64."""
+    g = torch.Generator().manual_seed(seed)
+    kh, kw = k
+    oh = (h + 2 * pad[0] - dil[0] * (kh - 1) - 1) // stride[0] + 1
+    ow = (w + 2 * pad[1] - dil[1] * (kw - 1) - 1) // stride[1] + 1
+    x = torch.randn(n, c, h, w, generator=g)
+    wt = torch.randn(m, c // groups, kh, kw, generator=g) * 0.2
+    b = torch.randn(m, generator=g) * 0.1
+    # Fractional offsets, scaled so some samples leave the image on every side.
+    off = torch.randn(n, 2 * og * kh * kw, oh, ow, generator=g) * offset_px
+    mask = torch.rand(n, og * kh * kw, oh, ow, generator=g) if masked else None
+    y = torchvision.ops.deform_conv2d(x.double(), off.double(), wt.double(), b.double(), stride=stride,
+                                      padding=pad, dilation=dil,
+                                      mask=None if mask is None else mask.double()).float()
+    from onnx import helper, TensorProto as TP
+    ins = ["X", "W", "offset", "B"] + (["mask"] if masked else [])
+    node = helper.make_node("DeformConv", ins, ["Y"], dilations=list(dil), group=groups,
+                            offset_group=og, kernel_shape=[kh, kw], pads=[pad[0], pad[1], pad[0], pad[1]],
+                            strides=list(stride))
+    arrays = [x, wt, off, b] + ([mask] if masked else [])
+    graph = helper.make_graph([node], name, [helper.make_tensor_value_info(nm, TP.FLOAT, list(a.shape))
+                                             for nm, a in zip(ins, arrays)],
+                              [helper.make_tensor_value_info("Y", TP.FLOAT, list(y.shape))])
+    model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 19)])
+    onnx.checker.check_model(model)
+    d = os.path.join(OUT_DEFORM, name)
+    shutil.rmtree(d, ignore_errors=True)
+    os.makedirs(os.path.join(d, "test_data_set_0"))
+    onnx.save(model, os.path.join(d, "model.onnx"))
+    for k_, (nm, a) in enumerate(zip(ins, arrays)):
+        open(os.path.join(d, "test_data_set_0", f"input_{k_}.pb"), "wb").write(
+            numpy_helper.from_array(a.numpy(), nm).SerializeToString())
+    open(os.path.join(d, "test_data_set_0", "output_0.pb"), "wb").write(
+        numpy_helper.from_array(y.numpy(), "Y").SerializeToString())
+    print(f"{name}: X {list(x.shape)} -> Y {list(y.shape)}")
+
+
+def deform_cases():
+    """torchvision DCNv2 golden vectors: fractional offsets that leave the image on every side,
+    offset groups 1 and 2, groups 1 and 2, stride 2, dilation 2, with and without mask, non-square."""
+    cases = [
+        ("dcn_basic_mask", 1, 8, 9, 11, 6, (3, 3), (1, 1), (1, 1), (1, 1), 1, 1, True, 1.5),
+        ("dcn_no_mask", 1, 8, 9, 11, 6, (3, 3), (1, 1), (1, 1), (1, 1), 1, 1, False, 1.5),
+        ("dcn_offset_groups_2", 2, 8, 7, 10, 4, (3, 3), (1, 1), (1, 1), (1, 1), 1, 2, True, 2.0),
+        ("dcn_groups_2", 1, 8, 8, 6, 6, (3, 3), (1, 1), (1, 1), (1, 1), 2, 1, True, 2.0),
+        ("dcn_groups_2_offset_groups_2", 1, 8, 6, 9, 4, (3, 3), (1, 1), (1, 1), (1, 1), 2, 2, False, 2.5),
+        ("dcn_stride_2", 1, 6, 12, 9, 5, (3, 3), (2, 2), (1, 1), (1, 1), 1, 1, True, 1.5),
+        ("dcn_dilation_2", 1, 6, 10, 13, 5, (3, 3), (1, 1), (2, 2), (2, 2), 1, 1, True, 1.5),
+        ("dcn_far_offsets", 1, 4, 5, 7, 3, (3, 3), (1, 1), (1, 1), (1, 1), 1, 1, True, 8.0),
+        ("dcn_kernel_2x3_nonsquare", 1, 5, 7, 12, 4, (2, 3), (2, 1), (0, 1), (1, 2), 1, 1, True, 1.0),
+    ]
+    for i, c in enumerate(cases):
+        deform_case(*c, seed=100 + i)
+
+
 def main():
     torch.manual_seed(0)
     bev = lambda c, h=16, w=16: torch.randn(1, c, h, w)
@@ -163,6 +220,7 @@ def main():
     export("xalign_pose_dcn_fuser", PoseDcnFuser(), [bev(16), bev(16), pose],
            ["camera_bev", "lidar_bev", "pose"])
     export("bevfusion_segmentation_head", SegmentationHead(), [bev(16, 128, 128)], ["bev"])
+    deform_cases()
 
 
 if __name__ == "__main__":
