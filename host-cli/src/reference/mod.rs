@@ -89,6 +89,28 @@ pub fn run(graph: &Graph, inputs: &[(String, Tensor)]) -> Result<Vec<Tensor>, Er
         .collect()
 }
 
+/// Runs `graph` and returns every value it computes (inputs, initializers excluded), by name:
+/// what calibration and per-layer error reports need.
+pub fn run_all(
+    graph: &Graph,
+    inputs: &[(String, Tensor)],
+) -> Result<HashMap<String, Tensor>, Error> {
+    let mut g = graph.clone();
+    g.outputs = graph
+        .nodes
+        .iter()
+        .flat_map(|n| n.outputs.iter())
+        .filter(|o| !o.is_empty())
+        .map(|o| crate::onnx::ValueInfo {
+            name: o.clone(),
+            dtype: None,
+            shape: None,
+        })
+        .collect();
+    let values = run(&g, inputs)?;
+    Ok(g.outputs.into_iter().map(|v| v.name).zip(values).collect())
+}
+
 fn check_input(v: &crate::onnx::ValueInfo, t: &Tensor) -> Result<(), Error> {
     use crate::onnx::Dim;
     if let Some(d) = v.dtype {

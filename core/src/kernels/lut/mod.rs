@@ -88,3 +88,14 @@ pub fn eval(plan: &LutPlan, input: &[i8], output: &mut [i8]) -> Result<()> {
         simd::eval(plan, input, output)
     }
 }
+
+/// Applies the table and writes `q + 128` as u8: the unsigned form of a table whose output zero
+/// point is −128 — a sigmoid table with output scale 1/256 then yields the deformable conv's
+/// u8 mask `m`, probability `m/256`.
+pub fn eval_u8(plan: &LutPlan, input: &[i8], output: &mut [u8]) -> Result<()> {
+    check_len(output.len(), input.len())?;
+    for (o, &q) in output.iter_mut().zip(input) {
+        *o = (plan.table[q as u8 as usize] as u8) ^ 0x80;
+    }
+    Ok(())
+}

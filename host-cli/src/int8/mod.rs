@@ -1,0 +1,121 @@
+//! Host-side int8 quantization helpers and blocks composed from `xalign-core` kernels: the
+//! calibration and weight quantization rules written once, and X-Align blocks run end to end in
+//! int8 from their f32 ONNX export so their error can be measured against the f32 engine.
+
+pub mod pose_dcn;
+
+use crate::tensor::Tensor;
+
+/// Per-tensor asymmetric int8 parameters covering `[lo, hi]` (widened to include 0, so zero is
+/// exact): `scale = (hi − lo)/255`, `zp = round(−128 − lo/scale)`.
+pub fn int8_params(lo: f32, hi: f32) -> (f32, i32) {
+    let (lo, hi) = (lo.min(0.0), hi.max(0.0));
+    let scale = if hi > lo { (hi - lo) / 255.0 } else { 1e-6 };
+    let zp = (-128.0 - lo / scale).round().clamp(-128.0, 127.0) as i32;
+    (scale, zp)
+}
+
+/// Symmetric scale for a signed type with `qmax` (127 for int8, 32767 for i16) covering `|v|`.
+pub fn symmetric_scale(max_abs: f32, qmax: f32) -> f32 {
+    if max_abs > 0.0 {
+        max_abs / qmax
+    } else {
+        1e-6
+    }
+}
+
+/// Min and max over every value of a tensor list (e.g. one tensor over calibration frames).
+pub fn range(ts: &[&Tensor]) -> (f32, f32) {
+    let mut lo = f32::INFINITY;
+    let mut hi = f32::NEG_INFINITY;
+    for t in ts {
+        for &v in t.as_f32().unwrap_or(&[]) {
+            lo = lo.min(v);
+            hi = hi.max(v);
+        }
+    }
+    if lo > hi {
+        (0.0, 0.0)
+    } else {
+        (lo, hi)
+    }
+}
+
+/// Quantizes f32 values to int8 with round-half-away and saturation.
+pub fn quantize_i8(v: &[f32], scale: f32, zp: i32) -> Vec<i8> {
+    v.iter()
+        .map(|&x| ((x / scale).round() as i32 + zp).clamp(-128, 127) as i8)
+        .collect()
+}
+
+/// Per-output-channel symmetric int8 weights: `(weights, scales)` for `rows` rows of `per`.
+pub fn quantize_weights(w: &[f32], rows: usize) -> (Vec<i8>, Vec<f32>) {
+    let per = w.len() / rows.max(1);
+    let mut q = Vec::with_capacity(w.len());
+    let mut scales = Vec::with_capacity(rows);
+    for r in 0..rows {
+        let row = &w[r * per..(r + 1) * per];
+        let s = symmetric_scale(row.iter().fold(0.0f32, |a, v| a.max(v.abs())), 127.0);
+        scales.push(s);
+        q.extend(
+            row.iter()
+                .map(|&x| (x / s).round().clamp(-127.0, 127.0) as i8),
+        );
+    }
+    (q, scales)
+}
+
+/// Bias at `input_scale · weight_scale[m]`, rounded, saturated to i32.
+pub fn quantize_bias(b: &[f32], input_scale: f32, weight_scales: &[f32]) -> Vec<i32> {
+    b.iter()
+        .zip(weight_scales)
+        .map(|(&v, &ws)| {
+            (v as f64 / (input_scale as f64 * ws as f64))
+                .round()
+                .clamp(i32::MIN as f64, i32::MAX as f64) as i32
+        })
+        .collect()
+}
+
+/// Signal-to-quantization-noise ratio in dB of `got` against `want`.
+pub fn sqnr_db(want: &[f32], got: &[f32]) -> f64 {
+    let signal: f64 = want.iter().map(|&v| (v as f64).powi(2)).sum();
+    let noise: f64 = want
+        .iter()
+        .zip(got)
+        .map(|(&a, &b)| (a as f64 - b as f64).powi(2))
+        .sum();
+    if noise == 0.0 {
+        f64::INFINITY
+    } else {
+        10.0 * (signal / noise).log10()
+    }
+}
+
+/// NCHW (N = 1) → NHWC.
+pub fn nchw_to_nhwc(v: &[f32], c: usize, h: usize, w: usize) -> Vec<f32> {
+    let mut out = vec![0.0; v.len()];
+    for ch in 0..c {
+        for y in 0..h {
+            for x in 0..w {
+                out[(y * w + x) * c + ch] = v[(ch * h + y) * w + x];
+            }
+        }
+    }
+    out
+}
+
+/// OIHW → OHWI weights.
+pub fn oihw_to_ohwi(v: &[f32], o: usize, i: usize, h: usize, w: usize) -> Vec<f32> {
+    let mut out = vec![0.0; v.len()];
+    for a in 0..o {
+        for b in 0..i {
+            for y in 0..h {
+                for x in 0..w {
+                    out[((a * h + y) * w + x) * i + b] = v[((a * i + b) * h + y) * w + x];
+                }
+            }
+        }
+    }
+    out
+}
