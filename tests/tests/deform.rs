@@ -418,7 +418,7 @@ fn zero_offsets_and_full_mask_are_a_plain_convolution() {
     let filter = Shape4::new(5, 3, 3, 4);
     let x: Vec<i8> = (0..168).map(|i| ((i * 37) % 255) as i8).collect();
     let w: Vec<i8> = (0..180)
-        .map(|i| (((i * 53) % 200) as i32 - 100) as i8)
+        .map(|i: i32| ((i * 53) % 200 - 100) as i8)
         .collect();
     let bias: Vec<i32> = vec![100, -200, 300, 0, 5];
     let (mut m, mut s) = ([0i32; 5], [0i32; 5]);
