@@ -134,3 +134,124 @@ impl ConvFixture {
         self.shape.hw.0 * self.shape.hw.1 * self.shape.cout
     }
 }
+
+/// One benchmarked deformable-convolution shape (3×3, stride 1, SAME padding, one offset group,
+/// with mask).
+#[derive(Debug, Clone)]
+pub struct DeformShape {
+    /// Criterion ID, also used by the ONNX Runtime peer script.
+    pub id: &'static str,
+    /// Input height and width.
+    pub hw: (usize, usize),
+    /// Input channels.
+    pub cin: usize,
+    /// Output channels.
+    pub cout: usize,
+    /// Whether the (slow) reference path is benched too.
+    pub with_reference: bool,
+}
+
+/// The paper's fuser DCN (camera 80 + LiDAR 256 channels → 256 at 128×128), a mid-size one
+/// (128 → 128 at 64×64) until the reference model (issue 8) fixes its own fuser shape, and the
+/// golden PyTorch export's (32 → 16 at 16×16), small enough to bench the reference too.
+pub fn deform_shapes() -> Vec<DeformShape> {
+    vec![
+        DeformShape {
+            id: "dcn3x3_32to16_16x16",
+            hw: (16, 16),
+            cin: 32,
+            cout: 16,
+            with_reference: true,
+        },
+        DeformShape {
+            id: "dcn3x3_128to128_64x64",
+            hw: (64, 64),
+            cin: 128,
+            cout: 128,
+            with_reference: false,
+        },
+        DeformShape {
+            id: "dcn3x3_336to256_128x128",
+            hw: (128, 128),
+            cin: 336,
+            cout: 256,
+            with_reference: false,
+        },
+    ]
+}
+
+/// Data for one deformable shape: offsets within ±4 px (scale 1/256), a random mask.
+pub struct DeformFixture {
+    /// The shape.
+    pub shape: DeformShape,
+    /// NHWC features.
+    pub input: Vec<i8>,
+    /// OHWI weights.
+    pub weights: Vec<i8>,
+    /// Bias.
+    pub bias: Vec<i32>,
+    /// i16 offsets, NHWC `[1, H, W, 18]`.
+    pub offsets: Vec<i16>,
+    /// u8 mask, NHWC `[1, H, W, 9]`.
+    pub mask: Vec<u8>,
+    multipliers: Vec<i32>,
+    shifts: Vec<i32>,
+}
+
+impl DeformFixture {
+    /// Deterministic pseudo-random data.
+    pub fn new(shape: &DeformShape) -> Self {
+        let mut s = 11u64;
+        let (h, w) = shape.hw;
+        let input = (0..h * w * shape.cin).map(|_| lcg(&mut s)).collect();
+        let weights = (0..shape.cout * 9 * shape.cin)
+            .map(|_| lcg(&mut s))
+            .collect();
+        let bias = (0..shape.cout).map(|i| (i as i32 - 100) * 37).collect();
+        let offsets = (0..h * w * 18).map(|_| lcg(&mut s) as i16 * 8).collect();
+        let mask = (0..h * w * 9).map(|_| lcg(&mut s) as u8).collect();
+        DeformFixture {
+            shape: shape.clone(),
+            input,
+            weights,
+            bias,
+            offsets,
+            mask,
+            multipliers: vec![1_518_500_250; shape.cout],
+            shifts: vec![-13; shape.cout],
+        }
+    }
+
+    /// The plan.
+    pub fn plan(&self) -> xalign_core::kernels::deform::DeformPlan<'_> {
+        use xalign_core::kernels::deform::{DeformParams, DeformPlan};
+        let s = &self.shape;
+        let rq = Requant {
+            multipliers: &self.multipliers,
+            shifts: &self.shifts,
+            output_zero_point: -3,
+            act_min: -128,
+            act_max: 127,
+        };
+        DeformPlan::new(
+            DeformParams {
+                padding: Padding::same_all(1),
+                ..DeformParams::default()
+            },
+            Shape4::new(1, s.hw.0, s.hw.1, s.cin),
+            5,
+            Shape4::new(s.cout, 3, 3, s.cin),
+            &self.weights,
+            Some(&self.bias),
+            1.0 / 256.0,
+            true,
+            rq,
+        )
+        .expect("bench shapes are valid")
+    }
+
+    /// Output element count.
+    pub fn output_len(&self) -> usize {
+        self.shape.hw.0 * self.shape.hw.1 * self.shape.cout
+    }
+}

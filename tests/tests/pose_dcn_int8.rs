@@ -140,8 +140,9 @@ fn int8_pose_dcn_block_reaches_30_db() {
 
 /// The committed test frame is white noise: every neighbouring BEV cell independent, so the
 /// sample moves as much as the signal when an offset is off by a pixel. The int8 offsets carry
-/// the int8 offset conv's input error (about 38 dB), and on such a frame the block keeps about
-/// 23 dB: a documented worst case, held here so it cannot silently get worse.
+/// the int8 offset conv's input error (about 39 dB), and on such a frame the block keeps about
+/// 24 dB (docs/quantization.md): a documented worst case, held here so it cannot silently get
+/// worse.
 #[test]
 fn white_noise_frame_is_the_documented_worst_case() {
     let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("golden/onnx/cases/xalign_pose_dcn_fuser");

@@ -1,0 +1,60 @@
+#!/usr/bin/env python3
+"""One command, both engines, same run: xalign's criterion deform benches, then ONNX Runtime's f32
+DeformConv on the same shapes (ort_deform.py), then a ratio table of medians.
+
+    pip install -r benches/peers/requirements.txt
+    python3 benches/peers/compare_deform.py --rustflags "-C target-cpu=native"
+
+Ratios > 1 mean xalign is faster (ratio = ORT time / xalign time)."""
+import argparse
+import json
+import os
+import subprocess
+import sys
+
+ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--rustflags", default="")
+    ap.add_argument("--reps", type=int, default=7)
+    a = ap.parse_args()
+    env = dict(os.environ)
+    target = os.path.join(ROOT, "target")
+    if a.rustflags:
+        env["RUSTFLAGS"] = a.rustflags
+        target = os.path.join(ROOT, "target", "peers-" + "".join(c if c.isalnum() else "_" for c in a.rustflags))
+    env["CARGO_TARGET_DIR"] = target
+    subprocess.run(["cargo", "bench", "-p", "xalign-bench", "--bench", "deform"], cwd=ROOT, env=env, check=True,
+                   stdout=sys.stderr)
+    ours = {}
+    base = os.path.join(target, "criterion", "deform")
+    for sid in os.listdir(base):
+        for path in ("simd", "reference"):
+            f = os.path.join(base, sid, path, "new", "estimates.json")
+            if os.path.exists(f):
+                ours[(sid, path)] = json.load(open(f))["median"]["point_estimate"] / 1e6
+    out = subprocess.run([sys.executable, os.path.join(os.path.dirname(__file__), "ort_deform.py"), str(a.reps)],
+                         check=True, capture_output=True, text=True).stdout
+    ort = {}
+    order = []
+    for line in out.splitlines():
+        r = json.loads(line)
+        ort[(r["id"], r["threads"])] = r
+        if r["id"] not in order:
+            order.append(r["id"])
+    print(f"xalign build: RUSTFLAGS={a.rustflags or '(none)'}; medians in ms, GMAC/s in brackets; ratio = ORT time / xalign time")
+    print()
+    print("| shape | xalign int8 simd 1T | xalign reference | ORT f32 DeformConv 1T | ratio | ORT f32 2T | ratio |")
+    print("|---|---|---|---|---|---|---|")
+    for sid in order:
+        gm = ort[(sid, 1)]["gmacs"] * ort[(sid, 1)]["median_ms"]
+        cell = lambda ms: f"{ms:.2f} ({gm / ms:.1f})" if ms else "–"
+        s, r = ours.get((sid, "simd")), ours.get((sid, "reference"))
+        t1, t2 = ort[(sid, 1)]["median_ms"], ort[(sid, 2)]["median_ms"]
+        print(f"| {sid} | {cell(s)} | {cell(r)} | {cell(t1)} | {t1 / s:.2f}× | {cell(t2)} | {t2 / s:.2f}× |")
+
+
+if __name__ == "__main__":
+    main()
