@@ -13,6 +13,7 @@
 
 pub mod error;
 pub mod fixed;
+pub mod fixed_math;
 pub mod kernels;
 pub mod tensor;
 

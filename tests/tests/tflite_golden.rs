@@ -9,6 +9,7 @@ use std::path::PathBuf;
 use xalign_core::kernels::elementwise::{self, AddParams, BinaryOp, BinaryPlan, MulParams};
 use xalign_core::kernels::pool::{self, PoolKind, PoolParams, PoolPlan};
 use xalign_core::kernels::resize::{self, ResizeMethod, ResizePlan};
+use xalign_core::kernels::softmax::{self, SoftmaxPlan};
 use xalign_core::kernels::{conv, fully_connected, transpose_conv};
 use xalign_core::tensor::{per_channel_multipliers, Requant};
 use xalign_core::{Activation, Padding, Shape4};
@@ -55,6 +56,7 @@ impl T {
         let s = &self.shape;
         match s.len() {
             4 => Shape4::new(s[0], s[1], s[2], s[3]),
+            3 => Shape4::new(1, s[0], s[1], s[2]),
             2 => Shape4::new(s[0], 1, 1, s[1]),
             _ => panic!("rank {}", s.len()),
         }
@@ -350,6 +352,23 @@ fn run(op: &str, opts: &Value, t: &std::collections::HashMap<String, T>) -> Vec<
             resize::eval(&plan, &xi, &mut o).unwrap();
             results.push(o);
         }
+        "SOFTMAX" => {
+            let x = &t["input"];
+            let depth = *x.shape.last().unwrap();
+            let rows = x.data.len() / depth;
+            // TFLite's int8 softmax output format.
+            assert_eq!((out.scales[0], out.zps[0]), (1.0 / 256.0, -128));
+            let beta = opts["beta"].as_f64().unwrap() as f32;
+            let plan = SoftmaxPlan::new(rows, depth, x.scales[0], beta).unwrap();
+            let xi = x.i8();
+            let mut o = vec![0i8; n_out];
+            softmax::reference::eval(&plan, &xi, &mut o).unwrap();
+            results.push(o.clone());
+            softmax::simd::eval(&plan, &xi, &mut o).unwrap();
+            results.push(o.clone());
+            softmax::eval(&plan, &xi, &mut o).unwrap();
+            results.push(o);
+        }
         _ => panic!("no replay for {op}"),
     }
     results
@@ -371,7 +390,7 @@ fn tflite_reference_vectors_are_bit_exact() {
         .collect();
     files.sort();
     assert!(
-        files.len() >= 39,
+        files.len() >= 43,
         "expected the committed vectors in {}",
         dir.display()
     );

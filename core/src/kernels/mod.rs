@@ -11,6 +11,7 @@ pub mod grid_sample;
 pub mod lut;
 pub mod pool;
 pub mod resize;
+pub mod softmax;
 pub mod transpose_conv;
 
 pub(crate) mod simd_util;

@@ -57,6 +57,9 @@ def op_options(model_bytes, op_index):
         o = dict(padding=PAD[x.Padding()], stride_h=x.StrideH(), stride_w=x.StrideW(),
                  dilation_h=x.DilationHFactor(), dilation_w=x.DilationWFactor(),
                  activation=ACT[x.FusedActivationFunction()])
+    elif builtin == B.SOFTMAX:
+        x = fb.SoftmaxOptions(); x.Init(t.Bytes, t.Pos)
+        o = dict(beta=float(x.Beta()))
     elif builtin == B.DEPTHWISE_CONV_2D:
         x = fb.DepthwiseConv2DOptions(); x.Init(t.Bytes, t.Pos)
         o = dict(padding=PAD[x.Padding()], stride_h=x.StrideH(), stride_w=x.StrideW(),
@@ -107,6 +110,7 @@ ROLES = {
     "AVERAGE_POOL_2D": ["input"],
     "RESIZE_BILINEAR": ["input", "size"],
     "RESIZE_NEAREST_NEIGHBOR": ["input", "size"],
+    "SOFTMAX": ["input"],
 }
 
 
@@ -119,6 +123,10 @@ _case_no = [0]
 def run_case(name, want_op, fn, input_shapes, n_sets=2):
     lo, hi = CALIB[_case_no[0] % len(CALIB)]
     _case_no[0] += 1
+    only = os.environ.get("GEN_ONLY")
+    if only and not name.startswith(only):
+        RNG.integers(0, 1)  # keep nothing else in step: the subset is for iterating, not committing
+        return
     model = convert(fn, input_shapes, lo, hi)
     interp = tf.lite.Interpreter(model_content=model,
                                  experimental_op_resolver_type=tf.lite.experimental.OpResolverType.BUILTIN_REF,
@@ -216,6 +224,12 @@ def main():
     run_case("max_pool_3x3_stride2_same", "MAX_POOL_2D", lambda x: tf.nn.max_pool2d(x, 3, 2, "SAME"), [(2, 7, 9, 5)])
     run_case("avg_pool_3x3_stride1_same", "AVERAGE_POOL_2D", lambda x: tf.nn.avg_pool2d(x, 3, 1, "SAME"), [(1, 6, 7, 17)])
     run_case("avg_pool_2x2_stride2_valid", "AVERAGE_POOL_2D", lambda x: tf.nn.avg_pool2d(x, 2, 2, "VALID"), [(1, 9, 8, 8)])
+    # Softmax over the last axis: short, odd and long rows; the calibration rotation gives input
+    # scales from 0.016 to 0.06 per step, so some rows reach diff_min and some do not.
+    run_case("softmax_10", "SOFTMAX", lambda x: tf.nn.softmax(x), [(1, 10)])
+    run_case("softmax_3x7x33", "SOFTMAX", lambda x: tf.nn.softmax(x), [(3, 7, 33)])
+    run_case("softmax_4x256", "SOFTMAX", lambda x: tf.nn.softmax(x), [(4, 256)])
+    run_case("softmax_2x1001", "SOFTMAX", lambda x: tf.nn.softmax(x), [(2, 1001)])
     for ac, hp, tag in [(False, False, "asymmetric"), (False, True, "half_pixel"), (True, False, "align_corners")]:
         run_case(f"resize_bilinear_up_{tag}", "RESIZE_BILINEAR",
                  lambda x, ac=ac, hp=hp: tf.compat.v1.image.resize_bilinear(x, [11, 14], align_corners=ac, half_pixel_centers=hp), [(1, 4, 5, 9)])

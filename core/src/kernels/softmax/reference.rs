@@ -1,0 +1,52 @@
+//! The specification: per row, the max, every exponential, their sum, the reciprocal, the
+//! outputs. Plain loops.
+
+use super::{check_io, SoftmaxInput, SoftmaxPlan, DIFF_INTEGER_BITS};
+use crate::error::Result;
+use crate::fixed_math::{exp_on_negative_values, get_reciprocal, rescale};
+
+/// One row of differences (`d = x − max`, all ≤ 0) into int8 probabilities.
+fn row(plan: &SoftmaxPlan, diffs: impl Fn(usize) -> i64, out: &mut [i8]) {
+    let acc_bits = plan.accumulation_bits;
+    let mut sum: i32 = 0;
+    for (c, o) in out.iter_mut().enumerate() {
+        let d = diffs(c);
+        if d >= plan.diff_min {
+            let e = exp_on_negative_values(plan.scaled_diff(d), DIFF_INTEGER_BITS);
+            sum = sum.wrapping_add(rescale(e, 0, acc_bits));
+        }
+        *o = 0;
+    }
+    let (scale, bits) = get_reciprocal(sum, acc_bits);
+    for (c, o) in out.iter_mut().enumerate() {
+        let d = diffs(c);
+        *o = if d >= plan.diff_min {
+            let e = exp_on_negative_values(plan.scaled_diff(d), DIFF_INTEGER_BITS);
+            plan.output(e, scale, bits)
+        } else {
+            -128
+        };
+    }
+}
+
+/// Reference int8 softmax.
+pub fn eval(plan: &SoftmaxPlan, input: &[i8], output: &mut [i8]) -> Result<()> {
+    check_io(plan, SoftmaxInput::Int8, input.len(), output.len())?;
+    let d = plan.depth;
+    for (x, y) in input.chunks_exact(d).zip(output.chunks_exact_mut(d)) {
+        let max = *x.iter().max().unwrap_or(&0) as i64;
+        row(plan, |c| x[c] as i64 - max, y);
+    }
+    Ok(())
+}
+
+/// Reference softmax of i32 score rows.
+pub fn eval_scores(plan: &SoftmaxPlan, scores: &[i32], output: &mut [i8]) -> Result<()> {
+    check_io(plan, SoftmaxInput::Scores, scores.len(), output.len())?;
+    let d = plan.depth;
+    for (x, y) in scores.chunks_exact(d).zip(output.chunks_exact_mut(d)) {
+        let max = *x.iter().max().unwrap_or(&0) as i64;
+        row(plan, |c| x[c] as i64 - max, y);
+    }
+    Ok(())
+}

@@ -1,0 +1,142 @@
+//! `wide` fast path, bit-identical to [`super::reference`]: the same gemmlowp fixed-point
+//! formulas on eight lanes (exp's Taylor polynomial and barrel shifter, the rounding shifts, the
+//! output scaling); the row max and the sum of exponentials are exact integer reductions, so
+//! their order does not matter.
+
+use super::{check_io, SoftmaxInput, SoftmaxPlan};
+use crate::error::Result;
+use crate::fixed_math::get_reciprocal;
+use wide::{i32x8, CmpEq, CmpGt, CmpLt};
+
+/// gemmlowp's `SaturatingRoundingDoublingHighMul`, lane by lane.
+#[inline(always)]
+fn srdhm(a: i32x8, b: i32x8) -> i32x8 {
+    let (x, y) = (a.to_array(), b.to_array());
+    let mut o = [0i32; 8];
+    for l in 0..8 {
+        o[l] = crate::fixed::saturating_rounding_doubling_high_mul(x[l], y[l]);
+    }
+    i32x8::from(o)
+}
+
+/// gemmlowp's `RoundingDivideByPOT`, lane by lane (`e` in 0..=31).
+#[inline(always)]
+fn rdbp(x: i32x8, e: i32) -> i32x8 {
+    let mask = i32x8::splat(((1i64 << e) - 1) as i32);
+    let remainder = x & mask;
+    let threshold = (mask >> 1) - x.cmp_lt(i32x8::ZERO);
+    (x >> e) - remainder.cmp_gt(threshold)
+}
+
+/// exp on Q5.26 inputs ≤ 0, Q0.31 out: `fixed_math::exp_on_negative_values(·, 5)` on lanes.
+#[inline(always)]
+fn exp_x8(a: i32x8) -> i32x8 {
+    const EXP_MINUS_ONE_EIGHTH: i32 = 1_895_147_668;
+    const ONE_THIRD: i32 = 715_827_883;
+    // exp(−2^k) in Q0.31, k = −2 … 4 (all apply with 5 integer bits).
+    const BARREL: [(i32, i32); 7] = [
+        (-2, 1_672_461_947),
+        (-1, 1_302_514_674),
+        (0, 790_015_084),
+        (1, 290_630_308),
+        (2, 39_332_535),
+        (3, 720_401),
+        (4, 242),
+    ];
+    let one_quarter = i32x8::splat(1 << 24);
+    let amq = (a & i32x8::splat((1 << 24) - 1)) - one_quarter;
+    // Rescale Q5 → Q0: ×32, which cannot saturate for values in [−1/4, 0).
+    let x = (amq << 5) + i32x8::splat(1 << 28);
+    let x2 = srdhm(x, x);
+    let x3 = srdhm(x2, x);
+    let x4 = srdhm(x2, x2);
+    let poly = rdbp(srdhm(rdbp(x4, 2) + x3, i32x8::splat(ONE_THIRD)) + x2, 1);
+    let c = i32x8::splat(EXP_MINUS_ONE_EIGHTH);
+    let mut r = c + srdhm(c, x + poly);
+    let rem = amq - a;
+    for (k, m) in BARREL {
+        let bit_clear = (rem & i32x8::splat(1 << (26 + k))).cmp_eq(i32x8::ZERO);
+        r = bit_clear.blend(r, srdhm(r, i32x8::splat(m)));
+    }
+    a.cmp_eq(i32x8::ZERO).blend(i32x8::splat(i32::MAX), r)
+}
+
+/// Scaled differences of eight lanes and the mask of lanes that count.
+#[inline(always)]
+fn scaled(plan: &SoftmaxPlan, d: [i64; 8]) -> (i32x8, i32x8) {
+    let mut v = [0i32; 8];
+    let mut keep = [0i32; 8];
+    for l in 0..8 {
+        if d[l] >= plan.diff_min {
+            v[l] = d[l] as i32;
+            keep[l] = -1;
+        }
+    }
+    let v = i32x8::from(v);
+    let s = match plan.input {
+        SoftmaxInput::Int8 => srdhm(v << plan.shift, i32x8::splat(plan.multiplier)),
+        SoftmaxInput::Scores => {
+            let (left, right) = (plan.shift.max(0), (-plan.shift).clamp(0, 31));
+            rdbp(srdhm(v << left, i32x8::splat(plan.multiplier)), right)
+        }
+    };
+    (s, i32x8::from(keep))
+}
+
+fn row(plan: &SoftmaxPlan, d: &dyn Fn(usize) -> i64, out: &mut [i8]) {
+    let n = out.len();
+    let lanes = |base: usize| -> [i64; 8] {
+        core::array::from_fn(|l| if base + l < n { d(base + l) } else { i64::MIN })
+    };
+    let acc_bits = plan.accumulation_bits;
+    let mut sum = i32x8::ZERO;
+    let mut c = 0;
+    while c < n {
+        let (s, keep) = scaled(plan, lanes(c));
+        sum += rdbp(exp_x8(s), acc_bits) & keep;
+        c += 8;
+    }
+    let total = sum.to_array().iter().fold(0i32, |a, &b| a.wrapping_add(b));
+    let (scale, bits) = get_reciprocal(total, acc_bits);
+    let exponent = bits + 31 - 8;
+    if exponent > 31 {
+        // See `SoftmaxPlan::output`: every probability is below 1/512.
+        out.fill(-128);
+        return;
+    }
+    let mut c = 0;
+    while c < n {
+        let (s, keep) = scaled(plan, lanes(c));
+        let p = rdbp(srdhm(i32x8::splat(scale), exp_x8(s)), exponent) - i32x8::splat(128);
+        let p = keep
+            .blend(p, i32x8::splat(-128))
+            .max(i32x8::splat(-128))
+            .min(i32x8::splat(127));
+        for (l, &v) in p.to_array().iter().enumerate().take(n - c) {
+            out[c + l] = v as i8;
+        }
+        c += 8;
+    }
+}
+
+/// Fast-path int8 softmax.
+pub fn eval(plan: &SoftmaxPlan, input: &[i8], output: &mut [i8]) -> Result<()> {
+    check_io(plan, SoftmaxInput::Int8, input.len(), output.len())?;
+    let d = plan.depth;
+    for (x, y) in input.chunks_exact(d).zip(output.chunks_exact_mut(d)) {
+        let max = *x.iter().max().unwrap_or(&0) as i64;
+        row(plan, &|c| x[c] as i64 - max, y);
+    }
+    Ok(())
+}
+
+/// Fast-path softmax of i32 score rows.
+pub fn eval_scores(plan: &SoftmaxPlan, scores: &[i32], output: &mut [i8]) -> Result<()> {
+    check_io(plan, SoftmaxInput::Scores, scores.len(), output.len())?;
+    let d = plan.depth;
+    for (x, y) in scores.chunks_exact(d).zip(output.chunks_exact_mut(d)) {
+        let max = *x.iter().max().unwrap_or(&0) as i64;
+        row(plan, &|c| x[c] as i64 - max, y);
+    }
+    Ok(())
+}

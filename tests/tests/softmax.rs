@@ -1,0 +1,132 @@
+//! Softmax: fast path == reference bit for bit (int8 rows and i32 score rows, tails that are not
+//! a multiple of 8, extreme scales); the i32-score variant against an f64 softmax within 1 output
+//! LSB; rows long enough that every probability is below 1/512; plan errors. (Bit-exactness with
+//! TFLite's reference kernel is tests/tflite_golden.rs.)
+
+use proptest::prelude::*;
+use proptest::test_runner::{Config, RngAlgorithm, TestRng, TestRunner};
+use xalign_core::kernels::softmax::{self, SoftmaxPlan, MAX_DEPTH_INT8};
+use xalign_core::Error;
+
+fn runner(cases: u32) -> TestRunner {
+    TestRunner::new_with_rng(
+        Config {
+            cases,
+            failure_persistence: None,
+            ..Config::default()
+        },
+        TestRng::deterministic_rng(RngAlgorithm::ChaCha),
+    )
+}
+
+#[test]
+fn int8_simd_equals_reference() {
+    let strat =
+        (1usize..=4, 1usize..=300, -10i32..=2, 0.25f32..4.0).prop_flat_map(|(r, d, e, beta)| {
+            (
+                Just((r, d, 2f32.powi(e) / 16.0, beta)),
+                prop::collection::vec(any::<i8>(), r * d),
+            )
+        });
+    runner(300)
+        .run(&strat, |((r, d, scale, beta), x)| {
+            let plan = match SoftmaxPlan::new(r, d, scale, beta) {
+                Ok(p) => p,
+                Err(_) => return Ok(()), // β·scale·2^26 < 1: refused, as TFLite
+            };
+            let (mut a, mut b) = (vec![0i8; r * d], vec![1i8; r * d]);
+            softmax::reference::eval(&plan, &x, &mut a).unwrap();
+            softmax::simd::eval(&plan, &x, &mut b).unwrap();
+            prop_assert_eq!(a, b);
+            Ok(())
+        })
+        .unwrap();
+}
+
+#[test]
+fn scores_simd_equals_reference_and_f64_within_1_lsb() {
+    let strat =
+        (1usize..=3, 1usize..=200, -14i32..=-4, any::<u64>()).prop_flat_map(|(r, d, e, seed)| {
+            (
+                Just((r, d, 2f64.powi(e), seed)),
+                prop::collection::vec(-200_000i32..200_000, r * d),
+            )
+        });
+    runner(200)
+        .run(&strat, |((r, d, scale, _), s)| {
+            let beta = 0.125f32;
+            let plan = SoftmaxPlan::new_scores(r, d, scale, beta).unwrap();
+            let (mut a, mut b) = (vec![0i8; r * d], vec![1i8; r * d]);
+            softmax::reference::eval_scores(&plan, &s, &mut a).unwrap();
+            softmax::simd::eval_scores(&plan, &s, &mut b).unwrap();
+            prop_assert_eq!(&a, &b);
+            for (row_s, row_q) in s.chunks(d).zip(a.chunks(d)) {
+                let max = *row_s.iter().max().unwrap() as f64;
+                let e: Vec<f64> = row_s
+                    .iter()
+                    .map(|&v| ((v as f64 - max) * scale * beta as f64).exp())
+                    .collect();
+                let sum: f64 = e.iter().sum();
+                for (ev, &q) in e.iter().zip(row_q) {
+                    let want = ev / sum * 256.0 - 128.0;
+                    prop_assert!((q as f64 - want).abs() <= 1.0, "{q} vs {want}");
+                }
+            }
+            Ok(())
+        })
+        .unwrap();
+}
+
+#[test]
+fn rows_whose_probabilities_all_round_to_zero_output_the_minimum() {
+    // 1000 equal scores: each probability is 1/1000 < 1/512, below half an output step.
+    let plan = SoftmaxPlan::new_scores(1, 1000, 1e-3, 1.0).unwrap();
+    let s = vec![7i32; 1000];
+    let (mut a, mut b) = (vec![0i8; 1000], vec![0i8; 1000]);
+    softmax::reference::eval_scores(&plan, &s, &mut a).unwrap();
+    softmax::simd::eval_scores(&plan, &s, &mut b).unwrap();
+    assert!(a.iter().all(|&v| v == -128));
+    assert_eq!(a, b);
+    // 200 equal values: 1/200 = 1.28 steps, rounds to −127.
+    let plan = SoftmaxPlan::new(1, 200, 0.05, 1.0).unwrap();
+    let x = vec![3i8; 200];
+    let mut o = vec![0i8; 200];
+    softmax::eval(&plan, &x, &mut o).unwrap();
+    assert!(o.iter().all(|&v| v == -127), "{o:?}");
+    // One dominant element takes (almost) everything.
+    let mut x = vec![-128i8; 50];
+    x[17] = 127;
+    let plan50 = SoftmaxPlan::new(1, 50, 0.05, 1.0).unwrap();
+    softmax::eval(&plan50, &x, &mut o[..50]).unwrap();
+    assert_eq!(o[17], 127);
+    assert!(o[..50]
+        .iter()
+        .enumerate()
+        .all(|(i, &v)| i == 17 || v == -128));
+}
+
+#[test]
+fn plan_errors() {
+    assert_eq!(
+        SoftmaxPlan::new(0, 4, 0.1, 1.0).unwrap_err(),
+        Error::ZeroDimension
+    );
+    assert_eq!(
+        SoftmaxPlan::new(1, MAX_DEPTH_INT8 + 1, 0.1, 1.0).unwrap_err(),
+        Error::AccumulationTooDeep
+    );
+    assert!(SoftmaxPlan::new(1, 4, f32::NAN, 1.0).is_err());
+    assert!(SoftmaxPlan::new(1, 4, 0.1, 0.0).is_err());
+    assert!(
+        SoftmaxPlan::new_scores(1, 4, 1e-12, 1.0).is_err(),
+        "units below 31/2^31 are refused"
+    );
+    let plan = SoftmaxPlan::new(2, 4, 0.1, 1.0).unwrap();
+    let mut out = [9i8; 8];
+    assert!(softmax::eval(&plan, &[0; 7], &mut out).is_err());
+    assert!(
+        softmax::eval_scores(&plan, &[0; 8], &mut out).is_err(),
+        "wrong input kind"
+    );
+    assert_eq!(out, [9; 8]);
+}
