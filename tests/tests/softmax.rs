@@ -1,6 +1,7 @@
 //! Softmax: fast path == reference bit for bit (int8 rows and i32 score rows, tails that are not
-//! a multiple of 8, extreme scales); the i32-score variant against an f64 softmax within 1 output
-//! LSB; rows long enough that every probability is below 1/512; plan errors. (Bit-exactness with
+//! a multiple of 8, extreme scales); the i32-score variant (u16 probabilities) against an f64
+//! softmax within 1/65536; int8 rows long enough that every probability is below 1/512; plan
+//! errors. (Bit-exactness with
 //! TFLite's reference kernel is tests/tflite_golden.rs.)
 
 use proptest::prelude::*;
@@ -56,7 +57,7 @@ fn scores_simd_equals_reference_and_f64_within_1_lsb() {
         .run(&strat, |((r, d, scale, _), s)| {
             let beta = 0.125f32;
             let plan = SoftmaxPlan::new_scores(r, d, scale, beta).unwrap();
-            let (mut a, mut b) = (vec![0i8; r * d], vec![1i8; r * d]);
+            let (mut a, mut b) = (vec![0u16; r * d], vec![1u16; r * d]);
             softmax::reference::eval_scores(&plan, &s, &mut a).unwrap();
             softmax::simd::eval_scores(&plan, &s, &mut b).unwrap();
             prop_assert_eq!(&a, &b);
@@ -68,7 +69,7 @@ fn scores_simd_equals_reference_and_f64_within_1_lsb() {
                     .collect();
                 let sum: f64 = e.iter().sum();
                 for (ev, &q) in e.iter().zip(row_q) {
-                    let want = ev / sum * 256.0 - 128.0;
+                    let want = ev / sum * 65536.0;
                     prop_assert!((q as f64 - want).abs() <= 1.0, "{q} vs {want}");
                 }
             }
@@ -79,14 +80,20 @@ fn scores_simd_equals_reference_and_f64_within_1_lsb() {
 
 #[test]
 fn rows_whose_probabilities_all_round_to_zero_output_the_minimum() {
-    // 1000 equal scores: each probability is 1/1000 < 1/512, below half an output step.
-    let plan = SoftmaxPlan::new_scores(1, 1000, 1e-3, 1.0).unwrap();
-    let s = vec![7i32; 1000];
+    // int8: 1000 equal values, each probability 1/1000 < 1/512, below half an output step.
+    let plan = SoftmaxPlan::new(1, 1000, 0.05, 1.0).unwrap();
+    let x = vec![-7i8; 1000];
     let (mut a, mut b) = (vec![0i8; 1000], vec![0i8; 1000]);
-    softmax::reference::eval_scores(&plan, &s, &mut a).unwrap();
-    softmax::simd::eval_scores(&plan, &s, &mut b).unwrap();
+    softmax::reference::eval(&plan, &x, &mut a).unwrap();
+    softmax::simd::eval(&plan, &x, &mut b).unwrap();
     assert!(a.iter().all(|&v| v == -128));
     assert_eq!(a, b);
+    // u16 scores: 4096 equal scores keep 16 steps each (what attention over 4096 tokens needs).
+    let plan = SoftmaxPlan::new_scores(1, 4096, 1e-3, 1.0).unwrap();
+    let s = vec![7i32; 4096];
+    let mut p = vec![0u16; 4096];
+    softmax::eval_scores(&plan, &s, &mut p).unwrap();
+    assert!(p.iter().all(|&v| v == 16), "{:?}", &p[..4]);
     // 200 equal values: 1/200 = 1.28 steps, rounds to −127.
     let plan = SoftmaxPlan::new(1, 200, 0.05, 1.0).unwrap();
     let x = vec![3i8; 200];
@@ -124,8 +131,9 @@ fn plan_errors() {
     let plan = SoftmaxPlan::new(2, 4, 0.1, 1.0).unwrap();
     let mut out = [9i8; 8];
     assert!(softmax::eval(&plan, &[0; 7], &mut out).is_err());
+    let mut out16 = [0u16; 8];
     assert!(
-        softmax::eval_scores(&plan, &[0; 8], &mut out).is_err(),
+        softmax::eval_scores(&plan, &[0; 8], &mut out16).is_err(),
         "wrong input kind"
     );
     assert_eq!(out, [9; 8]);

@@ -2,6 +2,7 @@
 //! scratch), `eval` (the public entry: the `wide` fast path, or the reference under
 //! `force-scalar`), `reference::eval` (the specification) and `simd::eval`.
 
+pub mod attention;
 pub mod concat;
 pub mod conv;
 pub mod deform;

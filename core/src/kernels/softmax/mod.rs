@@ -9,10 +9,14 @@
 //! `RoundingDivideByPOT(SRDHM(1/sum, e), bits_over_unit + 23) − 128`, clamped. Depth ≤ 4095 so
 //! the Q12.19 sum cannot overflow (4096 equal maxima would sum to exactly 2^31).
 //!
-//! i32 scores (QKᵀ accumulators at scale `s_score`) → int8 probabilities in the same output
-//! format: `d = s − max` in i64, `d < diff_min` (where `β·s_score·|d| > 31`, so exp(−31)
-//! contributes < 2^−44) is zero, `d' = MBQM(d, m, s)` with `m·2^s ≈ β·s_score·2^26`, and the sum is
-//! Q16.15 (so rows up to 65 535 long — the paper's 4096 tokens fit).
+//! i32 scores (QKᵀ accumulators at scale `s_score`) → **u16** probabilities `p/65536`: 8 bits
+//! are not enough for attention (over 4096 near-uniform keys every probability is below 1/512
+//! and would round to zero). `d = s − max` in i64, `d < diff_min` (where `β·s_score·|d| > 31`, so
+//! exp(−31) contributes < 2^−44) is zero, `d' = (d·m + 2^(30−s)) >> (31−s)` in i64 with
+//! `m·2^s ≈ β·s_score·2^26`, the exponentials (Q0.31) are summed **exactly in i64** and the sum
+//! is truncated to its top 31 bits (relative error < 2^−30) for `GetReciprocal` — a Q16.15 sum
+//! like the int8 path's would lose up to 2^−16 per element — and each output is
+//! `RoundingDivideByPOT(SRDHM(1/sum, e), bits_over_unit + 15)`, clamped to 0..=65535.
 
 pub mod reference;
 pub mod simd;
@@ -52,7 +56,7 @@ pub struct SoftmaxPlan {
     pub shift: i32,
     /// Differences below this contribute nothing.
     pub diff_min: i64,
-    /// Integer bits of the sum of exponentials (12 for int8, 16 for scores).
+    /// Integer bits of the sum of exponentials (12 for int8; scores sum exactly in i64).
     pub accumulation_bits: i32,
 }
 
@@ -106,8 +110,21 @@ impl SoftmaxPlan {
             multiplier: q.multiplier,
             shift: q.shift,
             diff_min,
-            accumulation_bits: 16,
+            accumulation_bits: 0,
         })
+    }
+}
+
+impl SoftmaxPlan {
+    /// `(scale, bits_over_unit)` of the reciprocal of a score row's exact i64 sum of Q0.31
+    /// exponentials.
+    #[inline]
+    pub fn score_reciprocal(sum: i64) -> (i32, i32) {
+        let sum = sum.max(1);
+        let bits = 64 - sum.leading_zeros() as i32;
+        let shift = (bits - 31).max(0);
+        // `x / 2^(31 − shift)` is the real sum: `shift` integer digits.
+        crate::fixed_math::get_reciprocal((sum >> shift) as i32, shift)
     }
 }
 
@@ -133,10 +150,33 @@ impl SoftmaxPlan {
                 d.wrapping_mul(1 << self.shift),
                 self.multiplier,
             ),
-            SoftmaxInput::Scores => {
-                crate::fixed::multiply_by_quantized_multiplier(d, self.multiplier, self.shift)
-            }
+            // One rounding in i64: `d·m / 2^(31 − shift)`, half up. (MBQM's `d·2^shift` would
+            // overflow i32 for the large differences of sharp attention rows.)
+            SoftmaxInput::Scores => self.scaled_score_diff(d as i64),
         }
+    }
+
+    /// A u16 probability (scores rows) from an exponential and the row's reciprocal; 0 when the
+    /// probability is below 2^−17 everywhere in the row.
+    #[inline(always)]
+    pub fn output_u16(&self, exp: i32, scale: i32, bits_over_unit: i32) -> u16 {
+        let exponent = bits_over_unit + 31 - 16;
+        if exponent > 31 {
+            return 0;
+        }
+        let p = crate::fixed::rounding_divide_by_pot(
+            crate::fixed::saturating_rounding_doubling_high_mul(scale, exp),
+            exponent,
+        );
+        p.clamp(0, 65535) as u16
+    }
+
+    /// The Q5.26 scaled difference of a score row: `(d·m + 2^(30 − shift)) >> (31 − shift)`.
+    /// `|d| ≤ |diff_min|` keeps the result within ±31·2^26.
+    #[inline(always)]
+    pub fn scaled_score_diff(&self, d: i64) -> i32 {
+        let r = 31 - self.shift; // ≥ 1: the multiplier's shift is at most 30
+        ((d * self.multiplier as i64 + (1i64 << (r - 1))) >> r) as i32
     }
 
     /// The output of one element from its exponential and the row's reciprocal. A row whose
@@ -165,8 +205,8 @@ pub fn eval(plan: &SoftmaxPlan, input: &[i8], output: &mut [i8]) -> Result<()> {
     }
 }
 
-/// Softmax of i32 score rows into int8 probabilities (fast path, or reference).
-pub fn eval_scores(plan: &SoftmaxPlan, scores: &[i32], output: &mut [i8]) -> Result<()> {
+/// Softmax of i32 score rows into u16 probabilities (fast path, or reference).
+pub fn eval_scores(plan: &SoftmaxPlan, scores: &[i32], output: &mut [u16]) -> Result<()> {
     if cfg!(feature = "force-scalar") {
         reference::eval_scores(plan, scores, output)
     } else {

@@ -72,32 +72,48 @@ fn scaled(plan: &SoftmaxPlan, d: [i64; 8]) -> (i32x8, i32x8) {
             keep[l] = -1;
         }
     }
-    let v = i32x8::from(v);
     let s = match plan.input {
-        SoftmaxInput::Int8 => srdhm(v << plan.shift, i32x8::splat(plan.multiplier)),
-        SoftmaxInput::Scores => {
-            let (left, right) = (plan.shift.max(0), (-plan.shift).clamp(0, 31));
-            rdbp(srdhm(v << left, i32x8::splat(plan.multiplier)), right)
-        }
+        SoftmaxInput::Int8 => srdhm(i32x8::from(v) << plan.shift, i32x8::splat(plan.multiplier)),
+        // The i64 rounding of `SoftmaxPlan::scaled_score_diff`, lane by lane.
+        SoftmaxInput::Scores => i32x8::from(core::array::from_fn::<i32, 8, _>(|l| {
+            plan.scaled_score_diff(v[l] as i64)
+        })),
     };
     (s, i32x8::from(keep))
 }
 
-fn row(plan: &SoftmaxPlan, d: &dyn Fn(usize) -> i64, out: &mut [i8]) {
-    let n = out.len();
-    let lanes = |base: usize| -> [i64; 8] {
-        core::array::from_fn(|l| if base + l < n { d(base + l) } else { i64::MIN })
-    };
-    let acc_bits = plan.accumulation_bits;
+/// Sum of exponentials of a row, then `(scale, bits_over_unit)` of its reciprocal.
+fn reciprocal(plan: &SoftmaxPlan, lanes: &dyn Fn(usize) -> [i64; 8], n: usize) -> (i32, i32) {
     let mut sum = i32x8::ZERO;
+    let mut exact: i64 = 0;
     let mut c = 0;
     while c < n {
         let (s, keep) = scaled(plan, lanes(c));
-        sum += rdbp(exp_x8(s), acc_bits) & keep;
+        let e = exp_x8(s) & keep;
+        match plan.input {
+            SoftmaxInput::Int8 => sum += rdbp(e, plan.accumulation_bits),
+            SoftmaxInput::Scores => exact += e.to_array().iter().map(|&v| v as i64).sum::<i64>(),
+        }
         c += 8;
     }
-    let total = sum.to_array().iter().fold(0i32, |a, &b| a.wrapping_add(b));
-    let (scale, bits) = get_reciprocal(total, acc_bits);
+    match plan.input {
+        SoftmaxInput::Int8 => {
+            let total = sum.to_array().iter().fold(0i32, |a, &b| a.wrapping_add(b));
+            get_reciprocal(total, plan.accumulation_bits)
+        }
+        SoftmaxInput::Scores => SoftmaxPlan::score_reciprocal(exact),
+    }
+}
+
+/// Eight lanes of a row's differences (`i64::MIN`, i.e. "drop", past the end).
+fn lanes_of<'a>(d: &'a dyn Fn(usize) -> i64, n: usize) -> impl Fn(usize) -> [i64; 8] + 'a {
+    move |base: usize| core::array::from_fn(|l| if base + l < n { d(base + l) } else { i64::MIN })
+}
+
+fn row_i8(plan: &SoftmaxPlan, d: &dyn Fn(usize) -> i64, out: &mut [i8]) {
+    let n = out.len();
+    let lanes = lanes_of(d, n);
+    let (scale, bits) = reciprocal(plan, &lanes, n);
     let exponent = bits + 31 - 8;
     if exponent > 31 {
         // See `SoftmaxPlan::output`: every probability is below 1/512.
@@ -119,24 +135,45 @@ fn row(plan: &SoftmaxPlan, d: &dyn Fn(usize) -> i64, out: &mut [i8]) {
     }
 }
 
+fn row_u16(plan: &SoftmaxPlan, d: &dyn Fn(usize) -> i64, out: &mut [u16]) {
+    let n = out.len();
+    let lanes = lanes_of(d, n);
+    let (scale, bits) = reciprocal(plan, &lanes, n);
+    let exponent = bits + 31 - 16;
+    if exponent > 31 {
+        out.fill(0);
+        return;
+    }
+    let mut c = 0;
+    while c < n {
+        let (s, keep) = scaled(plan, lanes(c));
+        let p = rdbp(srdhm(i32x8::splat(scale), exp_x8(s)), exponent);
+        let p = (p & keep).max(i32x8::ZERO).min(i32x8::splat(65535));
+        for (l, &v) in p.to_array().iter().enumerate().take(n - c) {
+            out[c + l] = v as u16;
+        }
+        c += 8;
+    }
+}
+
 /// Fast-path int8 softmax.
 pub fn eval(plan: &SoftmaxPlan, input: &[i8], output: &mut [i8]) -> Result<()> {
     check_io(plan, SoftmaxInput::Int8, input.len(), output.len())?;
     let d = plan.depth;
     for (x, y) in input.chunks_exact(d).zip(output.chunks_exact_mut(d)) {
         let max = *x.iter().max().unwrap_or(&0) as i64;
-        row(plan, &|c| x[c] as i64 - max, y);
+        row_i8(plan, &|c| x[c] as i64 - max, y);
     }
     Ok(())
 }
 
-/// Fast-path softmax of i32 score rows.
-pub fn eval_scores(plan: &SoftmaxPlan, scores: &[i32], output: &mut [i8]) -> Result<()> {
+/// Fast-path softmax of i32 score rows into u16 probabilities.
+pub fn eval_scores(plan: &SoftmaxPlan, scores: &[i32], output: &mut [u16]) -> Result<()> {
     check_io(plan, SoftmaxInput::Scores, scores.len(), output.len())?;
     let d = plan.depth;
     for (x, y) in scores.chunks_exact(d).zip(output.chunks_exact_mut(d)) {
         let max = *x.iter().max().unwrap_or(&0) as i64;
-        row(plan, &|c| x[c] as i64 - max, y);
+        row_u16(plan, &|c| x[c] as i64 - max, y);
     }
     Ok(())
 }

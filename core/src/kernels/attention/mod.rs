@@ -1,0 +1,135 @@
+//! int8 multi-head scaled dot-product attention, one query row at a time.
+//!
+//! Inputs token-major (`[N, H·dh]`, head `h` in columns `h·dh .. (h+1)·dh` — the NHWC layout of
+//! an `H'×W'` patch grid is already token-major): Q, K, V int8 per-tensor affine. For each head
+//! and query row `i`:
+//! 1. `s[j] = Σ_d (q[i,d] − zq)(k[j,d] − zk)`, i32, at scale `sq·sk`;
+//! 2. `p = softmax(β·s)` by [`crate::kernels::softmax`]'s i32-score variant: **u16**
+//!    probabilities `p/65536` (8 bits would round every weight of a 4096-key row to zero);
+//! 3. `o[i,d] = Σ_j p[j]·(v[j,d] − zv)`, i32, requantized with `M = sv / (65536·so)`.
+//!
+//! Memory: the plan's scratch is one row of `N` i32 scores, `N` u16 probabilities and `dh`
+//! i32 accumulators — O(N + dh), never N×N (4096 tokens: 24 KiB).
+//!
+//! Overflow: `|q − zq|, |k − zk| ≤ 255`, so a score is at most `dh·65 025` (`dh ≤ 32 767`).
+//! The probabilities of a row sum to at most `65 536 + N/2` (each rounds by ≤ ½), so with
+//! `|v − zv| ≤ 255`, `|o| ≤ 255·(65 536 + N/2) < 2^25` for every `N ≤ 65 535`.
+
+pub mod reference;
+pub mod simd;
+
+use super::simd_util::scratch_bytes_for;
+use super::softmax::SoftmaxPlan;
+use crate::error::{Error, Result};
+use crate::tensor::{check_len, QuantParams, Requant};
+
+/// Most tokens one plan attends over (the softmax's Q16.15 row sum).
+pub const MAX_TOKENS: usize = 65_535;
+
+/// A checked attention.
+#[derive(Debug, Clone, Copy)]
+pub struct AttentionPlan<'a> {
+    /// Tokens.
+    pub tokens: usize,
+    /// Heads.
+    pub heads: usize,
+    /// Dimensions per head.
+    pub head_dim: usize,
+    /// Quantization of Q, K and V.
+    pub q: QuantParams,
+    /// K.
+    pub k: QuantParams,
+    /// V.
+    pub v: QuantParams,
+    /// The softmax of the score rows.
+    pub softmax: SoftmaxPlan,
+    /// Requantization of `P·V` (per-tensor, `sv / (256·so)`).
+    pub requant: Requant<'a>,
+    /// Scratch bytes `eval` needs.
+    pub scratch_bytes: usize,
+}
+
+impl<'a> AttentionPlan<'a> {
+    /// `beta` is the score scale (1/√dh for standard attention). `requant` maps `P·V`
+    /// accumulators to the output: from [`pv_multiplier`].
+    #[allow(clippy::too_many_arguments)]
+    pub fn new(
+        tokens: usize,
+        heads: usize,
+        head_dim: usize,
+        q: QuantParams,
+        k: QuantParams,
+        v: QuantParams,
+        beta: f32,
+        requant: Requant<'a>,
+    ) -> Result<Self> {
+        if tokens == 0 || heads == 0 || head_dim == 0 {
+            return Err(Error::ZeroDimension);
+        }
+        if tokens > MAX_TOKENS || head_dim > 32_767 {
+            return Err(Error::AccumulationTooDeep);
+        }
+        let q = QuantParams::new(q.scale, q.zero_point)?;
+        let k = QuantParams::new(k.scale, k.zero_point)?;
+        let v = QuantParams::new(v.scale, v.zero_point)?;
+        tokens
+            .checked_mul(heads * head_dim)
+            .filter(|&n| n <= i32::MAX as usize / 4)
+            .ok_or(Error::SizeOverflow)?;
+        requant.validate(1)?;
+        let softmax = SoftmaxPlan::new_scores(1, tokens, q.scale as f64 * k.scale as f64, beta)?;
+        let scratch_bytes =
+            scratch_bytes_for::<i32>(tokens + head_dim) + scratch_bytes_for::<u16>(tokens);
+        Ok(AttentionPlan {
+            tokens,
+            heads,
+            head_dim,
+            q,
+            k,
+            v,
+            softmax,
+            requant,
+            scratch_bytes,
+        })
+    }
+
+    /// Elements of Q, K, V and the output.
+    pub fn len(&self) -> usize {
+        self.tokens * self.heads * self.head_dim
+    }
+
+    /// Always false (plans reject empty shapes).
+    pub fn is_empty(&self) -> bool {
+        false
+    }
+
+    pub(crate) fn check_io(&self, q: &[i8], k: &[i8], v: &[i8], out: &[i8]) -> Result<()> {
+        for n in [q.len(), k.len(), v.len(), out.len()] {
+            check_len(n, self.len())?;
+        }
+        Ok(())
+    }
+}
+
+/// The `P·V` multiplier `sv / (65536·so)` as TFLite-style (multiplier, shift).
+pub fn pv_multiplier(v_scale: f32, output_scale: f32) -> Result<crate::fixed::QuantizedMultiplier> {
+    crate::tensor::check_scale(v_scale)?;
+    crate::tensor::check_scale(output_scale)?;
+    crate::fixed::quantize_multiplier(v_scale as f64 / (65536.0 * output_scale as f64))
+}
+
+/// Runs attention (fast path, or the reference under `force-scalar`).
+pub fn eval(
+    plan: &AttentionPlan<'_>,
+    q: &[i8],
+    k: &[i8],
+    v: &[i8],
+    out: &mut [i8],
+    scratch: &mut [u8],
+) -> Result<()> {
+    if cfg!(feature = "force-scalar") {
+        reference::eval(plan, q, k, v, out, scratch)
+    } else {
+        simd::eval(plan, q, k, v, out, scratch)
+    }
+}
