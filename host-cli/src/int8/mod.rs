@@ -2,6 +2,7 @@
 //! calibration and weight quantization rules written once, and X-Align blocks run end to end in
 //! int8 from their f32 ONNX export so their error can be measured against the f32 engine.
 
+pub mod attention_fuser;
 pub mod pose_dcn;
 
 use crate::tensor::Tensor;
