@@ -142,7 +142,7 @@ fn print_kernels() {
             "wide SIMD"
         }
     );
-    println!("int8 kernels (NHWC activations, OHWI per-channel weights):");
+    println!("int8 kernels (NHWC activations, OHWI per-channel weights; conv can write i16):");
     for (name, what) in [
         ("conv2d", "any kernel, stride, dilation, asymmetric padding, groups, depthwise ×M; bit-exact with TFLite"),
         ("transpose_conv2d", "stride, padding, output padding, dilation; bit-exact with TFLite"),
@@ -152,7 +152,11 @@ fn print_kernels() {
         ("resize", "nearest and bilinear, half-pixel / align-corners; bit-exact with TFLite"),
         ("grid_sample", "bilinear / nearest over a plan-time grid, zero padding, align_corners 0/1"),
         ("concat", "any axis, per-input requantization tables"),
-        ("lut", "sigmoid, tanh, GELU (erf and tanh), SiLU, hard-swish, clamps"),
+        ("lut", "sigmoid, tanh, GELU (erf and tanh), SiLU, hard-swish, clamps; u8 mask output"),
+        ("deform_conv2d", "modulated DCNv2: i16 offsets at 1/1024 px, u8 mask, groups, offset groups"),
+        ("softmax", "int8 rows bit-exact with TFLite; i32 attention scores to u16 probabilities"),
+        ("attention", "multi-head, one query row at a time: scratch O(tokens + head dim)"),
+        ("layer_norm", "integer mean, variance and rsqrt over channels, per-channel gamma/beta"),
     ] {
         println!("  {name:<26} {what}");
     }

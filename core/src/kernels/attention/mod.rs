@@ -9,7 +9,7 @@
 //! 3. `o[i,d] = Σ_j p[j]·(v[j,d] − zv)`, i32, requantized with `M = sv / (65536·so)`.
 //!
 //! Memory: the plan's scratch is one row of `N` i32 scores, `N` u16 probabilities and `dh`
-//! i32 accumulators — O(N + dh), never N×N (4096 tokens: 24 KiB).
+//! i32 accumulators — O(N + dh), never N×N (4096 tokens, 32 per head: 24 708 bytes).
 //!
 //! Overflow: `|q − zq|, |k − zk| ≤ 255`, so a score is at most `dh·65 025` (`dh ≤ 32 767`).
 //! The probabilities of a row sum to at most `65 536 + N/2` (each rounds by ≤ ½), so with
