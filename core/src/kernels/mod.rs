@@ -9,6 +9,7 @@ pub mod deform;
 pub mod elementwise;
 pub mod fully_connected;
 pub mod grid_sample;
+pub mod l2_norm;
 pub mod layer_norm;
 pub mod lut;
 pub mod pool;
