@@ -12,9 +12,7 @@
 //! frames on the f32 reference engine (camera and LiDAR share one quantization so their concat
 //! copies bytes).
 
-use super::{
-    int8_params, nchw_to_nhwc, oihw_to_ohwi, quantize_bias, quantize_i8, quantize_weights, range,
-};
+use super::{int8_params, nchw_to_nhwc, oihw_to_ohwi, quantize_i8, range};
 use crate::onnx::{Error, Graph};
 use crate::reference;
 use crate::tensor::Tensor;
@@ -25,7 +23,7 @@ use xalign_core::kernels::elementwise::{self, AddParams, BinaryOp, BinaryPlan};
 use xalign_core::kernels::fully_connected::{self, MatMulPlan};
 use xalign_core::kernels::layer_norm::{self, layer_norm_params, LayerNormPlan};
 use xalign_core::kernels::transpose_conv::{self, TransposeConvParams, TransposeConvPlan};
-use xalign_core::tensor::{per_channel_multipliers, QuantParams, Requant};
+use xalign_core::tensor::{QuantParams, Requant};
 use xalign_core::{Padding, Shape4};
 
 fn err(m: impl Into<String>) -> Error {
@@ -36,42 +34,7 @@ fn core_err(e: xalign_core::Error) -> Error {
     err(format!("core: {e}"))
 }
 
-type Q = (f32, i32);
-
-/// A conv/FC layer: quantized weights, bias and per-channel requantization.
-#[derive(Debug, Clone)]
-struct Layer {
-    weights: Vec<i8>,
-    bias: Vec<i32>,
-    m: Vec<i32>,
-    s: Vec<i32>,
-    out: Q,
-}
-
-impl Layer {
-    fn new(w: &[f32], b: &[f32], rows: usize, in_scale: f32, out: Q) -> Result<Layer, Error> {
-        let (weights, ws) = quantize_weights(w, rows);
-        let bias = quantize_bias(b, in_scale, &ws);
-        let (mut m, mut s) = (vec![0; rows], vec![0; rows]);
-        per_channel_multipliers(in_scale, &ws, out.0, &mut m, &mut s).map_err(core_err)?;
-        Ok(Layer {
-            weights,
-            bias,
-            m,
-            s,
-            out,
-        })
-    }
-    fn requant(&self) -> Requant<'_> {
-        Requant {
-            multipliers: &self.m,
-            shifts: &self.s,
-            output_zero_point: self.out.1,
-            act_min: -128,
-            act_max: 127,
-        }
-    }
-}
+use super::{Layer, Q};
 
 /// The whole block, quantized.
 #[derive(Debug, Clone)]

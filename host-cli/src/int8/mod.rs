@@ -4,6 +4,7 @@
 
 pub mod attention_fuser;
 pub mod pose_dcn;
+pub mod sdta;
 
 use crate::tensor::Tensor;
 
@@ -119,4 +120,49 @@ pub fn oihw_to_ohwi(v: &[f32], o: usize, i: usize, h: usize, w: usize) -> Vec<f3
         }
     }
     out
+}
+
+/// An (scale, zero point) pair.
+pub(crate) type Q = (f32, i32);
+
+/// A conv/FC layer: quantized weights, bias and per-channel requantization.
+#[derive(Debug, Clone)]
+pub(crate) struct Layer {
+    pub(crate) weights: Vec<i8>,
+    pub(crate) bias: Vec<i32>,
+    m: Vec<i32>,
+    s: Vec<i32>,
+    pub(crate) out: Q,
+}
+
+impl Layer {
+    pub(crate) fn new(
+        w: &[f32],
+        b: &[f32],
+        rows: usize,
+        in_scale: f32,
+        out: Q,
+    ) -> Result<Layer, crate::onnx::Error> {
+        let (weights, ws) = quantize_weights(w, rows);
+        let bias = quantize_bias(b, in_scale, &ws);
+        let (mut m, mut s) = (vec![0; rows], vec![0; rows]);
+        xalign_core::tensor::per_channel_multipliers(in_scale, &ws, out.0, &mut m, &mut s)
+            .map_err(|e| crate::onnx::Error::Model(format!("int8 layer: {e}")))?;
+        Ok(Layer {
+            weights,
+            bias,
+            m,
+            s,
+            out,
+        })
+    }
+    pub(crate) fn requant(&self) -> xalign_core::tensor::Requant<'_> {
+        xalign_core::tensor::Requant {
+            multipliers: &self.m,
+            shifts: &self.s,
+            output_zero_point: self.out.1,
+            act_min: -128,
+            act_max: 127,
+        }
+    }
 }
