@@ -255,3 +255,46 @@ impl DeformFixture {
         self.shape.hw.0 * self.shape.hw.1 * self.shape.cout
     }
 }
+
+/// One benchmarked attention shape.
+#[derive(Debug, Clone)]
+pub struct AttentionShape {
+    /// Criterion ID, also used by the ONNX Runtime peer script.
+    pub id: &'static str,
+    /// Tokens.
+    pub tokens: usize,
+    /// Heads.
+    pub heads: usize,
+    /// Dimensions per head.
+    pub head_dim: usize,
+    /// Whether the reference path is benched too.
+    pub with_reference: bool,
+}
+
+/// The golden export's self-attention (16×16 BEV → 64 tokens, 8 heads of 4) and the paper's
+/// (128×128 BEV → 4096 tokens, 8 heads of 32).
+pub fn attention_shapes() -> Vec<AttentionShape> {
+    vec![
+        AttentionShape {
+            id: "attn_64tok_8x4",
+            tokens: 64,
+            heads: 8,
+            head_dim: 4,
+            with_reference: true,
+        },
+        AttentionShape {
+            id: "attn_4096tok_8x32",
+            tokens: 4096,
+            heads: 8,
+            head_dim: 32,
+            with_reference: false,
+        },
+    ]
+}
+
+/// Deterministic Q, K, V for one attention shape.
+pub fn attention_data(shape: &AttentionShape) -> [Vec<i8>; 3] {
+    let mut s = 13u64;
+    let n = shape.tokens * shape.heads * shape.head_dim;
+    core::array::from_fn(|_| (0..n).map(|_| lcg(&mut s)).collect())
+}

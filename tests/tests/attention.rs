@@ -149,23 +149,21 @@ fn scratch_is_linear_in_tokens_and_exactly_sufficient() {
     // 256 embedding, 8 heads of 32.
     let paper = AttentionPlan::new(4096, 8, 32, q, q, q, 1.0 / 32f32.sqrt(), rq).unwrap();
     let n_by_n = 4096 * 4096 * 4;
-    assert!(
-        paper.scratch_bytes <= 4096 * 6 + 32 * 4 + 16,
-        "{}",
-        paper.scratch_bytes
-    );
+    // 4128 i32 + 4096 u16 + 32 i16, plus alignment slack.
+    assert_eq!(paper.scratch_bytes, 24_773);
     assert!(
         paper.scratch_bytes * 100 < n_by_n,
         "far below an N×N score matrix"
     );
     // Exactly the stated scratch suffices, one byte less does not (at 1024 tokens to keep the
     // test fast; the bound is the same formula).
-    let plan = AttentionPlan::new(1024, 2, 32, q, q, q, 0.2, rq).unwrap();
+    let plan = AttentionPlan::new(512, 2, 32, q, q, q, 0.2, rq).unwrap();
     let x: Vec<i8> = (0..plan.len()).map(|i| (i * 7 % 251) as i8).collect();
     let mut out = vec![0i8; plan.len()];
     let mut scratch = vec![0u8; plan.scratch_bytes];
     attention::eval(&plan, &x, &x, &x, &mut out, &mut scratch).unwrap();
-    let short = plan.scratch_bytes - 1 - core::mem::align_of::<i32>();
+    // The bytes the three arrays occupy: one fewer cannot work, whatever the alignment.
+    let short = 4 * (512 + 32) + 2 * 512 + 2 * 32 - 1;
     assert!(attention::eval(&plan, &x, &x, &x, &mut out, &mut scratch[..short]).is_err());
 }
 

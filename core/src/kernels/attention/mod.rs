@@ -8,8 +8,9 @@
 //!    probabilities `p/65536` (8 bits would round every weight of a 4096-key row to zero);
 //! 3. `o[i,d] = Σ_j p[j]·(v[j,d] − zv)`, i32, requantized with `M = sv / (65536·so)`.
 //!
-//! Memory: the plan's scratch is one row of `N` i32 scores, `N` u16 probabilities and `dh`
-//! i32 accumulators — O(N + dh), never N×N (4096 tokens, 32 per head: 24 708 bytes).
+//! Memory: the plan's scratch is one row of `N` i32 scores, `N` u16 probabilities, `dh` i32
+//! accumulators and the query row as i16 — O(N + dh), never N×N (4096 tokens, 32 per head:
+//! 24 773 bytes).
 //!
 //! Overflow: `|q − zq|, |k − zk| ≤ 255`, so a score is at most `dh·65 025` (`dh ≤ 32 767`).
 //! The probabilities of a row sum to at most `65 536 + N/2` (each rounds by ≤ ½), so with
@@ -78,8 +79,9 @@ impl<'a> AttentionPlan<'a> {
             .ok_or(Error::SizeOverflow)?;
         requant.validate(1)?;
         let softmax = SoftmaxPlan::new_scores(1, tokens, q.scale as f64 * k.scale as f64, beta)?;
-        let scratch_bytes =
-            scratch_bytes_for::<i32>(tokens + head_dim) + scratch_bytes_for::<u16>(tokens);
+        let scratch_bytes = scratch_bytes_for::<i32>(tokens + head_dim)
+            + scratch_bytes_for::<u16>(tokens)
+            + scratch_bytes_for::<i16>(head_dim.div_ceil(16) * 16);
         Ok(AttentionPlan {
             tokens,
             heads,

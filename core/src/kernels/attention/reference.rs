@@ -27,7 +27,9 @@ pub fn eval(
     // contract holds for both.
     let (scores, rest) = take_scratch::<i32>(scratch, n + dh).ok_or_else(err)?;
     let (scores, _) = scores.split_at_mut(n);
-    let (probs, _) = take_scratch::<u16>(rest, n).ok_or_else(err)?;
+    let (probs, rest) = take_scratch::<u16>(rest, n).ok_or_else(err)?;
+    // (The fast path's query patch: taken too, so both paths need exactly the stated scratch.)
+    take_scratch::<i16>(rest, dh.div_ceil(16) * 16).ok_or_else(err)?;
     let (zq, zk, zv) = (plan.q.zero_point, plan.k.zero_point, plan.v.zero_point);
     for h in 0..plan.heads {
         for i in 0..n {

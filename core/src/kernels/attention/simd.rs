@@ -1,11 +1,12 @@
-//! `wide` fast path, bit-identical to [`super::reference`]: each score is an i16 `pmaddwd` dot
-//! product over the head's dimensions (both operands offset by their zero points, so |·| ≤ 255),
+//! `wide` fast path, bit-identical to [`super::reference`]: scores are the conv kernel's i16
+//! `pmaddwd` dot products (`dot4`: the query row as a patch against four key rows, both offset
+//! by their zero points, so |·| ≤ 255),
 //! the softmax row is the softmax kernel's fast path, and `P·V` accumulates eight output
 //! dimensions per i32 lane vector. Integer sums are exact: only the order of additions differs.
 
 use super::AttentionPlan;
 use crate::error::{Error, Result};
-use crate::kernels::simd_util::{take_scratch, widen_i8x8_to_i32};
+use crate::kernels::simd_util::{dot1, dot4, take_scratch, widen_i8x8_to_i32};
 use crate::kernels::softmax;
 use wide::i32x8;
 
@@ -28,26 +29,30 @@ pub fn eval(
     let width = plan.heads * dh;
     let (scores, rest) = take_scratch::<i32>(scratch, n + dh).ok_or_else(err)?;
     let (scores, acc) = scores.split_at_mut(n);
-    let (probs, _) = take_scratch::<u16>(rest, n).ok_or_else(err)?;
+    let (probs, rest) = take_scratch::<u16>(rest, n).ok_or_else(err)?;
+    let (patch, _) = take_scratch::<i16>(rest, dh.div_ceil(16) * 16).ok_or_else(err)?;
+    patch.fill(0);
     let (zq, zk, zv) = (plan.q.zero_point, plan.k.zero_point, plan.v.zero_point);
-    let (zq8, zk8, zv8) = (i32x8::splat(zq), i32x8::splat(zk), i32x8::splat(zv));
+    let zv8 = i32x8::splat(zv);
     let full = dh / 8 * 8;
     for h in 0..plan.heads {
         for i in 0..n {
+            // The query row minus its zero point as an i16 patch; four keys per `pmaddwd` pass
+            // (each key row offset by its zero point inside `dot4`).
             let qi = &q[i * width + h * dh..][..dh];
-            for (j, s) in scores.iter_mut().enumerate() {
-                let kj = &k[j * width + h * dh..][..dh];
-                let mut a = i32x8::ZERO;
-                let mut d = 0;
-                while d < full {
-                    a += (widen_i8x8_to_i32(&qi[d..]) - zq8) * (widen_i8x8_to_i32(&kj[d..]) - zk8);
-                    d += 8;
-                }
-                let mut t = a.reduce_add();
-                for d in full..dh {
-                    t += (qi[d] as i32 - zq) * (kj[d] as i32 - zk);
-                }
-                *s = t;
+            for (p, &x) in patch.iter_mut().zip(qi) {
+                *p = (x as i32 - zq) as i16;
+            }
+            let key = |j: usize| &k[j * width + h * dh..][..dh];
+            let mut j = 0;
+            while j + 4 <= n {
+                let r = dot4(patch, zk, [key(j), key(j + 1), key(j + 2), key(j + 3)]);
+                scores[j..j + 4].copy_from_slice(&r);
+                j += 4;
+            }
+            while j < n {
+                scores[j] = dot1(patch, zk, key(j));
+                j += 1;
             }
             softmax::simd::eval_scores(&plan.softmax, scores, probs)?;
             acc.fill(0);

@@ -8,15 +8,30 @@ use crate::error::Result;
 use crate::fixed_math::get_reciprocal;
 use wide::{i32x8, CmpEq, CmpGt, CmpLt};
 
-/// gemmlowp's `SaturatingRoundingDoublingHighMul`, lane by lane.
+/// gemmlowp's `SaturatingRoundingDoublingHighMul`, lane by lane: `low32((a·b + 2^30) >> 31)`
+/// with i64 products. That equals the nudged truncating division for either sign of `a·b`, and
+/// the low 32 bits of a 31-bit shift are the same for a logical and an arithmetic shift (wide's
+/// `i64x4 >>` is logical on AVX2). The one saturating case, `a = b = i32::MIN`, is patched.
 #[inline(always)]
 fn srdhm(a: i32x8, b: i32x8) -> i32x8 {
     let (x, y) = (a.to_array(), b.to_array());
-    let mut o = [0i32; 8];
-    for l in 0..8 {
-        o[l] = crate::fixed::saturating_rounding_doubling_high_mul(x[l], y[l]);
-    }
-    i32x8::from(o)
+    let half = |v: &[i32; 8], k: usize| wide::i32x4::from([v[k], v[k + 1], v[k + 2], v[k + 3]]);
+    let nudge = wide::i64x4::splat(1 << 30);
+    let lo: [i32; 8] = bytemuck::cast((half(&x, 0).mul_widen(half(&y, 0)) + nudge) >> 31);
+    let hi: [i32; 8] = bytemuck::cast((half(&x, 4).mul_widen(half(&y, 4)) + nudge) >> 31);
+    const L: usize = if cfg!(target_endian = "little") { 0 } else { 1 };
+    let o = i32x8::from([
+        lo[L],
+        lo[2 + L],
+        lo[4 + L],
+        lo[6 + L],
+        hi[L],
+        hi[2 + L],
+        hi[4 + L],
+        hi[6 + L],
+    ]);
+    let min = i32x8::splat(i32::MIN);
+    (a.cmp_eq(min) & b.cmp_eq(min)).blend(i32x8::splat(i32::MAX), o)
 }
 
 /// gemmlowp's `RoundingDivideByPOT`, lane by lane (`e` in 0..=31).
@@ -61,6 +76,16 @@ fn exp_x8(a: i32x8) -> i32x8 {
     a.cmp_eq(i32x8::ZERO).blend(i32x8::splat(i32::MAX), r)
 }
 
+/// Eight differences `x − max` from `c` on (`i64::MIN`, i.e. dropped, past the end).
+#[inline(always)]
+fn diffs<T: Copy + Into<i64>>(x: &[T], c: usize, max: i64) -> [i64; 8] {
+    let mut d = [i64::MIN; 8];
+    for (l, v) in x[c..].iter().take(8).enumerate() {
+        d[l] = (*v).into() - max;
+    }
+    d
+}
+
 /// Scaled differences of eight lanes and the mask of lanes that count.
 #[inline(always)]
 fn scaled(plan: &SoftmaxPlan, d: [i64; 8]) -> (i32x8, i32x8) {
@@ -68,27 +93,28 @@ fn scaled(plan: &SoftmaxPlan, d: [i64; 8]) -> (i32x8, i32x8) {
     let mut keep = [0i32; 8];
     for l in 0..8 {
         if d[l] >= plan.diff_min {
-            v[l] = d[l] as i32;
+            v[l] = match plan.input {
+                SoftmaxInput::Int8 => d[l] as i32,
+                SoftmaxInput::Scores => plan.scaled_score_diff(d[l]),
+            };
             keep[l] = -1;
         }
     }
+    let v = i32x8::from(v);
     let s = match plan.input {
-        SoftmaxInput::Int8 => srdhm(i32x8::from(v) << plan.shift, i32x8::splat(plan.multiplier)),
-        // The i64 rounding of `SoftmaxPlan::scaled_score_diff`, lane by lane.
-        SoftmaxInput::Scores => i32x8::from(core::array::from_fn::<i32, 8, _>(|l| {
-            plan.scaled_score_diff(v[l] as i64)
-        })),
+        SoftmaxInput::Int8 => srdhm(v << plan.shift, i32x8::splat(plan.multiplier)),
+        SoftmaxInput::Scores => v,
     };
     (s, i32x8::from(keep))
 }
 
-/// Sum of exponentials of a row, then `(scale, bits_over_unit)` of its reciprocal.
-fn reciprocal(plan: &SoftmaxPlan, lanes: &dyn Fn(usize) -> [i64; 8], n: usize) -> (i32, i32) {
+/// `(scale, bits_over_unit)` of the reciprocal of a row's sum of exponentials.
+fn reciprocal<T: Copy + Into<i64>>(plan: &SoftmaxPlan, x: &[T], max: i64) -> (i32, i32) {
     let mut sum = i32x8::ZERO;
     let mut exact: i64 = 0;
     let mut c = 0;
-    while c < n {
-        let (s, keep) = scaled(plan, lanes(c));
+    while c < x.len() {
+        let (s, keep) = scaled(plan, diffs(x, c, max));
         let e = exp_x8(s) & keep;
         match plan.input {
             SoftmaxInput::Int8 => sum += rdbp(e, plan.accumulation_bits),
@@ -105,24 +131,19 @@ fn reciprocal(plan: &SoftmaxPlan, lanes: &dyn Fn(usize) -> [i64; 8], n: usize) -
     }
 }
 
-/// Eight lanes of a row's differences (`i64::MIN`, i.e. "drop", past the end).
-fn lanes_of<'a>(d: &'a dyn Fn(usize) -> i64, n: usize) -> impl Fn(usize) -> [i64; 8] + 'a {
-    move |base: usize| core::array::from_fn(|l| if base + l < n { d(base + l) } else { i64::MIN })
-}
-
-fn row_i8(plan: &SoftmaxPlan, d: &dyn Fn(usize) -> i64, out: &mut [i8]) {
-    let n = out.len();
-    let lanes = lanes_of(d, n);
-    let (scale, bits) = reciprocal(plan, &lanes, n);
+fn row_i8(plan: &SoftmaxPlan, x: &[i8], out: &mut [i8]) {
+    let max = *x.iter().max().unwrap_or(&0) as i64;
+    let (scale, bits) = reciprocal(plan, x, max);
     let exponent = bits + 31 - 8;
     if exponent > 31 {
         // See `SoftmaxPlan::output`: every probability is below 1/512.
         out.fill(-128);
         return;
     }
+    let n = x.len();
     let mut c = 0;
     while c < n {
-        let (s, keep) = scaled(plan, lanes(c));
+        let (s, keep) = scaled(plan, diffs(x, c, max));
         let p = rdbp(srdhm(i32x8::splat(scale), exp_x8(s)), exponent) - i32x8::splat(128);
         let p = keep
             .blend(p, i32x8::splat(-128))
@@ -135,18 +156,18 @@ fn row_i8(plan: &SoftmaxPlan, d: &dyn Fn(usize) -> i64, out: &mut [i8]) {
     }
 }
 
-fn row_u16(plan: &SoftmaxPlan, d: &dyn Fn(usize) -> i64, out: &mut [u16]) {
-    let n = out.len();
-    let lanes = lanes_of(d, n);
-    let (scale, bits) = reciprocal(plan, &lanes, n);
+fn row_u16(plan: &SoftmaxPlan, x: &[i32], out: &mut [u16]) {
+    let max = *x.iter().max().unwrap_or(&0) as i64;
+    let (scale, bits) = reciprocal(plan, x, max);
     let exponent = bits + 31 - 16;
     if exponent > 31 {
         out.fill(0);
         return;
     }
+    let n = x.len();
     let mut c = 0;
     while c < n {
-        let (s, keep) = scaled(plan, lanes(c));
+        let (s, keep) = scaled(plan, diffs(x, c, max));
         let p = rdbp(srdhm(i32x8::splat(scale), exp_x8(s)), exponent);
         let p = (p & keep).max(i32x8::ZERO).min(i32x8::splat(65535));
         for (l, &v) in p.to_array().iter().enumerate().take(n - c) {
@@ -161,8 +182,7 @@ pub fn eval(plan: &SoftmaxPlan, input: &[i8], output: &mut [i8]) -> Result<()> {
     check_io(plan, SoftmaxInput::Int8, input.len(), output.len())?;
     let d = plan.depth;
     for (x, y) in input.chunks_exact(d).zip(output.chunks_exact_mut(d)) {
-        let max = *x.iter().max().unwrap_or(&0) as i64;
-        row_i8(plan, &|c| x[c] as i64 - max, y);
+        row_i8(plan, x, y);
     }
     Ok(())
 }
@@ -172,8 +192,7 @@ pub fn eval_scores(plan: &SoftmaxPlan, scores: &[i32], output: &mut [u16]) -> Re
     check_io(plan, SoftmaxInput::Scores, scores.len(), output.len())?;
     let d = plan.depth;
     for (x, y) in scores.chunks_exact(d).zip(output.chunks_exact_mut(d)) {
-        let max = *x.iter().max().unwrap_or(&0) as i64;
-        row_u16(plan, &|c| x[c] as i64 - max, y);
+        row_u16(plan, x, y);
     }
     Ok(())
 }

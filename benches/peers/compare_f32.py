@@ -1,9 +1,10 @@
 #!/usr/bin/env python3
-"""One command, both engines, same run: xalign's criterion deform benches, then ONNX Runtime's f32
-DeformConv on the same shapes (ort_deform.py), then a ratio table of medians.
+"""One command, both engines, same run: one of xalign's criterion benches (int8), then ONNX
+Runtime's f32 kernel on the same shapes (a peers/ort_*.py script), then a ratio table of medians.
 
     pip install -r benches/peers/requirements.txt
-    python3 benches/peers/compare_deform.py --rustflags "-C target-cpu=native"
+    python3 benches/peers/compare_f32.py --bench deform --peer ort_deform.py --rustflags "-C target-cpu=native"
+    python3 benches/peers/compare_f32.py --bench attention --peer ort_attention.py --rustflags "-C target-cpu=native"
 
 Ratios > 1 mean xalign is faster (ratio = ORT time / xalign time)."""
 import argparse
@@ -19,6 +20,8 @@ def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--rustflags", default="")
     ap.add_argument("--reps", type=int, default=7)
+    ap.add_argument("--bench", default="deform")
+    ap.add_argument("--peer", default="ort_deform.py")
     a = ap.parse_args()
     env = dict(os.environ)
     target = os.path.join(ROOT, "target")
@@ -26,16 +29,16 @@ def main():
         env["RUSTFLAGS"] = a.rustflags
         target = os.path.join(ROOT, "target", "peers-" + "".join(c if c.isalnum() else "_" for c in a.rustflags))
     env["CARGO_TARGET_DIR"] = target
-    subprocess.run(["cargo", "bench", "-p", "xalign-bench", "--bench", "deform"], cwd=ROOT, env=env, check=True,
+    subprocess.run(["cargo", "bench", "-p", "xalign-bench", "--bench", a.bench], cwd=ROOT, env=env, check=True,
                    stdout=sys.stderr)
     ours = {}
-    base = os.path.join(target, "criterion", "deform")
+    base = os.path.join(target, "criterion", a.bench)
     for sid in os.listdir(base):
         for path in ("simd", "reference"):
             f = os.path.join(base, sid, path, "new", "estimates.json")
             if os.path.exists(f):
                 ours[(sid, path)] = json.load(open(f))["median"]["point_estimate"] / 1e6
-    out = subprocess.run([sys.executable, os.path.join(os.path.dirname(__file__), "ort_deform.py"), str(a.reps)],
+    out = subprocess.run([sys.executable, os.path.join(os.path.dirname(__file__), a.peer), str(a.reps)],
                          check=True, capture_output=True, text=True).stdout
     ort = {}
     order = []
@@ -46,7 +49,7 @@ def main():
             order.append(r["id"])
     print(f"xalign build: RUSTFLAGS={a.rustflags or '(none)'}; medians in ms, GMAC/s in brackets; ratio = ORT time / xalign time")
     print()
-    print("| shape | xalign int8 simd 1T | xalign reference | ORT f32 DeformConv 1T | ratio | ORT f32 2T | ratio |")
+    print("| shape | xalign int8 simd 1T | xalign reference | ORT f32 1T | ratio | ORT f32 2T | ratio |")
     print("|---|---|---|---|---|---|---|")
     for sid in order:
         gm = ort[(sid, 1)]["gmacs"] * ort[(sid, 1)]["median_ms"]

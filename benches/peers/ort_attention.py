@@ -1,0 +1,61 @@
+#!/usr/bin/env python3
+"""Times ONNX Runtime's f32 scaled dot-product attention (MatMul → Mul → Softmax → MatMul, as
+PyTorch exports it) on the shapes of benches/benches/attention.rs (same IDs), 1 and 2 threads.
+Prints one JSON object per line: {"id", "variant", "threads", "median_ms", "gmacs"}; MACs count
+both matmuls (2·heads·N²·dh)."""
+import json
+import sys
+import time
+
+import numpy as np
+from onnx import TensorProto, helper
+import onnxruntime as ort
+
+SHAPES = [
+    ("attn_64tok_8x4", 64, 8, 4),
+    ("attn_4096tok_8x32", 4096, 8, 32),
+]
+
+
+def model(n, heads, dh):
+    t = lambda name: helper.make_tensor_value_info(name, TensorProto.FLOAT, [1, heads, n, dh])
+    scale = helper.make_tensor("scale", TensorProto.FLOAT, [], [1.0 / np.sqrt(dh)])
+    nodes = [
+        helper.make_node("Transpose", ["k"], ["kt"], perm=[0, 1, 3, 2]),
+        helper.make_node("MatMul", ["q", "kt"], ["s"]),
+        helper.make_node("Mul", ["s", "scale"], ["ss"]),
+        helper.make_node("Softmax", ["ss"], ["p"], axis=-1),
+        helper.make_node("MatMul", ["p", "v"], ["o"]),
+    ]
+    g = helper.make_graph(nodes, "attn", [t("q"), t("k"), t("v")], [t("o")], [scale])
+    m = helper.make_model(g, opset_imports=[helper.make_opsetid("", 17)])
+    m.ir_version = 8
+    return m.SerializeToString()
+
+
+def main():
+    reps = int(sys.argv[1]) if len(sys.argv) > 1 else 7
+    for sid, n, heads, dh in SHAPES:
+        macs = 2 * heads * n * n * dh
+        rng = np.random.default_rng(1)
+        feeds = {k: rng.normal(0, 1, [1, heads, n, dh]).astype(np.float32) for k in "qkv"}
+        data = model(n, heads, dh)
+        for threads in [1, 2]:
+            so = ort.SessionOptions()
+            so.intra_op_num_threads = threads
+            so.inter_op_num_threads = 1
+            sess = ort.InferenceSession(data, so, providers=["CPUExecutionProvider"])
+            for _ in range(2):
+                sess.run(None, feeds)
+            ts = []
+            for _ in range(reps):
+                t0 = time.perf_counter()
+                sess.run(None, feeds)
+                ts.append(time.perf_counter() - t0)
+            t = float(np.median(ts))
+            print(json.dumps(dict(id=sid, variant="f32", threads=threads, median_ms=t * 1e3, gmacs=macs / t / 1e9)),
+                  flush=True)
+
+
+if __name__ == "__main__":
+    main()
