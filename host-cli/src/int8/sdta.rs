@@ -369,6 +369,15 @@ impl SdtaInt8 {
 
     /// Runs the block in int8 on an f32 NCHW input; returns the dequantized NCHW output.
     pub fn run(&self, x: &Tensor) -> Result<Tensor, Error> {
+        let mut stages = self.run_stages(x)?;
+        let (_, y) = stages.pop().ok_or_else(|| err("no output"))?;
+        Ok(Tensor::f32(vec![1, self.c, self.h, self.w], y))
+    }
+
+    /// [`SdtaInt8::run`] with every stage dequantized, token-major `[N, C]` (`[N, 4C]` for the
+    /// MLP hidden layer) except the NCHW `output`: `tokens`, `tokens+pos`, `norm1`, `q`, `k`,
+    /// `v`, `attention`, `proj`, `residual1`, `norm2`, `fc1`, `gelu`, `fc2`, `output`.
+    pub fn run_stages(&self, x: &Tensor) -> Result<Vec<(&'static str, Vec<f32>)>, Error> {
         let (h, w, c, n) = (self.h, self.w, self.c, self.h * self.w);
         let ok = |r: xalign_core::Result<()>| r.map_err(core_err);
         let qp = |q: Q| QuantParams::new(q.0, q.1).map_err(core_err);
@@ -548,6 +557,24 @@ impl SdtaInt8 {
                 y[ch_i * n + p] = self.q_out.0 * (out[p * c + ch_i] as i32 - self.q_out.1) as f32;
             }
         }
-        Ok(Tensor::f32(vec![1, c, h, w], y))
+        let d = |v: &[i8], q: Q| -> Vec<f32> {
+            v.iter().map(|&e| q.0 * (e as i32 - q.1) as f32).collect()
+        };
+        Ok(vec![
+            ("tokens", d(&tok, self.q_cat)),
+            ("tokens+pos", d(&t, self.q_t)),
+            ("norm1", d(&t1, self.norm1.out)),
+            ("q", d(&q, self.qkv[0].out)),
+            ("k", d(&k, self.qkv[1].out)),
+            ("v", d(&v, self.qkv[2].out)),
+            ("attention", d(&av, self.attn_v.out)),
+            ("proj", d(&pr, self.proj.out)),
+            ("residual1", d(&r1, self.q_res1)),
+            ("norm2", d(&t2, self.norm2.out)),
+            ("fc1", d(&f1, self.fc1.out)),
+            ("gelu", d(&g, self.q_gelu)),
+            ("fc2", d(&f2, self.fc2.out)),
+            ("output", y),
+        ])
     }
 }
