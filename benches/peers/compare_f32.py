@@ -34,7 +34,7 @@ def main():
     ours = {}
     base = os.path.join(target, "criterion", a.bench)
     for sid in os.listdir(base):
-        for path in ("simd", "reference"):
+        for path in ("simd", "reference", "int8"):
             f = os.path.join(base, sid, path, "new", "estimates.json")
             if os.path.exists(f):
                 ours[(sid, path)] = json.load(open(f))["median"]["point_estimate"] / 1e6
@@ -53,8 +53,8 @@ def main():
     print("|---|---|---|---|---|---|---|")
     for sid in order:
         gm = ort[(sid, 1)]["gmacs"] * ort[(sid, 1)]["median_ms"]
-        cell = lambda ms: f"{ms:.2f} ({gm / ms:.1f})" if ms else "–"
-        s, r = ours.get((sid, "simd")), ours.get((sid, "reference"))
+        cell = lambda ms: (f"{ms:.2f} ({gm / ms:.1f})" if gm else f"{ms:.3f}") if ms else "–"
+        s, r = ours.get((sid, "simd")) or ours.get((sid, "int8")), ours.get((sid, "reference"))
         t1, t2 = ort[(sid, 1)]["median_ms"], ort[(sid, 2)]["median_ms"]
         print(f"| {sid} | {cell(s)} | {cell(r)} | {cell(t1)} | {t1 / s:.2f}× | {cell(t2)} | {t2 / s:.2f}× |")
 
