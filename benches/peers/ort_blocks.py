@@ -14,10 +14,11 @@ import onnxruntime as ort
 
 ROOT = os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "..", "tests", "golden", "onnx", "cases")
 CASES = ["xalign_attention_fuser", "edgenext_sdta_block"]
+PAPER = os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "..", "target", "paper-models")
+PAPER_CASES = ["xalign_attention_fuser_paper", "edgenext_sdta_block_paper"]
 
 
-def main():
-    reps = int(sys.argv[1]) if len(sys.argv) > 1 else 21
+def cases():
     for case in CASES:
         d = os.path.join(ROOT, case)
         m = onnx.load(os.path.join(d, "model.onnx"))
@@ -26,11 +27,27 @@ def main():
             t = onnx.TensorProto()
             t.ParseFromString(open(os.path.join(d, "test_data_set_0", f"input_{k}.pb"), "rb").read())
             feeds[inp.name] = numpy_helper.to_array(t)
+        yield case, os.path.join(d, "model.onnx"), feeds, 21
+    for case in PAPER_CASES:
+        path = os.path.join(PAPER, case + ".onnx")
+        if not os.path.exists(path):
+            continue
+        m = onnx.load(path)
+        rng = np.random.default_rng(99)
+        feeds = {i.name: rng.uniform(-1.7, 1.7, [d.dim_value for d in i.type.tensor_type.shape.dim]).astype(np.float32)
+                 for i in m.graph.input}
+        yield case, path, feeds, 5
+
+
+def main():
+    reps_arg = int(sys.argv[1]) if len(sys.argv) > 1 else None
+    for case, path, feeds, reps in cases():
+        reps = reps_arg or reps
         for threads in [1, 2]:
             so = ort.SessionOptions()
             so.intra_op_num_threads = threads
             so.inter_op_num_threads = 1
-            sess = ort.InferenceSession(os.path.join(d, "model.onnx"), so, providers=["CPUExecutionProvider"])
+            sess = ort.InferenceSession(path, so, providers=["CPUExecutionProvider"])
             for _ in range(3):
                 sess.run(None, feeds)
             ts = []

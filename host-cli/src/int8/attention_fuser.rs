@@ -12,7 +12,7 @@
 //! frames on the f32 reference engine (camera and LiDAR share one quantization so their concat
 //! copies bytes).
 
-use super::{int8_params, nchw_to_nhwc, oihw_to_ohwi, quantize_i8, range};
+use super::{int8_params, oihw_to_ohwi, range};
 use crate::onnx::{Error, Graph};
 use crate::reference;
 use crate::tensor::Tensor;
@@ -42,6 +42,7 @@ pub struct AttentionFuserInt8 {
     h: usize,
     w: usize,
     c_in: usize,
+    c_cam: usize,
     embed: usize,
     heads: usize,
     q_in: Q,
@@ -230,17 +231,7 @@ impl AttentionFuserInt8 {
         let uw = init(graph, &up_n.inputs[1])?;
         let (ui, uo, ukh, ukw) = (uw.shape[0], uw.shape[1], uw.shape[2], uw.shape[3]);
         let uv = f32s(uw)?;
-        let mut ohwi = vec![0f32; uv.len()];
-        for i in 0..ui {
-            for o in 0..uo {
-                for y in 0..ukh {
-                    for x in 0..ukw {
-                        ohwi[((o * ukh + y) * ukw + x) * ui + i] =
-                            uv[((i * uo + o) * ukh + y) * ukw + x];
-                    }
-                }
-            }
-        }
+        let ohwi = super::convt_to_ohwi(uv, ui, uo, ukh, ukw);
         let up = Layer::new(
             &ohwi,
             f32s(init(graph, &up_n.inputs[2])?)?,
@@ -252,6 +243,7 @@ impl AttentionFuserInt8 {
             h,
             w,
             c_in: c1 + c2,
+            c_cam: c1,
             embed,
             heads,
             q_in,
@@ -281,26 +273,12 @@ impl AttentionFuserInt8 {
     ) -> Result<Vec<(&'static str, Vec<f32>)>, Error> {
         let (h, w, e) = (self.h, self.w, self.embed);
         let c = |r: xalign_core::Result<()>| r.map_err(core_err);
-        let cin_each = self.c_in / 2;
-        let a = nchw_to_nhwc(
-            cam.as_f32().ok_or_else(|| err("f32 input"))?,
-            cin_each,
-            h,
-            w,
-        );
-        let b = nchw_to_nhwc(
-            lidar.as_f32().ok_or_else(|| err("f32 input"))?,
-            cin_each,
-            h,
-            w,
-        );
-        // Concat along channels with one shared quantization: interleave per pixel.
-        let mut cat = Vec::with_capacity(h * w * self.c_in);
-        for p in 0..h * w {
-            cat.extend_from_slice(&a[p * cin_each..(p + 1) * cin_each]);
-            cat.extend_from_slice(&b[p * cin_each..(p + 1) * cin_each]);
-        }
-        let cat8 = quantize_i8(&cat, self.q_in.0, self.q_in.1);
+        let cat8 = super::concat_bev_i8(
+            cam,
+            lidar,
+            (self.c_cam, self.c_in - self.c_cam, h, w),
+            self.q_in,
+        )?;
         let mut scratch = vec![0u8; 1 << 20];
         // Patch embedding.
         let pp = Conv2dPlan::new(

@@ -5,6 +5,7 @@
 pub mod attention_fuser;
 pub mod pose_dcn;
 pub mod sdta;
+pub mod sdta_fuser;
 
 use crate::tensor::Tensor;
 
@@ -101,6 +102,48 @@ pub fn nchw_to_nhwc(v: &[f32], c: usize, h: usize, w: usize) -> Vec<f32> {
         for y in 0..h {
             for x in 0..w {
                 out[(y * w + x) * c + ch] = v[(ch * h + y) * w + x];
+            }
+        }
+    }
+    out
+}
+
+/// Camera and LiDAR BEV (NCHW f32, `c1` and `c2` channels) concatenated along channels, NHWC,
+/// quantized with one shared `q` (so the concat is a byte copy in a deployed model).
+pub fn concat_bev_i8(
+    cam: &Tensor,
+    lidar: &Tensor,
+    (c1, c2, h, w): (usize, usize, usize, usize),
+    q: (f32, i32),
+) -> Result<Vec<i8>, crate::onnx::Error> {
+    let bad = || {
+        crate::onnx::Error::Model("camera and LiDAR BEV must be f32 of the export's size".into())
+    };
+    let (fa, fb) = (
+        cam.as_f32().ok_or_else(bad)?,
+        lidar.as_f32().ok_or_else(bad)?,
+    );
+    if fa.len() != c1 * h * w || fb.len() != c2 * h * w {
+        return Err(bad());
+    }
+    let (a, b) = (nchw_to_nhwc(fa, c1, h, w), nchw_to_nhwc(fb, c2, h, w));
+    let mut cat = Vec::with_capacity(h * w * (c1 + c2));
+    for p in 0..h * w {
+        cat.extend_from_slice(&a[p * c1..(p + 1) * c1]);
+        cat.extend_from_slice(&b[p * c2..(p + 1) * c2]);
+    }
+    Ok(quantize_i8(&cat, q.0, q.1))
+}
+
+/// ONNX ConvTranspose weights `[C_in, C_out, kh, kw]` → the core's OHWI `[C_out, kh, kw, C_in]`.
+pub fn convt_to_ohwi(v: &[f32], ci: usize, co: usize, kh: usize, kw: usize) -> Vec<f32> {
+    let mut out = vec![0f32; v.len()];
+    for i in 0..ci {
+        for o in 0..co {
+            for y in 0..kh {
+                for x in 0..kw {
+                    out[((o * kh + y) * kw + x) * ci + i] = v[((i * co + o) * kh + y) * kw + x];
+                }
             }
         }
     }

@@ -66,6 +66,9 @@ impl Scalar {
     }
 }
 
+/// Dequantized per-stage values, by stage name.
+pub type Stages = Vec<(&'static str, Vec<f32>)>;
+
 /// An int8 LayerNorm's parameters.
 #[derive(Debug, Clone)]
 struct Norm {
@@ -175,48 +178,63 @@ impl SdtaInt8 {
         calibration: &[Vec<(String, Tensor)>],
         heads: usize,
     ) -> Result<Self, Error> {
-        let find = |op: &str| -> Vec<&Node> { graph.nodes.iter().filter(|n| n.op == op).collect() };
-        let (convs, norms) = (find("Conv"), find("LayerNormalization"));
-        if convs.len() != 2 || norms.len() != 2 {
-            return Err(err(
-                "expected the exported two-scale block (2 Conv, 2 LayerNormalization)",
-            ));
+        // The block is found by its structure, so it works standalone or inside a fuser:
+        // entry = the Split's input, exit = the residual Add of the entry.
+        let norms: Vec<&Node> = graph
+            .nodes
+            .iter()
+            .filter(|n| n.op == "LayerNormalization")
+            .collect();
+        if norms.len() != 2 {
+            return Err(err("expected the two LayerNorms of one SDTA block"));
         }
-        let dw_n = *convs
+        let split_n = graph
+            .nodes
             .iter()
-            .find(|n| n.int("group", 1).unwrap_or(1) > 1)
-            .ok_or_else(|| err("no depthwise conv"))?;
-        let pos_n = *convs
+            .find(|n| n.op == "Split")
+            .ok_or_else(|| err("no channel split"))?;
+        let entry = split_n.inputs[0].clone();
+        let exit = graph
+            .nodes
             .iter()
-            .find(|n| n.inputs[0] != dw_n.inputs[0])
-            .ok_or_else(|| err("no positional conv"))?;
-        let shape = graph.inputs[0]
-            .static_shape()
-            .ok_or_else(|| err("static input shape"))?;
-        let (c, h, w) = (shape[1], shape[2], shape[3]);
+            .find(|n| n.op == "Add" && n.inputs[0] == entry)
+            .ok_or_else(|| err("no residual add of the block input"))?;
+        let dw_n = graph
+            .nodes
+            .iter()
+            .find(|n| n.op == "Conv" && n.inputs[0] == split_n.outputs[0])
+            .ok_or_else(|| err("no depthwise conv on the first split"))?;
         let split = init(graph, &dw_n.inputs[1])?.shape[0];
         let runs: Vec<HashMap<String, Tensor>> = calibration
             .iter()
             .map(|f| reference::run_all(graph, f))
             .collect::<Result<_, _>>()?;
+        // A value over the calibration frames: computed, or a graph input.
+        let values = |name: &str| -> Result<Vec<&Tensor>, Error> {
+            runs.iter()
+                .zip(calibration)
+                .map(|(r, f)| {
+                    r.get(name)
+                        .or_else(|| f.iter().find(|(n, _)| n == name).map(|(_, t)| t))
+                        .ok_or_else(|| err(format!("no value '{name}'")))
+                })
+                .collect()
+        };
         let q_of = |name: &str| -> Result<Q, Error> {
-            let ts: Vec<&Tensor> = runs
-                .iter()
-                .map(|r| r.get(name).ok_or_else(|| err(format!("no value '{name}'"))))
-                .collect::<Result<_, _>>()?;
-            let (lo, hi) = range(&ts);
+            let (lo, hi) = range(&values(name)?);
             Ok(int8_params(lo, hi))
         };
-        let q_in = {
-            let ts: Vec<&Tensor> = calibration.iter().map(|f| &f[0].1).collect();
-            let (lo, hi) = range(&ts);
-            int8_params(lo, hi)
-        };
+        let x0 = values(&entry)?[0];
+        if x0.rank() != 4 {
+            return Err(err("the block input must be NCHW"));
+        }
+        let (c, h, w) = (x0.shape[1], x0.shape[2], x0.shape[3]);
+        let q_in = q_of(&entry)?;
         let cat_n = graph
             .nodes
             .iter()
-            .find(|n| n.op == "Concat")
-            .ok_or_else(|| err("no concat"))?;
+            .find(|n| n.op == "Concat" && n.inputs[0] == dw_n.outputs[0])
+            .ok_or_else(|| err("no concat after the depthwise conv"))?;
         let q_cat = q_of(&cat_n.outputs[0])?;
         // Depthwise conv straight into the concat's quantization (that half then copies).
         let dwt = init(graph, &dw_n.inputs[1])?; // [split, 1, 3, 3]
@@ -227,11 +245,20 @@ impl SdtaInt8 {
             q_in.0,
             q_cat,
         )?;
-        // The positional encoding is a constant: the f32 engine's value of the 1×1 conv.
-        let pos_f = runs[0][&pos_n.outputs[0]]
-            .as_f32()
-            .ok_or_else(|| err("positional encoding"))?;
-        let pos_tok = nchw_to_nhwc(pos_f, c, h, w);
+        // The positional encoding, token-major [1, N, C], is the second input of the add before
+        // the first LayerNorm: a constant (folded by the exporter) or computed from constants.
+        let pos_add = producer(graph, &norms[0].inputs[0])?;
+        let pos_name = &pos_add.inputs[1];
+        let pos_tok: Vec<f32> = match graph.initializers.get(pos_name) {
+            Some(t) => f32s(t)?.to_vec(),
+            None => values(pos_name)?[0]
+                .as_f32()
+                .ok_or_else(|| err("positional encoding"))?
+                .to_vec(),
+        };
+        if pos_tok.len() != h * w * c {
+            return Err(err("positional encoding size"));
+        }
         let (plo, phi) = pos_tok
             .iter()
             .fold((0f32, 0f32), |(a, b), &v| (a.min(v), b.max(v)));
@@ -278,7 +305,20 @@ impl SdtaInt8 {
             )?);
         }
         let qkv: [Layer; 3] = qkv.try_into().map_err(|_| err("three projections"))?;
-        let temperature = f32s(init(graph, "xca.temperature")?)?.to_vec();
+        // The per-head temperature: the constant input of the Mul feeding the softmax.
+        let sm_n = graph
+            .nodes
+            .iter()
+            .find(|n| n.op == "Softmax")
+            .ok_or_else(|| err("no softmax"))?;
+        let tmul = producer(graph, &sm_n.inputs[0])?;
+        let temperature = tmul
+            .inputs
+            .iter()
+            .find_map(|i| graph.initializers.get(i))
+            .and_then(|t| t.as_f32())
+            .ok_or_else(|| err("no temperature"))?
+            .to_vec();
         if temperature.len() != heads || temperature.iter().any(|&t| t.is_nan() || t <= 0.0) {
             return Err(err("one positive temperature per head"));
         }
@@ -323,7 +363,7 @@ impl SdtaInt8 {
         let (w1, b1, u1) = linear(graph, fc1_add, None)?;
         let q_fc1 = q_of(&fc1_add.outputs[0])?;
         let fc1 = Layer::new(&w1, &b1, u1, norm2.out.0, q_fc1)?;
-        let out_add = graph.nodes.last().ok_or_else(|| err("empty graph"))?;
+        let out_add = exit;
         let perm = producer(graph, &out_add.inputs[1])?;
         let gmul2 = producer(graph, &perm.inputs[0])?; // Mul(gamma, linear_3)
         let gamma = f32s(init(graph, &gmul2.inputs[0])?)?.to_vec();
@@ -377,12 +417,37 @@ impl SdtaInt8 {
     /// [`SdtaInt8::run`] with every stage dequantized, token-major `[N, C]` (`[N, 4C]` for the
     /// MLP hidden layer) except the NCHW `output`: `tokens`, `tokens+pos`, `norm1`, `q`, `k`,
     /// `v`, `attention`, `proj`, `residual1`, `norm2`, `fc1`, `gelu`, `fc2`, `output`.
-    pub fn run_stages(&self, x: &Tensor) -> Result<Vec<(&'static str, Vec<f32>)>, Error> {
-        let (h, w, c, n) = (self.h, self.w, self.c, self.h * self.w);
-        let ok = |r: xalign_core::Result<()>| r.map_err(core_err);
-        let qp = |q: Q| QuantParams::new(q.0, q.1).map_err(core_err);
+    pub fn run_stages(&self, x: &Tensor) -> Result<Stages, Error> {
+        let (h, w, c) = (self.h, self.w, self.c);
         let xt = nchw_to_nhwc(x.as_f32().ok_or_else(|| err("f32 input"))?, c, h, w);
         let x8 = quantize_i8(&xt, self.q_in.0, self.q_in.1);
+        Ok(self.forward_i8(&x8)?.1)
+    }
+
+    /// Input quantization (the block input, NHWC int8).
+    pub fn input_quant(&self) -> Q {
+        self.q_in
+    }
+
+    /// Output quantization.
+    pub fn output_quant(&self) -> Q {
+        self.q_out
+    }
+
+    /// `(H, W, C)` of the block input and output.
+    pub fn shape(&self) -> (usize, usize, usize) {
+        (self.h, self.w, self.c)
+    }
+
+    /// The block on an int8 NHWC input at [`SdtaInt8::input_quant`]: the int8 NHWC output at
+    /// [`SdtaInt8::output_quant`] and the dequantized stages of [`SdtaInt8::run_stages`].
+    pub fn forward_i8(&self, x8: &[i8]) -> Result<(Vec<i8>, Stages), Error> {
+        let (h, w, c, n) = (self.h, self.w, self.c, self.h * self.w);
+        if x8.len() != n * c {
+            return Err(err("input size"));
+        }
+        let ok = |r: xalign_core::Result<()>| r.map_err(core_err);
+        let qp = |q: Q| QuantParams::new(q.0, q.1).map_err(core_err);
         let mut scratch = vec![0u8; 1 << 20];
         // Split: depthwise 3×3 on the first `split` channels.
         let first: Vec<i8> = x8
@@ -550,7 +615,7 @@ impl SdtaInt8 {
         let mut g = vec![0i8; f1.len()];
         ok(lut::eval(&self.gelu, &f1, &mut g))?;
         let f2 = fc(&g, self.q_gelu.1, &self.fc2, self.fc1.bias.len())?;
-        let out = add(&x8, self.q_in, &f2, self.fc2.out, self.q_out)?;
+        let out = add(x8, self.q_in, &f2, self.fc2.out, self.q_out)?;
         let mut y = vec![0f32; out.len()];
         for p in 0..n {
             for ch_i in 0..c {
@@ -560,7 +625,7 @@ impl SdtaInt8 {
         let d = |v: &[i8], q: Q| -> Vec<f32> {
             v.iter().map(|&e| q.0 * (e as i32 - q.1) as f32).collect()
         };
-        Ok(vec![
+        let stages = vec![
             ("tokens", d(&tok, self.q_cat)),
             ("tokens+pos", d(&t, self.q_t)),
             ("norm1", d(&t1, self.norm1.out)),
@@ -575,6 +640,7 @@ impl SdtaInt8 {
             ("gelu", d(&g, self.q_gelu)),
             ("fc2", d(&f2, self.fc2.out)),
             ("output", y),
-        ])
+        ];
+        Ok((out, stages))
     }
 }

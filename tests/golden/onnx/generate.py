@@ -8,6 +8,7 @@ Usage: python tests/golden/onnx/generate.py  (versions in requirements.txt; CPU 
 import copy
 import os
 import shutil
+import sys
 
 import numpy as np
 import onnx
@@ -113,6 +114,20 @@ def run(model, inputs):
     with torch.no_grad():
         out = model(*inputs)
     return (out,) if isinstance(out, torch.Tensor) else tuple(out)
+
+
+class SdtaFuser(nn.Module):
+    """X-FF variant 2: concat camera + LiDAR BEV, 3×3 stride-2 patch embedding, an EdgeNeXt SDTA
+    block over the patch grid, ConvTranspose back to the BEV size."""
+
+    def __init__(self, c=16, embed=32):
+        super().__init__()
+        self.patch = nn.Conv2d(2 * c, embed, 3, stride=2, padding=1)
+        self.sdta = sdta_block(embed)
+        self.up = nn.ConvTranspose2d(embed, embed, 2, stride=2)
+
+    def forward(self, cam, lidar):
+        return self.up(self.sdta(self.patch(torch.cat([cam, lidar], 1))))
 
 
 def export(name, model, inputs, input_names, dynamic_shapes=None):
@@ -221,7 +236,35 @@ def main():
            ["camera_bev", "lidar_bev", "pose"])
     export("bevfusion_segmentation_head", SegmentationHead(), [bev(16, 128, 128)], ["bev"])
     deform_cases()
+    export("xalign_sdta_fuser", SdtaFuser(), [bev(16), bev(16)], ["camera_bev", "lidar_bev"])
+
+
+def paper(out):
+    """Paper-size blocks for the block benches (not committed, ~6 MB): the self-attention fuser on
+    camera 80 + LiDAR 256 channels at 128×128 (→ 64×64 = 4096 tokens × 256, 8 heads) and an SDTA
+    block on 256 channels at 64×64 (4 heads). `benches/benches/blocks.rs` reads them from `out`."""
+    os.makedirs(out, exist_ok=True)
+    torch.manual_seed(1)
+
+    class PaperAttention(AttentionFuser):
+        def __init__(self):
+            super().__init__(c=256, heads=8)
+            self.patch = nn.Conv2d(80 + 256, 256, 3, stride=2, padding=1)
+
+    for name, model, shapes, names in [
+        ("xalign_attention_fuser_paper", PaperAttention(), [(1, 80, 128, 128), (1, 256, 128, 128)],
+         ["camera_bev", "lidar_bev"]),
+        ("edgenext_sdta_block_paper", sdta_block(256), [(1, 256, 64, 64)], ["x"]),
+    ]:
+        model.eval()
+        args = tuple(torch.randn(*s) for s in shapes)
+        torch.onnx.export(model, args, os.path.join(out, name + ".onnx"), dynamo=True, opset_version=OPSET,
+                          input_names=names, external_data=False)
+        print(f"{name}: {sum(p.numel() for p in model.parameters())} parameters")
 
 
 if __name__ == "__main__":
-    main()
+    if len(sys.argv) > 2 and sys.argv[1] == "--paper":
+        paper(sys.argv[2])
+    else:
+        main()
