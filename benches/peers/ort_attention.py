@@ -5,11 +5,10 @@ Prints one JSON object per line: {"id", "variant", "threads", "median_ms", "gmac
 both matmuls (2·heads·N²·dh)."""
 import json
 import sys
-import time
 
 import numpy as np
 from onnx import TensorProto, helper
-import onnxruntime as ort
+from ort_timing import time_session
 
 SHAPES = [
     ("attn_64tok_8x4", 64, 8, 4),
@@ -41,18 +40,7 @@ def main():
         feeds = {k: rng.normal(0, 1, [1, heads, n, dh]).astype(np.float32) for k in "qkv"}
         data = model(n, heads, dh)
         for threads in [1, 2]:
-            so = ort.SessionOptions()
-            so.intra_op_num_threads = threads
-            so.inter_op_num_threads = 1
-            sess = ort.InferenceSession(data, so, providers=["CPUExecutionProvider"])
-            for _ in range(2):
-                sess.run(None, feeds)
-            ts = []
-            for _ in range(reps):
-                t0 = time.perf_counter()
-                sess.run(None, feeds)
-                ts.append(time.perf_counter() - t0)
-            t = float(np.median(ts))
+            t = time_session(data, feeds, threads, reps)
             print(json.dumps(dict(id=sid, variant="f32", threads=threads, median_ms=t * 1e3, gmacs=macs / t / 1e9)),
                   flush=True)
 

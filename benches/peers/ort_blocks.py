@@ -5,12 +5,11 @@ int8 (same IDs and the same input files), 1 and 2 threads. Prints one JSON objec
 import json
 import os
 import sys
-import time
 
 import numpy as np
 import onnx
 from onnx import numpy_helper
-import onnxruntime as ort
+from ort_timing import time_session
 
 ROOT = os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "..", "tests", "golden", "onnx", "cases")
 CASES = ["xalign_attention_fuser", "edgenext_sdta_block"]
@@ -44,18 +43,7 @@ def main():
     for case, path, feeds, reps in cases():
         reps = reps_arg or reps
         for threads in [1, 2]:
-            so = ort.SessionOptions()
-            so.intra_op_num_threads = threads
-            so.inter_op_num_threads = 1
-            sess = ort.InferenceSession(path, so, providers=["CPUExecutionProvider"])
-            for _ in range(3):
-                sess.run(None, feeds)
-            ts = []
-            for _ in range(reps):
-                t0 = time.perf_counter()
-                sess.run(None, feeds)
-                ts.append(time.perf_counter() - t0)
-            t = float(np.median(ts))
+            t = time_session(path, feeds, threads, reps)
             print(json.dumps(dict(id=case, variant="f32", threads=threads, median_ms=t * 1e3, gmacs=0.0)), flush=True)
 
 

@@ -8,12 +8,11 @@ each with 1 and 2 intra-op threads. Prints one JSON object per line:
 """
 import json
 import sys
-import time
 
 import numpy as np
 import onnx
 from onnx import TensorProto, helper
-import onnxruntime as ort
+from ort_timing import time_session
 
 SHAPES = [
     ("3x3_64to64_64x176", (64, 176), 64, 64, 3, 1),
@@ -58,12 +57,7 @@ def model(variant, hw, cin, cout, k, groups):
     return m.SerializeToString(), xt
 
 
-def time_session(data, xt, shape, threads, reps):
-    so = ort.SessionOptions()
-    so.intra_op_num_threads = threads
-    so.inter_op_num_threads = 1
-    so.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
-    sess = ort.InferenceSession(data, so, providers=["CPUExecutionProvider"])
+def feeds_for(xt, shape):
     rng = np.random.default_rng(1)
     if xt == TensorProto.FLOAT:
         x = rng.normal(0, 1, shape).astype(np.float32)
@@ -71,14 +65,7 @@ def time_session(data, xt, shape, threads, reps):
         x = rng.integers(-128, 128, shape).astype(np.int8)
     else:
         x = rng.integers(0, 256, shape).astype(np.uint8)
-    for _ in range(2):
-        sess.run(None, {"x": x})
-    ts = []
-    for _ in range(reps):
-        t0 = time.perf_counter()
-        sess.run(None, {"x": x})
-        ts.append(time.perf_counter() - t0)
-    return float(np.median(ts))
+    return {"x": x}
 
 
 def main():
@@ -88,7 +75,7 @@ def main():
         for variant in ["f32", "s8s8", "u8s8"]:
             data, xt = model(variant, hw, cin, cout, k, groups)
             for threads in [1, 2]:
-                t = time_session(data, xt, [1, cin, hw[0], hw[1]], threads, reps)
+                t = time_session(data, feeds_for(xt, [1, cin, hw[0], hw[1]]), threads, reps)
                 print(json.dumps(dict(id=sid, variant=variant, threads=threads, median_ms=t * 1e3, gmacs=macs / t / 1e9)), flush=True)
 
 

@@ -4,11 +4,10 @@ shapes of benches/benches/deform.rs (same IDs), with 1 and 2 intra-op threads. P
 object per line: {"id", "variant", "threads", "median_ms", "gmacs"}."""
 import json
 import sys
-import time
 
 import numpy as np
 from onnx import TensorProto, helper
-import onnxruntime as ort
+from ort_timing import time_session
 
 SHAPES = [
     ("dcn3x3_32to16_16x16", (16, 16), 32, 16),
@@ -46,18 +45,7 @@ def main():
                  "mask": rng.uniform(0, 1, [1, 9, h, w]).astype(np.float32)}
         data = model(hw, cin, cout)
         for threads in [1, 2]:
-            so = ort.SessionOptions()
-            so.intra_op_num_threads = threads
-            so.inter_op_num_threads = 1
-            sess = ort.InferenceSession(data, so, providers=["CPUExecutionProvider"])
-            for _ in range(2):
-                sess.run(None, feeds)
-            ts = []
-            for _ in range(reps):
-                t0 = time.perf_counter()
-                sess.run(None, feeds)
-                ts.append(time.perf_counter() - t0)
-            t = float(np.median(ts))
+            t = time_session(data, feeds, threads, reps)
             print(json.dumps(dict(id=sid, variant="f32", threads=threads, median_ms=t * 1e3, gmacs=macs / t / 1e9)),
                   flush=True)
 

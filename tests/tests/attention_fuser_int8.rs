@@ -12,26 +12,8 @@ use xalign_cli::onnx::{load, Graph};
 use xalign_cli::reference;
 use xalign_cli::tensor::Tensor;
 
-struct Rng(u64);
-impl Rng {
-    fn uniform(&mut self) -> f64 {
-        self.0 = self
-            .0
-            .wrapping_mul(6364136223846793005)
-            .wrapping_add(1442695040888963407);
-        ((self.0 >> 11) as f64 + 0.5) / (1u64 << 53) as f64
-    }
-    fn tensor(&mut self, shape: &[usize]) -> Tensor {
-        let n = shape.iter().product();
-        let v = (0..n)
-            .map(|_| {
-                let (u, w) = (self.uniform(), self.uniform());
-                ((-2.0 * u.ln()).sqrt() * (2.0 * std::f64::consts::PI * w).cos()) as f32
-            })
-            .collect();
-        Tensor::f32(shape.to_vec(), v)
-    }
-}
+mod common;
+use common::Rng;
 
 /// The f32 engine's value of each stage, token-major like the int8 block's.
 fn f32_stages(graph: &Graph, inputs: &[(String, Tensor)]) -> HashMap<&'static str, Vec<f32>> {
