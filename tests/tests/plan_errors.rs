@@ -433,3 +433,78 @@ fn error_display_is_informative() {
         "groups must divide input and output channels"
     );
 }
+
+/// The plans of the deformable conv, softmax, attention, LayerNorm and L2 normalization take
+/// any sizes a model file could hold — `usize::MAX` included — and answer with an error, never
+/// an overflow panic.
+#[test]
+fn extreme_sizes_are_errors_in_the_newer_plans() {
+    use xalign_core::kernels::attention::AttentionPlan;
+    use xalign_core::kernels::deform::{DeformParams, DeformPlan};
+    use xalign_core::kernels::l2_norm::L2NormPlan;
+    use xalign_core::kernels::layer_norm::LayerNormPlan;
+    use xalign_core::kernels::softmax::SoftmaxPlan;
+    use xalign_core::tensor::QuantParams;
+    let big = usize::MAX;
+    let q = QuantParams::new(0.1, 0).unwrap();
+    let (m, s) = ([1 << 30], [0]);
+    let rq = Requant {
+        multipliers: &m,
+        shifts: &s,
+        output_zero_point: 0,
+        act_min: -128,
+        act_max: 127,
+    };
+    for (t, h, d) in [
+        (big, 1, 1),
+        (1, big, 1),
+        (2, big / 2 + 1, 2),
+        (4096, big, 8),
+        (1, 1, big),
+    ] {
+        assert!(
+            AttentionPlan::new(t, h, d, q, q, q, 0.5, rq).is_err(),
+            "{t} {h} {d}"
+        );
+    }
+    for (r, d) in [(big, 1), (big, 4095), (2, big)] {
+        assert!(SoftmaxPlan::new(r, d, 0.1, 1.0).is_err());
+        assert!(SoftmaxPlan::new_scores(r, d, 0.1, 1.0).is_err());
+    }
+    assert!(L2NormPlan::new(big, big, big, 0).is_err());
+    assert!(L2NormPlan::new(big, 2, 2, 0).is_err());
+    let (g, b) = ([1i32; 4], [0i64; 4]);
+    assert!(LayerNormPlan::new(big, 4, q, 0.0, &g, &b, 0, 0).is_err());
+    let w = [0i8; 36];
+    for input in [
+        Shape4::new(big, 4, 4, 4),
+        Shape4::new(1, big, big, 4),
+        Shape4::new(1, 4, 4, big),
+    ] {
+        let r = DeformPlan::new(
+            DeformParams::default(),
+            input,
+            0,
+            Shape4::new(1, 3, 3, 4),
+            &w,
+            None,
+            0.01,
+            true,
+            rq,
+        );
+        assert!(r.is_err(), "{input:?}");
+    }
+    let huge_filter = Shape4::new(big, 3, 3, 4);
+    assert!(DeformPlan::new(
+        DeformParams::default(),
+        Shape4::new(1, 4, 4, 4),
+        0,
+        huge_filter,
+        &w,
+        None,
+        0.01,
+        true,
+        rq
+    )
+    .is_err());
+}

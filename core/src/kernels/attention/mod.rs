@@ -73,8 +73,9 @@ impl<'a> AttentionPlan<'a> {
         let q = QuantParams::new(q.scale, q.zero_point)?;
         let k = QuantParams::new(k.scale, k.zero_point)?;
         let v = QuantParams::new(v.scale, v.zero_point)?;
-        tokens
-            .checked_mul(heads * head_dim)
+        heads
+            .checked_mul(head_dim)
+            .and_then(|w| w.checked_mul(tokens))
             .filter(|&n| n <= i32::MAX as usize / 4)
             .ok_or(Error::SizeOverflow)?;
         requant.validate(1)?;

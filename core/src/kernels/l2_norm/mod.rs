@@ -43,6 +43,7 @@ impl L2NormPlan {
         outer
             .checked_mul(len)
             .and_then(|v| v.checked_mul(inner))
+            .filter(|&n| n <= i32::MAX as usize / 4)
             .ok_or(Error::SizeOverflow)?;
         check_zero_point_i8(input_zero_point)?;
         Ok(L2NormPlan {

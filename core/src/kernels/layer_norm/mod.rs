@@ -112,7 +112,9 @@ impl<'a> LayerNormPlan<'a> {
         if channels > MAX_CHANNELS {
             return Err(Error::AccumulationTooDeep);
         }
-        rows.checked_mul(channels).ok_or(Error::SizeOverflow)?;
+        rows.checked_mul(channels)
+            .filter(|&n| n <= i32::MAX as usize / 4)
+            .ok_or(Error::SizeOverflow)?;
         let input = QuantParams::new(input.scale, input.zero_point)?;
         check_zero_point_i8(output_zero_point)?;
         check_len(gamma.len(), channels)?;

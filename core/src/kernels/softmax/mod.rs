@@ -135,7 +135,10 @@ fn check_dims(rows: usize, depth: usize, max: usize) -> Result<()> {
     if depth > max {
         return Err(Error::AccumulationTooDeep);
     }
-    rows.checked_mul(depth).ok_or(Error::SizeOverflow)?;
+    // Element counts stay within i32::MAX / 4, as every other plan's (32-bit index arithmetic).
+    rows.checked_mul(depth)
+        .filter(|&n| n <= i32::MAX as usize / 4)
+        .ok_or(Error::SizeOverflow)?;
     Ok(())
 }
 
