@@ -77,6 +77,15 @@ impl AttentionFuserInt8 {
         calibration: &[Vec<(String, Tensor)>],
         heads: usize,
     ) -> Result<Self, Error> {
+        // Calibrate first: running every frame through the reference engine also validates
+        // every node (input counts, shapes) before anything below indexes into them.
+        if calibration.is_empty() {
+            return Err(err("at least one calibration frame is needed"));
+        }
+        let runs: Vec<HashMap<String, Tensor>> = calibration
+            .iter()
+            .map(|f| reference::run_all(graph, f))
+            .collect::<Result<_, _>>()?;
         let node = |op: &str| {
             graph
                 .nodes
@@ -105,8 +114,8 @@ impl AttentionFuserInt8 {
             .find(|n| n.op == "MatMul" && n.outputs[0] == add_in.inputs[0])
             .ok_or_else(|| err("no in-projection MatMul"))?;
         let w_in = init(graph, &mm_in.inputs[1])?; // [E, 3E]
-        let embed = w_in.shape[0];
-        if w_in.shape[1] != 3 * embed || embed % heads != 0 {
+        let [embed, three_e] = super::dims(w_in, "the in-projection")?;
+        if three_e != 3 * embed || heads == 0 || embed % heads != 0 {
             return Err(err(
                 "in-projection must be [E, 3E] with E divisible by the heads",
             ));
@@ -134,10 +143,6 @@ impl AttentionFuserInt8 {
             .static_shape()
             .ok_or_else(|| err("static input shapes"))?[1];
 
-        let runs: Vec<HashMap<String, Tensor>> = calibration
-            .iter()
-            .map(|f| reference::run_all(graph, f))
-            .collect::<Result<_, _>>()?;
         let q_of = |name: &str| -> Result<Q, Error> {
             let ts: Vec<&Tensor> = runs
                 .iter()
@@ -179,7 +184,7 @@ impl AttentionFuserInt8 {
 
         // Patch conv.
         let cw = init(graph, &conv_n.inputs[1])?;
-        let (co, ci, kh, kw) = (cw.shape[0], cw.shape[1], cw.shape[2], cw.shape[3]);
+        let [co, ci, kh, kw] = super::dims(cw, "the patch conv weight")?;
         if (kh, kw) != (3, 3) || co != embed || ci != c1 + c2 {
             return Err(err(
                 "patch embedding must be a 3×3 conv from camera ‖ LiDAR to E",
@@ -187,7 +192,7 @@ impl AttentionFuserInt8 {
         }
         let patch = Layer::new(
             &oihw_to_ohwi(f32s(cw)?, co, ci, kh, kw),
-            f32s(init(graph, &conv_n.inputs[2])?)?,
+            f32s(init(graph, super::nth(conv_n, 2)?)?)?,
             co,
             q_in.0,
             q_x,
@@ -222,19 +227,19 @@ impl AttentionFuserInt8 {
         let out_proj = Layer::new(f32s(wo)?, &bo, embed, attn_out.0, q_proj)?;
         // LayerNorm.
         let gamma = f32s(init(graph, &ln_n.inputs[1])?)?;
-        let beta = f32s(init(graph, &ln_n.inputs[2])?)?;
+        let beta = f32s(init(graph, super::nth(ln_n, 2)?)?)?;
         let (mut ln_g, mut ln_b) = (vec![0; embed], vec![0; embed]);
         let ln_k =
             layer_norm_params(gamma, beta, q_ln.0, &mut ln_g, &mut ln_b).map_err(core_err)?;
         let ln_eps = ln_n.float("epsilon", 1e-5)?;
         // Transposed conv: ONNX [C_in, C_out, kh, kw] → OHWI [C_out, kh, kw, C_in].
         let uw = init(graph, &up_n.inputs[1])?;
-        let (ui, uo, ukh, ukw) = (uw.shape[0], uw.shape[1], uw.shape[2], uw.shape[3]);
+        let [ui, uo, ukh, ukw] = super::dims(uw, "the transposed conv weight")?;
         let uv = f32s(uw)?;
         let ohwi = super::convt_to_ohwi(uv, ui, uo, ukh, ukw);
         let up = Layer::new(
             &ohwi,
-            f32s(init(graph, &up_n.inputs[2])?)?,
+            f32s(init(graph, super::nth(up_n, 2)?)?)?,
             uo,
             q_ln.0,
             q_up,

@@ -108,6 +108,40 @@ pub fn nchw_to_nhwc(v: &[f32], c: usize, h: usize, w: usize) -> Vec<f32> {
     out
 }
 
+/// The dims of a constant of rank exactly `N` (weights read from a model file, which may lie).
+pub(crate) fn dims<const N: usize>(
+    t: &Tensor,
+    what: &str,
+) -> Result<[usize; N], crate::onnx::Error> {
+    <[usize; N]>::try_from(t.shape.as_slice()).map_err(|_| {
+        crate::onnx::Error::Model(format!(
+            "{what} must have rank {N}, has shape {:?}",
+            t.shape
+        ))
+    })
+}
+
+/// Input `i` of a node (optional inputs such as a bias may be absent), or an error naming it.
+pub(crate) fn nth(n: &crate::onnx::Node, i: usize) -> Result<&str, crate::onnx::Error> {
+    n.inputs
+        .get(i)
+        .filter(|s| !s.is_empty())
+        .map(String::as_str)
+        .ok_or_else(|| {
+            crate::onnx::Error::Model(format!("node '{}' ({}) has no input {i}", n.name, n.op))
+        })
+}
+
+/// A named constant of the graph, or an error naming it.
+pub(crate) fn constant<'g>(
+    g: &'g crate::onnx::Graph,
+    name: &str,
+) -> Result<&'g Tensor, crate::onnx::Error> {
+    g.initializers.get(name).ok_or_else(|| {
+        crate::onnx::Error::Model(format!("'{name}' must be a constant of the model"))
+    })
+}
+
 /// Camera and LiDAR BEV (NCHW f32, `c1` and `c2` channels) concatenated along channels, NHWC,
 /// quantized with one shared `q` (so the concat is a byte copy in a deployed model).
 pub fn concat_bev_i8(

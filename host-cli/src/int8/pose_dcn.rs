@@ -136,6 +136,15 @@ impl PoseDcnInt8 {
     /// Quantizes the exported block, calibrating every activation on `calibration` frames
     /// (camera, LiDAR, pose tensors named as the graph inputs).
     pub fn from_onnx(graph: &Graph, calibration: &[Vec<(String, Tensor)>]) -> Result<Self, Error> {
+        // Calibrate first: running every frame through the reference engine also validates
+        // every node (input counts, shapes) before anything below indexes into them.
+        if calibration.is_empty() {
+            return Err(err("at least one calibration frame is needed"));
+        }
+        let runs: Vec<HashMap<String, Tensor>> = calibration
+            .iter()
+            .map(|inputs| reference::run_all(graph, inputs))
+            .collect::<Result<_, _>>()?;
         let gemms = find(graph, "Gemm");
         let (convs, dcns) = (find(graph, "Conv"), find(graph, "DeformConv"));
         let (resizes, reshapes) = (find(graph, "Resize"), find(graph, "Reshape"));
@@ -165,10 +174,6 @@ impl PoseDcnInt8 {
         let emb = (target[1] as usize, target[2] as usize, target[3] as usize);
 
         // Calibration: every intermediate over every frame.
-        let runs: Vec<HashMap<String, Tensor>> = calibration
-            .iter()
-            .map(|inputs| reference::run_all(graph, inputs))
-            .collect::<Result<_, _>>()?;
         let value = |name: &str| -> Result<Vec<&Tensor>, Error> {
             runs.iter()
                 .map(|r| r.get(name).ok_or_else(|| err(format!("no value '{name}'"))))
@@ -211,11 +216,12 @@ impl PoseDcnInt8 {
         // Offsets (channels 0..2·taps of the conv output) and mask logits (the rest).
         let taps = {
             let k = ints(dcn, "kernel_shape", vec![]);
-            let wshape = &graph.initializers[&dcn.inputs[1]].shape;
-            if k.len() == 2 {
+            let [_, _, kh, kw] =
+                super::dims(super::constant(graph, &dcn.inputs[1])?, "the DCN weight")?;
+            if k.len() == 2 && k.iter().all(|&v| v > 0) {
                 (k[0] * k[1]) as usize
             } else {
-                wshape[2] * wshape[3]
+                kh * kw
             }
         };
         let conv_out = value(&oc.outputs[0])?;
@@ -239,13 +245,10 @@ impl PoseDcnInt8 {
 
         // FC layers (torch Linear exports Gemm with transB = 1: weights are [units, depth]).
         let gemm_w = |n: &Node| -> Result<(Vec<f32>, Vec<f32>, usize), Error> {
-            let wt = &graph.initializers[&n.inputs[1]];
+            let wt = super::constant(graph, &n.inputs[1])?;
             let trans_b = n.int("transB", 0)? != 0;
-            let (units, depth) = if trans_b {
-                (wt.shape[0], wt.shape[1])
-            } else {
-                (wt.shape[1], wt.shape[0])
-            };
+            let [r0, r1] = super::dims(wt, "an FC weight")?;
+            let (units, depth) = if trans_b { (r0, r1) } else { (r1, r0) };
             let v = init(graph, &n.inputs[1])?;
             let w = if trans_b {
                 v.to_vec()
@@ -289,15 +292,17 @@ impl PoseDcnInt8 {
         }
 
         // Offset/mask conv, split by output channel (exact: rows are independent).
-        let cw = &graph.initializers[&oc.inputs[1]];
-        let (co, ci, kh, kw) = (cw.shape[0], cw.shape[1], cw.shape[2], cw.shape[3]);
+        let [co, ci, kh, kw] = super::dims(
+            super::constant(graph, &oc.inputs[1])?,
+            "the offset conv weight",
+        )?;
         if co != 3 * taps {
             return Err(err(
                 "offset conv must predict 2·taps offsets and taps mask logits",
             ));
         }
         let cwv = oihw_to_ohwi(init(graph, &oc.inputs[1])?, co, ci, kh, kw);
-        let cb = init(graph, &oc.inputs[2])?;
+        let cb = init(graph, super::nth(oc, 2)?)?;
         let per = ci * kh * kw;
         let no = 2 * taps;
         let offset_conv = layer(
@@ -326,8 +331,8 @@ impl PoseDcnInt8 {
         .map_err(core_err)?;
 
         // DCN.
-        let dw = &graph.initializers[&dcn.inputs[1]];
-        let (dm, dci, dkh, dkw) = (dw.shape[0], dw.shape[1], dw.shape[2], dw.shape[3]);
+        let [dm, dci, dkh, dkw] =
+            super::dims(super::constant(graph, &dcn.inputs[1])?, "the DCN weight")?;
         let dwv = oihw_to_ohwi(init(graph, &dcn.inputs[1])?, dm, dci, dkh, dkw);
         let db = match dcn.inputs.get(3) {
             Some(b) if !b.is_empty() => init(graph, b)?.to_vec(),

@@ -160,7 +160,7 @@ fn linear(
         return Err(err(format!("'{}' is not MatMul + Add", add.name)));
     }
     let wt = init(g, &mm.inputs[1])?;
-    let (depth, units) = (wt.shape[0], wt.shape[1]);
+    let [depth, units] = super::dims(wt, "a projection weight")?;
     let w = f32s(wt)?;
     let b = f32s(init(g, &add.inputs[1])?)?;
     let gm = |u: usize| gamma.map_or(1.0, |v| v[u]);
@@ -178,6 +178,15 @@ impl SdtaInt8 {
         calibration: &[Vec<(String, Tensor)>],
         heads: usize,
     ) -> Result<Self, Error> {
+        // Calibrate first: running every frame through the reference engine also validates
+        // every node (input counts, shapes) before anything below indexes into them.
+        if calibration.is_empty() {
+            return Err(err("at least one calibration frame is needed"));
+        }
+        let runs: Vec<HashMap<String, Tensor>> = calibration
+            .iter()
+            .map(|f| reference::run_all(graph, f))
+            .collect::<Result<_, _>>()?;
         // The block is found by its structure, so it works standalone or inside a fuser:
         // entry = the Split's input, exit = the residual Add of the entry.
         let norms: Vec<&Node> = graph
@@ -204,11 +213,7 @@ impl SdtaInt8 {
             .iter()
             .find(|n| n.op == "Conv" && n.inputs[0] == split_n.outputs[0])
             .ok_or_else(|| err("no depthwise conv on the first split"))?;
-        let split = init(graph, &dw_n.inputs[1])?.shape[0];
-        let runs: Vec<HashMap<String, Tensor>> = calibration
-            .iter()
-            .map(|f| reference::run_all(graph, f))
-            .collect::<Result<_, _>>()?;
+        let [split, _, _, _] = super::dims(init(graph, &dw_n.inputs[1])?, "the depthwise weight")?;
         // A value over the calibration frames: computed, or a graph input.
         let values = |name: &str| -> Result<Vec<&Tensor>, Error> {
             runs.iter()
@@ -224,7 +229,9 @@ impl SdtaInt8 {
             let (lo, hi) = range(&values(name)?);
             Ok(int8_params(lo, hi))
         };
-        let x0 = values(&entry)?[0];
+        let x0 = *values(&entry)?
+            .first()
+            .ok_or_else(|| err("no calibration frames"))?;
         if x0.rank() != 4 {
             return Err(err("the block input must be NCHW"));
         }
@@ -240,7 +247,7 @@ impl SdtaInt8 {
         let dwt = init(graph, &dw_n.inputs[1])?; // [split, 1, 3, 3]
         let dw = Layer::new(
             f32s(dwt)?,
-            f32s(init(graph, &dw_n.inputs[2])?)?,
+            f32s(init(graph, super::nth(dw_n, 2)?)?)?,
             split,
             q_in.0,
             q_cat,

@@ -91,7 +91,7 @@ impl SdtaFuserInt8 {
                 .ok_or_else(|| err("f32 weights"))
         };
         let cw = w_of(&patch_n.inputs[1])?;
-        let (co, ci, kh, kw) = (cw.shape[0], cw.shape[1], cw.shape[2], cw.shape[3]);
+        let [co, ci, kh, kw] = super::dims(cw, "the patch conv weight")?;
         if (kh, kw) != (3, 3) || ci != s0[1] + s1[1] || co != sdta.shape().2 {
             return Err(err(
                 "patch embedding must be a 3×3 conv from camera ‖ LiDAR to the block width",
@@ -99,13 +99,13 @@ impl SdtaFuserInt8 {
         }
         let patch = Layer::new(
             &oihw_to_ohwi(&f32s(cw)?, co, ci, kh, kw),
-            &f32s(w_of(&patch_n.inputs[2])?)?,
+            &f32s(w_of(super::nth(patch_n, 2)?)?)?,
             co,
             q_bev.0,
             sdta.input_quant(),
         )?;
         let uw = w_of(&up_n.inputs[1])?;
-        let (ui, uo, ukh, ukw) = (uw.shape[0], uw.shape[1], uw.shape[2], uw.shape[3]);
+        let [ui, uo, ukh, ukw] = super::dims(uw, "the transposed conv weight")?;
         let q_up = {
             let outs: Vec<Tensor> = calibration
                 .iter()
@@ -116,7 +116,7 @@ impl SdtaFuserInt8 {
         };
         let up = Layer::new(
             &convt_to_ohwi(&f32s(uw)?, ui, uo, ukh, ukw),
-            &f32s(w_of(&up_n.inputs[2])?)?,
+            &f32s(w_of(super::nth(up_n, 2)?)?)?,
             uo,
             sdta.output_quant().0,
             q_up,
