@@ -40,11 +40,24 @@ pub fn rounding_half_sum(a: i32, b: i32) -> i32 {
     ((s + sign) / 2) as i32
 }
 
+/// round(e^(−1/8) · 2^31): the Taylor expansion point of exp on [−1/4, 0).
+pub(crate) const EXP_MINUS_ONE_EIGHTH: i32 = 1_895_147_668;
+/// round(2^31 / 3).
+pub(crate) const ONE_THIRD: i32 = 715_827_883;
+/// (k, round(exp(−2^k) · 2^31)) for k = −2 … 4: exp's barrel shifter.
+pub(crate) const EXP_BARREL: [(i32, i32); 7] = [
+    (-2, 1_672_461_947),
+    (-1, 1_302_514_674),
+    (0, 790_015_084),
+    (1, 290_630_308),
+    (2, 39_332_535),
+    (3, 720_401),
+    (4, 242),
+];
+
 /// exp(x) for x in [−1/4, 0), x and the result in Q0.31.
 #[inline]
 fn exp_on_interval_between_negative_one_quarter_and_0_excl(a: i32) -> i32 {
-    const EXP_MINUS_ONE_EIGHTH: i32 = 1_895_147_668; // round(e^(−1/8) · 2^31)
-    const ONE_THIRD: i32 = 715_827_883; // round(2^31 / 3)
     let x = a.wrapping_add(1 << 28); // x = a + 1/8
     let x2 = mul(x, x);
     let x3 = mul(x2, x);
@@ -69,17 +82,7 @@ pub fn exp_on_negative_values(a: i32, integer_bits: i32) -> i32 {
         0,
     ));
     let remainder = a_mod_quarter_minus_one_quarter.wrapping_sub(a);
-    // exp(−2^k) in Q0.31 for k = −2 … 4.
-    const BARREL: [(i32, i32); 7] = [
-        (-2, 1_672_461_947),
-        (-1, 1_302_514_674),
-        (0, 790_015_084),
-        (1, 290_630_308),
-        (2, 39_332_535),
-        (3, 720_401),
-        (4, 242),
-    ];
-    for (exponent, multiplier) in BARREL {
+    for (exponent, multiplier) in EXP_BARREL {
         if integer_bits > exponent {
             let shift = frac + exponent;
             if remainder & (1 << shift) != 0 {
@@ -127,6 +130,18 @@ pub fn get_reciprocal(x: i32, integer_digits: i32) -> (i32, i32) {
     )
 }
 
+/// `round(2^46 / √q)` (0 for `q = 0`), from a u128 integer square root: `isqrt(q·2^40)` is
+/// `floor(√q·2^20)`, so the result is within 2^−20 relative. Shared by LayerNorm and L2
+/// normalization.
+#[inline]
+pub fn inverse_sqrt_q46(q: u64) -> i64 {
+    if q == 0 {
+        return 0;
+    }
+    let sq = ((q as u128) << 40).isqrt(); // ≥ 2^20
+    (((1u128 << 66) + sq / 2) / sq) as i64
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -134,18 +149,10 @@ mod tests {
     #[test]
     fn constants_are_the_named_reals() {
         let q31 = |v: f64| (v * 2f64.powi(31)).round() as i64;
-        assert_eq!(q31((-1.0f64 / 8.0).exp()), 1_895_147_668);
-        assert_eq!(q31(1.0 / 3.0), 715_827_883);
-        for (k, m) in [
-            (-2, 1_672_461_947),
-            (-1, 1_302_514_674),
-            (0, 790_015_084),
-            (1, 290_630_308),
-            (2, 39_332_535),
-            (3, 720_401),
-            (4, 242),
-        ] {
-            assert_eq!(q31((-(2f64.powi(k))).exp()), m, "exp(-2^{k})");
+        assert_eq!(q31((-1.0f64 / 8.0).exp()), EXP_MINUS_ONE_EIGHTH as i64);
+        assert_eq!(q31(1.0 / 3.0), ONE_THIRD as i64);
+        for (k, m) in EXP_BARREL {
+            assert_eq!(q31((-(2f64.powi(k))).exp()), m as i64, "exp(-2^{k})");
         }
         assert_eq!(
             ((48.0 / 17.0) * 2f64.powi(29)).round() as i64,
@@ -172,6 +179,20 @@ mod tests {
             );
         }
         assert_eq!(exp_on_negative_values(0, 5), i32::MAX);
+    }
+
+    #[test]
+    fn inverse_sqrt_is_close() {
+        assert_eq!(inverse_sqrt_q46(0), 0);
+        assert_eq!(inverse_sqrt_q46(1), 1 << 46);
+        for q in [2u64, 3, 1000, 65_025, 1 << 40, u64::MAX >> 4] {
+            let want = 2f64.powi(46) / (q as f64).sqrt();
+            let got = inverse_sqrt_q46(q) as f64;
+            assert!(
+                (got - want).abs() <= want * 2e-6 + 1.0,
+                "{q}: {got} vs {want}"
+            );
+        }
     }
 
     #[test]

@@ -127,26 +127,24 @@ pub fn mbqm_x8(x: i32x8, multiplier: i32, shift: i32) -> i32x8 {
     {
         let left = shift.max(0);
         let right = (-shift).clamp(0, 31);
-        let m = wide::i32x4::splat(multiplier);
-        rounding_divide_by_pot_x8(srdhm_x8(x << left, m, m), right)
+        rounding_divide_by_pot_x8(srdhm_lanes(x << left, i32x8::splat(multiplier)), right)
     }
 }
 
-/// `SaturatingRoundingDoublingHighMul` of eight lanes by non-negative multipliers (`m_lo` for
-/// lanes 0..4, `m_hi` for 4..8), computed as `low32((x·m + 2^30) >> 31)` (see [`mbqm_x8`]).
-#[cfg(not(feature = "single-rounding"))]
+/// gemmlowp's `SaturatingRoundingDoublingHighMul`, lane by lane, computed as
+/// `low32((a·b + 2^30) >> 31)` with i64 products (see [`mbqm_x8`] for why that is exact for
+/// either sign); the one saturating case, `a = b = i32::MIN`, gives `i32::MAX` as the scalar.
 #[inline(always)]
-fn srdhm_x8(x: i32x8, m_lo: wide::i32x4, m_hi: wide::i32x4) -> i32x8 {
-    let arr = x.to_array();
-    let lo = wide::i32x4::from([arr[0], arr[1], arr[2], arr[3]]).mul_widen(m_lo)
-        + wide::i64x4::splat(1 << 30);
-    let hi = wide::i32x4::from([arr[4], arr[5], arr[6], arr[7]]).mul_widen(m_hi)
-        + wide::i64x4::splat(1 << 30);
-    let lo: [i32; 8] = bytemuck::cast(lo >> 31);
-    let hi: [i32; 8] = bytemuck::cast(hi >> 31);
+pub fn srdhm_lanes(a: i32x8, b: i32x8) -> i32x8 {
+    use wide::CmpEq;
+    let (x, y) = (a.to_array(), b.to_array());
+    let half = |v: &[i32; 8], k: usize| wide::i32x4::from([v[k], v[k + 1], v[k + 2], v[k + 3]]);
+    let nudge = wide::i64x4::splat(1 << 30);
+    let lo: [i32; 8] = bytemuck::cast((half(&x, 0).mul_widen(half(&y, 0)) + nudge) >> 31);
+    let hi: [i32; 8] = bytemuck::cast((half(&x, 4).mul_widen(half(&y, 4)) + nudge) >> 31);
     // The low half of each i64: the even i32 on little-endian targets, the odd one otherwise.
     const L: usize = if cfg!(target_endian = "little") { 0 } else { 1 };
-    i32x8::from([
+    let o = i32x8::from([
         lo[L],
         lo[2 + L],
         lo[4 + L],
@@ -155,11 +153,12 @@ fn srdhm_x8(x: i32x8, m_lo: wide::i32x4, m_hi: wide::i32x4) -> i32x8 {
         hi[2 + L],
         hi[4 + L],
         hi[6 + L],
-    ])
+    ]);
+    let min = i32x8::splat(i32::MIN);
+    (a.cmp_eq(min) & b.cmp_eq(min)).blend(i32x8::splat(i32::MAX), o)
 }
 
 /// gemmlowp's `RoundingDivideByPOT` on eight lanes (`exponent` in 0..=31).
-#[cfg(not(feature = "single-rounding"))]
 #[inline(always)]
 pub fn rounding_divide_by_pot_x8(x: i32x8, exponent: i32) -> i32x8 {
     use wide::{CmpGt, CmpLt};
@@ -222,9 +221,7 @@ pub fn mbqm_x8_lanes(x: i32x8, multiplier: [i32; 8], shift: [i32; 8]) -> i32x8 {
             left[l] = shift[l].max(0);
             right[l] = (-shift[l]).clamp(0, 31);
         }
-        let m_lo = wide::i32x4::from([multiplier[0], multiplier[1], multiplier[2], multiplier[3]]);
-        let m_hi = wide::i32x4::from([multiplier[4], multiplier[5], multiplier[6], multiplier[7]]);
-        let h = srdhm_x8(x << i32x8::from(left), m_lo, m_hi);
+        let h = srdhm_lanes(x << i32x8::from(left), i32x8::from(multiplier));
         // Rounding divide by a per-lane power of two (gemmlowp's formula, lane by lane).
         use wide::{CmpGt, CmpLt};
         let e = i32x8::from(right);

@@ -6,7 +6,7 @@
 
 use super::AttentionPlan;
 use crate::error::{Error, Result};
-use crate::kernels::simd_util::{dot1, dot4, take_scratch, widen_i8x8_to_i32};
+use crate::kernels::simd_util::{dot1, dot4, load_i32x8, take_scratch, widen_i8x8_to_i32};
 use crate::kernels::softmax;
 use wide::i32x8;
 
@@ -65,8 +65,7 @@ pub fn eval(
                 let w8 = i32x8::splat(w);
                 let mut d = 0;
                 while d < full {
-                    let cur = i32x8::from(<[i32; 8]>::try_from(&acc[d..d + 8]).unwrap_or([0; 8]));
-                    let upd = cur + w8 * (widen_i8x8_to_i32(&vj[d..]) - zv8);
+                    let upd = load_i32x8(&acc[d..]) + w8 * (widen_i8x8_to_i32(&vj[d..]) - zv8);
                     acc[d..d + 8].copy_from_slice(&upd.to_array());
                     d += 8;
                 }

@@ -62,11 +62,7 @@ impl L2NormPlan {
     /// `round(2^46 / √P)`, 0 for `P = 0`.
     #[inline]
     pub fn inverse_norm(p: i64) -> i64 {
-        if p <= 0 {
-            return 0;
-        }
-        let sq = ((p as u128) << 40).isqrt(); // floor(√P·2^20)
-        (((1u128 << 66) + sq / 2) / sq) as i64
+        crate::fixed_math::inverse_sqrt_q46(p.max(0) as u64)
     }
 
     /// One output from its centered input and the column's `inv`.

@@ -152,11 +152,7 @@ impl<'a> LayerNormPlan<'a> {
     pub fn inverse_std(&self, v: i64) -> i64 {
         let c = self.channels as u64;
         let q = ((v as u64 + c / 2) / c).saturating_add(self.epsilon_term);
-        if q == 0 {
-            return 0;
-        }
-        let sq = ((q as u128) << 40).isqrt(); // floor(√Q · 2^20), ≥ 2^20
-        (((1u128 << 66) + sq / 2) / sq) as i64
+        crate::fixed_math::inverse_sqrt_q46(q)
     }
 
     /// Steps 2–3 for element `i` (channel `c`) of a row with sum `s` and `inv`.

@@ -27,6 +27,9 @@ use crate::tensor::{check_len, check_scale};
 
 /// Integer bits of the scaled difference (Q5.26), TFLite's `kScaledDiffIntegerBits`.
 pub const DIFF_INTEGER_BITS: i32 = 5;
+/// Integer bits of the int8 rows' sum of exponentials (TFLite's `kAccumulationIntegerBits`);
+/// score rows sum exactly in i64 instead.
+pub const INT8_ACCUMULATION_BITS: i32 = 12;
 /// Longest int8 row (TFLite-exact Q12.19 accumulator).
 pub const MAX_DEPTH_INT8: usize = 4095;
 /// Longest i32-score row (Q16.15 accumulator).
@@ -56,8 +59,6 @@ pub struct SoftmaxPlan {
     pub shift: i32,
     /// Differences below this contribute nothing.
     pub diff_min: i64,
-    /// Integer bits of the sum of exponentials (12 for int8; scores sum exactly in i64).
-    pub accumulation_bits: i32,
 }
 
 impl SoftmaxPlan {
@@ -83,7 +84,6 @@ impl SoftmaxPlan {
             multiplier: q.multiplier,
             shift: q.shift,
             diff_min: -(radius as i64), // truncation = floor: radius > 0
-            accumulation_bits: 12,
         })
     }
 
@@ -110,7 +110,6 @@ impl SoftmaxPlan {
             multiplier: q.multiplier,
             shift: q.shift,
             diff_min,
-            accumulation_bits: 0,
         })
     }
 }

@@ -1,7 +1,7 @@
 //! The specification: per row, the max, every exponential, their sum, the reciprocal, the
 //! outputs. Plain loops.
 
-use super::{check_io, SoftmaxInput, SoftmaxPlan, DIFF_INTEGER_BITS};
+use super::{check_io, SoftmaxInput, SoftmaxPlan, DIFF_INTEGER_BITS, INT8_ACCUMULATION_BITS};
 use crate::error::Result;
 use crate::fixed_math::{exp_on_negative_values, get_reciprocal, rescale};
 
@@ -13,7 +13,7 @@ fn row<T: Copy>(
     zero: T,
     emit: impl Fn(&SoftmaxPlan, i32, i32, i32) -> T,
 ) {
-    let acc_bits = plan.accumulation_bits;
+    let acc_bits = INT8_ACCUMULATION_BITS;
     let (mut sum, mut exact): (i32, i64) = (0, 0);
     for (c, o) in out.iter_mut().enumerate() {
         let d = diffs(c);

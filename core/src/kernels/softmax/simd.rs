@@ -3,61 +3,15 @@
 //! output scaling); the row max and the sum of exponentials are exact integer reductions, so
 //! their order does not matter.
 
-use super::{check_io, SoftmaxInput, SoftmaxPlan};
+use super::{check_io, SoftmaxInput, SoftmaxPlan, INT8_ACCUMULATION_BITS};
 use crate::error::Result;
-use crate::fixed_math::get_reciprocal;
-use wide::{i32x8, CmpEq, CmpGt, CmpLt};
-
-/// gemmlowp's `SaturatingRoundingDoublingHighMul`, lane by lane: `low32((a·b + 2^30) >> 31)`
-/// with i64 products. That equals the nudged truncating division for either sign of `a·b`, and
-/// the low 32 bits of a 31-bit shift are the same for a logical and an arithmetic shift (wide's
-/// `i64x4 >>` is logical on AVX2). The one saturating case, `a = b = i32::MIN`, is patched.
-#[inline(always)]
-fn srdhm(a: i32x8, b: i32x8) -> i32x8 {
-    let (x, y) = (a.to_array(), b.to_array());
-    let half = |v: &[i32; 8], k: usize| wide::i32x4::from([v[k], v[k + 1], v[k + 2], v[k + 3]]);
-    let nudge = wide::i64x4::splat(1 << 30);
-    let lo: [i32; 8] = bytemuck::cast((half(&x, 0).mul_widen(half(&y, 0)) + nudge) >> 31);
-    let hi: [i32; 8] = bytemuck::cast((half(&x, 4).mul_widen(half(&y, 4)) + nudge) >> 31);
-    const L: usize = if cfg!(target_endian = "little") { 0 } else { 1 };
-    let o = i32x8::from([
-        lo[L],
-        lo[2 + L],
-        lo[4 + L],
-        lo[6 + L],
-        hi[L],
-        hi[2 + L],
-        hi[4 + L],
-        hi[6 + L],
-    ]);
-    let min = i32x8::splat(i32::MIN);
-    (a.cmp_eq(min) & b.cmp_eq(min)).blend(i32x8::splat(i32::MAX), o)
-}
-
-/// gemmlowp's `RoundingDivideByPOT`, lane by lane (`e` in 0..=31).
-#[inline(always)]
-fn rdbp(x: i32x8, e: i32) -> i32x8 {
-    let mask = i32x8::splat(((1i64 << e) - 1) as i32);
-    let remainder = x & mask;
-    let threshold = (mask >> 1) - x.cmp_lt(i32x8::ZERO);
-    (x >> e) - remainder.cmp_gt(threshold)
-}
+use crate::fixed_math::{get_reciprocal, EXP_BARREL, EXP_MINUS_ONE_EIGHTH, ONE_THIRD};
+use crate::kernels::simd_util::{rounding_divide_by_pot_x8 as rdbp, srdhm_lanes as srdhm};
+use wide::{i32x8, CmpEq};
 
 /// exp on Q5.26 inputs ≤ 0, Q0.31 out: `fixed_math::exp_on_negative_values(·, 5)` on lanes.
 #[inline(always)]
 fn exp_x8(a: i32x8) -> i32x8 {
-    const EXP_MINUS_ONE_EIGHTH: i32 = 1_895_147_668;
-    const ONE_THIRD: i32 = 715_827_883;
-    // exp(−2^k) in Q0.31, k = −2 … 4 (all apply with 5 integer bits).
-    const BARREL: [(i32, i32); 7] = [
-        (-2, 1_672_461_947),
-        (-1, 1_302_514_674),
-        (0, 790_015_084),
-        (1, 290_630_308),
-        (2, 39_332_535),
-        (3, 720_401),
-        (4, 242),
-    ];
     let one_quarter = i32x8::splat(1 << 24);
     let amq = (a & i32x8::splat((1 << 24) - 1)) - one_quarter;
     // Rescale Q5 → Q0: ×32, which cannot saturate for values in [−1/4, 0).
@@ -69,7 +23,7 @@ fn exp_x8(a: i32x8) -> i32x8 {
     let c = i32x8::splat(EXP_MINUS_ONE_EIGHTH);
     let mut r = c + srdhm(c, x + poly);
     let rem = amq - a;
-    for (k, m) in BARREL {
+    for (k, m) in EXP_BARREL {
         let bit_clear = (rem & i32x8::splat(1 << (26 + k))).cmp_eq(i32x8::ZERO);
         r = bit_clear.blend(r, srdhm(r, i32x8::splat(m)));
     }
@@ -117,7 +71,7 @@ fn reciprocal<T: Copy + Into<i64>>(plan: &SoftmaxPlan, x: &[T], max: i64) -> (i3
         let (s, keep) = scaled(plan, diffs(x, c, max));
         let e = exp_x8(s) & keep;
         match plan.input {
-            SoftmaxInput::Int8 => sum += rdbp(e, plan.accumulation_bits),
+            SoftmaxInput::Int8 => sum += rdbp(e, INT8_ACCUMULATION_BITS),
             SoftmaxInput::Scores => exact += e.to_array().iter().map(|&v| v as i64).sum::<i64>(),
         }
         c += 8;
@@ -125,7 +79,7 @@ fn reciprocal<T: Copy + Into<i64>>(plan: &SoftmaxPlan, x: &[T], max: i64) -> (i3
     match plan.input {
         SoftmaxInput::Int8 => {
             let total = sum.to_array().iter().fold(0i32, |a, &b| a.wrapping_add(b));
-            get_reciprocal(total, plan.accumulation_bits)
+            get_reciprocal(total, INT8_ACCUMULATION_BITS)
         }
         SoftmaxInput::Scores => SoftmaxPlan::score_reciprocal(exact),
     }
