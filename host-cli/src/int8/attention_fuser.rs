@@ -98,7 +98,6 @@ impl AttentionFuserInt8 {
             node("LayerNormalization")?,
             node("ConvTranspose")?,
         );
-        let softmax = node("Softmax")?;
         // Q/K/V projection: the MatMul feeding the in-projection bias Add.
         let in_bias = init(graph, "attn.in_proj_bias")?;
         let add_in = graph
@@ -134,7 +133,6 @@ impl AttentionFuserInt8 {
             .iter()
             .find(|n| n.op == "Add" && n.outputs[0] == ln_n.inputs[0])
             .ok_or_else(|| err("no residual add before the LayerNorm"))?;
-        let _ = softmax;
         let shape = graph.inputs[0]
             .static_shape()
             .ok_or_else(|| err("static input shapes"))?;

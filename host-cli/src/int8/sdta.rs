@@ -332,15 +332,10 @@ impl SdtaInt8 {
         // Scores: cosines of 1/127-scaled vectors, requantized to 1/127.
         let scores = Scalar::new(1.0 / 127.0, (1.0 / 127.0, 0))?;
         // A·V output: the attention output before the out projection.
-        let sm = graph
-            .nodes
-            .iter()
-            .find(|n| n.op == "Softmax")
-            .ok_or_else(|| err("no softmax"))?;
         let av = graph
             .nodes
             .iter()
-            .find(|n| n.op == "MatMul" && n.inputs[0] == sm.outputs[0])
+            .find(|n| n.op == "MatMul" && n.inputs[0] == sm_n.outputs[0])
             .ok_or_else(|| err("no A·V"))?;
         let q_av = q_of(&av.outputs[0])?;
         let attn_v = Scalar::new(qkv[2].out.0 as f64 / (256.0 * q_av.0 as f64), q_av)?;

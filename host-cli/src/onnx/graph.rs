@@ -196,15 +196,4 @@ impl Graph {
         }
         uses
     }
-
-    /// Op types and how often each occurs, sorted by name.
-    pub fn op_histogram(&self) -> Vec<(String, usize)> {
-        let mut h: HashMap<&str, usize> = HashMap::new();
-        for n in &self.nodes {
-            *h.entry(n.op.as_str()).or_default() += 1;
-        }
-        let mut v: Vec<_> = h.into_iter().map(|(k, c)| (k.to_string(), c)).collect();
-        v.sort();
-        v
-    }
 }

@@ -113,7 +113,7 @@ pub fn from_model(model: &proto::ModelProto) -> Result<Graph, Error> {
     let mut nodes = Vec::with_capacity(graph.node.len());
     for (i, n) in graph.node.iter().enumerate() {
         let node = node_from_proto(n, i)?;
-        inline_into(&mut nodes, node, &functions, &HashMap::new(), 0)?;
+        inline_into(&mut nodes, node, &functions, 0)?;
     }
 
     let g = Graph {
@@ -301,7 +301,6 @@ fn inline_into(
     out: &mut Vec<Node>,
     node: Node,
     functions: &HashMap<(String, String), &proto::FunctionProto>,
-    call_attrs: &HashMap<String, Attr>,
     depth: usize,
 ) -> Result<(), Error> {
     let Some(f) = functions.get(&(node.domain.clone(), node.op.clone())) else {
@@ -314,7 +313,6 @@ fn inline_into(
             node.name
         )));
     }
-    let _ = call_attrs;
     let mut rename: HashMap<String, String> = HashMap::new();
     for (i, formal) in f.input.iter().enumerate() {
         rename.insert(
@@ -363,7 +361,7 @@ fn inline_into(
             }
         }
         n.attrs = resolved;
-        inline_into(out, n, functions, &attrs, depth + 1)?;
+        inline_into(out, n, functions, depth + 1)?;
     }
     Ok(())
 }

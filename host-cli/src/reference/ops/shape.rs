@@ -662,6 +662,9 @@ pub fn pad(cx: &Ctx) -> Result<Tensor, Error> {
         None => 0.0,
     };
     let mode = cx.node.string("mode", "constant")?;
+    if !["constant", "edge", "reflect", "wrap"].contains(&mode.as_str()) {
+        return Err(cx.node.unsupported_attr("mode", format!("'{mode}'")));
+    }
     let mut shape = Vec::with_capacity(r);
     for a in 0..r {
         let d = x.shape[a] as i64 + before[a] + after[a];
@@ -707,9 +710,6 @@ pub fn pad(cx: &Ctx) -> Result<Tensor, Error> {
         }
         index.push(flat);
     });
-    if !["constant", "edge", "reflect", "wrap"].contains(&mode.as_str()) {
-        return Err(cx.node.unsupported_attr("mode", format!("'{mode}'")));
-    }
     Ok(Tensor {
         shape,
         data: x.data.gather_or(&index, fill),
