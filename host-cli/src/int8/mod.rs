@@ -210,9 +210,16 @@ pub(crate) struct Layer {
     m: Vec<i32>,
     s: Vec<i32>,
     pub(crate) out: Q,
+    act: (i32, i32),
 }
 
+/// How a layer's per-channel multipliers follow from its scales (`per_channel_multipliers` for
+/// conv/FC, `deform::requant_multipliers` for the deformable conv's Q4 samples).
+pub(crate) type MultiplierRule =
+    fn(f32, &[f32], f32, &mut [i32], &mut [i32]) -> xalign_core::Result<()>;
+
 impl Layer {
+    /// A conv/FC layer with the full int8 output range.
     pub(crate) fn new(
         w: &[f32],
         b: &[f32],
@@ -220,10 +227,32 @@ impl Layer {
         in_scale: f32,
         out: Q,
     ) -> Result<Layer, crate::onnx::Error> {
+        Self::with(
+            w,
+            b,
+            rows,
+            in_scale,
+            out,
+            (-128, 127),
+            xalign_core::tensor::per_channel_multipliers,
+        )
+    }
+
+    /// Per-channel symmetric weights, bias at `in_scale·s_w`, multipliers by `rule`, output
+    /// clamped to `act` (a fused ReLU, or the i16 range of an offset conv).
+    pub(crate) fn with(
+        w: &[f32],
+        b: &[f32],
+        rows: usize,
+        in_scale: f32,
+        out: Q,
+        act: (i32, i32),
+        rule: MultiplierRule,
+    ) -> Result<Layer, crate::onnx::Error> {
         let (weights, ws) = quantize_weights(w, rows);
         let bias = quantize_bias(b, in_scale, &ws);
         let (mut m, mut s) = (vec![0; rows], vec![0; rows]);
-        xalign_core::tensor::per_channel_multipliers(in_scale, &ws, out.0, &mut m, &mut s)
+        rule(in_scale, &ws, out.0, &mut m, &mut s)
             .map_err(|e| crate::onnx::Error::Model(format!("int8 layer: {e}")))?;
         Ok(Layer {
             weights,
@@ -231,6 +260,7 @@ impl Layer {
             m,
             s,
             out,
+            act,
         })
     }
     pub(crate) fn requant(&self) -> xalign_core::tensor::Requant<'_> {
@@ -238,8 +268,8 @@ impl Layer {
             multipliers: &self.m,
             shifts: &self.s,
             output_zero_point: self.out.1,
-            act_min: -128,
-            act_max: 127,
+            act_min: self.act.0,
+            act_max: self.act.1,
         }
     }
 }

@@ -17,7 +17,7 @@
 //! calibration frames run on the f32 reference engine; offsets symmetric i16 over their
 //! calibrated maximum; mask logits int8 into a sigmoid table with output scale 1/256.
 
-use super::{int8_params, oihw_to_ohwi, quantize_bias, quantize_i8, quantize_weights, range};
+use super::{int8_params, oihw_to_ohwi, quantize_i8, range, Layer};
 use crate::onnx::{Attr, Error, Graph, Node};
 use crate::reference;
 use crate::tensor::Tensor;
@@ -28,7 +28,7 @@ use xalign_core::kernels::deform::{self, DeformParams, DeformPlan};
 use xalign_core::kernels::fully_connected::{self, MatMulPlan};
 use xalign_core::kernels::lut::{self, LutFunction, LutPlan};
 use xalign_core::kernels::resize::{self, ResizeMethod, ResizePlan};
-use xalign_core::tensor::{per_channel_multipliers, QuantParams, Requant};
+use xalign_core::tensor::{per_channel_multipliers, QuantParams};
 use xalign_core::{Activation, Padding, Shape4};
 
 fn err(m: impl Into<String>) -> Error {
@@ -37,17 +37,6 @@ fn err(m: impl Into<String>) -> Error {
 
 fn core_err(e: xalign_core::Error) -> Error {
     err(format!("core: {e}"))
-}
-
-/// Quantized weights, bias and requantization arrays of one conv-like layer.
-#[derive(Debug, Clone)]
-struct Layer {
-    weights: Vec<i8>,
-    bias: Vec<i32>,
-    multipliers: Vec<i32>,
-    shifts: Vec<i32>,
-    out: (f32, i32),
-    act: (i32, i32),
 }
 
 /// The whole block, quantized.
@@ -59,8 +48,6 @@ pub struct PoseDcnInt8 {
     lidar_c: usize,
     pose_len: usize,
     emb: (usize, usize, usize),
-    q_cam: (f32, i32),
-    q_lidar: (f32, i32),
     q_pose: (f32, i32),
     fc1: Layer,
     fc2: Layer,
@@ -91,44 +78,6 @@ fn ints(n: &Node, name: &str, default: Vec<i64>) -> Vec<i64> {
     match n.attr(name) {
         Some(Attr::Ints(v)) => v.clone(),
         _ => default,
-    }
-}
-
-fn layer(
-    w: &[f32],
-    b: &[f32],
-    rows: usize,
-    in_scale: f32,
-    out: (f32, i32),
-    act: (i32, i32),
-    deform_scale: bool,
-) -> Result<Layer, Error> {
-    let (weights, ws) = quantize_weights(w, rows);
-    let bias = quantize_bias(b, in_scale, &ws);
-    let (mut multipliers, mut shifts) = (vec![0; rows], vec![0; rows]);
-    if deform_scale {
-        deform::requant_multipliers(in_scale, &ws, out.0, &mut multipliers, &mut shifts)
-    } else {
-        per_channel_multipliers(in_scale, &ws, out.0, &mut multipliers, &mut shifts)
-    }
-    .map_err(core_err)?;
-    Ok(Layer {
-        weights,
-        bias,
-        multipliers,
-        shifts,
-        out,
-        act,
-    })
-}
-
-fn requant(l: &Layer) -> Requant<'_> {
-    Requant {
-        multipliers: &l.multipliers,
-        shifts: &l.shifts,
-        output_zero_point: l.out.1,
-        act_min: l.act.0,
-        act_max: l.act.1,
     }
 }
 
@@ -211,7 +160,7 @@ impl PoseDcnInt8 {
             let (lo, hi) = range(&ts);
             int8_params(lo, hi)
         };
-        let (q_cam, q_lidar, q_feat, q_cat) = (shared, shared, shared, shared);
+        let (q_feat, q_cat) = (shared, shared);
         let q_out = q_of(&dcn.outputs[0])?;
         // Offsets (channels 0..2·taps of the conv output) and mask logits (the rest).
         let taps = {
@@ -267,7 +216,7 @@ impl PoseDcnInt8 {
             .int8_range(q_fc1.0, q_fc1.1)
             .map_err(core_err)?;
         let (w1, b1, u1) = gemm_w(g1)?;
-        let fc1 = layer(&w1, &b1, u1, q_pose.0, q_fc1, relu, false)?;
+        let fc1 = Layer::with(&w1, &b1, u1, q_pose.0, q_fc1, relu, per_channel_multipliers)?;
         let (w2, b2, u2) = gemm_w(g2)?;
         // Permute FC2's rows so it writes the embedding NHWC: row (y·w0 + x)·Cp + c takes the
         // ONNX row c·h0·w0 + y·w0 + x.
@@ -286,7 +235,15 @@ impl PoseDcnInt8 {
                 b2p[dst] = b2[src];
             }
         }
-        let fc2 = layer(&w2p, &b2p, u2, q_fc1.0, q_fc2, (-128, 127), false)?;
+        let fc2 = Layer::with(
+            &w2p,
+            &b2p,
+            u2,
+            q_fc1.0,
+            q_fc2,
+            (-128, 127),
+            per_channel_multipliers,
+        )?;
         if rs.string("mode", "nearest")? != "linear" {
             return Err(err("the pose embedding resize must be bilinear"));
         }
@@ -305,23 +262,23 @@ impl PoseDcnInt8 {
         let cb = init(graph, super::nth(oc, 2)?)?;
         let per = ci * kh * kw;
         let no = 2 * taps;
-        let offset_conv = layer(
+        let offset_conv = Layer::with(
             &cwv[..no * per],
             &cb[..no],
             no,
             q_cat.0,
             (offset_scale, 0),
             (-32768, 32767),
-            false,
+            per_channel_multipliers,
         )?;
-        let mask_conv = layer(
+        let mask_conv = Layer::with(
             &cwv[no * per..],
             &cb[no..],
             taps,
             q_cat.0,
             q_mask,
             (-128, 127),
-            false,
+            per_channel_multipliers,
         )?;
         let sigmoid = LutPlan::new(
             LutFunction::Sigmoid,
@@ -338,7 +295,15 @@ impl PoseDcnInt8 {
             Some(b) if !b.is_empty() => init(graph, b)?.to_vec(),
             _ => vec![0.0; dm],
         };
-        let dcn_layer = layer(&dwv, &db, dm, q_feat.0, q_out, (-128, 127), true)?;
+        let dcn_layer = Layer::with(
+            &dwv,
+            &db,
+            dm,
+            q_feat.0,
+            q_out,
+            (-128, 127),
+            deform::requant_multipliers,
+        )?;
         let pads = ints(dcn, "pads", vec![0, 0, 0, 0]);
         let strides = ints(dcn, "strides", vec![1, 1]);
         let dil = ints(dcn, "dilations", vec![1, 1]);
@@ -363,8 +328,6 @@ impl PoseDcnInt8 {
             lidar_c,
             pose_len,
             emb,
-            q_cam,
-            q_lidar,
             q_pose,
             fc1,
             fc2,
@@ -403,16 +366,8 @@ impl PoseDcnInt8 {
         fn f(t: &Tensor) -> Result<&[f32], Error> {
             t.as_f32().ok_or_else(|| err("inputs must be f32"))
         }
-        let cam8 = quantize_i8(
-            &super::nchw_to_nhwc(f(cam)?, self.cam_c, h, w),
-            self.q_cam.0,
-            self.q_cam.1,
-        );
-        let lidar8 = quantize_i8(
-            &super::nchw_to_nhwc(f(lidar)?, self.lidar_c, h, w),
-            self.q_lidar.0,
-            self.q_lidar.1,
-        );
+        // Camera ‖ LiDAR share the features' quantization, so the concat is a byte copy.
+        let feat = super::concat_bev_i8(cam, lidar, (self.cam_c, self.lidar_c, h, w), self.q_feat)?;
         let pose8 = quantize_i8(f(pose)?, self.q_pose.0, self.q_pose.1);
         if pose8.len() != self.pose_len {
             return Err(err("pose size"));
@@ -429,7 +384,7 @@ impl PoseDcnInt8 {
             &self.fc1.weights,
             0,
             Some(&self.fc1.bias),
-            requant(&self.fc1),
+            self.fc1.requant(),
         )
         .map_err(core_err)?;
         let mut scratch = vec![0u8; 1 << 20];
@@ -444,7 +399,7 @@ impl PoseDcnInt8 {
             &self.fc2.weights,
             0,
             Some(&self.fc2.bias),
-            requant(&self.fc2),
+            self.fc2.requant(),
         )
         .map_err(core_err)?;
         let mut e2 = vec![0i8; u2];
@@ -466,17 +421,6 @@ impl PoseDcnInt8 {
         // Concats.
         let qp = |q: (f32, i32)| QuantParams::new(q.0, q.1).map_err(core_err);
         let fc = self.cam_c + self.lidar_c;
-        let cat1 = ConcatPlan::new(
-            Axis::C,
-            &[
-                (Shape4::new(1, h, w, self.cam_c), qp(self.q_cam)?),
-                (Shape4::new(1, h, w, self.lidar_c), qp(self.q_lidar)?),
-            ],
-            qp(self.q_feat)?,
-        )
-        .map_err(core_err)?;
-        let mut feat = vec![0i8; h * w * fc];
-        c(concat::eval(&cat1, &[&cam8, &lidar8], &mut feat))?;
         let cat2 = ConcatPlan::new(
             Axis::C,
             &[
@@ -508,7 +452,7 @@ impl PoseDcnInt8 {
             Shape4::new(no, 3, 3, cin),
             &self.offset_conv.weights,
             Some(&self.offset_conv.bias),
-            requant(&self.offset_conv),
+            self.offset_conv.requant(),
         )
         .map_err(core_err)?;
         let mut offsets = vec![0i16; h * w * no];
@@ -521,7 +465,7 @@ impl PoseDcnInt8 {
             Shape4::new(self.taps, 3, 3, cin),
             &self.mask_conv.weights,
             Some(&self.mask_conv.bias),
-            requant(&self.mask_conv),
+            self.mask_conv.requant(),
         )
         .map_err(core_err)?;
         let mut logits = vec![0i8; h * w * self.taps];
@@ -541,7 +485,7 @@ impl PoseDcnInt8 {
             Some(&self.dcn.bias),
             self.offset_scale,
             true,
-            requant(&self.dcn),
+            self.dcn.requant(),
         )
         .map_err(core_err)?;
         let os = dp.output;
