@@ -6,9 +6,8 @@
 //! generated frames, evaluated on the committed frame and 3 more.
 
 use std::collections::HashMap;
-use std::path::Path;
 use xalign_cli::int8::{attention_fuser::AttentionFuserInt8, nchw_to_nhwc, sqnr_db};
-use xalign_cli::onnx::{load, Graph};
+use xalign_cli::onnx::Graph;
 use xalign_cli::reference;
 use xalign_cli::tensor::Tensor;
 
@@ -55,31 +54,14 @@ fn f32_stages(graph: &Graph, inputs: &[(String, Tensor)]) -> HashMap<&'static st
 
 #[test]
 fn int8_attention_fuser_reaches_33_db() {
-    let dir =
-        Path::new(env!("CARGO_MANIFEST_DIR")).join("golden/onnx/cases/xalign_attention_fuser");
-    let graph = load::load_file(&dir.join("model.onnx")).unwrap();
-    let names: Vec<String> = graph.inputs.iter().map(|v| v.name.clone()).collect();
-    let shapes: Vec<Vec<usize>> = graph
-        .inputs
-        .iter()
-        .map(|v| v.static_shape().unwrap())
-        .collect();
+    let (graph, committed) = common::golden("xalign_attention_fuser");
     let mut rng = Rng(3);
-    let frame = |rng: &mut Rng| -> Vec<(String, Tensor)> {
-        (0..2)
-            .map(|k| (names[k].clone(), rng.tensor(&shapes[k])))
-            .collect()
-    };
-    let calibration: Vec<_> = (0..8).map(|_| frame(&mut rng)).collect();
+    let calibration: Vec<_> = (0..8)
+        .map(|_| common::white_frame(&mut rng, &graph))
+        .collect();
     let block = AttentionFuserInt8::from_onnx(&graph, &calibration, 8).unwrap();
-    let read = |k: usize| {
-        let b = std::fs::read(dir.join(format!("test_data_set_0/input_{k}.pb"))).unwrap();
-        load::tensor_from_bytes(&b).unwrap().1
-    };
-    let mut frames = vec![(0..2)
-        .map(|k| (names[k].clone(), read(k)))
-        .collect::<Vec<_>>()];
-    frames.extend((0..3).map(|_| frame(&mut rng)));
+    let mut frames = vec![committed];
+    frames.extend((0..3).map(|_| common::white_frame(&mut rng, &graph)));
     let mut worst = f64::INFINITY;
     for (i, inputs) in frames.iter().enumerate() {
         let want = f32_stages(&graph, inputs);

@@ -95,14 +95,13 @@ fn int8_pose_dcn_block_reaches_30_db() {
 /// worse.
 #[test]
 fn white_noise_frame_is_the_documented_worst_case() {
-    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("golden/onnx/cases/xalign_pose_dcn_fuser");
-    let graph = load::load_file(&dir.join("model.onnx")).unwrap();
-    let names: Vec<String> = graph.inputs.iter().map(|v| v.name.clone()).collect();
+    let (graph, inputs) = common::golden("xalign_pose_dcn_fuser");
     let shapes: Vec<Vec<usize>> = graph
         .inputs
         .iter()
         .map(|v| v.static_shape().unwrap())
         .collect();
+    let names: Vec<String> = graph.inputs.iter().map(|v| v.name.clone()).collect();
     let mut rng = Rng(11);
     let calibration: Vec<Vec<(String, Tensor)>> = (0..8)
         .map(|_| {
@@ -114,11 +113,6 @@ fn white_noise_frame_is_the_documented_worst_case() {
         })
         .collect();
     let block = PoseDcnInt8::from_onnx(&graph, &calibration).unwrap();
-    let read = |k: usize| {
-        let b = std::fs::read(dir.join(format!("test_data_set_0/input_{k}.pb"))).unwrap();
-        load::tensor_from_bytes(&b).unwrap().1
-    };
-    let inputs: Vec<(String, Tensor)> = (0..3).map(|k| (names[k].clone(), read(k))).collect();
     eprintln!("white-noise golden frame:");
     let db = report(&block, &graph, &inputs);
     eprintln!("  int8 pose-DCN block vs f32: SQNR {db:.1} dB");

@@ -153,30 +153,14 @@ fn int8_sdta_block_reaches_33_db() {
 #[test]
 fn int8_sdta_fuser_reaches_33_db() {
     use xalign_cli::int8::sdta_fuser::SdtaFuserInt8;
-    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("golden/onnx/cases/xalign_sdta_fuser");
-    let graph = load::load_file(&dir.join("model.onnx")).unwrap();
-    let names: Vec<String> = graph.inputs.iter().map(|v| v.name.clone()).collect();
-    let shapes: Vec<Vec<usize>> = graph
-        .inputs
-        .iter()
-        .map(|v| v.static_shape().unwrap())
-        .collect();
+    let (graph, committed) = common::golden("xalign_sdta_fuser");
     let mut rng = Rng(9);
-    let frame = |rng: &mut Rng| -> Vec<(String, Tensor)> {
-        (0..2)
-            .map(|k| (names[k].clone(), rng.tensor(&shapes[k])))
-            .collect()
-    };
-    let calibration: Vec<_> = (0..8).map(|_| frame(&mut rng)).collect();
+    let calibration: Vec<_> = (0..8)
+        .map(|_| common::white_frame(&mut rng, &graph))
+        .collect();
     let fuser = SdtaFuserInt8::from_onnx(&graph, &calibration, 4).unwrap();
-    let read = |k: usize| {
-        let b = std::fs::read(dir.join(format!("test_data_set_0/input_{k}.pb"))).unwrap();
-        load::tensor_from_bytes(&b).unwrap().1
-    };
-    let mut frames = vec![(0..2)
-        .map(|k| (names[k].clone(), read(k)))
-        .collect::<Vec<_>>()];
-    frames.extend((0..3).map(|_| frame(&mut rng)));
+    let mut frames = vec![committed];
+    frames.extend((0..3).map(|_| common::white_frame(&mut rng, &graph)));
     let mut worst = f64::INFINITY;
     for (i, f) in frames.iter().enumerate() {
         let want = reference::run(&graph, f).unwrap().remove(0);

@@ -2,7 +2,37 @@
 //! tensors and near-identity poses. (Each test binary uses a subset.)
 #![allow(dead_code)]
 
+use std::path::Path;
+use xalign_cli::onnx::{load, Graph};
 use xalign_cli::tensor::Tensor;
+
+/// A committed golden export (`tests/golden/onnx/cases/<case>`): its graph and its committed
+/// input frame, named as the graph's inputs.
+pub fn golden(case: &str) -> (Graph, Vec<(String, Tensor)>) {
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("golden/onnx/cases")
+        .join(case);
+    let graph = load::load_file(&dir.join("model.onnx")).unwrap();
+    let frame = graph
+        .inputs
+        .iter()
+        .enumerate()
+        .map(|(k, v)| {
+            let b = std::fs::read(dir.join(format!("test_data_set_0/input_{k}.pb"))).unwrap();
+            (v.name.clone(), load::tensor_from_bytes(&b).unwrap().1)
+        })
+        .collect();
+    (graph, frame)
+}
+
+/// A white-noise frame for every input of `graph`, in input order.
+pub fn white_frame(rng: &mut Rng, graph: &Graph) -> Vec<(String, Tensor)> {
+    graph
+        .inputs
+        .iter()
+        .map(|v| (v.name.clone(), rng.tensor(&v.static_shape().unwrap())))
+        .collect()
+}
 
 /// A linear congruential generator with Box–Muller normals: deterministic across platforms.
 pub struct Rng(pub u64);
