@@ -65,6 +65,17 @@ pub enum ConvOutput {
     I16,
 }
 
+impl Conv2dParams {
+    /// Output height and width of a `kh × kw` kernel over `input` with this geometry
+    /// (`(in + pads − dil·(k − 1) − 1) / stride + 1`, checked; shared by the deformable conv).
+    pub fn output_hw(&self, input: Shape4, kh: usize, kw: usize) -> Result<(usize, usize)> {
+        let p = self.padding;
+        let oh = conv_output_size(input.h, p.top, p.bottom, kh, self.stride_h, self.dilation_h)?;
+        let ow = conv_output_size(input.w, p.left, p.right, kw, self.stride_w, self.dilation_w)?;
+        Ok((oh, ow))
+    }
+}
+
 /// A checked convolution: shapes, borrowed weights, bias and requantization.
 #[derive(Debug, Clone, Copy)]
 pub struct Conv2dPlan<'a> {
@@ -157,23 +168,7 @@ impl<'a> Conv2dPlan<'a> {
         if filter.c * groups != input.c {
             return Err(Error::ShapeMismatch);
         }
-        let p = params.padding;
-        let oh = conv_output_size(
-            input.h,
-            p.top,
-            p.bottom,
-            filter.h,
-            params.stride_h,
-            params.dilation_h,
-        )?;
-        let ow = conv_output_size(
-            input.w,
-            p.left,
-            p.right,
-            filter.w,
-            params.stride_w,
-            params.dilation_w,
-        )?;
+        let (oh, ow) = params.output_hw(input, filter.h, filter.w)?;
         let output = Shape4::new(input.n, oh, ow, filter.n);
         output.elements()?;
         if filter.h * filter.w * filter.c > MAX_ACCUMULATION_DEPTH {

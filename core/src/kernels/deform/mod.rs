@@ -33,9 +33,10 @@
 pub mod reference;
 pub mod simd;
 
+use super::conv::Conv2dParams;
 use super::simd_util::scratch_bytes_for;
 use crate::error::{Error, Result};
-use crate::tensor::{check_len, check_zero_point_i8, conv_output_size, Padding, Requant, Shape4};
+use crate::tensor::{check_len, check_zero_point_i8, Padding, Requant, Shape4};
 
 /// Fractional bits of a sample coordinate (1/1024 pixel).
 pub const COORD_FRAC_BITS: u32 = 10;
@@ -212,23 +213,16 @@ impl<'a> DeformPlan<'a> {
         if filter.c * g != input.c {
             return Err(Error::ShapeMismatch);
         }
-        let p = params.padding;
-        let oh = conv_output_size(
-            input.h,
-            p.top,
-            p.bottom,
-            filter.h,
-            params.stride_h,
-            params.dilation_h,
-        )?;
-        let ow = conv_output_size(
-            input.w,
-            p.left,
-            p.right,
-            filter.w,
-            params.stride_w,
-            params.dilation_w,
-        )?;
+        // The sampling grid before the offsets is a convolution's.
+        let (oh, ow) = Conv2dParams {
+            stride_h: params.stride_h,
+            stride_w: params.stride_w,
+            dilation_h: params.dilation_h,
+            dilation_w: params.dilation_w,
+            padding: params.padding,
+            groups: g,
+        }
+        .output_hw(input, filter.h, filter.w)?;
         let output = Shape4::new(input.n, oh, ow, filter.n);
         output.elements()?;
         let taps = filter.h * filter.w;
