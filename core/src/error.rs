@@ -68,6 +68,82 @@ pub enum Error {
     },
     /// A coordinate (grid sample, resize) is NaN or infinite.
     NonFiniteCoordinate,
+    /// A calibration matrix of one camera holds a NaN or an infinity.
+    NonFiniteCalibration {
+        /// Camera index (0-based, in the order the cameras were given).
+        camera: usize,
+        /// Which matrix.
+        matrix: CalibMatrix,
+    },
+    /// A calibration matrix that must be inverted is singular (or too close to it).
+    SingularCalibration {
+        /// Camera index.
+        camera: usize,
+        /// Which matrix.
+        matrix: CalibMatrix,
+    },
+    /// A BEV grid axis or the depth bins are not finite, have a step ≤ 0 or hold no cell.
+    InvalidGridAxis(GridAxis),
+    /// Entry `index` of a caller-supplied voxel-pool geometry table is out of range, or its
+    /// intervals are not sorted, disjoint and inside the entry list.
+    CorruptGeometryTable {
+        /// Index of the first bad entry or interval.
+        index: usize,
+    },
+}
+
+/// The calibration matrices of one camera (for [`Error::NonFiniteCalibration`] and
+/// [`Error::SingularCalibration`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum CalibMatrix {
+    /// The 3×3 intrinsics `K`.
+    Intrinsics,
+    /// The camera→LiDAR rotation.
+    CameraToLidarRotation,
+    /// The camera→LiDAR translation.
+    CameraToLidarTranslation,
+    /// The image-augmentation (resize / crop) 3×3 matrix.
+    PostRotation,
+    /// The image-augmentation translation.
+    PostTranslation,
+}
+
+impl CalibMatrix {
+    /// The name used in error messages (BEVFusion's tensor names).
+    pub const fn name(self) -> &'static str {
+        match self {
+            CalibMatrix::Intrinsics => "intrinsics",
+            CalibMatrix::CameraToLidarRotation => "camera2lidar rotation",
+            CalibMatrix::CameraToLidarTranslation => "camera2lidar translation",
+            CalibMatrix::PostRotation => "image-augmentation rotation (post_rots)",
+            CalibMatrix::PostTranslation => "image-augmentation translation (post_trans)",
+        }
+    }
+}
+
+/// An axis of the BEV grid, or the depth bins (for [`Error::InvalidGridAxis`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum GridAxis {
+    /// BEV x (forward in nuScenes LiDAR coordinates).
+    X,
+    /// BEV y.
+    Y,
+    /// Height.
+    Z,
+    /// The camera depth bins.
+    Depth,
+}
+
+impl GridAxis {
+    /// Lower-case name for messages.
+    pub const fn name(self) -> &'static str {
+        match self {
+            GridAxis::X => "x",
+            GridAxis::Y => "y",
+            GridAxis::Z => "z",
+            GridAxis::Depth => "depth",
+        }
+    }
 }
 
 impl fmt::Display for Error {
@@ -109,6 +185,25 @@ impl fmt::Display for Error {
                 write!(f, "table holds {actual} entries, plan needs {needed}")
             }
             Error::NonFiniteCoordinate => f.write_str("a sampling coordinate is NaN or infinite"),
+            Error::NonFiniteCalibration { camera, matrix } => write!(
+                f,
+                "camera {camera}: the {} holds NaN or infinity",
+                matrix.name()
+            ),
+            Error::SingularCalibration { camera, matrix } => write!(
+                f,
+                "camera {camera}: the {} is singular and cannot be inverted",
+                matrix.name()
+            ),
+            Error::InvalidGridAxis(axis) => write!(
+                f,
+                "the {} bounds must be finite with step > 0 and hold at least one cell",
+                axis.name()
+            ),
+            Error::CorruptGeometryTable { index } => write!(
+                f,
+                "voxel-pool geometry table is corrupt at entry or interval {index}"
+            ),
         }
     }
 }

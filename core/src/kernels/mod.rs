@@ -12,10 +12,12 @@ pub mod grid_sample;
 pub mod l2_norm;
 pub mod layer_norm;
 pub mod lut;
+pub mod pillars;
 pub mod pool;
 pub mod resize;
 pub mod softmax;
 pub mod transpose_conv;
+pub mod voxel_pool;
 
 pub(crate) mod simd_util;
 

@@ -3,6 +3,8 @@
 //! int8 from their f32 ONNX export so their error can be measured against the f32 engine.
 
 pub mod attention_fuser;
+pub mod bev_pool;
+pub mod pillars;
 pub mod pose_dcn;
 pub mod sdta;
 pub mod sdta_fuser;

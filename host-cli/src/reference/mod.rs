@@ -4,7 +4,9 @@
 //!
 //! Values are dropped after their last reader, so peak memory is the live set, not the graph.
 
+pub mod lss;
 pub mod ops;
+pub mod pillars;
 
 use crate::onnx::{Error, Graph};
 use crate::tensor::Tensor;
