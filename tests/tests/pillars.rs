@@ -152,13 +152,13 @@ fn capacity_is_first_come_first_served_in_file_order() {
     let p = params(3, 2, PaddedPoints::Ignore);
     let at = |x: f32, y: f32, tag: f32| [x, y, 0.0, tag, 0.0];
     let pts = [
-        at(0.1, 0.1, 1.0), // pillar A
-        at(0.2, 0.2, 2.0), // A
-        at(0.3, 0.3, 3.0), // A is full: point overflow
-        at(5.1, 5.1, 4.0), // pillar B
-        at(9.1, 9.1, 5.0), // pillar C
-        at(20.0, 0.0, 6.0), // a fourth pillar: pillar overflow
-        at(5.2, 5.2, 7.0), // B
+        at(0.1, 0.1, 1.0),   // pillar A
+        at(0.2, 0.2, 2.0),   // A
+        at(0.3, 0.3, 3.0),   // A is full: point overflow
+        at(5.1, 5.1, 4.0),   // pillar B
+        at(9.1, 9.1, 5.0),   // pillar C
+        at(20.0, 0.0, 6.0),  // a fourth pillar: pillar overflow
+        at(5.2, 5.2, 7.0),   // B
         at(-60.0, 0.0, 8.0), // outside
         [f32::NAN, 0.0, 0.0, 0.0, 0.0],
         [0.0, 0.0, 0.0, f32::INFINITY, 0.0],
@@ -194,10 +194,10 @@ fn capacity_is_first_come_first_served_in_file_order() {
 fn grid_boundaries_follow_floor_and_half_open_ranges() {
     let p = params(100, 4, PaddedPoints::Ignore);
     let pts = [
-        [-51.2, -51.2, -5.0, 0.0, 0.0], // both minima: kept, cell (0, 0)
-        [51.2, 0.0, 0.0, 0.0, 0.0],    // x max: out
-        [0.0, 51.2, 0.0, 0.0, 0.0],    // y max: out
-        [0.0, 0.0, 3.0, 0.0, 0.0],     // z max: out
+        [-51.2, -51.2, -5.0, 0.0, 0.0],   // both minima: kept, cell (0, 0)
+        [51.2, 0.0, 0.0, 0.0, 0.0],       // x max: out
+        [0.0, 51.2, 0.0, 0.0, 0.0],       // y max: out
+        [0.0, 0.0, 3.0, 0.0, 0.0],        // z max: out
         [-51.200005, 0.0, 0.0, 0.0, 0.0], // just below x min: out (floor, not truncation)
         [51.19999, 51.19999, 2.99999, 0.0, 0.0], // last cell: kept
     ];
@@ -211,7 +211,9 @@ fn grid_boundaries_follow_floor_and_half_open_ranges() {
     let qnet = OwnedPillarNet::quantize(&p, &random_net(&mut rng, 3), 0.01, -128).unwrap();
     let (canvas, stats) = run_both(p, &qnet, &bytes);
     assert_eq!(stats, a.stats);
-    let filled = canvas.chunks_exact(3).filter(|c| c.iter().any(|&v| v != -128));
+    let filled = canvas
+        .chunks_exact(3)
+        .filter(|c| c.iter().any(|&v| v != -128));
     assert!(filled.count() <= 2);
 }
 
@@ -249,7 +251,12 @@ fn hostile_sweeps_are_counted_not_fatal() {
     );
     assert_eq!(s.out_of_range, 100);
     // 200 000 copies of one point: one pillar, 16 kept.
-    let s = hostile_case("duplicates", vec![[1.0, 2.0, 0.0, 9.0, 3.0]; 200_000], &[], p);
+    let s = hostile_case(
+        "duplicates",
+        vec![[1.0, 2.0, 0.0, 9.0, 3.0]; 200_000],
+        &[],
+        p,
+    );
     assert_eq!((s.pillars, s.kept, s.point_overflow), (1, 16, 199_984));
     // Every point in one pillar, all different.
     let mut rng = Rng(6);
@@ -347,9 +354,18 @@ fn plan_and_eval_errors() {
         PillarPlan::new(q, qnet.net()).map(|_| ()).unwrap_err()
     };
     use xalign_core::error::GridAxis;
-    assert_eq!(bad(&|q| q.x.step = 0.0), Error::InvalidGridAxis(GridAxis::X));
-    assert_eq!(bad(&|q| q.y.min = f32::NAN), Error::InvalidGridAxis(GridAxis::Y));
-    assert_eq!(bad(&|q| q.z_max = q.z_min), Error::InvalidGridAxis(GridAxis::Z));
+    assert_eq!(
+        bad(&|q| q.x.step = 0.0),
+        Error::InvalidGridAxis(GridAxis::X)
+    );
+    assert_eq!(
+        bad(&|q| q.y.min = f32::NAN),
+        Error::InvalidGridAxis(GridAxis::Y)
+    );
+    assert_eq!(
+        bad(&|q| q.z_max = q.z_min),
+        Error::InvalidGridAxis(GridAxis::Z)
+    );
     assert_eq!(bad(&|q| q.max_pillars = 0), Error::ZeroDimension);
     assert_eq!(bad(&|q| q.max_points = 0), Error::ZeroDimension);
     assert_eq!(bad(&|q| q.max_points = 5000), Error::SizeOverflow);

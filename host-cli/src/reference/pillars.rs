@@ -17,6 +17,36 @@ pub struct PillarNetF32 {
     pub bias: Vec<f32>,
 }
 
+impl PillarNetF32 {
+    /// Folds an eval-mode BatchNorm1d into a bias-free Linear (mmdet3d's `PFNLayer`):
+    /// `W[c, :] = linear[c, :]·γ[c]/√(var[c] + ε)`, `b[c] = β[c] − mean[c]·γ[c]/√(var[c] + ε)`,
+    /// in f64. `linear` is `[C, 9]` row-major.
+    pub fn from_linear_bn(
+        linear: &[f64],
+        gamma: &[f64],
+        beta: &[f64],
+        mean: &[f64],
+        var: &[f64],
+        eps: f64,
+    ) -> PillarNetF32 {
+        let channels = gamma.len();
+        let k: Vec<f64> = (0..channels)
+            .map(|c| gamma[c] / (var[c] + eps).sqrt())
+            .collect();
+        PillarNetF32 {
+            channels,
+            weights: linear
+                .iter()
+                .enumerate()
+                .map(|(i, &w)| (w * k[i / 9]) as f32)
+                .collect(),
+            bias: (0..channels)
+                .map(|c| (beta[c] - mean[c] * k[c]) as f32)
+                .collect(),
+        }
+    }
+}
+
 /// One pillar: its `(ix, iy)` and its kept points `(x, y, z, intensity)` in file order.
 pub type Pillar = ((usize, usize), Vec<[f32; 4]>);
 
