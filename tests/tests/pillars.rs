@@ -391,3 +391,29 @@ fn plan_and_eval_errors() {
     assert_eq!(s, PillarStats::default());
     assert!(c.iter().all(|&v| v == -128));
 }
+
+#[test]
+fn both_fast_path_variants_equal_the_reference() {
+    let mut rng = Rng(12);
+    let p = params(3000, 12, PaddedPoints::ZeroFeatures);
+    let bytes = to_bytes(&sweep(&mut rng, 8000));
+    for channels in [1, 8, 13, 64] {
+        let net = random_net(&mut rng, channels);
+        // A normal canvas scale: max before requantization.
+        let q = OwnedPillarNet::quantize(&p, &net, 0.02, -128).unwrap();
+        assert!(PillarPlan::new(p, q.net()).unwrap().max_before_requant);
+        run_both(p, &q, &bytes);
+        // A canvas scale far below the weight scale (multiplier > 1, a left shift that can
+        // wrap): the fast path must fall back to requantizing every row.
+        let q = OwnedPillarNet::quantize(&p, &net, 1e-7, -128).unwrap();
+        assert!(q.shifts.iter().any(|&s| s > 0));
+        assert!(!PillarPlan::new(p, q.net()).unwrap().max_before_requant);
+        run_both(p, &q, &bytes);
+        // A bias next to the i32 limit (the bias add could wrap): fallback as well.
+        let mut q = OwnedPillarNet::quantize(&p, &net, 0.02, -128).unwrap();
+        q.bias[0] = i32::MAX - 1000;
+        q.bias[channels - 1] = i32::MIN + 1000;
+        assert!(!PillarPlan::new(p, q.net()).unwrap().max_before_requant);
+        run_both(p, &q, &bytes);
+    }
+}

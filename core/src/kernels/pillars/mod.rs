@@ -194,7 +194,16 @@ pub struct PillarPlan<'a> {
     pub net: MatMulPlan<'a>,
     /// Scratch bytes `eval` needs.
     pub scratch_bytes: usize,
+    /// The requantization is monotone on every reachable accumulator (no left shift, no bias
+    /// wrap-around), so the fast path may take the max before requantizing.
+    pub max_before_requant: bool,
 }
+
+/// The nine features as five `pmaddwd` pairs (the last padded with a zero weight).
+pub(crate) const WEIGHT_PAIRS: usize = DECORATED_FEATURES.div_ceil(2);
+
+/// Largest |Σ_f w·q| of one point: 9 features × 127 × 128.
+const MAX_POINT_DOT: i64 = (DECORATED_FEATURES * 127 * 128) as i64;
 
 /// The scratch of one sweep, carved from the caller's bytes.
 pub(crate) struct Work<'s> {
@@ -212,6 +221,8 @@ pub(crate) struct Work<'s> {
     pub rows: &'s mut [i8],
     /// The fast path's FC scratch.
     pub fc: &'s mut [u8],
+    /// The fast path's weights as feature pairs, `[5, C, 2]` i16 (see [`WEIGHT_PAIRS`]).
+    pub wt: &'s mut [i16],
 }
 
 impl<'a> PillarPlan<'a> {
@@ -260,7 +271,18 @@ impl<'a> PillarPlan<'a> {
             + scratch_bytes_for::<u32>(slots)
             + params.max_points * DECORATED_FEATURES
             + (params.max_points + 1) * c
-            + fc.scratch_bytes;
+            + fc.scratch_bytes
+            + scratch_bytes_for::<i16>(2 * WEIGHT_PAIRS * c);
+        // Requantization `clamp(zp + MBQM(acc + bias))` is monotone in acc when nothing wraps:
+        // the bias add cannot (|bias| + MAX_POINT_DOT < 2^31) and there is no wrapping left
+        // shift (shift ≤ 0; single rounding saturates instead of wrapping).
+        let no_wrap_bias = net
+            .bias
+            .iter()
+            .all(|&b| (b as i64).abs() + MAX_POINT_DOT < i32::MAX as i64);
+        let no_left_shift =
+            cfg!(feature = "single-rounding") || net.requant.shifts.iter().all(|&s| s <= 0);
+        let max_before_requant = no_wrap_bias && no_left_shift;
         Ok(PillarPlan {
             params,
             nx,
@@ -268,6 +290,7 @@ impl<'a> PillarPlan<'a> {
             scales,
             net: fc,
             scratch_bytes,
+            max_before_requant,
         })
     }
 
@@ -290,7 +313,8 @@ impl<'a> PillarPlan<'a> {
         let (slots, rest) = take_scratch::<u32>(rest, p.max_pillars * p.max_points).ok_or(err)?;
         let (features, rest) =
             take_scratch::<i8>(rest, p.max_points * DECORATED_FEATURES).ok_or(err)?;
-        let (rows, fc) = take_scratch::<i8>(rest, (p.max_points + 1) * c).ok_or(err)?;
+        let (rows, rest) = take_scratch::<i8>(rest, (p.max_points + 1) * c).ok_or(err)?;
+        let (wt, fc) = take_scratch::<i16>(rest, 2 * WEIGHT_PAIRS * c).ok_or(err)?;
         if fc.len() < self.net.scratch_bytes {
             return Err(err);
         }
@@ -302,6 +326,7 @@ impl<'a> PillarPlan<'a> {
             features,
             rows,
             fc,
+            wt,
         })
     }
 
@@ -393,15 +418,30 @@ impl<'a> PillarPlan<'a> {
     }
 }
 
-/// The stage with a given point-net product and row max (the only parts the two paths do
-/// differently): assign, then per pillar decorate, FC, max and scatter.
+/// One pillar's point-net work, handed to a path's per-pillar function.
+pub(crate) struct PillarJob<'w, 'p> {
+    /// The point net with `rows` set to this pillar's rows.
+    pub net: MatMulPlan<'p>,
+    /// `rows × 9` int8 features (with the all-zero padding row last when it applies).
+    pub features: &'w [i8],
+    /// Whether the last feature row is the padding row.
+    pub padded: bool,
+    /// `rows × C` output rows for paths that materialize them.
+    pub out_rows: &'w mut [i8],
+    /// FC scratch.
+    pub fc: &'w mut [u8],
+    /// Weights as feature pairs `[5, C, 2]` (i16).
+    pub wt: &'w [i16],
+}
+
+/// The stage with a given per-pillar point net + max (the only part the two paths do
+/// differently): assign, then per pillar decorate, run `pillar` into its canvas cell.
 pub(crate) fn run(
     plan: &PillarPlan<'_>,
     sweep: &[u8],
     canvas: &mut [i8],
     scratch: &mut [u8],
-    fc: impl Fn(&MatMulPlan<'_>, &[i8], &mut [i8], &mut [u8]) -> Result<()>,
-    max_rows: impl Fn(&[i8], &mut [i8]),
+    mut pillar_net: impl FnMut(PillarJob<'_, '_>, &mut [i8]) -> Result<()>,
 ) -> Result<PillarStats> {
     check_len(canvas.len(), plan.canvas_len())?;
     if sweep.len() / POINT_BYTES > u32::MAX as usize {
@@ -410,26 +450,35 @@ pub(crate) fn run(
     let mut work = plan.work(scratch)?;
     let stats = plan.assign(sweep, &mut work);
     let c = plan.net.shape.units;
+    // Weights as feature pairs for the fast path: wt[(p·C + c)·2 + j] = w[c, 2p + j].
+    let w = plan.net.weights.unwrap_or(&[]);
+    work.wt.fill(0);
+    for (i, &v) in w.iter().enumerate() {
+        let (unit, f) = (i / DECORATED_FEATURES, i % DECORATED_FEATURES);
+        work.wt[((f / 2) * c + unit) * 2 + f % 2] = v as i16;
+    }
     let zero_point = plan.net.requant.output_zero_point as i8;
     canvas.fill(zero_point);
     for pillar in 0..stats.pillars {
         let n = plan.decorate(sweep, &mut work, pillar);
-        let mut rows = n;
-        if plan.params.padding == PaddedPoints::ZeroFeatures && n < plan.params.max_points {
-            work.features[n * DECORATED_FEATURES..(n + 1) * DECORATED_FEATURES].fill(0);
-            rows += 1;
+        let padded =
+            plan.params.padding == PaddedPoints::ZeroFeatures && n < plan.params.max_points;
+        let rows = n + padded as usize;
+        if padded {
+            work.features[n * DECORATED_FEATURES..rows * DECORATED_FEATURES].fill(0);
         }
         let mut net = plan.net;
         net.shape.rows = rows;
-        let out = &mut work.rows[..rows * c];
-        fc(
-            &net,
-            &work.features[..rows * DECORATED_FEATURES],
-            out,
-            work.fc,
-        )?;
         let cell = work.pillar_cell[pillar] as usize;
-        max_rows(out, &mut canvas[cell * c..(cell + 1) * c]);
+        let job = PillarJob {
+            net,
+            features: &work.features[..rows * DECORATED_FEATURES],
+            padded,
+            out_rows: &mut work.rows[..rows * c],
+            fc: &mut *work.fc,
+            wt: &*work.wt,
+        };
+        pillar_net(job, &mut canvas[cell * c..(cell + 1) * c])?;
     }
     Ok(stats)
 }

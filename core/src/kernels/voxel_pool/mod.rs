@@ -109,8 +109,11 @@ impl VoxelPoolPlan {
         if table.max_interval() > MAX_I32_INTERVAL && real < MIN_MULTIPLIER_FOR_LONG_INTERVALS {
             return Err(Error::AccumulationTooDeep);
         }
-        let scratch_bytes =
-            scratch_bytes_for::<i32>(params.channels) + scratch_bytes_for::<i64>(params.channels);
+        // Fast path: the gathered (row, weight) list of one cell, and i64 sums for long cells.
+        let list = table.max_interval().min(MAX_I32_INTERVAL);
+        let scratch_bytes = scratch_bytes_for::<u32>(list)
+            + scratch_bytes_for::<i16>(list)
+            + scratch_bytes_for::<i64>(params.channels);
         Ok(VoxelPoolPlan {
             params,
             shape,
