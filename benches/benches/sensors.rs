@@ -43,11 +43,11 @@ impl Lcg {
     }
 }
 
-/// A peaked depth softmax per pixel (logits N(0, 3²)), quantized to u8 at 1/256.
-fn depth_u8(rng: &mut Lcg, pixels: usize, d: usize) -> Vec<u8> {
+/// A depth softmax per pixel (logits N(0, spread²)), quantized to u8 at 1/256.
+fn depth_u8(rng: &mut Lcg, pixels: usize, d: usize, spread: f64) -> Vec<u8> {
     let mut out = Vec::with_capacity(pixels * d);
     for _ in 0..pixels {
-        let l: Vec<f64> = (0..d).map(|_| 3.0 * rng.normal()).collect();
+        let l: Vec<f64> = (0..d).map(|_| spread * rng.normal()).collect();
         let m = l.iter().cloned().fold(f64::MIN, f64::max);
         let e: Vec<f64> = l.iter().map(|v| (v - m).exp()).collect();
         let s: f64 = e.iter().sum();
@@ -100,7 +100,6 @@ fn bench_voxel_pool(c: &mut Criterion) {
     let table = g.table();
     let shape = table.shape();
     let mut rng = Lcg(7);
-    let depth = depth_u8(&mut rng, shape.pixels, shape.depth_bins);
     let context: Vec<i8> = (0..shape.pixels * CHANNELS)
         .map(|_| (rng.normal() * 30.0).clamp(-128.0, 127.0) as i8)
         .collect();
@@ -114,34 +113,6 @@ fn bench_voxel_pool(c: &mut Criterion) {
         output: QuantParams::new(0.05, 0).unwrap(),
     };
     let plan = VoxelPoolPlan::new(qp, &table).unwrap();
-    let nonzero = table
-        .entries()
-        .iter()
-        .filter(|&&e| {
-            let (p, d) = shape.decode(e);
-            depth[p * shape.depth_bins + d] != 0
-        })
-        .count();
-    eprintln!(
-        "voxel_pool/nuscenes: {} frustum points, {} kept, {} with a non-zero depth weight, \
-         {} occupied cells, fullest {}",
-        g.counts.frustum_points,
-        g.counts.kept,
-        nonzero,
-        g.counts.occupied_cells,
-        g.counts.max_interval
-    );
-    group.throughput(Throughput::Elements(plan.macs(&table)));
-    let mut out = vec![0i8; plan.output_len()];
-    let mut scratch = vec![0u8; plan.scratch_bytes];
-    group.bench_function(BenchmarkId::new("nuscenes", "interval"), |b| {
-        b.iter(|| {
-            voxel_pool::simd::eval(&plan, &table, &depth, &context, &mut out, &mut scratch).unwrap()
-        })
-    });
-    group.bench_function(BenchmarkId::new("nuscenes", "interval_reference"), |b| {
-        b.iter(|| voxel_pool::reference::eval(&plan, &table, &depth, &context, &mut out).unwrap())
-    });
     // Per-point cells for the naive scatter, precomputed so it pays no geometry either.
     let frustum = Frustum::new(params, cams.len()).unwrap();
     let mut cells = Vec::with_capacity(g.counts.frustum_points);
@@ -155,33 +126,73 @@ fn bench_voxel_pool(c: &mut Criterion) {
         .unwrap();
     let mut acc = vec![0i32; plan.output_len()];
     let mut naive_out = vec![0i8; plan.output_len()];
+    let mut out = vec![0i8; plan.output_len()];
+    let mut scratch = vec![0u8; plan.scratch_bytes];
     let m = (plan.multiplier.multiplier, plan.multiplier.shift);
-    naive_scatter(
-        &cells,
-        &depth,
-        &context,
-        shape.depth_bins,
-        &mut acc,
-        &mut naive_out,
-        m,
-        0,
-    );
-    voxel_pool::eval(&plan, &table, &depth, &context, &mut out, &mut scratch).unwrap();
-    assert_eq!(naive_out, out, "the naive scatter computes the same BEV");
-    group.bench_function(BenchmarkId::new("nuscenes", "naive_scatter"), |b| {
-        b.iter(|| {
-            naive_scatter(
-                &cells,
-                &depth,
-                &context,
-                shape.depth_bins,
-                &mut acc,
-                &mut naive_out,
-                m,
-                0,
-            )
-        })
-    });
+    // `nuscenes`: a peaked depth softmax (most bins quantize to 0); `nuscenes_dense`: a flat
+    // one (every bin non-zero), the worst case for both.
+    for (id, spread) in [("nuscenes", 3.0), ("nuscenes_dense", 0.3)] {
+        let depth = depth_u8(&mut rng, shape.pixels, shape.depth_bins, spread);
+        let nonzero = table
+            .entries()
+            .iter()
+            .filter(|&&e| {
+                let (p, d) = shape.decode(e);
+                depth[p * shape.depth_bins + d] != 0
+            })
+            .count();
+        eprintln!(
+            "voxel_pool/{id}: {} frustum points, {} kept, {} with a non-zero depth weight, \
+             {} occupied cells, fullest {}, table {} bytes, naive accumulator {} bytes",
+            g.counts.frustum_points,
+            g.counts.kept,
+            nonzero,
+            g.counts.occupied_cells,
+            g.counts.max_interval,
+            g.entries.len() * 4 + g.intervals.len() * 12,
+            acc.len() * 4,
+        );
+        naive_scatter(
+            &cells,
+            &depth,
+            &context,
+            shape.depth_bins,
+            &mut acc,
+            &mut naive_out,
+            m,
+            0,
+        );
+        voxel_pool::eval(&plan, &table, &depth, &context, &mut out, &mut scratch).unwrap();
+        assert_eq!(naive_out, out, "the naive scatter computes the same BEV");
+        group.throughput(Throughput::Elements(plan.macs(&table)));
+        group.bench_function(BenchmarkId::new(id, "interval"), |b| {
+            b.iter(|| {
+                voxel_pool::simd::eval(&plan, &table, &depth, &context, &mut out, &mut scratch)
+                    .unwrap()
+            })
+        });
+        group.bench_function(BenchmarkId::new(id, "naive_scatter"), |b| {
+            b.iter(|| {
+                naive_scatter(
+                    &cells,
+                    &depth,
+                    &context,
+                    shape.depth_bins,
+                    &mut acc,
+                    &mut naive_out,
+                    m,
+                    0,
+                )
+            })
+        });
+        if id == "nuscenes" {
+            group.bench_function(BenchmarkId::new(id, "interval_reference"), |b| {
+                b.iter(|| {
+                    voxel_pool::reference::eval(&plan, &table, &depth, &context, &mut out).unwrap()
+                })
+            });
+        }
+    }
     group.throughput(Throughput::Elements(g.counts.frustum_points as u64));
     let mut counts = vec![0u32; shape.cells];
     let mut entries = vec![0u32; g.counts.kept];

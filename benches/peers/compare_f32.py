@@ -5,6 +5,7 @@ Runtime's f32 kernel on the same shapes (a peers/ort_*.py script), then a ratio 
     pip install -r benches/peers/requirements.txt
     python3 benches/peers/compare_f32.py --bench deform --peer ort_deform.py --rustflags "-C target-cpu=native"
     python3 benches/peers/compare_f32.py --bench attention --peer ort_attention.py --rustflags "-C target-cpu=native"
+    python3 benches/peers/compare_f32.py --bench sensors --group voxel_pool --peer ort_bev_pool.py --rustflags "-C target-cpu=native"
 
 Ratios > 1 mean xalign is faster (ratio = ORT time / xalign time)."""
 import argparse
@@ -22,6 +23,7 @@ def main():
     ap.add_argument("--reps", type=int, default=7)
     ap.add_argument("--bench", default="deform")
     ap.add_argument("--peer", default="ort_deform.py")
+    ap.add_argument("--group", default=None, help="criterion group (default: the bench name)")
     a = ap.parse_args()
     env = dict(os.environ)
     target = os.path.join(ROOT, "target")
@@ -32,9 +34,9 @@ def main():
     subprocess.run(["cargo", "bench", "-p", "xalign-bench", "--bench", a.bench], cwd=ROOT, env=env, check=True,
                    stdout=sys.stderr)
     ours = {}
-    base = os.path.join(target, "criterion", a.bench)
+    base = os.path.join(target, "criterion", a.group or a.bench)
     for sid in os.listdir(base):
-        for path in ("simd", "reference", "int8"):
+        for path in ("simd", "reference", "int8", "interval", "interval_reference", "naive_scatter"):
             f = os.path.join(base, sid, path, "new", "estimates.json")
             if os.path.exists(f):
                 ours[(sid, path)] = json.load(open(f))["median"]["point_estimate"] / 1e6
@@ -54,9 +56,13 @@ def main():
     for sid in order:
         gm = ort[(sid, 1)]["gmacs"] * ort[(sid, 1)]["median_ms"]
         cell = lambda ms: (f"{ms:.2f} ({gm / ms:.1f})" if gm else f"{ms:.3f}") if ms else "–"
-        s, r = ours.get((sid, "simd")) or ours.get((sid, "int8")), ours.get((sid, "reference"))
+        s = ours.get((sid, "simd")) or ours.get((sid, "int8")) or ours.get((sid, "interval"))
+        r = ours.get((sid, "reference")) or ours.get((sid, "interval_reference"))
         t1, t2 = ort[(sid, 1)]["median_ms"], ort[(sid, 2)]["median_ms"]
         print(f"| {sid} | {cell(s)} | {cell(r)} | {cell(t1)} | {t1 / s:.2f}× | {cell(t2)} | {t2 / s:.2f}× |")
+        naive = ours.get((sid, "naive_scatter"))
+        if naive:
+            print(f"|   {sid} naive scatter (xalign int8, same run) | {cell(naive)} | | | interval is {naive / s:.2f}× faster | | |")
 
 
 if __name__ == "__main__":

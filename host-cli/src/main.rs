@@ -157,6 +157,9 @@ fn print_kernels() {
         ("softmax", "int8 rows bit-exact with TFLite; i32 attention scores to u16 probabilities"),
         ("attention", "multi-head, one query row at a time: scratch O(tokens + head dim)"),
         ("layer_norm", "integer mean, variance and rsqrt over channels, per-channel gamma/beta"),
+        ("l2_norm", "integer L2 normalization along one axis, output at 1/127"),
+        ("voxel_pool", "LSS camera→BEV pooling over a BEVFusion interval table built from calibration"),
+        ("pillars", ".pcd.bin sweep → bounded pillars (drops counted) → int8 PointPillars net → BEV canvas"),
     ] {
         println!("  {name:<26} {what}");
     }
