@@ -297,7 +297,10 @@ fn hostile_sweeps_are_counted_not_fatal() {
 
 #[test]
 fn random_bytes_never_panic() {
-    let p = params(64, 8, PaddedPoints::ZeroFeatures);
+    // A coarse grid (32×32) keeps each case cheap; the boundaries stay at ±51.2.
+    let mut p = params(64, 8, PaddedPoints::ZeroFeatures);
+    p.x.step = 3.2;
+    p.y.step = 3.2;
     let mut rng = Rng(8);
     let net = random_net(&mut rng, 4);
     let qnet = OwnedPillarNet::quantize(&p, &net, 0.01, -128).unwrap();
@@ -315,18 +318,35 @@ fn random_bytes_never_panic() {
         },
         TestRng::from_seed(RngAlgorithm::ChaCha, &[11; 32]),
     );
-    // Raw bytes, and records whose floats are drawn from the awkward ones.
-    let awkward = prop_oneof![
-        Just(f32::NAN),
-        Just(f32::INFINITY),
-        Just(-0.0f32),
-        Just(51.2f32),
-        Just(-51.2f32),
-        Just(f32::MIN_POSITIVE),
-        -60.0f32..60.0,
+    // Raw bytes, and records whose floats are drawn from the awkward ones (built from a
+    // drawn seed: proptest's per-value trees are slow for thousands of floats in debug builds).
+    let awkward = [
+        f32::NAN,
+        f32::INFINITY,
+        f32::NEG_INFINITY,
+        -0.0,
+        51.2,
+        -51.2,
+        f32::MIN_POSITIVE,
+        f32::MAX,
+        3.0,
+        -5.0,
     ];
-    let records = proptest::collection::vec(proptest::array::uniform5(awkward), 0..300)
-        .prop_map(|v| to_bytes(&v));
+    let records = (any::<u64>(), 0usize..300).prop_map(move |(seed, n)| {
+        let mut rng = Rng(seed | 1);
+        let pts: Vec<[f32; 5]> = (0..n)
+            .map(|_| {
+                std::array::from_fn(|_| {
+                    if rng.uniform() < 0.3 {
+                        awkward[(rng.uniform() * awkward.len() as f64) as usize % awkward.len()]
+                    } else {
+                        (rng.uniform() as f32 - 0.5) * 120.0
+                    }
+                })
+            })
+            .collect();
+        to_bytes(&pts)
+    });
     let bytes = prop_oneof![proptest::collection::vec(any::<u8>(), 0..2000), records];
     runner
         .run(&bytes, |b| {
