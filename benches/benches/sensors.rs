@@ -6,7 +6,9 @@
 //! table replaces — every frustum point in frustum order, its cell looked up in a precomputed
 //! per-point array, its product added into an i32 accumulator for the whole BEV, then one
 //! requantization pass. Both skip zero depth weights and both get the geometry for free, so the
-//! ratio is the data layout alone. `build_table` is the one-time geometry + sort.
+//! ratio is the data layout alone. `lss_per_frame` is the pooling as LSS did it before
+//! BEVFusion's precomputation: geometry per frame, every kept point scattered, zero weights
+//! included. `build_table` is the one-time geometry + sort.
 //! Throughput: multiply-accumulates (kept points × channels).
 //!
 //! `pillars/34k/*`: a 34 000-point sweep (a nuScenes LIDAR_TOP sweep holds about 34 000
@@ -84,6 +86,41 @@ fn naive_scatter(
             *a += p * (x as i32 - zc);
         }
     }
+    for (o, &a) in out.iter_mut().zip(acc.iter()) {
+        *o = requantize(a, m.0, m.1, 0, -128, 127) as i8;
+    }
+}
+
+/// LSS's way (before BEVFusion's precomputation): the geometry of every frustum point
+/// recomputed per frame, then every kept point's product scattered (no zero skipping: LSS
+/// multiplies the dense frustum feature tensor), then requantization.
+#[allow(clippy::too_many_arguments)]
+fn lss_per_frame(
+    frustum: &Frustum,
+    cams: &[xalign_core::kernels::voxel_pool::geometry::Camera],
+    depth: &[u8],
+    context: &[i8],
+    d_bins: usize,
+    acc: &mut [i32],
+    out: &mut [i8],
+    m: (i32, i32),
+) {
+    acc.fill(0);
+    let mut i = 0usize;
+    frustum
+        .walk(cams, |_, c| {
+            if let PointCell::Cell(cell) = c {
+                let p = depth[i] as i32;
+                let pixel = i / d_bins;
+                let row = &context[pixel * CHANNELS..(pixel + 1) * CHANNELS];
+                let a = &mut acc[cell as usize * CHANNELS..(cell as usize + 1) * CHANNELS];
+                for (a, &x) in a.iter_mut().zip(row) {
+                    *a += p * x as i32;
+                }
+            }
+            i += 1;
+        })
+        .unwrap();
     for (o, &a) in out.iter_mut().zip(acc.iter()) {
         *o = requantize(a, m.0, m.1, 0, -128, 127) as i8;
     }
@@ -186,6 +223,34 @@ fn bench_voxel_pool(c: &mut Criterion) {
             })
         });
         if id == "nuscenes" {
+            lss_per_frame(
+                &frustum,
+                &cams,
+                &depth,
+                &context,
+                shape.depth_bins,
+                &mut acc,
+                &mut naive_out,
+                m,
+            );
+            assert_eq!(
+                naive_out, out,
+                "the LSS-style pooling computes the same BEV"
+            );
+            group.bench_function(BenchmarkId::new(id, "lss_per_frame"), |b| {
+                b.iter(|| {
+                    lss_per_frame(
+                        &frustum,
+                        &cams,
+                        &depth,
+                        &context,
+                        shape.depth_bins,
+                        &mut acc,
+                        &mut naive_out,
+                        m,
+                    )
+                })
+            });
             group.bench_function(BenchmarkId::new(id, "interval_reference"), |b| {
                 b.iter(|| {
                     voxel_pool::reference::eval(&plan, &table, &depth, &context, &mut out).unwrap()

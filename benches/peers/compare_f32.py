@@ -36,7 +36,7 @@ def main():
     ours = {}
     base = os.path.join(target, "criterion", a.group or a.bench)
     for sid in os.listdir(base):
-        for path in ("simd", "reference", "int8", "interval", "interval_reference", "naive_scatter"):
+        for path in ("simd", "reference", "int8", "interval", "interval_reference", "naive_scatter", "lss_per_frame"):
             f = os.path.join(base, sid, path, "new", "estimates.json")
             if os.path.exists(f):
                 ours[(sid, path)] = json.load(open(f))["median"]["point_estimate"] / 1e6
@@ -60,9 +60,10 @@ def main():
         r = ours.get((sid, "reference")) or ours.get((sid, "interval_reference"))
         t1, t2 = ort[(sid, 1)]["median_ms"], ort[(sid, 2)]["median_ms"]
         print(f"| {sid} | {cell(s)} | {cell(r)} | {cell(t1)} | {t1 / s:.2f}× | {cell(t2)} | {t2 / s:.2f}× |")
-        naive = ours.get((sid, "naive_scatter"))
-        if naive:
-            print(f"|   {sid} naive scatter (xalign int8, same run) | {cell(naive)} | | | interval is {naive / s:.2f}× faster | | |")
+        for base, label in (("naive_scatter", "naive scatter"), ("lss_per_frame", "LSS-style per-frame pooling")):
+            t = ours.get((sid, base))
+            if t:
+                print(f"|   {sid} {label} (xalign int8, same run) | {cell(t)} | | | interval is {t / s:.2f}× faster | | |")
 
 
 if __name__ == "__main__":

@@ -424,10 +424,14 @@ fn both_fast_path_variants_equal_the_reference() {
         assert!(PillarPlan::new(p, q.net()).unwrap().max_before_requant);
         run_both(p, &q, &bytes);
         // A canvas scale far below the weight scale (multiplier > 1, a left shift that can
-        // wrap): the fast path must fall back to requantizing every row.
+        // wrap under double rounding): the fast path must fall back to requantizing every
+        // row. Single rounding saturates instead of wrapping, so it keeps the shortcut.
         let q = OwnedPillarNet::quantize(&p, &net, 1e-7, -128).unwrap();
         assert!(q.shifts.iter().any(|&s| s > 0));
-        assert!(!PillarPlan::new(p, q.net()).unwrap().max_before_requant);
+        assert_eq!(
+            PillarPlan::new(p, q.net()).unwrap().max_before_requant,
+            xalign_core::SINGLE_ROUNDING
+        );
         run_both(p, &q, &bytes);
         // A bias next to the i32 limit (the bias add could wrap): fallback as well.
         let mut q = OwnedPillarNet::quantize(&p, &net, 0.02, -128).unwrap();
