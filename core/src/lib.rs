@@ -15,6 +15,7 @@ pub mod error;
 pub mod fixed;
 pub mod fixed_math;
 pub mod kernels;
+pub mod model;
 pub mod tensor;
 
 pub use error::{Error, Result};

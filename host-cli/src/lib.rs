@@ -7,3 +7,4 @@ pub mod onnx_test;
 pub mod pipeline;
 pub mod reference;
 pub mod tensor;
+pub mod xam;

@@ -34,6 +34,22 @@ enum Command {
     },
     /// List the int8 kernels in the core and their conformance tier.
     Kernels,
+    /// Compile an ONNX model to an int8 `.xam` file, calibrated on sample inputs.
+    Compile {
+        /// The ONNX model.
+        input: PathBuf,
+        /// Calibration samples: `.pb` tensors, or folders of `input_K.pb` (one sample each).
+        #[arg(long, required = true, num_args = 1..)]
+        calib: Vec<PathBuf>,
+        /// Where to write the model.
+        #[arg(short, long)]
+        output: PathBuf,
+    },
+    /// Print a `.xam` model's nodes, MACs, constants and arena against its lower bound.
+    Inspect {
+        /// The model.
+        file: PathBuf,
+    },
     /// List the ONNX ops the f32 reference engine runs, one per line.
     OnnxOps,
     /// Run ONNX backend test cases (model.onnx + test_data_set_N/) on the f32 reference engine.
@@ -75,6 +91,26 @@ fn main() -> ExitCode {
             }
             ExitCode::SUCCESS
         }
+        Command::Compile {
+            input,
+            calib,
+            output,
+        } => run_compile(&input, &calib, &output),
+        Command::Inspect { file } => {
+            match std::fs::read(&file)
+                .map_err(|e| format!("{}: {e}", file.display()))
+                .and_then(|b| xalign_cli::xam::inspect::report(&b))
+            {
+                Ok(r) => {
+                    print!("{r}");
+                    ExitCode::SUCCESS
+                }
+                Err(e) => {
+                    eprintln!("xalign: {e}");
+                    ExitCode::FAILURE
+                }
+            }
+        }
         Command::OnnxTest {
             paths,
             save,
@@ -94,6 +130,40 @@ fn main() -> ExitCode {
                     ExitCode::FAILURE
                 }
             }
+        }
+    }
+}
+
+fn run_compile(input: &std::path::Path, calib: &[PathBuf], output: &std::path::Path) -> ExitCode {
+    let result = (|| -> Result<String, String> {
+        let graph = xalign_cli::onnx::load_file(input).map_err(|e| e.to_string())?;
+        let samples = xalign_cli::xam::samples::load_samples(&graph, calib)?;
+        let bar = indicatif::ProgressBar::new(samples.len() as u64);
+        bar.set_style(
+            indicatif::ProgressStyle::with_template("calibrating {bar:40} {pos}/{len} samples")
+                .map_err(|e| e.to_string())?,
+        );
+        let compiled =
+            xalign_cli::xam::compile::compile_with_progress(&graph, &samples, |k| bar.set_position(k as u64))?;
+        bar.finish_and_clear();
+        std::fs::write(output, &compiled.bytes).map_err(|e| format!("{}: {e}", output.display()))?;
+        Ok(format!(
+            "wrote {}: {} bytes, {} nodes, arena {} bytes (lower bound {})",
+            output.display(),
+            compiled.bytes.len(),
+            compiled.spec.nodes.len(),
+            compiled.plan.arena_bytes,
+            compiled.plan.lower_bound.0
+        ))
+    })();
+    match result {
+        Ok(msg) => {
+            println!("{msg}");
+            ExitCode::SUCCESS
+        }
+        Err(e) => {
+            eprintln!("xalign: {e}");
+            ExitCode::FAILURE
         }
     }
 }

@@ -1,0 +1,411 @@
+//! The ops a model can hold, their parameters (little-endian i32 words, a fixed count per op,
+//! docs/model-format.md) and how each node becomes a kernel plan. [`bind`] is the one place that
+//! turns a node into a plan: the parser calls it to validate, the interpreter to run.
+
+use super::error::{Fault, ModelError};
+use super::format::{DType, NodeInfo, Storage, TensorInfo};
+use super::Model;
+use crate::kernels::concat::{self, ConcatPlan, MAX_INPUTS};
+use crate::kernels::conv::{Conv2dParams, Conv2dPlan};
+use crate::kernels::elementwise::{AddParams, BinaryOp, BinaryPlan, MulParams};
+use crate::kernels::fully_connected::MatMulPlan;
+use crate::kernels::lut::LutPlan;
+use crate::kernels::pool::{PoolKind, PoolParams, PoolPlan};
+use crate::kernels::resize::{ResizeMethod, ResizePlan};
+use crate::kernels::softmax::SoftmaxPlan;
+use crate::tensor::{QuantParams, Requant};
+use crate::{Padding, Shape4};
+
+/// Op codes.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[repr(u16)]
+pub enum Op {
+    /// `[x, w, bias, multipliers, shifts] → y`; 11 words: stride h, w, dilation h, w, padding
+    /// top, bottom, left, right, groups, act min, act max.
+    Conv2d = 1,
+    /// `[x, w, bias, multipliers, shifts] → y`, x `[.., depth]`, w `[units, depth]`; 2 words:
+    /// act min, max.
+    FullyConnected = 2,
+    /// `[a, b] → y` with broadcasting; 2 words: act min, max.
+    Add = 3,
+    /// `[a, b] → y`; 2 words: act min, max.
+    Mul = 4,
+    /// `[x] → y`; 10 words: filter h, w, stride h, w, padding t, b, l, r, act min, max.
+    MaxPool = 5,
+    /// As max pool.
+    AveragePool = 6,
+    /// `[x] → y`; 3 words: method (0 nearest, 1 bilinear), align corners, half pixel.
+    Resize = 7,
+    /// `[x1 … xk] → y` (k ≤ 8); 1 word: axis of the NHWC view (0..=3).
+    Concat = 8,
+    /// `[x, table] → y`, table a constant int8 `[256]`; no words.
+    Lut = 9,
+    /// `[x] → y` over the last axis, y at 1/256, zero point −128; 1 word: β as f32 bits.
+    Softmax = 10,
+}
+
+impl Op {
+    /// The op of a code.
+    pub fn from_code(c: u16) -> Option<Op> {
+        Some(match c {
+            1 => Op::Conv2d,
+            2 => Op::FullyConnected,
+            3 => Op::Add,
+            4 => Op::Mul,
+            5 => Op::MaxPool,
+            6 => Op::AveragePool,
+            7 => Op::Resize,
+            8 => Op::Concat,
+            9 => Op::Lut,
+            10 => Op::Softmax,
+            _ => return None,
+        })
+    }
+
+    /// Parameter words.
+    pub const fn param_words(self) -> usize {
+        match self {
+            Op::Conv2d => 11,
+            Op::FullyConnected | Op::Add | Op::Mul => 2,
+            Op::MaxPool | Op::AveragePool => 10,
+            Op::Resize => 3,
+            Op::Concat | Op::Softmax => 1,
+            Op::Lut => 0,
+        }
+    }
+
+    /// `(min, max)` inputs and the outputs (always 1).
+    const fn arity(self) -> (usize, usize) {
+        match self {
+            Op::Conv2d | Op::FullyConnected => (5, 5),
+            Op::Add | Op::Mul | Op::Lut => (2, 2),
+            Op::MaxPool | Op::AveragePool | Op::Resize | Op::Softmax => (1, 1),
+            Op::Concat => (1, MAX_INPUTS),
+        }
+    }
+
+    /// Lower-case name.
+    pub const fn name(self) -> &'static str {
+        match self {
+            Op::Conv2d => "conv2d",
+            Op::FullyConnected => "fully_connected",
+            Op::Add => "add",
+            Op::Mul => "mul",
+            Op::MaxPool => "max_pool",
+            Op::AveragePool => "average_pool",
+            Op::Resize => "resize",
+            Op::Concat => "concat",
+            Op::Lut => "lut",
+            Op::Softmax => "softmax",
+        }
+    }
+}
+
+/// A node ready to run: its plan and the tensors it reads and writes.
+pub(crate) struct Bound<'m> {
+    pub kind: Kind<'m>,
+    /// Arena tensor ids read (activation inputs), in order.
+    pub inputs: [usize; MAX_INPUTS],
+    pub input_count: usize,
+    /// The output tensor.
+    pub output: TensorInfo,
+}
+
+pub(crate) enum Kind<'m> {
+    Conv(Conv2dPlan<'m>),
+    Fc(MatMulPlan<'m>),
+    Binary(BinaryPlan),
+    Pool(PoolPlan),
+    Resize(ResizePlan),
+    Concat(ConcatPlan),
+    Lut(LutPlan),
+    Softmax(SoftmaxPlan),
+}
+
+impl Bound<'_> {
+    pub fn scratch_bytes(&self) -> usize {
+        match &self.kind {
+            Kind::Conv(p) => p.scratch_bytes,
+            Kind::Fc(p) => p.scratch_bytes,
+            _ => 0,
+        }
+    }
+}
+
+fn word(p: &[u8], k: usize) -> i32 {
+    i32::from_le_bytes([p[4 * k], p[4 * k + 1], p[4 * k + 2], p[4 * k + 3]])
+}
+
+fn uword(p: &[u8], k: usize, fault: ModelError) -> Result<usize, ModelError> {
+    usize::try_from(word(p, k)).map_err(|_| fault)
+}
+
+/// Validates node `n` and builds its kernel plan.
+pub(crate) fn bind<'m>(
+    m: &Model<'m>,
+    n: usize,
+    node: &NodeInfo,
+) -> Result<Bound<'m>, ModelError> {
+    let fault = |fault| ModelError::Node {
+        node: n as u16,
+        fault,
+    };
+    let kernel = |error| ModelError::Kernel {
+        node: n as u16,
+        error,
+    };
+    let op = Op::from_code(node.op).ok_or(fault(Fault::Op))?;
+    let (lo, hi) = op.arity();
+    if node.outputs != 1 || node.inputs < lo || node.inputs > hi {
+        return Err(fault(Fault::Arity));
+    }
+    let p = m
+        .params(node, 4 * op.param_words())
+        .ok_or(fault(Fault::Params))?;
+    let tensor = |k: usize| m.tensor(m.node_tensor(node, k));
+    let out = tensor(node.inputs)?;
+    // Every op writes an int8 per-tensor arena tensor.
+    let (so, zo) = activation(&out).ok_or(fault(Fault::Quant))?;
+    let mut inputs = [0usize; MAX_INPUTS];
+    let mut input_count = 0;
+    let mut arena_input = |k: usize| -> Result<TensorInfo, ModelError> {
+        let t = tensor(k)?;
+        activation(&t).ok_or(fault(Fault::Quant))?;
+        if t.storage != Storage::Arena {
+            return Err(fault(Fault::Storage));
+        }
+        inputs[input_count] = m.node_tensor(node, k);
+        input_count += 1;
+        Ok(t)
+    };
+    let shape_check = |want: Shape4| {
+        if out.shape4() == want {
+            Ok(())
+        } else {
+            Err(fault(Fault::Shape))
+        }
+    };
+    let act = |k| -> Result<(i32, i32), ModelError> {
+        let (a, b) = (word(p, k), word(p, k + 1));
+        if a > b || a < -128 || b > 127 {
+            return Err(fault(Fault::Params));
+        }
+        Ok((a, b))
+    };
+    let kind = match op {
+        Op::Conv2d | Op::FullyConnected => {
+            let x = arena_input(0)?;
+            let w = constant(m, &tensor(1)?, DType::I8).ok_or(fault(Fault::Storage))?;
+            let bias = constant(m, &tensor(2)?, DType::I32).ok_or(fault(Fault::Storage))?;
+            let mult = constant(m, &tensor(3)?, DType::I32).ok_or(fault(Fault::Storage))?;
+            let shift = constant(m, &tensor(4)?, DType::I32).ok_or(fault(Fault::Storage))?;
+            let w_info = tensor(1)?;
+            let w8: &'m [i8] = bytemuck::cast_slice(w);
+            let bias: &'m [i32] = bytemuck::try_cast_slice(bias).map_err(|_| fault(Fault::Alignment))?;
+            let mult: &'m [i32] = bytemuck::try_cast_slice(mult).map_err(|_| fault(Fault::Alignment))?;
+            let shift: &'m [i32] =
+                bytemuck::try_cast_slice(shift).map_err(|_| fault(Fault::Alignment))?;
+            let (_, zx) = activation(&x).ok_or(fault(Fault::Quant))?;
+            if op == Op::Conv2d {
+                let (act_min, act_max) = act(9)?;
+                if x.rank != 4 || w_info.rank != 4 || out.rank != 4 {
+                    return Err(fault(Fault::Rank));
+                }
+                let u = |k| uword(p, k, fault(Fault::Params));
+                let params = Conv2dParams {
+                    stride_h: u(0)?,
+                    stride_w: u(1)?,
+                    dilation_h: u(2)?,
+                    dilation_w: u(3)?,
+                    padding: Padding {
+                        top: u(4)?,
+                        bottom: u(5)?,
+                        left: u(6)?,
+                        right: u(7)?,
+                    },
+                    groups: u(8)?,
+                };
+                let requant = Requant {
+                    multipliers: mult,
+                    shifts: shift,
+                    output_zero_point: zo,
+                    act_min,
+                    act_max,
+                };
+                let xs = x.shape4();
+                let ws = w_info.shape4();
+                let plan = Conv2dPlan::new(params, xs, zx, ws, w8, Some(bias), requant)
+                    .map_err(kernel)?;
+                let (ho, wo) = params.output_hw(xs, ws.h, ws.w).map_err(kernel)?;
+                shape_check(Shape4::new(xs.n, ho, wo, ws.n))?;
+                Kind::Conv(plan)
+            } else {
+                let (act_min, act_max) = act(0)?;
+                if w_info.rank != 2 {
+                    return Err(fault(Fault::Rank));
+                }
+                let depth = x.dims[x.rank - 1];
+                let units = w_info.dims[0];
+                let rows = x.elements() / depth;
+                if w_info.dims[1] != depth
+                    || out.dims[out.rank - 1] != units
+                    || out.elements() / units != rows
+                {
+                    return Err(fault(Fault::Shape));
+                }
+                let requant = Requant {
+                    multipliers: mult,
+                    shifts: shift,
+                    output_zero_point: zo,
+                    act_min,
+                    act_max,
+                };
+                let plan =
+                    MatMulPlan::fully_connected(rows, depth, units, zx, w8, 0, Some(bias), requant)
+                        .map_err(kernel)?;
+                Kind::Fc(plan)
+            }
+        }
+        Op::Add | Op::Mul => {
+            let a = arena_input(0)?;
+            let b = arena_input(1)?;
+            let (act_min, act_max) = act(0)?;
+            let (sa, za) = activation(&a).ok_or(fault(Fault::Quant))?;
+            let (sb, zb) = activation(&b).ok_or(fault(Fault::Quant))?;
+            let binop = if op == Op::Add {
+                BinaryOp::Add(AddParams::from_scales(sa, za, sb, zb, so, zo).map_err(kernel)?)
+            } else {
+                BinaryOp::Mul(MulParams::from_scales(sa, za, sb, zb, so, zo).map_err(kernel)?)
+            };
+            let plan =
+                BinaryPlan::new(binop, a.shape4(), b.shape4(), act_min, act_max).map_err(kernel)?;
+            shape_check(plan.output)?;
+            Kind::Binary(plan)
+        }
+        Op::MaxPool | Op::AveragePool => {
+            let x = arena_input(0)?;
+            let u = |k| uword(p, k, fault(Fault::Params));
+            let (act_min, act_max) = act(8)?;
+            if activation(&x) != Some((so, zo)) {
+                return Err(fault(Fault::Quant));
+            }
+            let params = PoolParams {
+                kind: if op == Op::MaxPool {
+                    PoolKind::Max
+                } else {
+                    PoolKind::Average
+                },
+                filter_h: u(0)?,
+                filter_w: u(1)?,
+                stride_h: u(2)?,
+                stride_w: u(3)?,
+                padding: Padding {
+                    top: u(4)?,
+                    bottom: u(5)?,
+                    left: u(6)?,
+                    right: u(7)?,
+                },
+            };
+            let plan = PoolPlan::new(params, x.shape4(), act_min, act_max).map_err(kernel)?;
+            shape_check(plan.output)?;
+            Kind::Pool(plan)
+        }
+        Op::Resize => {
+            let x = arena_input(0)?;
+            if activation(&x) != Some((so, zo)) {
+                return Err(fault(Fault::Quant));
+            }
+            let method = match word(p, 0) {
+                0 => ResizeMethod::Nearest,
+                1 => ResizeMethod::Bilinear,
+                _ => return Err(fault(Fault::Params)),
+            };
+            let flag = |k| match word(p, k) {
+                0 => Ok(false),
+                1 => Ok(true),
+                _ => Err(fault(Fault::Params)),
+            };
+            let xs = x.shape4();
+            let os = out.shape4();
+            if os.n != xs.n || os.c != xs.c {
+                return Err(fault(Fault::Shape));
+            }
+            let plan =
+                ResizePlan::new(xs, os.h, os.w, method, flag(1)?, flag(2)?).map_err(kernel)?;
+            Kind::Resize(plan)
+        }
+        Op::Concat => {
+            let axis = match word(p, 0) {
+                0 => concat::Axis::N,
+                1 => concat::Axis::H,
+                2 => concat::Axis::W,
+                3 => concat::Axis::C,
+                _ => return Err(fault(Fault::Params)),
+            };
+            let mut parts = [(Shape4::default(), QuantParams {
+                scale: 1.0,
+                zero_point: 0,
+            }); MAX_INPUTS];
+            for (k, part) in parts.iter_mut().enumerate().take(node.inputs) {
+                let x = arena_input(k)?;
+                let (s, z) = activation(&x).ok_or(fault(Fault::Quant))?;
+                *part = (x.shape4(), QuantParams {
+                    scale: s,
+                    zero_point: z,
+                });
+            }
+            let plan = ConcatPlan::new(axis, &parts[..node.inputs], QuantParams {
+                scale: so,
+                zero_point: zo,
+            })
+            .map_err(kernel)?;
+            shape_check(plan.output)?;
+            Kind::Concat(plan)
+        }
+        Op::Lut => {
+            let x = arena_input(0)?;
+            let t = tensor(1)?;
+            let table = constant(m, &t, DType::I8).ok_or(fault(Fault::Storage))?;
+            if table.len() != 256 || t.rank != 1 {
+                return Err(fault(Fault::Shape));
+            }
+            let mut plan = LutPlan { table: [0; 256] };
+            for (d, &s) in plan.table.iter_mut().zip(table) {
+                *d = s as i8;
+            }
+            shape_check(x.shape4())?;
+            Kind::Lut(plan)
+        }
+        Op::Softmax => {
+            let x = arena_input(0)?;
+            let (sx, _) = activation(&x).ok_or(fault(Fault::Quant))?;
+            if (so, zo) != (1.0 / 256.0, -128) {
+                return Err(fault(Fault::Quant));
+            }
+            let beta = f32::from_bits(word(p, 0) as u32);
+            let depth = x.dims[x.rank - 1];
+            let plan = SoftmaxPlan::new(x.elements() / depth, depth, sx, beta).map_err(kernel)?;
+            shape_check(x.shape4())?;
+            Kind::Softmax(plan)
+        }
+    };
+    Ok(Bound {
+        kind,
+        inputs,
+        input_count,
+        output: out,
+    })
+}
+
+/// `(scale, zero point)` of an int8 per-tensor tensor.
+fn activation(t: &TensorInfo) -> Option<(f32, i32)> {
+    if t.dtype != DType::I8 {
+        return None;
+    }
+    t.per_tensor()
+}
+
+/// The bytes of a constant of the given type.
+fn constant<'m>(m: &Model<'m>, t: &TensorInfo, dtype: DType) -> Option<&'m [u8]> {
+    (t.storage == Storage::Constant && t.dtype == dtype).then(|| m.const_bytes(t))
+}

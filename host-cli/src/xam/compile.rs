@@ -1,0 +1,586 @@
+//! `xalign compile` for a single ONNX file: fold constants and BatchNormalization, calibrate
+//! every value's range on the f32 reference engine, map ONNX nodes onto core ops (fusing a
+//! Relu / Clip(0, ·) into the conv or FC before it), quantize weights per output channel,
+//! plan memory, write `.xam`.
+//!
+//! Layout: 4-D values are NHWC int8 in the model (ONNX's NCHW is transposed at the edges by
+//! [`run_f32`]); 2-D values stay `[rows, features]`. Activations are per-tensor asymmetric int8
+//! covering the calibrated `[min, max]` widened to include 0 (`int8::int8_params`); pools and
+//! resizes keep their input's quantization (TFLite's rule); softmax writes 1/256, −128.
+//!
+//! Supported ONNX ops (anything else is an error naming the node): Conv, Gemm / MatMul with a
+//! constant right-hand side, Relu, Clip, Sigmoid, Tanh, Add, Mul, MaxPool, AveragePool,
+//! GlobalAveragePool, ReduceMean over H and W, Resize, Concat, Softmax (last axis), Flatten / Reshape
+//! of an N×C×1×1 map to N×C, Identity.
+
+use super::builder::{ModelSpec, NodeSpec, QuantSpec, TensorSpec};
+use crate::int8::{int8_params, quantize_bias, quantize_weights};
+use crate::onnx::{passes, Error, Graph, Node};
+use crate::reference;
+use crate::tensor::{Data, Tensor};
+use std::collections::HashMap;
+use xalign_core::fixed::quantize_multiplier;
+use xalign_core::kernels::conv::{Conv2dParams, Conv2dPlan};
+use xalign_core::kernels::fully_connected::MatMulPlan;
+use xalign_core::kernels::lut::{LutFunction, LutPlan};
+use xalign_core::model::{DType, Op};
+use xalign_core::tensor::{QuantParams, Requant};
+use xalign_core::{Padding, Shape4};
+
+/// A compiled model and what the compiler learned.
+pub struct Compiled {
+    /// The `.xam` bytes.
+    pub bytes: Vec<u8>,
+    /// The model before writing.
+    pub spec: ModelSpec,
+    /// The memory plan.
+    pub plan: super::planner::Plan,
+    /// Calibrated `[min, max]` per ONNX value.
+    pub ranges: HashMap<String, (f32, f32)>,
+}
+
+fn err(node: &Node, detail: impl Into<String>) -> Error {
+    node.op_error(detail)
+}
+
+/// Calibrated ranges of every value over `samples` (each one set of graph inputs).
+pub fn calibrate(
+    graph: &Graph,
+    samples: &[Vec<(String, Tensor)>],
+    mut progress: impl FnMut(usize),
+) -> Result<HashMap<String, (f32, f32)>, Error> {
+    let mut ranges: HashMap<String, (f32, f32)> = HashMap::new();
+    for (k, s) in samples.iter().enumerate() {
+        let mut values = reference::run_all(graph, s)?;
+        for (name, t) in s {
+            values.insert(name.clone(), t.clone());
+        }
+        for (name, t) in values {
+            if let Some(v) = t.as_f32() {
+                let e = ranges.entry(name).or_insert((f32::INFINITY, f32::NEG_INFINITY));
+                for &x in v {
+                    if x.is_finite() {
+                        e.0 = e.0.min(x);
+                        e.1 = e.1.max(x);
+                    }
+                }
+            }
+        }
+        progress(k + 1);
+    }
+    Ok(ranges)
+}
+
+struct Ctx<'g> {
+    graph: &'g Graph,
+    shapes: HashMap<String, passes::ValueShape>,
+    ranges: HashMap<String, (f32, f32)>,
+    spec: ModelSpec,
+    ids: HashMap<String, usize>,
+    uses: HashMap<String, usize>,
+}
+
+impl Ctx<'_> {
+    fn shape(&self, name: &str) -> Option<&[usize]> {
+        self.shapes.get(name).map(|s| s.shape.as_slice())
+    }
+
+    fn quant(&self, name: &str) -> (f32, i32) {
+        let (lo, hi) = self.ranges.get(name).copied().unwrap_or((0.0, 0.0));
+        let (lo, hi) = if lo > hi { (0.0, 0.0) } else { (lo, hi) };
+        int8_params(lo, hi)
+    }
+
+    /// The model dims of an ONNX value: NCHW → NHWC for rank 4.
+    fn dims(&self, name: &str) -> Option<Vec<usize>> {
+        let s = self.shape(name)?;
+        Some(if s.len() == 4 {
+            vec![s[0], s[2], s[3], s[1]]
+        } else {
+            s.to_vec()
+        })
+    }
+
+    fn arena(&mut self, name: &str, q: (f32, i32)) -> Result<usize, String> {
+        let dims = self.dims(name).ok_or_else(|| format!("value '{name}' has no static shape"))?;
+        if dims.is_empty() || dims.len() > 4 {
+            return Err(format!("value '{name}' has rank {}", dims.len()));
+        }
+        let id = self.spec.add(TensorSpec {
+            name: name.to_string(),
+            dtype: DType::I8,
+            dims,
+            quant: QuantSpec::PerTensor(q.0, q.1),
+            data: None,
+        });
+        self.ids.insert(name.to_string(), id);
+        Ok(id)
+    }
+
+    fn constant(&mut self, name: &str, dtype: DType, dims: Vec<usize>, data: Vec<u8>, quant: QuantSpec) -> usize {
+        self.spec.add(TensorSpec {
+            name: name.to_string(),
+            dtype,
+            dims,
+            quant,
+            data: Some(data),
+        })
+    }
+
+    fn input(&self, node: &Node, k: usize) -> Result<usize, Error> {
+        let name = node.inputs.get(k).ok_or_else(|| err(node, "missing input"))?;
+        self.ids
+            .get(name)
+            .copied()
+            .ok_or_else(|| err(node, format!("input '{name}' is not an int8 activation (constant operands are not supported)")))
+    }
+
+    fn tensor_quant(&self, id: usize) -> (f32, i32) {
+        match self.spec.tensors[id].quant {
+            QuantSpec::PerTensor(s, z) => (s, z),
+            _ => (1.0, 0),
+        }
+    }
+
+    /// The consumer of `value` if it is a single Relu / Clip(0, hi) node: (its index, output,
+    /// clamp in real units).
+    fn fused_activation(&self, value: &str, from: usize) -> Option<(usize, String, f32, f32)> {
+        if self.uses.get(value) != Some(&1) || self.graph.outputs.iter().any(|o| o.name == value) {
+            return None;
+        }
+        let (i, n) = self
+            .graph
+            .nodes
+            .iter()
+            .enumerate()
+            .skip(from + 1)
+            .find(|(_, n)| n.inputs.iter().any(|x| x == value))?;
+        match n.op.as_str() {
+            "Relu" => Some((i, n.outputs[0].clone(), 0.0, f32::INFINITY)),
+            "Clip" => {
+                let lo = self.const_scalar(n.inputs.get(1)?)?;
+                let hi = n.inputs.get(2).and_then(|h| self.const_scalar(h)).unwrap_or(f32::INFINITY);
+                (lo == 0.0).then(|| (i, n.outputs[0].clone(), lo, hi))
+            }
+            _ => None,
+        }
+    }
+
+    fn const_scalar(&self, name: &str) -> Option<f32> {
+        let t = self.graph.initializers.get(name).or_else(|| self.shapes.get(name)?.constant.as_ref())?;
+        t.data.to_f64().first().map(|&v| v as f32)
+    }
+
+    fn initializer(&self, node: &Node, k: usize) -> Result<Vec<f32>, Error> {
+        let name = node.inputs.get(k).ok_or_else(|| err(node, "missing input"))?;
+        let t = self
+            .graph
+            .initializers
+            .get(name)
+            .or_else(|| self.shapes.get(name).and_then(|s| s.constant.as_ref()))
+            .ok_or_else(|| err(node, format!("'{name}' must be a constant")))?;
+        Ok(t.data.to_f64().into_iter().map(|v| v as f32).collect())
+    }
+}
+
+fn le_bytes_i32(v: &[i32]) -> Vec<u8> {
+    v.iter().flat_map(|x| x.to_le_bytes()).collect()
+}
+
+/// Compiles `graph` (already loaded) with calibration `samples`.
+pub fn compile(graph: &Graph, samples: &[Vec<(String, Tensor)>]) -> Result<Compiled, String> {
+    compile_with_progress(graph, samples, |_| {})
+}
+
+/// [`compile`] with a progress callback (samples calibrated so far).
+pub fn compile_with_progress(
+    graph: &Graph,
+    samples: &[Vec<(String, Tensor)>],
+    progress: impl FnMut(usize),
+) -> Result<Compiled, String> {
+    if samples.is_empty() {
+        return Err("compile needs at least one calibration sample".into());
+    }
+    let mut g = graph.clone();
+    let input_shapes: HashMap<String, Vec<usize>> =
+        samples[0].iter().map(|(n, t)| (n.clone(), t.shape.clone())).collect();
+    passes::fold_constants(&mut g, &input_shapes).map_err(|e| e.to_string())?;
+    passes::fold_batch_norm(&mut g);
+    let shapes = passes::infer_shapes(&g, &input_shapes).map_err(|e| e.to_string())?;
+    let ranges = calibrate(&g, samples, progress).map_err(|e| e.to_string())?;
+    let uses = g.use_counts().into_iter().map(|(k, v)| (k.to_string(), v)).collect();
+    let mut cx = Ctx {
+        graph: &g,
+        shapes,
+        ranges,
+        spec: ModelSpec::default(),
+        ids: HashMap::new(),
+        uses,
+    };
+    for v in &g.inputs {
+        let q = cx.quant(&v.name);
+        let id = cx.arena(&v.name, q)?;
+        cx.spec.inputs.push(id);
+    }
+    let mut skip = vec![false; g.nodes.len()];
+    for (i, node) in g.nodes.iter().enumerate() {
+        if skip[i] {
+            continue;
+        }
+        lower(&mut cx, i, node, &mut skip).map_err(|e| e.to_string())?;
+    }
+    for o in &g.outputs {
+        let id = *cx.ids.get(&o.name).ok_or_else(|| format!("graph output '{}' was not produced", o.name))?;
+        cx.spec.outputs.push(id);
+    }
+    let (bytes, plan) = cx.spec.write()?;
+    Ok(Compiled {
+        bytes,
+        spec: cx.spec,
+        plan,
+        ranges: cx.ranges,
+    })
+}
+
+fn ints(node: &Node, name: &str, default: &[i64]) -> Result<Vec<usize>, Error> {
+    let v = node.ints(name)?.unwrap_or_else(|| default.to_vec());
+    v.iter()
+        .map(|&x| usize::try_from(x).map_err(|_| node.invalid_attr(name, "negative")))
+        .collect()
+}
+
+fn no_auto_pad(node: &Node) -> Result<(), Error> {
+    let a = node.string("auto_pad", "NOTSET")?;
+    if a != "NOTSET" && a != "VALID" {
+        return Err(node.unsupported_attr("auto_pad", a));
+    }
+    Ok(())
+}
+
+fn lower(cx: &mut Ctx<'_>, i: usize, node: &Node, skip: &mut [bool]) -> Result<(), Error> {
+    let out = node.outputs[0].clone();
+    match node.op.as_str() {
+        "Identity" => {
+            let id = cx.input(node, 0)?;
+            cx.ids.insert(out, id);
+        }
+        "Conv" | "Gemm" | "MatMul" => lower_linear(cx, i, node, skip)?,
+        "Relu" | "Clip" | "Sigmoid" | "Tanh" => {
+            let x = cx.input(node, 0)?;
+            let f = match node.op.as_str() {
+                "Relu" => LutFunction::Clamp(0.0, f32::INFINITY),
+                "Sigmoid" => LutFunction::Sigmoid,
+                "Tanh" => LutFunction::Tanh,
+                _ => {
+                    let lo = node.inputs.get(1).and_then(|n| cx.const_scalar(n)).unwrap_or(f32::NEG_INFINITY);
+                    let hi = node.inputs.get(2).and_then(|n| cx.const_scalar(n)).unwrap_or(f32::INFINITY);
+                    LutFunction::Clamp(lo, hi)
+                }
+            };
+            let qx = cx.tensor_quant(x);
+            let qo = cx.quant(&out);
+            let plan = LutPlan::new(
+                f,
+                QuantParams { scale: qx.0, zero_point: qx.1 },
+                QuantParams { scale: qo.0, zero_point: qo.1 },
+            )
+            .map_err(|e| err(node, e.to_string()))?;
+            let table = cx.constant(&format!("{out}/table"), DType::I8, vec![256], plan.table.iter().map(|&v| v as u8).collect(), QuantSpec::None);
+            let y = cx.arena(&out, qo).map_err(|e| err(node, e))?;
+            cx.spec.nodes.push(NodeSpec { op: Op::Lut, inputs: vec![x, table], output: y, params: vec![], scratch: 0 });
+        }
+        "Add" | "Mul" => {
+            let a = cx.input(node, 0)?;
+            let b = cx.input(node, 1)?;
+            let qo = cx.quant(&out);
+            let y = cx.arena(&out, qo).map_err(|e| err(node, e))?;
+            let op = if node.op == "Add" { Op::Add } else { Op::Mul };
+            cx.spec.nodes.push(NodeSpec { op, inputs: vec![a, b], output: y, params: vec![-128, 127], scratch: 0 });
+        }
+        "MaxPool" | "AveragePool" | "GlobalAveragePool" | "ReduceMean" => {
+            let x = cx.input(node, 0)?;
+            let xs = cx.shape(&node.inputs[0]).map(|s| s.to_vec()).unwrap_or_default();
+            if node.op == "ReduceMean" {
+                // Only the spatial mean of an NCHW map (adaptive_avg_pool2d(·, 1)).
+                let axes: Vec<i64> = match node.ints("axes")? {
+                    Some(a) => a,
+                    None => node
+                        .inputs
+                        .get(1)
+                        .and_then(|n| cx.graph.initializers.get(n).or_else(|| cx.shapes.get(n)?.constant.as_ref()))
+                        .map(|t| t.data.to_i64())
+                        .unwrap_or_default(),
+                };
+                let mut axes: Vec<i64> = axes.iter().map(|&a| if a < 0 { a + 4 } else { a }).collect();
+                axes.sort();
+                if xs.len() != 4 || axes != [2, 3] {
+                    return Err(err(node, "ReduceMean only over the spatial axes of a 4-D map"));
+                }
+            }
+            let (k, s, p) = if node.op == "GlobalAveragePool" || node.op == "ReduceMean" {
+                (vec![xs[2], xs[3]], vec![1, 1], vec![0, 0, 0, 0])
+            } else {
+                node.check_attrs(&["kernel_shape", "strides", "pads", "auto_pad", "ceil_mode", "count_include_pad", "dilations", "storage_order"])?;
+                no_auto_pad(node)?;
+                if node.int("ceil_mode", 0)? != 0 {
+                    return Err(node.unsupported_attr("ceil_mode", "1"));
+                }
+                if node.op == "AveragePool" && node.int("count_include_pad", 0)? != 0 {
+                    return Err(node.unsupported_attr("count_include_pad", "1 (TFLite averages the in-bounds taps)"));
+                }
+                if ints(node, "dilations", &[1, 1])?.iter().any(|&d| d != 1) {
+                    return Err(node.unsupported_attr("dilations", "≠ 1"));
+                }
+                (ints(node, "kernel_shape", &[])?, ints(node, "strides", &[1, 1])?, ints(node, "pads", &[0, 0, 0, 0])?)
+            };
+            if k.len() != 2 || s.len() != 2 || p.len() != 4 {
+                return Err(err(node, "only 2-D pooling"));
+            }
+            let q = cx.tensor_quant(x);
+            let y = cx.arena(&out, q).map_err(|e| err(node, e))?;
+            let op = if node.op == "MaxPool" { Op::MaxPool } else { Op::AveragePool };
+            let w = |v: usize| v as i32;
+            cx.spec.nodes.push(NodeSpec {
+                op,
+                inputs: vec![x],
+                output: y,
+                params: vec![w(k[0]), w(k[1]), w(s[0]), w(s[1]), w(p[0]), w(p[2]), w(p[1]), w(p[3]), -128, 127],
+                scratch: 0,
+            });
+        }
+        "Resize" => {
+            let x = cx.input(node, 0)?;
+            let mode = node.string("mode", "nearest")?;
+            let ct = node.string("coordinate_transformation_mode", "half_pixel")?;
+            let (method, align, half) = match (mode.as_str(), ct.as_str()) {
+                ("linear", "half_pixel") | ("linear", "pytorch_half_pixel") => (1, 0, 1),
+                ("linear", "align_corners") => (1, 1, 0),
+                ("linear", "asymmetric") => (1, 0, 0),
+                ("nearest", "asymmetric") if node.string("nearest_mode", "round_prefer_floor")? == "floor" => (0, 0, 0),
+                _ => return Err(err(node, format!("Resize mode {mode} with {ct} has no int8 kernel"))),
+            };
+            let q = cx.tensor_quant(x);
+            let y = cx.arena(&out, q).map_err(|e| err(node, e))?;
+            cx.spec.nodes.push(NodeSpec { op: Op::Resize, inputs: vec![x], output: y, params: vec![method, align, half], scratch: 0 });
+        }
+        "Concat" => {
+            let rank = cx.shape(&node.inputs[0]).map_or(0, |s| s.len());
+            let axis = node.int("axis", 0)?;
+            let axis = if axis < 0 { axis + rank as i64 } else { axis } as usize;
+            // NCHW axis → NHWC axis of the 4-D view; lower ranks are right-aligned in it.
+            let view = if rank == 4 { [0, 3, 1, 2][axis.min(3)] } else { 4 - rank + axis };
+            let inputs = (0..node.inputs.len()).map(|k| cx.input(node, k)).collect::<Result<Vec<_>, _>>()?;
+            let qo = cx.quant(&out);
+            let y = cx.arena(&out, qo).map_err(|e| err(node, e))?;
+            cx.spec.nodes.push(NodeSpec { op: Op::Concat, inputs, output: y, params: vec![view as i32], scratch: 0 });
+        }
+        "Softmax" => {
+            let rank = cx.shape(&node.inputs[0]).map_or(0, |s| s.len());
+            let axis = node.int("axis", -1)?;
+            if !(axis == -1 || axis == rank as i64 - 1) || rank == 4 {
+                return Err(err(node, "softmax only over the last axis of a non-image tensor"));
+            }
+            let x = cx.input(node, 0)?;
+            let y = cx.arena(&out, (1.0 / 256.0, -128)).map_err(|e| err(node, e))?;
+            cx.spec.nodes.push(NodeSpec { op: Op::Softmax, inputs: vec![x], output: y, params: vec![1.0f32.to_bits() as i32], scratch: 0 });
+        }
+        "Flatten" | "Reshape" => {
+            let xs = cx.shape(&node.inputs[0]).map(|s| s.to_vec()).unwrap_or_default();
+            let ys = cx.shape(&out).map(|s| s.to_vec()).unwrap_or_default();
+            let flat = xs.len() == 4 && xs[2] == 1 && xs[3] == 1 && ys == [xs[0], xs[1]];
+            if !flat {
+                return Err(err(node, "only Flatten / Reshape of an N×C×1×1 map to N×C"));
+            }
+            // NHWC [N, 1, 1, C] and [N, C] hold the same bytes: alias the tensor with new dims.
+            let x = cx.input(node, 0)?;
+            let (s, z) = cx.tensor_quant(x);
+            let y = cx.arena(&out, (s, z)).map_err(|e| err(node, e))?;
+            // A 1×1 average pool is the identity copy into the 2-D tensor's bytes.
+            cx.spec.tensors[y].dims = vec![xs[0], 1, 1, xs[1]];
+            cx.spec.nodes.push(NodeSpec { op: Op::AveragePool, inputs: vec![x], output: y, params: vec![1, 1, 1, 1, 0, 0, 0, 0, -128, 127], scratch: 0 });
+        }
+        _ => return Err(Error::UnsupportedOp { node: node.name.clone(), op: node.op.clone(), domain: node.domain.clone() }),
+    }
+    Ok(())
+}
+
+/// Conv, Gemm and MatMul with constant weights, with a following Relu / Clip(0, ·) fused.
+fn lower_linear(cx: &mut Ctx<'_>, i: usize, node: &Node, skip: &mut [bool]) -> Result<(), Error> {
+    let x = cx.input(node, 0)?;
+    let (sx, zx) = cx.tensor_quant(x);
+    let mut out = node.outputs[0].clone();
+    let (mut lo, mut hi) = (f32::NEG_INFINITY, f32::INFINITY);
+    if let Some((j, o, a, b)) = cx.fused_activation(&out, i) {
+        skip[j] = true;
+        out = o;
+        lo = a;
+        hi = b;
+    }
+    let qo = cx.quant(&out);
+    let act_lo = if lo.is_finite() { ((lo / qo.0).round() as i32 + qo.1).clamp(-128, 127) } else { -128 };
+    let act_hi = if hi.is_finite() { ((hi / qo.0).round() as i32 + qo.1).clamp(-128, 127) } else { 127 };
+    let w = cx.initializer(node, 1)?;
+    let wshape = cx.graph.initializers.get(&node.inputs[1]).map(|t| t.shape.clone())
+        .or_else(|| cx.shape(&node.inputs[1]).map(|s| s.to_vec()))
+        .ok_or_else(|| err(node, "weights without a shape"))?;
+    let (rows_w, ohwi, dims, params, op): (usize, Vec<f32>, Vec<usize>, Vec<i32>, Op) = if node.op == "Conv" {
+        node.check_attrs(&["strides", "pads", "dilations", "group", "kernel_shape", "auto_pad"])?;
+        no_auto_pad(node)?;
+        let [o, ci, kh, kw] = wshape[..] else { return Err(err(node, "only 2-D convolution")) };
+        let s = ints(node, "strides", &[1, 1])?;
+        let d = ints(node, "dilations", &[1, 1])?;
+        let p = ints(node, "pads", &[0, 0, 0, 0])?;
+        let g = node.int("group", 1)? as usize;
+        let mut t = vec![0.0f32; w.len()];
+        for a in 0..o {
+            for c in 0..ci {
+                for y in 0..kh {
+                    for z in 0..kw {
+                        t[((a * kh + y) * kw + z) * ci + c] = w[((a * ci + c) * kh + y) * kw + z];
+                    }
+                }
+            }
+        }
+        let v = |u: usize| u as i32;
+        (o, t, vec![o, kh, kw, ci], vec![v(s[0]), v(s[1]), v(d[0]), v(d[1]), v(p[0]), v(p[2]), v(p[1]), v(p[3]), v(g), act_lo, act_hi], Op::Conv2d)
+    } else {
+        let trans_b = if node.op == "Gemm" {
+            node.check_attrs(&["alpha", "beta", "transA", "transB"])?;
+            if node.float("alpha", 1.0)? != 1.0 || node.float("beta", 1.0)? != 1.0 || node.int("transA", 0)? != 0 {
+                return Err(err(node, "only Gemm with alpha = beta = 1, transA = 0"));
+            }
+            node.int("transB", 0)? != 0
+        } else {
+            false
+        };
+        let [a, b] = wshape[..] else { return Err(err(node, "weights must be 2-D")) };
+        // Rows [units, depth].
+        let (units, depth) = if trans_b { (a, b) } else { (b, a) };
+        let mut t = vec![0.0f32; w.len()];
+        for u in 0..units {
+            for k in 0..depth {
+                t[u * depth + k] = if trans_b { w[u * depth + k] } else { w[k * units + u] };
+            }
+        }
+        (units, t, vec![units, depth], vec![act_lo, act_hi], Op::FullyConnected)
+    };
+    let bias_f = if node.inputs.len() > 2 && !node.inputs[2].is_empty() {
+        cx.initializer(node, 2)?
+    } else {
+        vec![0.0; rows_w]
+    };
+    if bias_f.len() != rows_w {
+        return Err(err(node, "bias length differs from the output channels"));
+    }
+    let (wq, ws) = quantize_weights(&ohwi, rows_w);
+    let bq = quantize_bias(&bias_f, sx, &ws);
+    let mut mult = vec![0i32; rows_w];
+    let mut shift = vec![0i32; rows_w];
+    for c in 0..rows_w {
+        let q = quantize_multiplier(sx as f64 * ws[c] as f64 / qo.0 as f64).map_err(|e| err(node, e.to_string()))?;
+        mult[c] = q.multiplier;
+        shift[c] = q.shift;
+    }
+    let name = &node.name;
+    let wid = cx.constant(&format!("{name}/weights"), DType::I8, dims.clone(), wq.iter().map(|&v| v as u8).collect(), QuantSpec::PerChannel { axis: 0, scales: ws });
+    let bid = cx.constant(&format!("{name}/bias"), DType::I32, vec![rows_w], le_bytes_i32(&bq), QuantSpec::None);
+    let mid = cx.constant(&format!("{name}/multipliers"), DType::I32, vec![rows_w], le_bytes_i32(&mult), QuantSpec::None);
+    let sid = cx.constant(&format!("{name}/shifts"), DType::I32, vec![rows_w], le_bytes_i32(&shift), QuantSpec::None);
+    let y = cx.arena(&out, qo).map_err(|e| err(node, e))?;
+    // The kernel's scratch, from its own plan.
+    let requant = Requant { multipliers: &mult, shifts: &shift, output_zero_point: qo.1, act_min: act_lo, act_max: act_hi };
+    let xdims = cx.spec.tensors[x].dims.clone();
+    let scratch = if op == Op::Conv2d {
+        let p = &params;
+        let cp = Conv2dParams {
+            stride_h: p[0] as usize,
+            stride_w: p[1] as usize,
+            dilation_h: p[2] as usize,
+            dilation_w: p[3] as usize,
+            padding: Padding { top: p[4] as usize, bottom: p[5] as usize, left: p[6] as usize, right: p[7] as usize },
+            groups: p[8] as usize,
+        };
+        let xs = Shape4::new(xdims[0], xdims[1], xdims[2], xdims[3]);
+        let fs = Shape4::new(dims[0], dims[1], dims[2], dims[3]);
+        Conv2dPlan::new(cp, xs, zx, fs, &wq, Some(&bq), requant).map_err(|e| err(node, e.to_string()))?.scratch_bytes
+    } else {
+        let depth = dims[1];
+        let rows = xdims.iter().product::<usize>() / depth;
+        MatMulPlan::fully_connected(rows, depth, rows_w, zx, &wq, 0, Some(&bq), requant).map_err(|e| err(node, e.to_string()))?.scratch_bytes
+    };
+    cx.spec.nodes.push(NodeSpec { op, inputs: vec![x, wid, bid, mid, sid], output: y, params, scratch });
+    Ok(())
+}
+
+/// Runs compiled `bytes` on f32 inputs in the ONNX layout (NCHW for 4-D), returning f32 outputs
+/// in the ONNX layout: quantize, invoke the core interpreter, dequantize.
+pub fn run_f32(bytes: &[u8], inputs: &[Tensor]) -> Result<Vec<Tensor>, String> {
+    use super::builder::AlignedBytes;
+    use xalign_core::model::{Interpreter, Model};
+    let model_bytes = AlignedBytes::new(bytes);
+    let model = Model::parse(model_bytes.as_slice()).map_err(|e| e.to_string())?;
+    let mut arena = AlignedBytes::zeroed(model.arena_bytes());
+    let mut it = Interpreter::new(model, arena.as_mut_slice()).map_err(|e| e.to_string())?;
+    for (i, t) in inputs.iter().enumerate() {
+        let info = it.input_info(i).map_err(|e| e.to_string())?;
+        let (s, z) = info.per_tensor().ok_or("input without quantization")?;
+        let v = t.as_f32().ok_or("inputs must be f32")?;
+        let v = to_model_layout(v, &t.shape);
+        let dst = it.input_mut(i).map_err(|e| e.to_string())?;
+        if dst.len() != v.len() {
+            return Err(format!("input {i}: {} values, model takes {}", v.len(), dst.len()));
+        }
+        for (d, &x) in dst.iter_mut().zip(&v) {
+            *d = ((x / s).round() as i32 + z).clamp(-128, 127) as i8 as u8;
+        }
+    }
+    it.invoke().map_err(|e| e.to_string())?;
+    let mut outs = Vec::new();
+    for o in 0..model.header().output_count {
+        let info = it.output_info(o).map_err(|e| e.to_string())?;
+        let (s, z) = info.per_tensor().ok_or("output without quantization")?;
+        let q = it.output(o).map_err(|e| e.to_string())?;
+        let v: Vec<f32> = q.iter().map(|&b| s * (b as i8 as i32 - z) as f32).collect();
+        let dims = info.dims[..info.rank].to_vec();
+        outs.push(from_model_layout(&v, &dims));
+    }
+    Ok(outs)
+}
+
+/// NCHW → NHWC for rank 4; other ranks unchanged.
+pub fn to_model_layout(v: &[f32], shape: &[usize]) -> Vec<f32> {
+    if shape.len() != 4 {
+        return v.to_vec();
+    }
+    let (n, c, h, w) = (shape[0], shape[1], shape[2], shape[3]);
+    let mut out = vec![0.0; v.len()];
+    for b in 0..n {
+        for ch in 0..c {
+            for y in 0..h {
+                for x in 0..w {
+                    out[((b * h + y) * w + x) * c + ch] = v[((b * c + ch) * h + y) * w + x];
+                }
+            }
+        }
+    }
+    out
+}
+
+/// NHWC model dims → an NCHW tensor for rank 4.
+pub fn from_model_layout(v: &[f32], dims: &[usize]) -> Tensor {
+    if dims.len() != 4 {
+        return Tensor { shape: dims.to_vec(), data: Data::F32(v.to_vec()) };
+    }
+    let (n, h, w, c) = (dims[0], dims[1], dims[2], dims[3]);
+    let mut out = vec![0.0; v.len()];
+    for b in 0..n {
+        for y in 0..h {
+            for x in 0..w {
+                for ch in 0..c {
+                    out[((b * c + ch) * h + y) * w + x] = v[((b * h + y) * w + x) * c + ch];
+                }
+            }
+        }
+    }
+    Tensor { shape: vec![n, c, h, w], data: Data::F32(out) }
+}

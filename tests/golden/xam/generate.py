@@ -1,0 +1,83 @@
+"""Small PyTorch models exported to ONNX for the `.xam` compiler round trip, with calibration and
+check inputs in the ONNX test-data layout (test_data_set_N/input_0.pb, output_0.pb = PyTorch f32).
+
+small_bev   conv 3x3 + ReLU, strided conv + ReLU6 (Clip), 1x1 conv, residual add, max pool,
+            bilinear x2 upsample (half-pixel), channel concat, 1x1 conv, sigmoid: a BEV-head shape.
+small_head  conv + ReLU, global average pool, flatten, linear, softmax.
+
+Usage: python tests/golden/xam/generate.py   (torch, onnx, numpy; CPU, seconds)."""
+import os
+import shutil
+
+import numpy as np
+import torch
+import torch.nn as nn
+import torch.nn.functional as F
+from onnx import numpy_helper
+
+OUT = os.path.dirname(os.path.abspath(__file__))
+
+
+class SmallBev(nn.Module):
+    def __init__(self):
+        super().__init__()
+        self.c1 = nn.Conv2d(8, 16, 3, padding=1)
+        self.c2 = nn.Conv2d(16, 16, 3, stride=2, padding=1)
+        self.c3 = nn.Conv2d(16, 16, 1)
+        self.c4 = nn.Conv2d(32, 6, 1)
+
+    def forward(self, x):
+        a = F.relu(self.c1(x))
+        b = torch.clamp(self.c2(a), 0.0, 6.0)
+        b = b + self.c3(b)
+        b = F.max_pool2d(b, 3, stride=1, padding=1)
+        u = F.interpolate(b, scale_factor=2.0, mode="bilinear", align_corners=False)
+        return torch.sigmoid(self.c4(torch.cat([a, u], 1)))
+
+
+class SmallHead(nn.Module):
+    def __init__(self):
+        super().__init__()
+        self.c = nn.Conv2d(4, 12, 3, padding=1)
+        self.fc = nn.Linear(12, 5)
+
+    def forward(self, x):
+        h = F.relu(self.c(x))
+        h = torch.flatten(F.adaptive_avg_pool2d(h, 1), 1)
+        return torch.softmax(self.fc(h), -1)
+
+
+def smooth(rng, shape):
+    x = torch.tensor(rng.normal(0, 1, shape), dtype=torch.float32)
+    return F.avg_pool2d(x, 3, stride=1, padding=1) * 2.0
+
+
+def export(name, model, shape, sets=6):
+    path = os.path.join(OUT, name)
+    shutil.rmtree(path, ignore_errors=True)
+    os.makedirs(path)
+    rng = np.random.default_rng(sum(map(ord, name)))
+    torch.manual_seed(3)
+    model.eval()
+    x0 = smooth(rng, shape)
+    torch.onnx.export(model, (x0,), os.path.join(path, "model.onnx"), dynamo=True, opset_version=19,
+                      input_names=["x"], output_names=["y"], external_data=False)
+    for k in range(sets):
+        d = os.path.join(path, f"test_data_set_{k}")
+        os.makedirs(d)
+        x = smooth(rng, shape)
+        with torch.no_grad():
+            y = model(x)
+        open(os.path.join(d, "input_0.pb"), "wb").write(numpy_helper.from_array(x.numpy(), "x").SerializeToString())
+        open(os.path.join(d, "output_0.pb"), "wb").write(numpy_helper.from_array(y.numpy(), "y").SerializeToString())
+
+
+def main():
+    torch.manual_seed(1)
+    export("small_bev", SmallBev(), (1, 8, 16, 16))
+    torch.manual_seed(2)
+    export("small_head", SmallHead(), (1, 4, 8, 8))
+
+
+if __name__ == "__main__":
+    main()
