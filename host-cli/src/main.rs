@@ -143,10 +143,12 @@ fn run_compile(input: &std::path::Path, calib: &[PathBuf], output: &std::path::P
             indicatif::ProgressStyle::with_template("calibrating {bar:40} {pos}/{len} samples")
                 .map_err(|e| e.to_string())?,
         );
-        let compiled =
-            xalign_cli::xam::compile::compile_with_progress(&graph, &samples, |k| bar.set_position(k as u64))?;
+        let compiled = xalign_cli::xam::compile::compile_with_progress(&graph, &samples, |k| {
+            bar.set_position(k as u64)
+        })?;
         bar.finish_and_clear();
-        std::fs::write(output, &compiled.bytes).map_err(|e| format!("{}: {e}", output.display()))?;
+        std::fs::write(output, &compiled.bytes)
+            .map_err(|e| format!("{}: {e}", output.display()))?;
         Ok(format!(
             "wrote {}: {} bytes, {} nodes, arena {} bytes (lower bound {})",
             output.display(),

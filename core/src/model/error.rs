@@ -169,7 +169,10 @@ impl fmt::Display for ModelError {
             ),
             ModelError::Header => f.write_str("header field out of range"),
             ModelError::Section { section } => {
-                write!(f, "section {section} out of bounds, misaligned or overlapping")
+                write!(
+                    f,
+                    "section {section} out of bounds, misaligned or overlapping"
+                )
             }
             ModelError::Tensor { tensor, fault } => {
                 write!(f, "tensor {tensor}: {}", fault.describe())
@@ -184,7 +187,10 @@ impl fmt::Display for ModelError {
                 write!(f, "memory plan: live tensors {a} and {b} overlap")
             }
             ModelError::ScratchTooSmall { node, needed } => {
-                write!(f, "node {node} needs {needed} scratch bytes, more than reserved")
+                write!(
+                    f,
+                    "node {node} needs {needed} scratch bytes, more than reserved"
+                )
             }
             ModelError::ArenaTooSmall { needed, actual } => {
                 write!(f, "arena is {actual} bytes, the model needs {needed}")

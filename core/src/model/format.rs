@@ -101,7 +101,11 @@ pub fn crc32(bytes: &[u8]) -> u32 {
             let mut c = i as u32;
             let mut k = 0;
             while k < 8 {
-                c = if c & 1 != 0 { 0xEDB8_8320 ^ (c >> 1) } else { c >> 1 };
+                c = if c & 1 != 0 {
+                    0xEDB8_8320 ^ (c >> 1)
+                } else {
+                    c >> 1
+                };
                 k += 1;
             }
             t[i] = c;
@@ -153,7 +157,8 @@ impl Header {
         for (i, s) in sections.iter_mut().enumerate() {
             let off = u32_at(bytes, 40 + 8 * i) as usize;
             let len = u32_at(bytes, 44 + 8 * i) as usize;
-            let in_bounds = off >= HEADER_BYTES && off.checked_add(len).is_some_and(|e| e <= file_len);
+            let in_bounds =
+                off >= HEADER_BYTES && off.checked_add(len).is_some_and(|e| e <= file_len);
             if !in_bounds || off % ALIGN != 0 {
                 return Err(ModelError::Section { section: i as u8 });
             }
@@ -208,8 +213,7 @@ impl Header {
         }
         let scratch_ok = h.arena_bytes % ALIGN == 0
             && h.scratch_offset % ALIGN == 0
-            && h
-                .scratch_offset
+            && h.scratch_offset
                 .checked_add(h.scratch_bytes)
                 .is_some_and(|e| e <= h.arena_bytes);
         if !scratch_ok {
@@ -338,11 +342,7 @@ impl TensorInfo {
 
     /// Decodes record `index` of the tensor section and checks it on its own (type, rank,
     /// dims, size, alignment, the bounds of constant data and of the quantization).
-    pub(crate) fn decode(
-        rec: &[u8],
-        index: usize,
-        h: &Header,
-    ) -> Result<TensorInfo, ModelError> {
+    pub(crate) fn decode(rec: &[u8], index: usize, h: &Header) -> Result<TensorInfo, ModelError> {
         let fault = |fault| ModelError::Tensor {
             tensor: index as u16,
             fault,
@@ -402,7 +402,7 @@ impl TensorInfo {
                     DType::I16 => (-32768..=32767).contains(&zero_point),
                     DType::I32 => zero_point == 0,
                 };
-                if !(scale.is_finite() && scale > 0.0) || !zp_ok {
+                if !(scale.is_finite() && scale > 0.0 && zp_ok) {
                     return Err(fault(Fault::Quant));
                 }
                 Quant::PerTensor { scale, zero_point }

@@ -136,7 +136,8 @@ impl<'m> Model<'m> {
     pub fn channel_scales(&self, info: &TensorInfo) -> Option<&'m [f32]> {
         match info.quant {
             Quant::PerChannel { axis, scales } => bytemuck::try_cast_slice(
-                self.section(Section::Constants).get(scales..scales + 4 * info.dims[axis])?,
+                self.section(Section::Constants)
+                    .get(scales..scales + 4 * info.dims[axis])?,
             )
             .ok(),
             _ => None,
@@ -163,7 +164,8 @@ impl<'m> Model<'m> {
             }
             // Graph inputs are distinct.
             if i < h.input_count
-                && (0..i).any(|j| format::u16_at(self.section(Section::GraphIo), 2 * j) as usize == id)
+                && (0..i)
+                    .any(|j| format::u16_at(self.section(Section::GraphIo), 2 * j) as usize == id)
             {
                 return Err(bad);
             }
@@ -204,7 +206,7 @@ impl<'m> Model<'m> {
                     if !is_const && !get(&written, t) {
                         return Err(fault(Fault::Order));
                     }
-                    if !is_const && !(info.live.0 < step && step <= info.live.1) {
+                    if !(is_const || info.live.0 < step && step <= info.live.1) {
                         return Err(bad_live);
                     }
                 } else if is_const || get(&written, t) {

@@ -111,6 +111,9 @@ pub(crate) struct Bound<'m> {
     pub output: TensorInfo,
 }
 
+// One `Bound` lives on the stack at a time (the concat plan's tables are 2 KiB); boxing the
+// large variant would need an allocator.
+#[allow(clippy::large_enum_variant)]
 pub(crate) enum Kind<'m> {
     Conv(Conv2dPlan<'m>),
     Fc(MatMulPlan<'m>),
@@ -141,11 +144,7 @@ fn uword(p: &[u8], k: usize, fault: ModelError) -> Result<usize, ModelError> {
 }
 
 /// Validates node `n` and builds its kernel plan.
-pub(crate) fn bind<'m>(
-    m: &Model<'m>,
-    n: usize,
-    node: &NodeInfo,
-) -> Result<Bound<'m>, ModelError> {
+pub(crate) fn bind<'m>(m: &Model<'m>, n: usize, node: &NodeInfo) -> Result<Bound<'m>, ModelError> {
     let fault = |fault| ModelError::Node {
         node: n as u16,
         fault,
@@ -201,8 +200,10 @@ pub(crate) fn bind<'m>(
             let shift = constant(m, &tensor(4)?, DType::I32).ok_or(fault(Fault::Storage))?;
             let w_info = tensor(1)?;
             let w8: &'m [i8] = bytemuck::cast_slice(w);
-            let bias: &'m [i32] = bytemuck::try_cast_slice(bias).map_err(|_| fault(Fault::Alignment))?;
-            let mult: &'m [i32] = bytemuck::try_cast_slice(mult).map_err(|_| fault(Fault::Alignment))?;
+            let bias: &'m [i32] =
+                bytemuck::try_cast_slice(bias).map_err(|_| fault(Fault::Alignment))?;
+            let mult: &'m [i32] =
+                bytemuck::try_cast_slice(mult).map_err(|_| fault(Fault::Alignment))?;
             let shift: &'m [i32] =
                 bytemuck::try_cast_slice(shift).map_err(|_| fault(Fault::Alignment))?;
             let (_, zx) = activation(&x).ok_or(fault(Fault::Quant))?;
@@ -234,8 +235,8 @@ pub(crate) fn bind<'m>(
                 };
                 let xs = x.shape4();
                 let ws = w_info.shape4();
-                let plan = Conv2dPlan::new(params, xs, zx, ws, w8, Some(bias), requant)
-                    .map_err(kernel)?;
+                let plan =
+                    Conv2dPlan::new(params, xs, zx, ws, w8, Some(bias), requant).map_err(kernel)?;
                 let (ho, wo) = params.output_hw(xs, ws.h, ws.w).map_err(kernel)?;
                 shape_check(Shape4::new(xs.n, ho, wo, ws.n))?;
                 Kind::Conv(plan)
@@ -342,22 +343,32 @@ pub(crate) fn bind<'m>(
                 3 => concat::Axis::C,
                 _ => return Err(fault(Fault::Params)),
             };
-            let mut parts = [(Shape4::default(), QuantParams {
-                scale: 1.0,
-                zero_point: 0,
-            }); MAX_INPUTS];
+            let mut parts = [(
+                Shape4::default(),
+                QuantParams {
+                    scale: 1.0,
+                    zero_point: 0,
+                },
+            ); MAX_INPUTS];
             for (k, part) in parts.iter_mut().enumerate().take(node.inputs) {
                 let x = arena_input(k)?;
                 let (s, z) = activation(&x).ok_or(fault(Fault::Quant))?;
-                *part = (x.shape4(), QuantParams {
-                    scale: s,
-                    zero_point: z,
-                });
+                *part = (
+                    x.shape4(),
+                    QuantParams {
+                        scale: s,
+                        zero_point: z,
+                    },
+                );
             }
-            let plan = ConcatPlan::new(axis, &parts[..node.inputs], QuantParams {
-                scale: so,
-                zero_point: zo,
-            })
+            let plan = ConcatPlan::new(
+                axis,
+                &parts[..node.inputs],
+                QuantParams {
+                    scale: so,
+                    zero_point: zo,
+                },
+            )
             .map_err(kernel)?;
             shape_check(plan.output)?;
             Kind::Concat(plan)

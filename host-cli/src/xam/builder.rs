@@ -189,7 +189,11 @@ impl ModelSpec {
         let mut params = Vec::new();
         for n in &self.nodes {
             if n.params.len() != n.op.param_words() {
-                return Err(format!("{}: {} parameter words", n.op.name(), n.params.len()));
+                return Err(format!(
+                    "{}: {} parameter words",
+                    n.op.name(),
+                    n.params.len()
+                ));
             }
             let mut rec = [0u8; NODE_BYTES];
             rec[0..2].copy_from_slice(&(n.op as u16).to_le_bytes());
@@ -209,7 +213,9 @@ impl ModelSpec {
         for &t in self.inputs.iter().chain(&self.outputs) {
             graph_io.extend_from_slice(&(t as u16).to_le_bytes());
         }
-        let bodies: [&[u8]; SECTIONS] = [&tensors, &nodes, &node_io, &graph_io, &params, &consts, &names];
+        let bodies: [&[u8]; SECTIONS] = [
+            &tensors, &nodes, &node_io, &graph_io, &params, &consts, &names,
+        ];
         let mut file = vec![0u8; HEADER_BYTES];
         let mut table = [(0u32, 0u32); SECTIONS];
         for (k, b) in bodies.iter().enumerate() {

@@ -57,7 +57,9 @@ pub fn calibrate(
         }
         for (name, t) in values {
             if let Some(v) = t.as_f32() {
-                let e = ranges.entry(name).or_insert((f32::INFINITY, f32::NEG_INFINITY));
+                let e = ranges
+                    .entry(name)
+                    .or_insert((f32::INFINITY, f32::NEG_INFINITY));
                 for &x in v {
                     if x.is_finite() {
                         e.0 = e.0.min(x);
@@ -102,7 +104,9 @@ impl Ctx<'_> {
     }
 
     fn arena(&mut self, name: &str, q: (f32, i32)) -> Result<usize, String> {
-        let dims = self.dims(name).ok_or_else(|| format!("value '{name}' has no static shape"))?;
+        let dims = self
+            .dims(name)
+            .ok_or_else(|| format!("value '{name}' has no static shape"))?;
         if dims.is_empty() || dims.len() > 4 {
             return Err(format!("value '{name}' has rank {}", dims.len()));
         }
@@ -117,7 +121,14 @@ impl Ctx<'_> {
         Ok(id)
     }
 
-    fn constant(&mut self, name: &str, dtype: DType, dims: Vec<usize>, data: Vec<u8>, quant: QuantSpec) -> usize {
+    fn constant(
+        &mut self,
+        name: &str,
+        dtype: DType,
+        dims: Vec<usize>,
+        data: Vec<u8>,
+        quant: QuantSpec,
+    ) -> usize {
         self.spec.add(TensorSpec {
             name: name.to_string(),
             dtype,
@@ -128,7 +139,10 @@ impl Ctx<'_> {
     }
 
     fn input(&self, node: &Node, k: usize) -> Result<usize, Error> {
-        let name = node.inputs.get(k).ok_or_else(|| err(node, "missing input"))?;
+        let name = node
+            .inputs
+            .get(k)
+            .ok_or_else(|| err(node, "missing input"))?;
         self.ids
             .get(name)
             .copied()
@@ -159,7 +173,11 @@ impl Ctx<'_> {
             "Relu" => Some((i, n.outputs[0].clone(), 0.0, f32::INFINITY)),
             "Clip" => {
                 let lo = self.const_scalar(n.inputs.get(1)?)?;
-                let hi = n.inputs.get(2).and_then(|h| self.const_scalar(h)).unwrap_or(f32::INFINITY);
+                let hi = n
+                    .inputs
+                    .get(2)
+                    .and_then(|h| self.const_scalar(h))
+                    .unwrap_or(f32::INFINITY);
                 (lo == 0.0).then(|| (i, n.outputs[0].clone(), lo, hi))
             }
             _ => None,
@@ -167,12 +185,19 @@ impl Ctx<'_> {
     }
 
     fn const_scalar(&self, name: &str) -> Option<f32> {
-        let t = self.graph.initializers.get(name).or_else(|| self.shapes.get(name)?.constant.as_ref())?;
+        let t = self
+            .graph
+            .initializers
+            .get(name)
+            .or_else(|| self.shapes.get(name)?.constant.as_ref())?;
         t.data.to_f64().first().map(|&v| v as f32)
     }
 
     fn initializer(&self, node: &Node, k: usize) -> Result<Vec<f32>, Error> {
-        let name = node.inputs.get(k).ok_or_else(|| err(node, "missing input"))?;
+        let name = node
+            .inputs
+            .get(k)
+            .ok_or_else(|| err(node, "missing input"))?;
         let t = self
             .graph
             .initializers
@@ -202,13 +227,19 @@ pub fn compile_with_progress(
         return Err("compile needs at least one calibration sample".into());
     }
     let mut g = graph.clone();
-    let input_shapes: HashMap<String, Vec<usize>> =
-        samples[0].iter().map(|(n, t)| (n.clone(), t.shape.clone())).collect();
+    let input_shapes: HashMap<String, Vec<usize>> = samples[0]
+        .iter()
+        .map(|(n, t)| (n.clone(), t.shape.clone()))
+        .collect();
     passes::fold_constants(&mut g, &input_shapes).map_err(|e| e.to_string())?;
     passes::fold_batch_norm(&mut g);
     let shapes = passes::infer_shapes(&g, &input_shapes).map_err(|e| e.to_string())?;
     let ranges = calibrate(&g, samples, progress).map_err(|e| e.to_string())?;
-    let uses = g.use_counts().into_iter().map(|(k, v)| (k.to_string(), v)).collect();
+    let uses = g
+        .use_counts()
+        .into_iter()
+        .map(|(k, v)| (k.to_string(), v))
+        .collect();
     let mut cx = Ctx {
         graph: &g,
         shapes,
@@ -230,7 +261,10 @@ pub fn compile_with_progress(
         lower(&mut cx, i, node, &mut skip).map_err(|e| e.to_string())?;
     }
     for o in &g.outputs {
-        let id = *cx.ids.get(&o.name).ok_or_else(|| format!("graph output '{}' was not produced", o.name))?;
+        let id = *cx
+            .ids
+            .get(&o.name)
+            .ok_or_else(|| format!("graph output '{}' was not produced", o.name))?;
         cx.spec.outputs.push(id);
     }
     let (bytes, plan) = cx.spec.write()?;
@@ -272,8 +306,16 @@ fn lower(cx: &mut Ctx<'_>, i: usize, node: &Node, skip: &mut [bool]) -> Result<(
                 "Sigmoid" => LutFunction::Sigmoid,
                 "Tanh" => LutFunction::Tanh,
                 _ => {
-                    let lo = node.inputs.get(1).and_then(|n| cx.const_scalar(n)).unwrap_or(f32::NEG_INFINITY);
-                    let hi = node.inputs.get(2).and_then(|n| cx.const_scalar(n)).unwrap_or(f32::INFINITY);
+                    let lo = node
+                        .inputs
+                        .get(1)
+                        .and_then(|n| cx.const_scalar(n))
+                        .unwrap_or(f32::NEG_INFINITY);
+                    let hi = node
+                        .inputs
+                        .get(2)
+                        .and_then(|n| cx.const_scalar(n))
+                        .unwrap_or(f32::INFINITY);
                     LutFunction::Clamp(lo, hi)
                 }
             };
@@ -281,13 +323,31 @@ fn lower(cx: &mut Ctx<'_>, i: usize, node: &Node, skip: &mut [bool]) -> Result<(
             let qo = cx.quant(&out);
             let plan = LutPlan::new(
                 f,
-                QuantParams { scale: qx.0, zero_point: qx.1 },
-                QuantParams { scale: qo.0, zero_point: qo.1 },
+                QuantParams {
+                    scale: qx.0,
+                    zero_point: qx.1,
+                },
+                QuantParams {
+                    scale: qo.0,
+                    zero_point: qo.1,
+                },
             )
             .map_err(|e| err(node, e.to_string()))?;
-            let table = cx.constant(&format!("{out}/table"), DType::I8, vec![256], plan.table.iter().map(|&v| v as u8).collect(), QuantSpec::None);
+            let table = cx.constant(
+                &format!("{out}/table"),
+                DType::I8,
+                vec![256],
+                plan.table.iter().map(|&v| v as u8).collect(),
+                QuantSpec::None,
+            );
             let y = cx.arena(&out, qo).map_err(|e| err(node, e))?;
-            cx.spec.nodes.push(NodeSpec { op: Op::Lut, inputs: vec![x, table], output: y, params: vec![], scratch: 0 });
+            cx.spec.nodes.push(NodeSpec {
+                op: Op::Lut,
+                inputs: vec![x, table],
+                output: y,
+                params: vec![],
+                scratch: 0,
+            });
         }
         "Add" | "Mul" => {
             let a = cx.input(node, 0)?;
@@ -295,11 +355,20 @@ fn lower(cx: &mut Ctx<'_>, i: usize, node: &Node, skip: &mut [bool]) -> Result<(
             let qo = cx.quant(&out);
             let y = cx.arena(&out, qo).map_err(|e| err(node, e))?;
             let op = if node.op == "Add" { Op::Add } else { Op::Mul };
-            cx.spec.nodes.push(NodeSpec { op, inputs: vec![a, b], output: y, params: vec![-128, 127], scratch: 0 });
+            cx.spec.nodes.push(NodeSpec {
+                op,
+                inputs: vec![a, b],
+                output: y,
+                params: vec![-128, 127],
+                scratch: 0,
+            });
         }
         "MaxPool" | "AveragePool" | "GlobalAveragePool" | "ReduceMean" => {
             let x = cx.input(node, 0)?;
-            let xs = cx.shape(&node.inputs[0]).map(|s| s.to_vec()).unwrap_or_default();
+            let xs = cx
+                .shape(&node.inputs[0])
+                .map(|s| s.to_vec())
+                .unwrap_or_default();
             if node.op == "ReduceMean" {
                 // Only the spatial mean of an NCHW map (adaptive_avg_pool2d(·, 1)).
                 let axes: Vec<i64> = match node.ints("axes")? {
@@ -307,44 +376,86 @@ fn lower(cx: &mut Ctx<'_>, i: usize, node: &Node, skip: &mut [bool]) -> Result<(
                     None => node
                         .inputs
                         .get(1)
-                        .and_then(|n| cx.graph.initializers.get(n).or_else(|| cx.shapes.get(n)?.constant.as_ref()))
+                        .and_then(|n| {
+                            cx.graph
+                                .initializers
+                                .get(n)
+                                .or_else(|| cx.shapes.get(n)?.constant.as_ref())
+                        })
                         .map(|t| t.data.to_i64())
                         .unwrap_or_default(),
                 };
-                let mut axes: Vec<i64> = axes.iter().map(|&a| if a < 0 { a + 4 } else { a }).collect();
+                let mut axes: Vec<i64> = axes
+                    .iter()
+                    .map(|&a| if a < 0 { a + 4 } else { a })
+                    .collect();
                 axes.sort();
                 if xs.len() != 4 || axes != [2, 3] {
-                    return Err(err(node, "ReduceMean only over the spatial axes of a 4-D map"));
+                    return Err(err(
+                        node,
+                        "ReduceMean only over the spatial axes of a 4-D map",
+                    ));
                 }
             }
             let (k, s, p) = if node.op == "GlobalAveragePool" || node.op == "ReduceMean" {
                 (vec![xs[2], xs[3]], vec![1, 1], vec![0, 0, 0, 0])
             } else {
-                node.check_attrs(&["kernel_shape", "strides", "pads", "auto_pad", "ceil_mode", "count_include_pad", "dilations", "storage_order"])?;
+                node.check_attrs(&[
+                    "kernel_shape",
+                    "strides",
+                    "pads",
+                    "auto_pad",
+                    "ceil_mode",
+                    "count_include_pad",
+                    "dilations",
+                    "storage_order",
+                ])?;
                 no_auto_pad(node)?;
                 if node.int("ceil_mode", 0)? != 0 {
                     return Err(node.unsupported_attr("ceil_mode", "1"));
                 }
                 if node.op == "AveragePool" && node.int("count_include_pad", 0)? != 0 {
-                    return Err(node.unsupported_attr("count_include_pad", "1 (TFLite averages the in-bounds taps)"));
+                    return Err(node.unsupported_attr(
+                        "count_include_pad",
+                        "1 (TFLite averages the in-bounds taps)",
+                    ));
                 }
                 if ints(node, "dilations", &[1, 1])?.iter().any(|&d| d != 1) {
                     return Err(node.unsupported_attr("dilations", "≠ 1"));
                 }
-                (ints(node, "kernel_shape", &[])?, ints(node, "strides", &[1, 1])?, ints(node, "pads", &[0, 0, 0, 0])?)
+                (
+                    ints(node, "kernel_shape", &[])?,
+                    ints(node, "strides", &[1, 1])?,
+                    ints(node, "pads", &[0, 0, 0, 0])?,
+                )
             };
             if k.len() != 2 || s.len() != 2 || p.len() != 4 {
                 return Err(err(node, "only 2-D pooling"));
             }
             let q = cx.tensor_quant(x);
             let y = cx.arena(&out, q).map_err(|e| err(node, e))?;
-            let op = if node.op == "MaxPool" { Op::MaxPool } else { Op::AveragePool };
+            let op = if node.op == "MaxPool" {
+                Op::MaxPool
+            } else {
+                Op::AveragePool
+            };
             let w = |v: usize| v as i32;
             cx.spec.nodes.push(NodeSpec {
                 op,
                 inputs: vec![x],
                 output: y,
-                params: vec![w(k[0]), w(k[1]), w(s[0]), w(s[1]), w(p[0]), w(p[2]), w(p[1]), w(p[3]), -128, 127],
+                params: vec![
+                    w(k[0]),
+                    w(k[1]),
+                    w(s[0]),
+                    w(s[1]),
+                    w(p[0]),
+                    w(p[2]),
+                    w(p[1]),
+                    w(p[3]),
+                    -128,
+                    127,
+                ],
                 scratch: 0,
             });
         }
@@ -356,36 +467,77 @@ fn lower(cx: &mut Ctx<'_>, i: usize, node: &Node, skip: &mut [bool]) -> Result<(
                 ("linear", "half_pixel") | ("linear", "pytorch_half_pixel") => (1, 0, 1),
                 ("linear", "align_corners") => (1, 1, 0),
                 ("linear", "asymmetric") => (1, 0, 0),
-                ("nearest", "asymmetric") if node.string("nearest_mode", "round_prefer_floor")? == "floor" => (0, 0, 0),
-                _ => return Err(err(node, format!("Resize mode {mode} with {ct} has no int8 kernel"))),
+                ("nearest", "asymmetric")
+                    if node.string("nearest_mode", "round_prefer_floor")? == "floor" =>
+                {
+                    (0, 0, 0)
+                }
+                _ => {
+                    return Err(err(
+                        node,
+                        format!("Resize mode {mode} with {ct} has no int8 kernel"),
+                    ))
+                }
             };
             let q = cx.tensor_quant(x);
             let y = cx.arena(&out, q).map_err(|e| err(node, e))?;
-            cx.spec.nodes.push(NodeSpec { op: Op::Resize, inputs: vec![x], output: y, params: vec![method, align, half], scratch: 0 });
+            cx.spec.nodes.push(NodeSpec {
+                op: Op::Resize,
+                inputs: vec![x],
+                output: y,
+                params: vec![method, align, half],
+                scratch: 0,
+            });
         }
         "Concat" => {
             let rank = cx.shape(&node.inputs[0]).map_or(0, |s| s.len());
             let axis = node.int("axis", 0)?;
             let axis = if axis < 0 { axis + rank as i64 } else { axis } as usize;
             // NCHW axis → NHWC axis of the 4-D view; lower ranks are right-aligned in it.
-            let view = if rank == 4 { [0, 3, 1, 2][axis.min(3)] } else { 4 - rank + axis };
-            let inputs = (0..node.inputs.len()).map(|k| cx.input(node, k)).collect::<Result<Vec<_>, _>>()?;
+            let view = if rank == 4 {
+                [0, 3, 1, 2][axis.min(3)]
+            } else {
+                4 - rank + axis
+            };
+            let inputs = (0..node.inputs.len())
+                .map(|k| cx.input(node, k))
+                .collect::<Result<Vec<_>, _>>()?;
             let qo = cx.quant(&out);
             let y = cx.arena(&out, qo).map_err(|e| err(node, e))?;
-            cx.spec.nodes.push(NodeSpec { op: Op::Concat, inputs, output: y, params: vec![view as i32], scratch: 0 });
+            cx.spec.nodes.push(NodeSpec {
+                op: Op::Concat,
+                inputs,
+                output: y,
+                params: vec![view as i32],
+                scratch: 0,
+            });
         }
         "Softmax" => {
             let rank = cx.shape(&node.inputs[0]).map_or(0, |s| s.len());
             let axis = node.int("axis", -1)?;
             if !(axis == -1 || axis == rank as i64 - 1) || rank == 4 {
-                return Err(err(node, "softmax only over the last axis of a non-image tensor"));
+                return Err(err(
+                    node,
+                    "softmax only over the last axis of a non-image tensor",
+                ));
             }
             let x = cx.input(node, 0)?;
-            let y = cx.arena(&out, (1.0 / 256.0, -128)).map_err(|e| err(node, e))?;
-            cx.spec.nodes.push(NodeSpec { op: Op::Softmax, inputs: vec![x], output: y, params: vec![1.0f32.to_bits() as i32], scratch: 0 });
+            let y = cx
+                .arena(&out, (1.0 / 256.0, -128))
+                .map_err(|e| err(node, e))?;
+            cx.spec.nodes.push(NodeSpec {
+                op: Op::Softmax,
+                inputs: vec![x],
+                output: y,
+                params: vec![1.0f32.to_bits() as i32],
+                scratch: 0,
+            });
         }
         "Flatten" | "Reshape" => {
-            let xs = cx.shape(&node.inputs[0]).map(|s| s.to_vec()).unwrap_or_default();
+            let xs = cx
+                .shape(&node.inputs[0])
+                .map(|s| s.to_vec())
+                .unwrap_or_default();
             let ys = cx.shape(&out).map(|s| s.to_vec()).unwrap_or_default();
             let flat = xs.len() == 4 && xs[2] == 1 && xs[3] == 1 && ys == [xs[0], xs[1]];
             if !flat {
@@ -397,9 +549,21 @@ fn lower(cx: &mut Ctx<'_>, i: usize, node: &Node, skip: &mut [bool]) -> Result<(
             let y = cx.arena(&out, (s, z)).map_err(|e| err(node, e))?;
             // A 1×1 average pool is the identity copy into the 2-D tensor's bytes.
             cx.spec.tensors[y].dims = vec![xs[0], 1, 1, xs[1]];
-            cx.spec.nodes.push(NodeSpec { op: Op::AveragePool, inputs: vec![x], output: y, params: vec![1, 1, 1, 1, 0, 0, 0, 0, -128, 127], scratch: 0 });
+            cx.spec.nodes.push(NodeSpec {
+                op: Op::AveragePool,
+                inputs: vec![x],
+                output: y,
+                params: vec![1, 1, 1, 1, 0, 0, 0, 0, -128, 127],
+                scratch: 0,
+            });
         }
-        _ => return Err(Error::UnsupportedOp { node: node.name.clone(), op: node.op.clone(), domain: node.domain.clone() }),
+        _ => {
+            return Err(Error::UnsupportedOp {
+                node: node.name.clone(),
+                op: node.op.clone(),
+                domain: node.domain.clone(),
+            })
+        }
     }
     Ok(())
 }
@@ -417,16 +581,39 @@ fn lower_linear(cx: &mut Ctx<'_>, i: usize, node: &Node, skip: &mut [bool]) -> R
         hi = b;
     }
     let qo = cx.quant(&out);
-    let act_lo = if lo.is_finite() { ((lo / qo.0).round() as i32 + qo.1).clamp(-128, 127) } else { -128 };
-    let act_hi = if hi.is_finite() { ((hi / qo.0).round() as i32 + qo.1).clamp(-128, 127) } else { 127 };
+    let act_lo = if lo.is_finite() {
+        ((lo / qo.0).round() as i32 + qo.1).clamp(-128, 127)
+    } else {
+        -128
+    };
+    let act_hi = if hi.is_finite() {
+        ((hi / qo.0).round() as i32 + qo.1).clamp(-128, 127)
+    } else {
+        127
+    };
     let w = cx.initializer(node, 1)?;
-    let wshape = cx.graph.initializers.get(&node.inputs[1]).map(|t| t.shape.clone())
+    let wshape = cx
+        .graph
+        .initializers
+        .get(&node.inputs[1])
+        .map(|t| t.shape.clone())
         .or_else(|| cx.shape(&node.inputs[1]).map(|s| s.to_vec()))
         .ok_or_else(|| err(node, "weights without a shape"))?;
-    let (rows_w, ohwi, dims, params, op): (usize, Vec<f32>, Vec<usize>, Vec<i32>, Op) = if node.op == "Conv" {
-        node.check_attrs(&["strides", "pads", "dilations", "group", "kernel_shape", "auto_pad"])?;
+    let (rows_w, ohwi, dims, params, op): (usize, Vec<f32>, Vec<usize>, Vec<i32>, Op) = if node.op
+        == "Conv"
+    {
+        node.check_attrs(&[
+            "strides",
+            "pads",
+            "dilations",
+            "group",
+            "kernel_shape",
+            "auto_pad",
+        ])?;
         no_auto_pad(node)?;
-        let [o, ci, kh, kw] = wshape[..] else { return Err(err(node, "only 2-D convolution")) };
+        let [o, ci, kh, kw] = wshape[..] else {
+            return Err(err(node, "only 2-D convolution"));
+        };
         let s = ints(node, "strides", &[1, 1])?;
         let d = ints(node, "dilations", &[1, 1])?;
         let p = ints(node, "pads", &[0, 0, 0, 0])?;
@@ -442,27 +629,60 @@ fn lower_linear(cx: &mut Ctx<'_>, i: usize, node: &Node, skip: &mut [bool]) -> R
             }
         }
         let v = |u: usize| u as i32;
-        (o, t, vec![o, kh, kw, ci], vec![v(s[0]), v(s[1]), v(d[0]), v(d[1]), v(p[0]), v(p[2]), v(p[1]), v(p[3]), v(g), act_lo, act_hi], Op::Conv2d)
+        (
+            o,
+            t,
+            vec![o, kh, kw, ci],
+            vec![
+                v(s[0]),
+                v(s[1]),
+                v(d[0]),
+                v(d[1]),
+                v(p[0]),
+                v(p[2]),
+                v(p[1]),
+                v(p[3]),
+                v(g),
+                act_lo,
+                act_hi,
+            ],
+            Op::Conv2d,
+        )
     } else {
         let trans_b = if node.op == "Gemm" {
             node.check_attrs(&["alpha", "beta", "transA", "transB"])?;
-            if node.float("alpha", 1.0)? != 1.0 || node.float("beta", 1.0)? != 1.0 || node.int("transA", 0)? != 0 {
+            if node.float("alpha", 1.0)? != 1.0
+                || node.float("beta", 1.0)? != 1.0
+                || node.int("transA", 0)? != 0
+            {
                 return Err(err(node, "only Gemm with alpha = beta = 1, transA = 0"));
             }
             node.int("transB", 0)? != 0
         } else {
             false
         };
-        let [a, b] = wshape[..] else { return Err(err(node, "weights must be 2-D")) };
+        let [a, b] = wshape[..] else {
+            return Err(err(node, "weights must be 2-D"));
+        };
         // Rows [units, depth].
         let (units, depth) = if trans_b { (a, b) } else { (b, a) };
         let mut t = vec![0.0f32; w.len()];
         for u in 0..units {
             for k in 0..depth {
-                t[u * depth + k] = if trans_b { w[u * depth + k] } else { w[k * units + u] };
+                t[u * depth + k] = if trans_b {
+                    w[u * depth + k]
+                } else {
+                    w[k * units + u]
+                };
             }
         }
-        (units, t, vec![units, depth], vec![act_lo, act_hi], Op::FullyConnected)
+        (
+            units,
+            t,
+            vec![units, depth],
+            vec![act_lo, act_hi],
+            Op::FullyConnected,
+        )
     };
     let bias_f = if node.inputs.len() > 2 && !node.inputs[2].is_empty() {
         cx.initializer(node, 2)?
@@ -477,18 +697,52 @@ fn lower_linear(cx: &mut Ctx<'_>, i: usize, node: &Node, skip: &mut [bool]) -> R
     let mut mult = vec![0i32; rows_w];
     let mut shift = vec![0i32; rows_w];
     for c in 0..rows_w {
-        let q = quantize_multiplier(sx as f64 * ws[c] as f64 / qo.0 as f64).map_err(|e| err(node, e.to_string()))?;
+        let q = quantize_multiplier(sx as f64 * ws[c] as f64 / qo.0 as f64)
+            .map_err(|e| err(node, e.to_string()))?;
         mult[c] = q.multiplier;
         shift[c] = q.shift;
     }
     let name = &node.name;
-    let wid = cx.constant(&format!("{name}/weights"), DType::I8, dims.clone(), wq.iter().map(|&v| v as u8).collect(), QuantSpec::PerChannel { axis: 0, scales: ws });
-    let bid = cx.constant(&format!("{name}/bias"), DType::I32, vec![rows_w], le_bytes_i32(&bq), QuantSpec::None);
-    let mid = cx.constant(&format!("{name}/multipliers"), DType::I32, vec![rows_w], le_bytes_i32(&mult), QuantSpec::None);
-    let sid = cx.constant(&format!("{name}/shifts"), DType::I32, vec![rows_w], le_bytes_i32(&shift), QuantSpec::None);
+    let wid = cx.constant(
+        &format!("{name}/weights"),
+        DType::I8,
+        dims.clone(),
+        wq.iter().map(|&v| v as u8).collect(),
+        QuantSpec::PerChannel {
+            axis: 0,
+            scales: ws,
+        },
+    );
+    let bid = cx.constant(
+        &format!("{name}/bias"),
+        DType::I32,
+        vec![rows_w],
+        le_bytes_i32(&bq),
+        QuantSpec::None,
+    );
+    let mid = cx.constant(
+        &format!("{name}/multipliers"),
+        DType::I32,
+        vec![rows_w],
+        le_bytes_i32(&mult),
+        QuantSpec::None,
+    );
+    let sid = cx.constant(
+        &format!("{name}/shifts"),
+        DType::I32,
+        vec![rows_w],
+        le_bytes_i32(&shift),
+        QuantSpec::None,
+    );
     let y = cx.arena(&out, qo).map_err(|e| err(node, e))?;
     // The kernel's scratch, from its own plan.
-    let requant = Requant { multipliers: &mult, shifts: &shift, output_zero_point: qo.1, act_min: act_lo, act_max: act_hi };
+    let requant = Requant {
+        multipliers: &mult,
+        shifts: &shift,
+        output_zero_point: qo.1,
+        act_min: act_lo,
+        act_max: act_hi,
+    };
     let xdims = cx.spec.tensors[x].dims.clone();
     let scratch = if op == Op::Conv2d {
         let p = &params;
@@ -497,18 +751,33 @@ fn lower_linear(cx: &mut Ctx<'_>, i: usize, node: &Node, skip: &mut [bool]) -> R
             stride_w: p[1] as usize,
             dilation_h: p[2] as usize,
             dilation_w: p[3] as usize,
-            padding: Padding { top: p[4] as usize, bottom: p[5] as usize, left: p[6] as usize, right: p[7] as usize },
+            padding: Padding {
+                top: p[4] as usize,
+                bottom: p[5] as usize,
+                left: p[6] as usize,
+                right: p[7] as usize,
+            },
             groups: p[8] as usize,
         };
         let xs = Shape4::new(xdims[0], xdims[1], xdims[2], xdims[3]);
         let fs = Shape4::new(dims[0], dims[1], dims[2], dims[3]);
-        Conv2dPlan::new(cp, xs, zx, fs, &wq, Some(&bq), requant).map_err(|e| err(node, e.to_string()))?.scratch_bytes
+        Conv2dPlan::new(cp, xs, zx, fs, &wq, Some(&bq), requant)
+            .map_err(|e| err(node, e.to_string()))?
+            .scratch_bytes
     } else {
         let depth = dims[1];
         let rows = xdims.iter().product::<usize>() / depth;
-        MatMulPlan::fully_connected(rows, depth, rows_w, zx, &wq, 0, Some(&bq), requant).map_err(|e| err(node, e.to_string()))?.scratch_bytes
+        MatMulPlan::fully_connected(rows, depth, rows_w, zx, &wq, 0, Some(&bq), requant)
+            .map_err(|e| err(node, e.to_string()))?
+            .scratch_bytes
     };
-    cx.spec.nodes.push(NodeSpec { op, inputs: vec![x, wid, bid, mid, sid], output: y, params, scratch });
+    cx.spec.nodes.push(NodeSpec {
+        op,
+        inputs: vec![x, wid, bid, mid, sid],
+        output: y,
+        params,
+        scratch,
+    });
     Ok(())
 }
 
@@ -528,7 +797,11 @@ pub fn run_f32(bytes: &[u8], inputs: &[Tensor]) -> Result<Vec<Tensor>, String> {
         let v = to_model_layout(v, &t.shape);
         let dst = it.input_mut(i).map_err(|e| e.to_string())?;
         if dst.len() != v.len() {
-            return Err(format!("input {i}: {} values, model takes {}", v.len(), dst.len()));
+            return Err(format!(
+                "input {i}: {} values, model takes {}",
+                v.len(),
+                dst.len()
+            ));
         }
         for (d, &x) in dst.iter_mut().zip(&v) {
             *d = ((x / s).round() as i32 + z).clamp(-128, 127) as i8 as u8;
@@ -569,7 +842,10 @@ pub fn to_model_layout(v: &[f32], shape: &[usize]) -> Vec<f32> {
 /// NHWC model dims → an NCHW tensor for rank 4.
 pub fn from_model_layout(v: &[f32], dims: &[usize]) -> Tensor {
     if dims.len() != 4 {
-        return Tensor { shape: dims.to_vec(), data: Data::F32(v.to_vec()) };
+        return Tensor {
+            shape: dims.to_vec(),
+            data: Data::F32(v.to_vec()),
+        };
     }
     let (n, h, w, c) = (dims[0], dims[1], dims[2], dims[3]);
     let mut out = vec![0.0; v.len()];
@@ -582,5 +858,8 @@ pub fn from_model_layout(v: &[f32], dims: &[usize]) -> Tensor {
             }
         }
     }
-    Tensor { shape: vec![n, c, h, w], data: Data::F32(out) }
+    Tensor {
+        shape: vec![n, c, h, w],
+        data: Data::F32(out),
+    }
 }

@@ -50,7 +50,14 @@ pub fn report(bytes: &[u8]) -> Result<String, String> {
     let _ = writeln!(
         r,
         ".xam {}.{}: {} bytes, {} nodes, {} tensors, {} inputs, {} outputs, CRC-32 {:08x}",
-        1, h.version_minor, h.file_len, h.node_count, h.tensor_count, h.input_count, h.output_count, h.crc32
+        1,
+        h.version_minor,
+        h.file_len,
+        h.node_count,
+        h.tensor_count,
+        h.input_count,
+        h.output_count,
+        h.crc32
     );
     let _ = writeln!(r, "nodes:");
     let mut total = 0u64;
@@ -67,7 +74,11 @@ pub fn report(bytes: &[u8]) -> Result<String, String> {
             "  {n:>3} {op:<16} → {:<32} {:?}{}",
             m.tensor_name(out),
             dims,
-            if mc > 0 { format!("  {:.3} MMAC", mc as f64 / 1e6) } else { String::new() }
+            if mc > 0 {
+                format!("  {:.3} MMAC", mc as f64 / 1e6)
+            } else {
+                String::new()
+            }
         );
     }
     let consts: usize = (0..h.tensor_count)

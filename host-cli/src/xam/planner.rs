@@ -103,10 +103,30 @@ mod tests {
     fn a_chain_reuses_memory_and_reaches_the_bound() {
         // x → a → b → y: at most two live at once.
         let bufs = [
-            Buffer { id: 0, bytes: 100, first: 0, last: 1 },
-            Buffer { id: 1, bytes: 200, first: 1, last: 2 },
-            Buffer { id: 2, bytes: 200, first: 2, last: 3 },
-            Buffer { id: 3, bytes: 100, first: 3, last: 4 },
+            Buffer {
+                id: 0,
+                bytes: 100,
+                first: 0,
+                last: 1,
+            },
+            Buffer {
+                id: 1,
+                bytes: 200,
+                first: 1,
+                last: 2,
+            },
+            Buffer {
+                id: 2,
+                bytes: 200,
+                first: 2,
+                last: 3,
+            },
+            Buffer {
+                id: 3,
+                bytes: 100,
+                first: 3,
+                last: 4,
+            },
         ];
         let p = plan(&bufs, 32, 4);
         assert_eq!(p.lower_bound.0, 208 + 208 + 32);

@@ -7,8 +7,14 @@ use crate::tensor::Tensor;
 use std::path::Path;
 
 /// Loads one sample per path.
-pub fn load_samples(graph: &Graph, paths: &[impl AsRef<Path>]) -> Result<Vec<Vec<(String, Tensor)>>, String> {
-    paths.iter().map(|p| load_sample(graph, p.as_ref())).collect()
+pub fn load_samples(
+    graph: &Graph,
+    paths: &[impl AsRef<Path>],
+) -> Result<Vec<Vec<(String, Tensor)>>, String> {
+    paths
+        .iter()
+        .map(|p| load_sample(graph, p.as_ref()))
+        .collect()
 }
 
 fn read_pb(path: &Path) -> Result<(String, Tensor), String> {

@@ -1,0 +1,443 @@
+//! The `.xam` model: PyTorch exports compile, parse and run in the core interpreter from one
+//! arena; the interpreter equals the kernels called directly on the same plans; int8 against
+//! PyTorch f32 on held-out inputs; the memory plan is valid and at its lower bound; byte flips
+//! and truncations never panic (with and without a repaired CRC, so validation is reached); the
+//! arena of the committed models may not grow.
+
+mod common;
+
+use proptest::prelude::*;
+use proptest::test_runner::{Config, RngAlgorithm, TestRng, TestRunner};
+use std::path::PathBuf;
+use xalign_cli::int8::sqnr_db;
+use xalign_cli::onnx::{load, load_file};
+use xalign_cli::tensor::Tensor;
+use xalign_cli::xam::builder::{AlignedBytes, ModelSpec, QuantSpec};
+use xalign_cli::xam::compile::{compile, run_f32, to_model_layout};
+use xalign_cli::xam::samples::load_samples;
+use xalign_core::kernels::concat::{self, ConcatPlan};
+use xalign_core::kernels::conv::{self, Conv2dParams, Conv2dPlan};
+use xalign_core::kernels::elementwise::{self, AddParams, BinaryOp, BinaryPlan};
+use xalign_core::kernels::fully_connected::{self, MatMulPlan};
+use xalign_core::kernels::lut::{self, LutPlan};
+use xalign_core::kernels::pool::{self, PoolKind, PoolParams, PoolPlan};
+use xalign_core::kernels::resize::{self, ResizeMethod, ResizePlan};
+use xalign_core::kernels::softmax::{self, SoftmaxPlan};
+use xalign_core::model::format::crc32;
+use xalign_core::model::{Interpreter, Model, ModelError, Op};
+use xalign_core::tensor::{QuantParams, Requant};
+use xalign_core::{Padding, Shape4};
+
+const CASES: [&str; 2] = ["small_bev", "small_head"];
+
+fn dir(case: &str) -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("golden/xam")
+        .join(case)
+}
+
+fn sets(case: &str, ks: &[usize]) -> Vec<PathBuf> {
+    ks.iter()
+        .map(|k| dir(case).join(format!("test_data_set_{k}")))
+        .collect()
+}
+
+fn compiled(case: &str) -> (xalign_cli::xam::compile::Compiled, xalign_cli::onnx::Graph) {
+    let g = load_file(&dir(case).join("model.onnx")).unwrap();
+    let calib = load_samples(&g, &sets(case, &[0, 1, 2, 3])).unwrap();
+    (compile(&g, &calib).unwrap(), g)
+}
+
+fn expected_output(case: &str, k: usize) -> Tensor {
+    let b = std::fs::read(dir(case).join(format!("test_data_set_{k}/output_0.pb"))).unwrap();
+    load::tensor_from_bytes(&b).unwrap().1
+}
+
+#[test]
+fn int8_models_track_pytorch_on_held_out_inputs() {
+    for (case, floor) in [("small_bev", 40.0), ("small_head", 40.0)] {
+        let (c, g) = compiled(case);
+        for k in [4, 5] {
+            let input = load_samples(&g, &sets(case, &[k])).unwrap().remove(0);
+            let want = expected_output(case, k);
+            let got = run_f32(&c.bytes, &[input[0].1.clone()]).unwrap();
+            assert_eq!(got[0].shape, want.shape, "{case}");
+            let db = sqnr_db(want.as_f32().unwrap(), got[0].as_f32().unwrap());
+            println!("{case} set {k}: int8 vs PyTorch f32 SQNR {db:.1} dB");
+            assert!(db >= floor, "{case} set {k}: {db:.1} dB");
+        }
+    }
+}
+
+#[test]
+fn arena_is_at_the_lower_bound_and_may_not_grow() {
+    // TFLite Micro's arena-growth test: the committed models' arenas, as planned today.
+    let limits: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(dir("").join("arena.json")).unwrap()).unwrap();
+    for case in CASES {
+        let (c, _) = compiled(case);
+        let limit = limits[case].as_u64().unwrap() as usize;
+        assert!(
+            c.plan.arena_bytes <= limit,
+            "{case}: arena grew from {limit} to {} bytes",
+            c.plan.arena_bytes
+        );
+        assert!(c.plan.arena_bytes as f64 <= 1.05 * c.plan.lower_bound.0 as f64);
+        let bytes = AlignedBytes::new(&c.bytes);
+        let m = Model::parse(bytes.as_slice()).unwrap();
+        assert_eq!(m.arena_bytes(), c.plan.arena_bytes);
+        assert_eq!(
+            xalign_cli::xam::inspect::lower_bound(&m).0,
+            c.plan.lower_bound.0
+        );
+    }
+}
+
+/// Runs the spec's nodes with the kernels called directly, each tensor in its own buffer.
+fn run_direct(spec: &ModelSpec, input: &[i8]) -> Vec<Vec<i8>> {
+    let mut vals: Vec<Option<Vec<u8>>> = spec.tensors.iter().map(|t| t.data.clone()).collect();
+    vals[spec.inputs[0]] = Some(input.iter().map(|&v| v as u8).collect());
+    let q = |id: usize| match spec.tensors[id].quant {
+        QuantSpec::PerTensor(s, z) => (s, z),
+        _ => (1.0, 0),
+    };
+    let s4 = |id: usize| {
+        let d = &spec.tensors[id].dims;
+        let mut p = [1usize; 4];
+        p[4 - d.len()..].copy_from_slice(d);
+        Shape4::new(p[0], p[1], p[2], p[3])
+    };
+    let i8s =
+        |v: &Option<Vec<u8>>| -> Vec<i8> { v.as_ref().unwrap().iter().map(|&b| b as i8).collect() };
+    let i32s = |v: &Option<Vec<u8>>| -> Vec<i32> {
+        v.as_ref()
+            .unwrap()
+            .chunks_exact(4)
+            .map(|c| i32::from_le_bytes(c.try_into().unwrap()))
+            .collect()
+    };
+    for n in &spec.nodes {
+        let o = n.output;
+        let (so, zo) = q(o);
+        let mut out = vec![0i8; spec.tensors[o].bytes()];
+        let x = i8s(&vals[n.inputs[0]]);
+        let p = &n.params;
+        match n.op {
+            Op::Conv2d | Op::FullyConnected => {
+                let w = i8s(&vals[n.inputs[1]]);
+                let (b, m, s) = (
+                    i32s(&vals[n.inputs[2]]),
+                    i32s(&vals[n.inputs[3]]),
+                    i32s(&vals[n.inputs[4]]),
+                );
+                let act = if n.op == Op::Conv2d {
+                    (p[9], p[10])
+                } else {
+                    (p[0], p[1])
+                };
+                let rq = Requant {
+                    multipliers: &m,
+                    shifts: &s,
+                    output_zero_point: zo,
+                    act_min: act.0,
+                    act_max: act.1,
+                };
+                let mut scratch = vec![0u8; n.scratch];
+                if n.op == Op::Conv2d {
+                    let u = |k: usize| p[k] as usize;
+                    let cp = Conv2dParams {
+                        stride_h: u(0),
+                        stride_w: u(1),
+                        dilation_h: u(2),
+                        dilation_w: u(3),
+                        padding: Padding {
+                            top: u(4),
+                            bottom: u(5),
+                            left: u(6),
+                            right: u(7),
+                        },
+                        groups: u(8),
+                    };
+                    let plan = Conv2dPlan::new(
+                        cp,
+                        s4(n.inputs[0]),
+                        q(n.inputs[0]).1,
+                        s4(n.inputs[1]),
+                        &w,
+                        Some(&b),
+                        rq,
+                    )
+                    .unwrap();
+                    conv::eval(&plan, &x, &mut out, &mut scratch).unwrap();
+                } else {
+                    let d = &spec.tensors[n.inputs[1]].dims;
+                    let plan = MatMulPlan::fully_connected(
+                        x.len() / d[1],
+                        d[1],
+                        d[0],
+                        q(n.inputs[0]).1,
+                        &w,
+                        0,
+                        Some(&b),
+                        rq,
+                    )
+                    .unwrap();
+                    fully_connected::eval(&plan, &x, &mut out, &mut scratch).unwrap();
+                }
+            }
+            Op::Add => {
+                let b = i8s(&vals[n.inputs[1]]);
+                let (sa, za) = q(n.inputs[0]);
+                let (sb, zb) = q(n.inputs[1]);
+                let op = BinaryOp::Add(AddParams::from_scales(sa, za, sb, zb, so, zo).unwrap());
+                let plan =
+                    BinaryPlan::new(op, s4(n.inputs[0]), s4(n.inputs[1]), p[0], p[1]).unwrap();
+                elementwise::eval(&plan, &x, &b, &mut out).unwrap();
+            }
+            Op::MaxPool | Op::AveragePool => {
+                let u = |k: usize| p[k] as usize;
+                let pp = PoolParams {
+                    kind: if n.op == Op::MaxPool {
+                        PoolKind::Max
+                    } else {
+                        PoolKind::Average
+                    },
+                    filter_h: u(0),
+                    filter_w: u(1),
+                    stride_h: u(2),
+                    stride_w: u(3),
+                    padding: Padding {
+                        top: u(4),
+                        bottom: u(5),
+                        left: u(6),
+                        right: u(7),
+                    },
+                };
+                let plan = PoolPlan::new(pp, s4(n.inputs[0]), p[8], p[9]).unwrap();
+                pool::eval(&plan, &x, &mut out).unwrap();
+            }
+            Op::Resize => {
+                let os = s4(o);
+                let m = if p[0] == 1 {
+                    ResizeMethod::Bilinear
+                } else {
+                    ResizeMethod::Nearest
+                };
+                let plan =
+                    ResizePlan::new(s4(n.inputs[0]), os.h, os.w, m, p[1] == 1, p[2] == 1).unwrap();
+                resize::eval(&plan, &x, &mut out).unwrap();
+            }
+            Op::Concat => {
+                let parts: Vec<(Shape4, QuantParams)> = n
+                    .inputs
+                    .iter()
+                    .map(|&i| {
+                        let (s, z) = q(i);
+                        (
+                            s4(i),
+                            QuantParams {
+                                scale: s,
+                                zero_point: z,
+                            },
+                        )
+                    })
+                    .collect();
+                let axis = [
+                    concat::Axis::N,
+                    concat::Axis::H,
+                    concat::Axis::W,
+                    concat::Axis::C,
+                ][p[0] as usize];
+                let plan = ConcatPlan::new(
+                    axis,
+                    &parts,
+                    QuantParams {
+                        scale: so,
+                        zero_point: zo,
+                    },
+                )
+                .unwrap();
+                let data: Vec<Vec<i8>> = n.inputs.iter().map(|&i| i8s(&vals[i])).collect();
+                let refs: Vec<&[i8]> = data.iter().map(|v| v.as_slice()).collect();
+                concat::eval(&plan, &refs, &mut out).unwrap();
+            }
+            Op::Lut => {
+                let mut plan = LutPlan { table: [0; 256] };
+                for (d, s) in plan.table.iter_mut().zip(i8s(&vals[n.inputs[1]])) {
+                    *d = s;
+                }
+                lut::eval(&plan, &x, &mut out).unwrap();
+            }
+            Op::Softmax => {
+                let d = *spec.tensors[n.inputs[0]].dims.last().unwrap();
+                let plan = SoftmaxPlan::new(
+                    x.len() / d,
+                    d,
+                    q(n.inputs[0]).0,
+                    f32::from_bits(p[0] as u32),
+                )
+                .unwrap();
+                softmax::eval(&plan, &x, &mut out).unwrap();
+            }
+            Op::Mul => unreachable!("not in the test models"),
+        }
+        vals[o] = Some(out.iter().map(|&v| v as u8).collect());
+    }
+    spec.outputs.iter().map(|&o| i8s(&vals[o])).collect()
+}
+
+#[test]
+fn interpreter_equals_the_kernels_called_directly() {
+    for case in CASES {
+        let (c, g) = compiled(case);
+        let bytes = AlignedBytes::new(&c.bytes);
+        let m = Model::parse(bytes.as_slice()).unwrap();
+        let mut arena = AlignedBytes::zeroed(m.arena_bytes());
+        // Poison the arena: the plan must not read anything it did not write.
+        arena.as_mut_slice().fill(0xA5);
+        let mut it = Interpreter::new(m, arena.as_mut_slice()).unwrap();
+        for k in [4, 5] {
+            let input = load_samples(&g, &sets(case, &[k])).unwrap().remove(0);
+            let t = &input[0].1;
+            let (s, z) = it.input_info(0).unwrap().per_tensor().unwrap();
+            let q: Vec<i8> = to_model_layout(t.as_f32().unwrap(), &t.shape)
+                .iter()
+                .map(|&v| ((v / s).round() as i32 + z).clamp(-128, 127) as i8)
+                .collect();
+            for (d, &v) in it.input_mut(0).unwrap().iter_mut().zip(&q) {
+                *d = v as u8;
+            }
+            it.invoke().unwrap();
+            let got: Vec<i8> = it.output(0).unwrap().iter().map(|&b| b as i8).collect();
+            let want = run_direct(&c.spec, &q);
+            assert_eq!(got, want[0], "{case} set {k}");
+        }
+    }
+}
+
+#[test]
+fn interpreter_errors_are_typed() {
+    let (c, _) = compiled("small_bev");
+    let bytes = AlignedBytes::new(&c.bytes);
+    let m = Model::parse(bytes.as_slice()).unwrap();
+    let mut small = AlignedBytes::zeroed(m.arena_bytes() - 16);
+    assert_eq!(
+        Interpreter::new(m, small.as_mut_slice()).unwrap_err(),
+        ModelError::ArenaTooSmall {
+            needed: m.arena_bytes(),
+            actual: m.arena_bytes() - 16
+        }
+    );
+    let mut big = AlignedBytes::zeroed(m.arena_bytes() + 16);
+    assert_eq!(
+        Interpreter::new(m, &mut big.as_mut_slice()[1..]).unwrap_err(),
+        ModelError::ArenaMisaligned
+    );
+    // The model bytes off a 16-byte boundary.
+    let mut shifted = vec![0u8; 1];
+    shifted.extend_from_slice(&c.bytes);
+    let off = AlignedBytes::new(&shifted);
+    assert_eq!(
+        Model::parse(&off.as_slice()[1..]).unwrap_err(),
+        ModelError::Misaligned
+    );
+    let mut bad = c.bytes.clone();
+    bad[0] = b'Y';
+    assert_eq!(
+        Model::parse(AlignedBytes::new(&bad).as_slice()).unwrap_err(),
+        ModelError::BadMagic
+    );
+    let mut bad = c.bytes.clone();
+    bad[4] = 2;
+    assert_eq!(
+        Model::parse(AlignedBytes::new(&bad).as_slice()).unwrap_err(),
+        ModelError::UnsupportedVersion { major: 2, minor: 0 }
+    );
+    let mut bad = c.bytes.clone();
+    let last = bad.len() - 20;
+    bad[last] ^= 1;
+    assert!(matches!(
+        Model::parse(AlignedBytes::new(&bad).as_slice()).unwrap_err(),
+        ModelError::Checksum { .. }
+    ));
+    assert!(matches!(
+        Model::parse(AlignedBytes::new(&c.bytes[..c.bytes.len() - 1]).as_slice()).unwrap_err(),
+        ModelError::Truncated { .. }
+    ));
+    let bytes = AlignedBytes::new(&c.bytes);
+    let m = Model::parse(bytes.as_slice()).unwrap();
+    let mut arena = AlignedBytes::zeroed(m.arena_bytes());
+    let it = Interpreter::new(m, arena.as_mut_slice()).unwrap();
+    assert_eq!(
+        it.output(1).unwrap_err(),
+        ModelError::NoSuchTensor { index: 1 }
+    );
+}
+
+fn repair_crc(b: &mut [u8]) {
+    if b.len() >= 16 {
+        let len = (u32::from_le_bytes([b[8], b[9], b[10], b[11]]) as usize).min(b.len());
+        if len >= 16 {
+            let c = crc32(&b[16..len]);
+            b[12..16].copy_from_slice(&c.to_le_bytes());
+        }
+    }
+}
+
+/// Parse, and when the mutant parses, run it: never a panic, never an invoke error.
+fn survive(bytes: &[u8]) -> Result<(), TestCaseError> {
+    let owned = AlignedBytes::new(bytes);
+    if let Ok(m) = Model::parse(owned.as_slice()) {
+        let mut arena = AlignedBytes::zeroed(m.arena_bytes());
+        let mut it = Interpreter::new(m, arena.as_mut_slice()).unwrap();
+        prop_assert!(it.invoke().is_ok(), "a model that parses must run");
+    }
+    Ok(())
+}
+
+#[test]
+fn mutated_models_never_panic() {
+    for case in CASES {
+        let (c, _) = compiled(case);
+        let base = c.bytes.clone();
+        let mut runner = TestRunner::new_with_rng(
+            Config {
+                cases: 3000,
+                failure_persistence: None,
+                ..Config::default()
+            },
+            TestRng::from_seed(RngAlgorithm::ChaCha, &[7; 32]),
+        );
+        let n = base.len();
+        let strategy = (
+            proptest::collection::vec((0..n, any::<u8>()), 1..6),
+            0..=n,
+            any::<bool>(),
+            any::<bool>(),
+        );
+        runner
+            .run(&strategy, |(flips, cut, truncate, fix_crc)| {
+                let mut b = base.clone();
+                for &(at, v) in &flips {
+                    b[at] = v;
+                }
+                if truncate {
+                    b.truncate(cut);
+                }
+                if fix_crc {
+                    repair_crc(&mut b);
+                }
+                survive(&b)
+            })
+            .unwrap();
+        // Every single-field corruption of the tensor and node tables with a valid CRC.
+        for at in 96..n.min(96 + 64 * 30) {
+            for v in [0u8, 0xff] {
+                let mut b = base.clone();
+                b[at] = v;
+                repair_crc(&mut b);
+                survive(&b).unwrap();
+            }
+        }
+    }
+}
