@@ -45,6 +45,17 @@ enum Command {
         #[arg(short, long)]
         output: PathBuf,
     },
+    /// Per-layer SQNR of an int8 `.xam` against its f32 ONNX model on given inputs, worst first.
+    Check {
+        /// The compiled model.
+        file: PathBuf,
+        /// The ONNX model it was compiled from.
+        #[arg(long)]
+        onnx: PathBuf,
+        /// Inputs: `.pb` tensors, or folders of `input_K.pb` (one sample each).
+        #[arg(required = true)]
+        inputs: Vec<PathBuf>,
+    },
     /// Print a `.xam` model's nodes, MACs, constants and arena against its lower bound.
     Inspect {
         /// The model.
@@ -66,6 +77,13 @@ enum Command {
         /// Fail on unsupported cases that are not excluded and on excluded cases that pass.
         #[arg(long)]
         strict: bool,
+        /// Quantize each case (calibrated on its own inputs), compile it to `.xam` and run it in
+        /// the core interpreter; report SQNR and max error in output LSB.
+        #[arg(long)]
+        int8: bool,
+        /// With `--int8`: the SQNR a case must reach to pass.
+        #[arg(long, default_value_t = 30.0)]
+        min_sqnr: f64,
     },
 }
 
@@ -114,9 +132,54 @@ fn main() -> ExitCode {
         Command::OnnxTest {
             paths,
             save,
+            int8: true,
+            min_sqnr,
+            ..
+        } => match onnx_test::collect_cases(&paths) {
+            Ok(cases) => {
+                let (_, failed, _) = xalign_cli::xam::onnx_int8::run_all(
+                    &cases,
+                    save.as_deref(),
+                    min_sqnr,
+                    &mut std::io::stdout().lock(),
+                );
+                if failed == 0 {
+                    ExitCode::SUCCESS
+                } else {
+                    ExitCode::FAILURE
+                }
+            }
+            Err(e) => {
+                eprintln!("xalign: {e}");
+                ExitCode::FAILURE
+            }
+        },
+        Command::OnnxTest {
+            paths,
+            save,
             exclude,
             strict,
+            ..
         } => run_onnx_test(&paths, save.as_deref(), exclude.as_deref(), strict),
+        Command::Check { file, onnx, inputs } => {
+            let result = (|| -> Result<String, String> {
+                let bytes = std::fs::read(&file).map_err(|e| format!("{}: {e}", file.display()))?;
+                let graph = xalign_cli::onnx::load_file(&onnx).map_err(|e| e.to_string())?;
+                let samples = xalign_cli::xam::samples::load_samples(&graph, &inputs)?;
+                let layers = xalign_cli::xam::check::check(&bytes, &graph, &samples)?;
+                Ok(xalign_cli::xam::check::report(&layers, samples.len()))
+            })();
+            match result {
+                Ok(r) => {
+                    print!("{r}");
+                    ExitCode::SUCCESS
+                }
+                Err(e) => {
+                    eprintln!("xalign: {e}");
+                    ExitCode::FAILURE
+                }
+            }
+        }
         Command::Demo { size, repeat, seed } => {
             print_kernels();
             println!();
@@ -145,7 +208,8 @@ fn run_compile(input: &std::path::Path, calib: &[PathBuf], output: &std::path::P
         );
         let compiled = xalign_cli::xam::compile::compile_with_progress(&graph, &samples, |k| {
             bar.set_position(k as u64)
-        })?;
+        })
+        .map_err(|e| e.to_string())?;
         bar.finish_and_clear();
         std::fs::write(output, &compiled.bytes)
             .map_err(|e| format!("{}: {e}", output.display()))?;

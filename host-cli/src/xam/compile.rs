@@ -43,6 +43,11 @@ fn err(node: &Node, detail: impl Into<String>) -> Error {
     node.op_error(detail)
 }
 
+/// A pattern the int8 lowering does not cover (reported as UNSUPPORTED, not as a failure).
+fn unsupported(node: &Node, detail: impl Into<String>) -> Error {
+    node.unsupported_attr("int8 lowering", detail)
+}
+
 /// Calibrated ranges of every value over `samples` (each one set of graph inputs).
 pub fn calibrate(
     graph: &Graph,
@@ -146,7 +151,7 @@ impl Ctx<'_> {
         self.ids
             .get(name)
             .copied()
-            .ok_or_else(|| err(node, format!("input '{name}' is not an int8 activation (constant operands are not supported)")))
+            .ok_or_else(|| unsupported(node, format!("input '{name}' is not an int8 activation (constant operands are not supported)")))
     }
 
     fn tensor_quant(&self, id: usize) -> (f32, i32) {
@@ -212,8 +217,43 @@ fn le_bytes_i32(v: &[i32]) -> Vec<u8> {
     v.iter().flat_map(|x| x.to_le_bytes()).collect()
 }
 
+/// Why a compile failed.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum CompileError {
+    /// The graph uses an op or attribute with no int8 kernel.
+    Unsupported(String),
+    /// Anything else (bad graph, bad calibration data, a kernel plan refusing the shapes).
+    Failed(String),
+}
+
+impl std::fmt::Display for CompileError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            CompileError::Unsupported(s) | CompileError::Failed(s) => f.write_str(s),
+        }
+    }
+}
+
+impl std::error::Error for CompileError {}
+
+impl From<String> for CompileError {
+    fn from(s: String) -> Self {
+        CompileError::Failed(s)
+    }
+}
+
+impl From<Error> for CompileError {
+    fn from(e: Error) -> Self {
+        if e.is_unsupported() {
+            CompileError::Unsupported(e.to_string())
+        } else {
+            CompileError::Failed(e.to_string())
+        }
+    }
+}
+
 /// Compiles `graph` (already loaded) with calibration `samples`.
-pub fn compile(graph: &Graph, samples: &[Vec<(String, Tensor)>]) -> Result<Compiled, String> {
+pub fn compile(graph: &Graph, samples: &[Vec<(String, Tensor)>]) -> Result<Compiled, CompileError> {
     compile_with_progress(graph, samples, |_| {})
 }
 
@@ -222,19 +262,21 @@ pub fn compile_with_progress(
     graph: &Graph,
     samples: &[Vec<(String, Tensor)>],
     progress: impl FnMut(usize),
-) -> Result<Compiled, String> {
+) -> Result<Compiled, CompileError> {
     if samples.is_empty() {
-        return Err("compile needs at least one calibration sample".into());
+        return Err(CompileError::Failed(
+            "compile needs at least one calibration sample".into(),
+        ));
     }
     let mut g = graph.clone();
     let input_shapes: HashMap<String, Vec<usize>> = samples[0]
         .iter()
         .map(|(n, t)| (n.clone(), t.shape.clone()))
         .collect();
-    passes::fold_constants(&mut g, &input_shapes).map_err(|e| e.to_string())?;
+    passes::fold_constants(&mut g, &input_shapes)?;
     passes::fold_batch_norm(&mut g);
-    let shapes = passes::infer_shapes(&g, &input_shapes).map_err(|e| e.to_string())?;
-    let ranges = calibrate(&g, samples, progress).map_err(|e| e.to_string())?;
+    let shapes = passes::infer_shapes(&g, &input_shapes)?;
+    let ranges = calibrate(&g, samples, progress)?;
     let uses = g
         .use_counts()
         .into_iter()
@@ -258,7 +300,7 @@ pub fn compile_with_progress(
         if skip[i] {
             continue;
         }
-        lower(&mut cx, i, node, &mut skip).map_err(|e| e.to_string())?;
+        lower(&mut cx, i, node, &mut skip)?;
     }
     for o in &g.outputs {
         let id = *cx
@@ -430,7 +472,7 @@ fn lower(cx: &mut Ctx<'_>, i: usize, node: &Node, skip: &mut [bool]) -> Result<(
                 )
             };
             if k.len() != 2 || s.len() != 2 || p.len() != 4 {
-                return Err(err(node, "only 2-D pooling"));
+                return Err(unsupported(node, "only 2-D pooling"));
             }
             let q = cx.tensor_quant(x);
             let y = cx.arena(&out, q).map_err(|e| err(node, e))?;
@@ -541,7 +583,10 @@ fn lower(cx: &mut Ctx<'_>, i: usize, node: &Node, skip: &mut [bool]) -> Result<(
             let ys = cx.shape(&out).map(|s| s.to_vec()).unwrap_or_default();
             let flat = xs.len() == 4 && xs[2] == 1 && xs[3] == 1 && ys == [xs[0], xs[1]];
             if !flat {
-                return Err(err(node, "only Flatten / Reshape of an N×C×1×1 map to N×C"));
+                return Err(unsupported(
+                    node,
+                    "only Flatten / Reshape of an N×C×1×1 map to N×C",
+                ));
             }
             // NHWC [N, 1, 1, C] and [N, C] hold the same bytes: alias the tensor with new dims.
             let x = cx.input(node, 0)?;
@@ -612,7 +657,7 @@ fn lower_linear(cx: &mut Ctx<'_>, i: usize, node: &Node, skip: &mut [bool]) -> R
         ])?;
         no_auto_pad(node)?;
         let [o, ci, kh, kw] = wshape[..] else {
-            return Err(err(node, "only 2-D convolution"));
+            return Err(unsupported(node, "only 2-D convolution"));
         };
         let s = ints(node, "strides", &[1, 1])?;
         let d = ints(node, "dilations", &[1, 1])?;
@@ -655,14 +700,17 @@ fn lower_linear(cx: &mut Ctx<'_>, i: usize, node: &Node, skip: &mut [bool]) -> R
                 || node.float("beta", 1.0)? != 1.0
                 || node.int("transA", 0)? != 0
             {
-                return Err(err(node, "only Gemm with alpha = beta = 1, transA = 0"));
+                return Err(unsupported(
+                    node,
+                    "only Gemm with alpha = beta = 1, transA = 0",
+                ));
             }
             node.int("transB", 0)? != 0
         } else {
             false
         };
         let [a, b] = wshape[..] else {
-            return Err(err(node, "weights must be 2-D"));
+            return Err(unsupported(node, "weights must be 2-D"));
         };
         // Rows [units, depth].
         let (units, depth) = if trans_b { (a, b) } else { (b, a) };

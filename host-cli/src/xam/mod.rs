@@ -3,7 +3,9 @@
 //! ([`inspect`]).
 
 pub mod builder;
+pub mod check;
 pub mod compile;
 pub mod inspect;
+pub mod onnx_int8;
 pub mod planner;
 pub mod samples;

@@ -1,0 +1,159 @@
+//! `xalign check MODEL.xam --onnx MODEL.onnx INPUTS...`: the quantization debugger. Runs the
+//! int8 model in the core interpreter and the ONNX model on the f32 reference engine on the
+//! same inputs, and reports every node's output SQNR (int8 dequantized against f32, matched by
+//! value name), worst first, with the max error in output LSB.
+
+use super::builder::AlignedBytes;
+use super::compile::{from_model_layout, to_model_layout};
+use crate::int8::sqnr_db;
+use crate::onnx::Graph;
+use crate::reference;
+use crate::tensor::Tensor;
+use std::collections::HashMap;
+use std::fmt::Write;
+use xalign_core::model::{Interpreter, Model, Op};
+
+/// One node's error over all inputs.
+#[derive(Debug, Clone)]
+pub struct LayerError {
+    /// Node index.
+    pub node: usize,
+    /// Op name.
+    pub op: &'static str,
+    /// Output value name.
+    pub name: String,
+    /// SQNR in dB over all inputs (signal and noise summed).
+    pub sqnr_db: f64,
+    /// Largest |int8 − f32| in output steps.
+    pub max_lsb: f64,
+}
+
+/// Per-layer errors of `xam` against `graph` on `samples`, in node order.
+pub fn check(
+    xam: &[u8],
+    graph: &Graph,
+    samples: &[Vec<(String, Tensor)>],
+) -> Result<Vec<LayerError>, String> {
+    let owned = AlignedBytes::new(xam);
+    let m = Model::parse(owned.as_slice()).map_err(|e| e.to_string())?;
+    let h = *m.header();
+    let mut arena = AlignedBytes::zeroed(m.arena_bytes());
+    let mut it = Interpreter::new(m, arena.as_mut_slice()).map_err(|e| e.to_string())?;
+    // Per node: (signal, noise, max lsb).
+    let mut acc = vec![(0.0f64, 0.0f64, 0.0f64); h.node_count];
+    for sample in samples {
+        let f32_values: HashMap<String, Tensor> =
+            reference::run_all(graph, sample).map_err(|e| e.to_string())?;
+        for i in 0..h.input_count {
+            let info = it.input_info(i).map_err(|e| e.to_string())?;
+            let name = m
+                .tensor_name(m.input_id(i).map_err(|e| e.to_string())?)
+                .to_string();
+            let t = sample
+                .iter()
+                .find(|(n, _)| *n == name)
+                .map(|(_, t)| t)
+                .ok_or_else(|| format!("no input named '{name}'"))?;
+            let (s, z) = info.per_tensor().ok_or("input without quantization")?;
+            let v = to_model_layout(t.as_f32().ok_or("inputs must be f32")?, &t.shape);
+            let dst = it.input_mut(i).map_err(|e| e.to_string())?;
+            if dst.len() != v.len() {
+                return Err(format!(
+                    "input '{name}': {} values, model takes {}",
+                    v.len(),
+                    dst.len()
+                ));
+            }
+            for (d, &x) in dst.iter_mut().zip(&v) {
+                *d = ((x / s).round() as i32 + z).clamp(-128, 127) as i8 as u8;
+            }
+        }
+        let mut failure = None;
+        it.invoke_with(|n, bytes| {
+            let Ok(node) = m.node(n) else { return };
+            let out = m.node_tensor(&node, node.inputs);
+            let Ok(info) = m.tensor(out) else { return };
+            let Some(want) = f32_values.get(m.tensor_name(out)) else {
+                failure = Some(format!(
+                    "node {n}: no f32 value named '{}'",
+                    m.tensor_name(out)
+                ));
+                return;
+            };
+            let Some((s, z)) = info.per_tensor() else {
+                return;
+            };
+            let v: Vec<f32> = bytes
+                .iter()
+                .map(|&b| s * (b as i8 as i32 - z) as f32)
+                .collect();
+            let got = from_model_layout(&v, &info.dims[..info.rank]);
+            let (Some(w), Some(g)) = (want.as_f32(), got.as_f32()) else {
+                return;
+            };
+            if w.len() != g.len() {
+                failure = Some(format!(
+                    "node {n}: {} values vs {} in f32",
+                    g.len(),
+                    w.len()
+                ));
+                return;
+            }
+            let e = &mut acc[n];
+            for (&a, &b) in w.iter().zip(g) {
+                e.0 += (a as f64).powi(2);
+                e.1 += (a as f64 - b as f64).powi(2);
+                e.2 = e.2.max((a as f64 - b as f64).abs() / s as f64);
+            }
+        })
+        .map_err(|e| e.to_string())?;
+        if let Some(f) = failure {
+            return Err(f);
+        }
+    }
+    (0..h.node_count)
+        .map(|n| {
+            let node = m.node(n).map_err(|e| e.to_string())?;
+            let (signal, noise, max_lsb) = acc[n];
+            Ok(LayerError {
+                node: n,
+                op: Op::from_code(node.op).map_or("?", |o| o.name()),
+                name: m.tensor_name(m.node_tensor(&node, node.inputs)).to_string(),
+                sqnr_db: if noise == 0.0 {
+                    f64::INFINITY
+                } else {
+                    10.0 * (signal / noise).log10()
+                },
+                max_lsb,
+            })
+        })
+        .collect()
+}
+
+/// The report, worst layer first.
+pub fn report(layers: &[LayerError], samples: usize) -> String {
+    let mut sorted = layers.to_vec();
+    sorted.sort_by(|a, b| a.sqnr_db.total_cmp(&b.sqnr_db));
+    let mut r = String::new();
+    let _ = writeln!(
+        r,
+        "per-layer int8 vs f32 over {samples} input(s), worst first:"
+    );
+    let _ = writeln!(
+        r,
+        "  node  op               SQNR dB   max err (LSB)  output"
+    );
+    for l in &sorted {
+        let _ = writeln!(
+            r,
+            "  {:>4}  {:<16} {:>7.1}   {:>13.2}  {}",
+            l.node, l.op, l.sqnr_db, l.max_lsb, l.name
+        );
+    }
+    r
+}
+
+/// SQNR of a whole-output comparison (for `onnx-test --int8`).
+pub fn output_sqnr(want: &Tensor, got: &Tensor) -> Option<f64> {
+    Some(sqnr_db(want.as_f32()?, got.as_f32()?))
+}
