@@ -485,3 +485,26 @@ impl NodeInfo {
         Ok(n)
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn crc32_is_the_ieee_one() {
+        assert_eq!(crc32(b"123456789"), 0xCBF4_3926);
+        assert_eq!(crc32(b""), 0);
+    }
+
+    #[test]
+    fn header_rejects_short_and_foreign_files() {
+        assert_eq!(
+            Header::parse(&[0u8; 10]),
+            Err(ModelError::Truncated {
+                needed: HEADER_BYTES,
+                actual: 10
+            })
+        );
+        assert_eq!(Header::parse(&[0u8; 200]), Err(ModelError::BadMagic));
+    }
+}
