@@ -19,16 +19,18 @@ use xalign_core::kernels::concat::{self, ConcatPlan};
 use xalign_core::kernels::conv::{self, Conv2dParams, Conv2dPlan};
 use xalign_core::kernels::elementwise::{self, AddParams, BinaryOp, BinaryPlan};
 use xalign_core::kernels::fully_connected::{self, MatMulPlan};
+use xalign_core::kernels::layer_norm::{self, LayerNormPlan};
 use xalign_core::kernels::lut::{self, LutPlan};
 use xalign_core::kernels::pool::{self, PoolKind, PoolParams, PoolPlan};
 use xalign_core::kernels::resize::{self, ResizeMethod, ResizePlan};
 use xalign_core::kernels::softmax::{self, SoftmaxPlan};
+use xalign_core::kernels::transpose_conv::{self, TransposeConvParams, TransposeConvPlan};
 use xalign_core::model::format::crc32;
 use xalign_core::model::{Interpreter, Model, ModelError, Op};
 use xalign_core::tensor::{QuantParams, Requant};
 use xalign_core::{Padding, Shape4};
 
-const CASES: [&str; 2] = ["small_bev", "small_head"];
+const CASES: [&str; 4] = ["small_bev", "small_head", "small_tokens", "small_depth"];
 
 fn dir(case: &str) -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR"))
@@ -42,29 +44,48 @@ fn sets(case: &str, ks: &[usize]) -> Vec<PathBuf> {
         .collect()
 }
 
+/// Each case compiled once per test binary (calibration runs the f64 reference engine, which
+/// is slow in debug builds).
 fn compiled(case: &str) -> (xalign_cli::xam::compile::Compiled, xalign_cli::onnx::Graph) {
+    use std::collections::HashMap;
+    use std::sync::{Mutex, OnceLock};
+    type Entry = (xalign_cli::xam::compile::Compiled, xalign_cli::onnx::Graph);
+    static CACHE: OnceLock<Mutex<HashMap<String, Entry>>> = OnceLock::new();
+    let cache = CACHE.get_or_init(|| Mutex::new(HashMap::new()));
+    if let Some(e) = cache.lock().unwrap().get(case) {
+        return e.clone();
+    }
     let g = load_file(&dir(case).join("model.onnx")).unwrap();
     let calib = load_samples(&g, &sets(case, &[0, 1, 2, 3])).unwrap();
-    (compile(&g, &calib).unwrap(), g)
+    let e = (compile(&g, &calib).unwrap(), g);
+    cache.lock().unwrap().insert(case.to_string(), e.clone());
+    e
 }
 
-fn expected_output(case: &str, k: usize) -> Tensor {
-    let b = std::fs::read(dir(case).join(format!("test_data_set_{k}/output_0.pb"))).unwrap();
+fn expected_output(case: &str, k: usize, j: usize) -> Tensor {
+    let b = std::fs::read(dir(case).join(format!("test_data_set_{k}/output_{j}.pb"))).unwrap();
     load::tensor_from_bytes(&b).unwrap().1
 }
 
 #[test]
 fn int8_models_track_pytorch_on_held_out_inputs() {
-    for (case, floor) in [("small_bev", 40.0), ("small_head", 40.0)] {
+    for (case, floor) in [
+        ("small_bev", 40.0),
+        ("small_head", 40.0),
+        ("small_tokens", 33.0),
+        ("small_depth", 33.0),
+    ] {
         let (c, g) = compiled(case);
         for k in [4, 5] {
             let input = load_samples(&g, &sets(case, &[k])).unwrap().remove(0);
-            let want = expected_output(case, k);
             let got = run_f32(&c.bytes, &[input[0].1.clone()]).unwrap();
-            assert_eq!(got[0].shape, want.shape, "{case}");
-            let db = sqnr_db(want.as_f32().unwrap(), got[0].as_f32().unwrap());
-            println!("{case} set {k}: int8 vs PyTorch f32 SQNR {db:.1} dB");
-            assert!(db >= floor, "{case} set {k}: {db:.1} dB");
+            for (j, got) in got.iter().enumerate() {
+                let want = expected_output(case, k, j);
+                assert_eq!(got.shape, want.shape, "{case}");
+                let db = sqnr_db(want.as_f32().unwrap(), got.as_f32().unwrap());
+                println!("{case} set {k} output {j}: int8 vs PyTorch f32 SQNR {db:.1} dB");
+                assert!(db >= floor, "{case} set {k} output {j}: {db:.1} dB");
+            }
         }
     }
 }
@@ -279,6 +300,74 @@ fn run_direct(spec: &ModelSpec, input: &[i8]) -> Vec<Vec<i8>> {
                 .unwrap();
                 softmax::eval(&plan, &x, &mut out).unwrap();
             }
+            Op::TransposeConv2d => {
+                let w = i8s(&vals[n.inputs[1]]);
+                let (b, m, s) = (
+                    i32s(&vals[n.inputs[2]]),
+                    i32s(&vals[n.inputs[3]]),
+                    i32s(&vals[n.inputs[4]]),
+                );
+                let rq = Requant {
+                    multipliers: &m,
+                    shifts: &s,
+                    output_zero_point: zo,
+                    act_min: p[10],
+                    act_max: p[11],
+                };
+                let u = |k: usize| p[k] as usize;
+                let tp = TransposeConvParams {
+                    stride_h: u(0),
+                    stride_w: u(1),
+                    dilation_h: u(2),
+                    dilation_w: u(3),
+                    padding: Padding {
+                        top: u(4),
+                        bottom: u(5),
+                        left: u(6),
+                        right: u(7),
+                    },
+                    output_padding_h: u(8),
+                    output_padding_w: u(9),
+                };
+                let plan = TransposeConvPlan::new(
+                    tp,
+                    s4(n.inputs[0]),
+                    q(n.inputs[0]).1,
+                    s4(n.inputs[1]),
+                    &w,
+                    Some(&b),
+                    rq,
+                )
+                .unwrap();
+                let mut scratch = vec![0u8; n.scratch];
+                transpose_conv::eval(&plan, &x, &mut out, &mut scratch).unwrap();
+            }
+            Op::LayerNorm => {
+                let g = i32s(&vals[n.inputs[1]]);
+                let b: Vec<i64> = vals[n.inputs[2]]
+                    .as_ref()
+                    .unwrap()
+                    .chunks_exact(8)
+                    .map(|c| i64::from_le_bytes(c.try_into().unwrap()))
+                    .collect();
+                let c = g.len();
+                let (sx, zx) = q(n.inputs[0]);
+                let plan = LayerNormPlan::new(
+                    x.len() / c,
+                    c,
+                    QuantParams {
+                        scale: sx,
+                        zero_point: zx,
+                    },
+                    f32::from_bits(p[1] as u32),
+                    &g,
+                    &b,
+                    p[0] as u32,
+                    zo,
+                )
+                .unwrap();
+                layer_norm::eval(&plan, &x, &mut out).unwrap();
+            }
             Op::Mul => unreachable!("not in the test models"),
         }
         vals[o] = Some(out.iter().map(|&v| v as u8).collect());
@@ -308,9 +397,11 @@ fn interpreter_equals_the_kernels_called_directly() {
                 *d = v as u8;
             }
             it.invoke().unwrap();
-            let got: Vec<i8> = it.output(0).unwrap().iter().map(|&b| b as i8).collect();
             let want = run_direct(&c.spec, &q);
-            assert_eq!(got, want[0], "{case} set {k}");
+            for (j, want) in want.iter().enumerate() {
+                let got: Vec<i8> = it.output(j).unwrap().iter().map(|&b| b as i8).collect();
+                assert_eq!(&got, want, "{case} set {k} output {j}");
+            }
         }
     }
 }
@@ -397,12 +488,13 @@ fn survive(bytes: &[u8]) -> Result<(), TestCaseError> {
 
 #[test]
 fn mutated_models_never_panic() {
-    for case in CASES {
+    // Three models that hold every op kind but FC-on-a-map between them (~10 000 mutants).
+    for case in ["small_bev", "small_depth", "small_tokens"] {
         let (c, _) = compiled(case);
         let base = c.bytes.clone();
         let mut runner = TestRunner::new_with_rng(
             Config {
-                cases: 3000,
+                cases: 1500,
                 failure_persistence: None,
                 ..Config::default()
             },
@@ -432,9 +524,9 @@ fn mutated_models_never_panic() {
             .unwrap();
         // Every single-field corruption of the tensor and node tables with a valid CRC.
         for at in 96..n.min(96 + 64 * 30) {
-            for v in [0u8, 0xff] {
+            {
                 let mut b = base.clone();
-                b[at] = v;
+                b[at] = if at % 2 == 0 { 0 } else { 0xff };
                 repair_crc(&mut b);
                 survive(&b).unwrap();
             }

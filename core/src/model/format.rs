@@ -234,6 +234,8 @@ pub enum DType {
     I16,
     /// int32.
     I32,
+    /// int64 (constants only: LayerNorm's β terms).
+    I64,
 }
 
 impl DType {
@@ -243,6 +245,7 @@ impl DType {
             DType::I8 | DType::U8 => 1,
             DType::I16 => 2,
             DType::I32 => 4,
+            DType::I64 => 8,
         }
     }
     fn from_code(c: u8) -> Option<DType> {
@@ -251,6 +254,7 @@ impl DType {
             2 => DType::U8,
             3 => DType::I16,
             4 => DType::I32,
+            5 => DType::I64,
             _ => return None,
         })
     }
@@ -261,6 +265,7 @@ impl DType {
             DType::U8 => 2,
             DType::I16 => 3,
             DType::I32 => 4,
+            DType::I64 => 5,
         }
     }
 }
@@ -400,7 +405,7 @@ impl TensorInfo {
                     DType::I8 => (-128..=127).contains(&zero_point),
                     DType::U8 => (0..=255).contains(&zero_point),
                     DType::I16 => (-32768..=32767).contains(&zero_point),
-                    DType::I32 => zero_point == 0,
+                    DType::I32 | DType::I64 => zero_point == 0,
                 };
                 if !(scale.is_finite() && scale > 0.0 && zp_ok) {
                     return Err(fault(Fault::Quant));

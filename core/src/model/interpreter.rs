@@ -7,7 +7,10 @@ use super::format::{TensorInfo, ALIGN};
 use super::ops::{bind, Kind};
 use super::Model;
 use crate::kernels::concat::MAX_INPUTS;
-use crate::kernels::{concat, conv, elementwise, fully_connected, lut, pool, resize, softmax};
+use crate::kernels::{
+    concat, conv, elementwise, fully_connected, layer_norm, lut, pool, resize, softmax,
+    transpose_conv,
+};
 
 /// A model bound to an arena.
 #[derive(Debug)]
@@ -164,6 +167,8 @@ impl<'m, 'a> Interpreter<'m, 'a> {
             Kind::Concat(p) => concat::eval(p, &ins[..bound.input_count], out),
             Kind::Lut(p) => lut::eval(p, ins[0], out),
             Kind::Softmax(p) => softmax::eval(p, ins[0], out),
+            Kind::TransposeConv(p) => transpose_conv::eval(p, ins[0], out, scratch),
+            Kind::LayerNorm(p) => layer_norm::eval(p, ins[0], out),
         }
         .map_err(kernel)
     }

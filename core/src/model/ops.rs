@@ -9,10 +9,12 @@ use crate::kernels::concat::{self, ConcatPlan, MAX_INPUTS};
 use crate::kernels::conv::{Conv2dParams, Conv2dPlan};
 use crate::kernels::elementwise::{AddParams, BinaryOp, BinaryPlan, MulParams};
 use crate::kernels::fully_connected::MatMulPlan;
+use crate::kernels::layer_norm::LayerNormPlan;
 use crate::kernels::lut::LutPlan;
 use crate::kernels::pool::{PoolKind, PoolParams, PoolPlan};
 use crate::kernels::resize::{ResizeMethod, ResizePlan};
 use crate::kernels::softmax::SoftmaxPlan;
+use crate::kernels::transpose_conv::{TransposeConvParams, TransposeConvPlan};
 use crate::tensor::{QuantParams, Requant};
 use crate::{Padding, Shape4};
 
@@ -42,6 +44,12 @@ pub enum Op {
     Lut = 9,
     /// `[x] → y` over the last axis, y at 1/256, zero point −128; 1 word: β as f32 bits.
     Softmax = 10,
+    /// `[x, w, bias, multipliers, shifts] → y`, w OHWI; 12 words: stride h, w, dilation h, w,
+    /// padding top, bottom, left, right, output padding h, w, act min, max.
+    TransposeConv2d = 11,
+    /// `[x, gamma (i32 [C]), beta (i64 [C])] → y` over the last axis; 2 words: the gamma shift
+    /// `K`, ε as f32 bits.
+    LayerNorm = 12,
 }
 
 impl Op {
@@ -58,6 +66,8 @@ impl Op {
             8 => Op::Concat,
             9 => Op::Lut,
             10 => Op::Softmax,
+            11 => Op::TransposeConv2d,
+            12 => Op::LayerNorm,
             _ => return None,
         })
     }
@@ -71,13 +81,16 @@ impl Op {
             Op::Resize => 3,
             Op::Concat | Op::Softmax => 1,
             Op::Lut => 0,
+            Op::TransposeConv2d => 12,
+            Op::LayerNorm => 2,
         }
     }
 
     /// `(min, max)` inputs and the outputs (always 1).
     const fn arity(self) -> (usize, usize) {
         match self {
-            Op::Conv2d | Op::FullyConnected => (5, 5),
+            Op::Conv2d | Op::FullyConnected | Op::TransposeConv2d => (5, 5),
+            Op::LayerNorm => (3, 3),
             Op::Add | Op::Mul | Op::Lut => (2, 2),
             Op::MaxPool | Op::AveragePool | Op::Resize | Op::Softmax => (1, 1),
             Op::Concat => (1, MAX_INPUTS),
@@ -97,6 +110,8 @@ impl Op {
             Op::Concat => "concat",
             Op::Lut => "lut",
             Op::Softmax => "softmax",
+            Op::TransposeConv2d => "transpose_conv2d",
+            Op::LayerNorm => "layer_norm",
         }
     }
 }
@@ -123,6 +138,8 @@ pub(crate) enum Kind<'m> {
     Concat(ConcatPlan),
     Lut(LutPlan),
     Softmax(SoftmaxPlan),
+    TransposeConv(TransposeConvPlan<'m>),
+    LayerNorm(LayerNormPlan<'m>),
 }
 
 impl Bound<'_> {
@@ -130,6 +147,7 @@ impl Bound<'_> {
         match &self.kind {
             Kind::Conv(p) => p.scratch_bytes,
             Kind::Fc(p) => p.scratch_bytes,
+            Kind::TransposeConv(p) => p.scratch_bytes,
             _ => 0,
         }
     }
@@ -192,7 +210,7 @@ pub(crate) fn bind<'m>(m: &Model<'m>, n: usize, node: &NodeInfo) -> Result<Bound
         Ok((a, b))
     };
     let kind = match op {
-        Op::Conv2d | Op::FullyConnected => {
+        Op::Conv2d | Op::FullyConnected | Op::TransposeConv2d => {
             let x = arena_input(0)?;
             let w = constant(m, &tensor(1)?, DType::I8).ok_or(fault(Fault::Storage))?;
             let bias = constant(m, &tensor(2)?, DType::I32).ok_or(fault(Fault::Storage))?;
@@ -207,7 +225,46 @@ pub(crate) fn bind<'m>(m: &Model<'m>, n: usize, node: &NodeInfo) -> Result<Bound
             let shift: &'m [i32] =
                 bytemuck::try_cast_slice(shift).map_err(|_| fault(Fault::Alignment))?;
             let (_, zx) = activation(&x).ok_or(fault(Fault::Quant))?;
-            if op == Op::Conv2d {
+            if op == Op::TransposeConv2d {
+                let (act_min, act_max) = act(10)?;
+                if x.rank != 4 || w_info.rank != 4 || out.rank != 4 {
+                    return Err(fault(Fault::Rank));
+                }
+                let u = |k| uword(p, k, fault(Fault::Params));
+                let params = TransposeConvParams {
+                    stride_h: u(0)?,
+                    stride_w: u(1)?,
+                    dilation_h: u(2)?,
+                    dilation_w: u(3)?,
+                    padding: Padding {
+                        top: u(4)?,
+                        bottom: u(5)?,
+                        left: u(6)?,
+                        right: u(7)?,
+                    },
+                    output_padding_h: u(8)?,
+                    output_padding_w: u(9)?,
+                };
+                let requant = Requant {
+                    multipliers: mult,
+                    shifts: shift,
+                    output_zero_point: zo,
+                    act_min,
+                    act_max,
+                };
+                let plan = TransposeConvPlan::new(
+                    params,
+                    x.shape4(),
+                    zx,
+                    w_info.shape4(),
+                    w8,
+                    Some(bias),
+                    requant,
+                )
+                .map_err(kernel)?;
+                shape_check(plan.output)?;
+                Kind::TransposeConv(plan)
+            } else if op == Op::Conv2d {
                 let (act_min, act_max) = act(9)?;
                 if x.rank != 4 || w_info.rank != 4 || out.rank != 4 {
                     return Err(fault(Fault::Rank));
@@ -386,6 +443,33 @@ pub(crate) fn bind<'m>(m: &Model<'m>, n: usize, node: &NodeInfo) -> Result<Bound
             }
             shape_check(x.shape4())?;
             Kind::Lut(plan)
+        }
+        Op::LayerNorm => {
+            let x = arena_input(0)?;
+            let (sx, zx) = activation(&x).ok_or(fault(Fault::Quant))?;
+            let g = constant(m, &tensor(1)?, DType::I32).ok_or(fault(Fault::Storage))?;
+            let b = constant(m, &tensor(2)?, DType::I64).ok_or(fault(Fault::Storage))?;
+            let g: &'m [i32] = bytemuck::try_cast_slice(g).map_err(|_| fault(Fault::Alignment))?;
+            let b: &'m [i64] = bytemuck::try_cast_slice(b).map_err(|_| fault(Fault::Alignment))?;
+            let c = x.dims[x.rank - 1];
+            let shift = u32::try_from(word(p, 0)).map_err(|_| fault(Fault::Params))?;
+            let eps = f32::from_bits(word(p, 1) as u32);
+            let plan = LayerNormPlan::new(
+                x.elements() / c,
+                c,
+                QuantParams {
+                    scale: sx,
+                    zero_point: zx,
+                },
+                eps,
+                g,
+                b,
+                shift,
+                zo,
+            )
+            .map_err(kernel)?;
+            shape_check(x.shape4())?;
+            Kind::LayerNorm(plan)
         }
         Op::Softmax => {
             let x = arena_input(0)?;

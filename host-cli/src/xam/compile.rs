@@ -9,7 +9,8 @@
 //! resizes keep their input's quantization (TFLite's rule); softmax writes 1/256, −128.
 //!
 //! Supported ONNX ops (anything else is an error naming the node): Conv, Gemm / MatMul with a
-//! constant right-hand side, Relu, Clip, Sigmoid, Tanh, Add, Mul, MaxPool, AveragePool,
+//! constant right-hand side, ConvTranspose (group 1), LayerNormalization (last axis), Relu, Clip,
+//! Sigmoid, Tanh, Add, Mul, MaxPool, AveragePool,
 //! GlobalAveragePool, ReduceMean over H and W, Resize, Concat, Softmax (last axis), Flatten / Reshape
 //! of an N×C×1×1 map to N×C, Identity.
 
@@ -28,6 +29,7 @@ use xalign_core::tensor::{QuantParams, Requant};
 use xalign_core::{Padding, Shape4};
 
 /// A compiled model and what the compiler learned.
+#[derive(Debug, Clone)]
 pub struct Compiled {
     /// The `.xam` bytes.
     pub bytes: Vec<u8>,
@@ -189,6 +191,41 @@ impl Ctx<'_> {
         }
     }
 
+    /// The consumer of `value` if it is a single Add of a constant vector: (its index, output,
+    /// the vector).
+    fn fused_bias(&self, value: &str, from: usize) -> Option<(usize, String, Vec<f32>)> {
+        if self.uses.get(value) != Some(&1) || self.graph.outputs.iter().any(|o| o.name == value) {
+            return None;
+        }
+        let (i, n) = self
+            .graph
+            .nodes
+            .iter()
+            .enumerate()
+            .skip(from + 1)
+            .find(|(_, n)| n.inputs.iter().any(|x| x == value))?;
+        if n.op != "Add" || n.inputs.len() != 2 {
+            return None;
+        }
+        let other = if n.inputs[0] == value {
+            &n.inputs[1]
+        } else {
+            &n.inputs[0]
+        };
+        let t = self
+            .graph
+            .initializers
+            .get(other)
+            .or_else(|| self.shapes.get(other)?.constant.as_ref())?;
+        (t.shape.len() == 1).then(|| {
+            (
+                i,
+                n.outputs[0].clone(),
+                t.data.to_f64().into_iter().map(|v| v as f32).collect(),
+            )
+        })
+    }
+
     fn const_scalar(&self, name: &str) -> Option<f32> {
         let t = self
             .graph
@@ -340,7 +377,57 @@ fn lower(cx: &mut Ctx<'_>, i: usize, node: &Node, skip: &mut [bool]) -> Result<(
             let id = cx.input(node, 0)?;
             cx.ids.insert(out, id);
         }
-        "Conv" | "Gemm" | "MatMul" => lower_linear(cx, i, node, skip)?,
+        "Conv" | "Gemm" | "MatMul" | "ConvTranspose" => lower_linear(cx, i, node, skip)?,
+        "LayerNormalization" => {
+            node.check_attrs(&["axis", "epsilon", "stash_type"])?;
+            let rank = cx.shape(&node.inputs[0]).map_or(0, |s| s.len());
+            let axis = node.int("axis", -1)?;
+            if rank == 4 || !(axis == -1 || axis == rank as i64 - 1) {
+                return Err(unsupported(
+                    node,
+                    "LayerNormalization only over the last axis of a token tensor",
+                ));
+            }
+            let x = cx.input(node, 0)?;
+            let gamma = cx.initializer(node, 1)?;
+            let c = gamma.len();
+            let beta = if node.inputs.len() > 2 && !node.inputs[2].is_empty() {
+                cx.initializer(node, 2)?
+            } else {
+                vec![0.0; c]
+            };
+            let qo = cx.quant(&out);
+            let mut g = vec![0i32; c];
+            let mut b = vec![0i64; c];
+            let k = xalign_core::kernels::layer_norm::layer_norm_params(
+                &gamma, &beta, qo.0, &mut g, &mut b,
+            )
+            .map_err(|e| err(node, e.to_string()))?;
+            let name = node.name.clone();
+            let gid = cx.constant(
+                &format!("{name}/gamma"),
+                DType::I32,
+                vec![c],
+                le_bytes_i32(&g),
+                QuantSpec::None,
+            );
+            let bid = cx.constant(
+                &format!("{name}/beta"),
+                DType::I64,
+                vec![c],
+                b.iter().flat_map(|v| v.to_le_bytes()).collect(),
+                QuantSpec::None,
+            );
+            let y = cx.arena(&out, qo).map_err(|e| err(node, e))?;
+            let eps = node.float("epsilon", 1e-5)?;
+            cx.spec.nodes.push(NodeSpec {
+                op: Op::LayerNorm,
+                inputs: vec![x, gid, bid],
+                output: y,
+                params: vec![k as i32, eps.to_bits() as i32],
+                scratch: 0,
+            });
+        }
         "Relu" | "Clip" | "Sigmoid" | "Tanh" => {
             let x = cx.input(node, 0)?;
             let f = match node.op.as_str() {
@@ -433,7 +520,7 @@ fn lower(cx: &mut Ctx<'_>, i: usize, node: &Node, skip: &mut [bool]) -> Result<(
                     .collect();
                 axes.sort();
                 if xs.len() != 4 || axes != [2, 3] {
-                    return Err(err(
+                    return Err(unsupported(
                         node,
                         "ReduceMean only over the spatial axes of a 4-D map",
                     ));
@@ -515,7 +602,7 @@ fn lower(cx: &mut Ctx<'_>, i: usize, node: &Node, skip: &mut [bool]) -> Result<(
                     (0, 0, 0)
                 }
                 _ => {
-                    return Err(err(
+                    return Err(unsupported(
                         node,
                         format!("Resize mode {mode} with {ct} has no int8 kernel"),
                     ))
@@ -557,10 +644,17 @@ fn lower(cx: &mut Ctx<'_>, i: usize, node: &Node, skip: &mut [bool]) -> Result<(
         "Softmax" => {
             let rank = cx.shape(&node.inputs[0]).map_or(0, |s| s.len());
             let axis = node.int("axis", -1)?;
-            if !(axis == -1 || axis == rank as i64 - 1) || rank == 4 {
-                return Err(err(
+            // The last axis in the model's layout: ONNX's last axis below rank 4, the channel
+            // axis (1) of an NCHW map (a depth softmax), which NHWC stores last.
+            let last = if rank == 4 {
+                axis == 1 || axis == -3
+            } else {
+                axis == -1 || axis == rank as i64 - 1
+            };
+            if !last {
+                return Err(unsupported(
                     node,
-                    "softmax only over the last axis of a non-image tensor",
+                    "softmax over the channels of a map or the last axis of a tensor",
                 ));
             }
             let x = cx.input(node, 0)?;
@@ -618,8 +712,20 @@ fn lower_linear(cx: &mut Ctx<'_>, i: usize, node: &Node, skip: &mut [bool]) -> R
     let x = cx.input(node, 0)?;
     let (sx, zx) = cx.tensor_quant(x);
     let mut out = node.outputs[0].clone();
+    // MatMul + Add(constant vector), as PyTorch exports a Linear on a 3-D input: the Add is the
+    // FC's bias.
+    let mut matmul_bias = None;
+    let mut last = i;
+    if node.op == "MatMul" {
+        if let Some((j, o, b)) = cx.fused_bias(&out, i) {
+            skip[j] = true;
+            out = o;
+            matmul_bias = Some(b);
+            last = j;
+        }
+    }
     let (mut lo, mut hi) = (f32::NEG_INFINITY, f32::INFINITY);
-    if let Some((j, o, a, b)) = cx.fused_activation(&out, i) {
+    if let Some((j, o, a, b)) = cx.fused_activation(&out, last) {
         skip[j] = true;
         out = o;
         lo = a;
@@ -645,8 +751,51 @@ fn lower_linear(cx: &mut Ctx<'_>, i: usize, node: &Node, skip: &mut [bool]) -> R
         .or_else(|| cx.shape(&node.inputs[1]).map(|s| s.to_vec()))
         .ok_or_else(|| err(node, "weights without a shape"))?;
     let (rows_w, ohwi, dims, params, op): (usize, Vec<f32>, Vec<usize>, Vec<i32>, Op) = if node.op
-        == "Conv"
+        == "ConvTranspose"
     {
+        node.check_attrs(&[
+            "strides",
+            "pads",
+            "dilations",
+            "group",
+            "kernel_shape",
+            "auto_pad",
+            "output_padding",
+        ])?;
+        no_auto_pad(node)?;
+        if node.int("group", 1)? != 1 {
+            return Err(unsupported(node, "grouped ConvTranspose"));
+        }
+        let [ci, o, kh, kw] = wshape[..] else {
+            return Err(unsupported(node, "only 2-D ConvTranspose"));
+        };
+        let s = ints(node, "strides", &[1, 1])?;
+        let d = ints(node, "dilations", &[1, 1])?;
+        let p = ints(node, "pads", &[0, 0, 0, 0])?;
+        let op_ = ints(node, "output_padding", &[0, 0])?;
+        let t = crate::int8::convt_to_ohwi(&w, ci, o, kh, kw);
+        let v = |u: usize| u as i32;
+        (
+            o,
+            t,
+            vec![o, kh, kw, ci],
+            vec![
+                v(s[0]),
+                v(s[1]),
+                v(d[0]),
+                v(d[1]),
+                v(p[0]),
+                v(p[2]),
+                v(p[1]),
+                v(p[3]),
+                v(op_[0]),
+                v(op_[1]),
+                act_lo,
+                act_hi,
+            ],
+            Op::TransposeConv2d,
+        )
+    } else if node.op == "Conv" {
         node.check_attrs(&[
             "strides",
             "pads",
@@ -732,7 +881,9 @@ fn lower_linear(cx: &mut Ctx<'_>, i: usize, node: &Node, skip: &mut [bool]) -> R
             Op::FullyConnected,
         )
     };
-    let bias_f = if node.inputs.len() > 2 && !node.inputs[2].is_empty() {
+    let bias_f = if let Some(b) = matmul_bias {
+        b
+    } else if node.inputs.len() > 2 && !node.inputs[2].is_empty() {
         cx.initializer(node, 2)?
     } else {
         vec![0.0; rows_w]
@@ -792,7 +943,36 @@ fn lower_linear(cx: &mut Ctx<'_>, i: usize, node: &Node, skip: &mut [bool]) -> R
         act_max: act_hi,
     };
     let xdims = cx.spec.tensors[x].dims.clone();
-    let scratch = if op == Op::Conv2d {
+    let scratch = if op == Op::TransposeConv2d {
+        let p = &params;
+        let tp = xalign_core::kernels::transpose_conv::TransposeConvParams {
+            stride_h: p[0] as usize,
+            stride_w: p[1] as usize,
+            dilation_h: p[2] as usize,
+            dilation_w: p[3] as usize,
+            padding: Padding {
+                top: p[4] as usize,
+                bottom: p[5] as usize,
+                left: p[6] as usize,
+                right: p[7] as usize,
+            },
+            output_padding_h: p[8] as usize,
+            output_padding_w: p[9] as usize,
+        };
+        let xs = Shape4::new(xdims[0], xdims[1], xdims[2], xdims[3]);
+        let fs = Shape4::new(dims[0], dims[1], dims[2], dims[3]);
+        xalign_core::kernels::transpose_conv::TransposeConvPlan::new(
+            tp,
+            xs,
+            zx,
+            fs,
+            &wq,
+            Some(&bq),
+            requant,
+        )
+        .map_err(|e| err(node, e.to_string()))?
+        .scratch_bytes
+    } else if op == Op::Conv2d {
         let p = &params;
         let cp = Conv2dParams {
             stride_h: p[0] as usize,

@@ -33,6 +33,10 @@ pub fn macs(m: &Model<'_>, n: usize) -> u64 {
             (Ok(w), Ok(y)) => (y.elements() * w.dims[1] * w.dims[2] * w.dims[3]) as u64,
             _ => 0,
         },
+        Some(Op::TransposeConv2d) => match (t(0), t(1)) {
+            (Ok(x), Ok(w)) => (x.elements() * w.dims[0] * w.dims[1] * w.dims[2]) as u64,
+            _ => 0,
+        },
         Some(Op::FullyConnected) => match (t(1), t(node.inputs)) {
             (Ok(w), Ok(y)) => (y.elements() * w.dims[1]) as u64,
             _ => 0,

@@ -4,6 +4,8 @@ check inputs in the ONNX test-data layout (test_data_set_N/input_0.pb, output_0.
 small_bev   conv 3x3 + ReLU, strided conv + ReLU6 (Clip), 1x1 conv, residual add, max pool,
             bilinear x2 upsample (half-pixel), channel concat, 1x1 conv, sigmoid: a BEV-head shape.
 small_head  conv + ReLU, global average pool, flatten, linear, softmax.
+small_tokens  linear + ReLU, LayerNorm, linear, softmax over tokens' features.
+small_depth   two outputs: depth softmax over a map's channels; conv + ReLU, stride-2 ConvTranspose.
 
 Usage: python tests/golden/xam/generate.py   (torch, onnx, numpy; CPU, seconds)."""
 import os
@@ -47,7 +49,39 @@ class SmallHead(nn.Module):
         return torch.softmax(self.fc(h), -1)
 
 
+class SmallTokens(nn.Module):
+    """Token MLP: Linear + ReLU, LayerNorm, Linear, softmax over the last axis."""
+
+    def __init__(self):
+        super().__init__()
+        self.a = nn.Linear(24, 32)
+        self.n = nn.LayerNorm(32)
+        self.b = nn.Linear(32, 8)
+        with torch.no_grad():
+            self.n.weight.uniform_(0.5, 1.5)
+            self.n.bias.normal_(0, 0.2)
+
+    def forward(self, x):
+        return torch.softmax(self.b(self.n(F.relu(self.a(x)))), -1)
+
+
+class SmallDepth(nn.Module):
+    """Two outputs: a depth softmax over the channels of a map (LSS's depth head), and a
+    ReLU conv upsampled by a stride-2 transposed conv."""
+
+    def __init__(self):
+        super().__init__()
+        self.d = nn.Conv2d(8, 12, 3, padding=1)
+        self.c = nn.Conv2d(8, 16, 3, padding=1)
+        self.up = nn.ConvTranspose2d(16, 8, 2, stride=2)
+
+    def forward(self, x):
+        return torch.softmax(self.d(x), 1), self.up(F.relu(self.c(x)))
+
+
 def smooth(rng, shape):
+    if len(shape) != 4:
+        return torch.tensor(rng.normal(0, 1, shape), dtype=torch.float32)
     x = torch.tensor(rng.normal(0, 1, shape), dtype=torch.float32)
     return F.avg_pool2d(x, 3, stride=1, padding=1) * 2.0
 
@@ -60,16 +94,20 @@ def export(name, model, shape, sets=6):
     torch.manual_seed(3)
     model.eval()
     x0 = smooth(rng, shape)
+    outs = model(x0)
+    names = ["y"] if isinstance(outs, torch.Tensor) else [f"y{k}" for k in range(len(outs))]
     torch.onnx.export(model, (x0,), os.path.join(path, "model.onnx"), dynamo=True, opset_version=19,
-                      input_names=["x"], output_names=["y"], external_data=False)
+                      input_names=["x"], output_names=names, external_data=False)
     for k in range(sets):
         d = os.path.join(path, f"test_data_set_{k}")
         os.makedirs(d)
         x = smooth(rng, shape)
         with torch.no_grad():
-            y = model(x)
+            ys = model(x)
+        ys = [ys] if isinstance(ys, torch.Tensor) else list(ys)
         open(os.path.join(d, "input_0.pb"), "wb").write(numpy_helper.from_array(x.numpy(), "x").SerializeToString())
-        open(os.path.join(d, "output_0.pb"), "wb").write(numpy_helper.from_array(y.numpy(), "y").SerializeToString())
+        for j, (y, n) in enumerate(zip(ys, names)):
+            open(os.path.join(d, f"output_{j}.pb"), "wb").write(numpy_helper.from_array(y.numpy(), n).SerializeToString())
 
 
 def main():
@@ -77,6 +115,10 @@ def main():
     export("small_bev", SmallBev(), (1, 8, 16, 16))
     torch.manual_seed(2)
     export("small_head", SmallHead(), (1, 4, 8, 8))
+    torch.manual_seed(4)
+    export("small_tokens", SmallTokens(), (1, 16, 24))
+    torch.manual_seed(5)
+    export("small_depth", SmallDepth(), (1, 8, 8, 8))
 
 
 if __name__ == "__main__":
