@@ -368,7 +368,7 @@ fn run_direct(spec: &ModelSpec, input: &[i8]) -> Vec<Vec<i8>> {
                 .unwrap();
                 layer_norm::eval(&plan, &x, &mut out).unwrap();
             }
-            Op::Mul => unreachable!("not in the test models"),
+            Op::Mul | Op::GridSample => unreachable!("not in the small test models"),
         }
         vals[o] = Some(out.iter().map(|&v| v as u8).collect());
     }
@@ -532,4 +532,63 @@ fn mutated_models_never_panic() {
             }
         }
     }
+}
+
+#[test]
+fn bevfusion_head_runs_int8_from_one_xam() {
+    // The BEVFusion segmentation head as PyTorch exports it (grid sample onto the output grid,
+    // two 3×3 conv + ReLU, 1×1 conv to six classes), through `onnx-test --int8`'s path.
+    let case = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("golden/onnx/cases/bevfusion_segmentation_head");
+    let r = xalign_cli::xam::onnx_int8::run_case(&case, None, 35.0);
+    println!("bevfusion head: {:.1} dB, {:.2} LSB", r.sqnr_db, r.max_lsb);
+    assert_eq!(
+        r.status,
+        xalign_cli::xam::onnx_int8::Int8Status::Pass,
+        "{r:?}"
+    );
+    // Corrupted grid-sample taps (with a repaired CRC) are refused at parse, never read out of
+    // bounds.
+    let g = load_file(&case.join("model.onnx")).unwrap();
+    let calib = load_samples(&g, &[case.join("test_data_set_0")]).unwrap();
+    let c = compile(&g, &calib).unwrap();
+    let taps = c
+        .spec
+        .tensors
+        .iter()
+        .position(|t| t.name.ends_with("/taps"))
+        .unwrap();
+    let bytes = AlignedBytes::new(&c.bytes);
+    let m = Model::parse(bytes.as_slice()).unwrap();
+    let consts = m.header().sections[5].0;
+    let info = m.tensor(taps).unwrap();
+    let mut bad = c.bytes.clone();
+    // Tap 7, corner 2: an index far past the 128×128 plane.
+    let at = consts + info.offset + 7 * 24 + 2 * 4;
+    bad[at..at + 4].copy_from_slice(&(128u32 * 128 + 5).to_le_bytes());
+    repair_crc(&mut bad);
+    assert!(matches!(
+        Model::parse(AlignedBytes::new(&bad).as_slice()).unwrap_err(),
+        ModelError::Kernel {
+            error: xalign_core::Error::CorruptGeometryTable { index: 7 },
+            ..
+        }
+    ));
+    let mut runner = TestRunner::new_with_rng(
+        Config {
+            cases: 300,
+            failure_persistence: None,
+            ..Config::default()
+        },
+        TestRng::from_seed(RngAlgorithm::ChaCha, &[9; 32]),
+    );
+    let span = consts + info.offset..consts + info.offset + info.bytes;
+    runner
+        .run(&(span, any::<u8>()), |(at, v)| {
+            let mut b = c.bytes.clone();
+            b[at] = v;
+            repair_crc(&mut b);
+            survive(&b)
+        })
+        .unwrap();
 }

@@ -8,8 +8,8 @@ use super::ops::{bind, Kind};
 use super::Model;
 use crate::kernels::concat::MAX_INPUTS;
 use crate::kernels::{
-    concat, conv, elementwise, fully_connected, layer_norm, lut, pool, resize, softmax,
-    transpose_conv,
+    concat, conv, elementwise, fully_connected, grid_sample, layer_norm, lut, pool, resize,
+    softmax, transpose_conv,
 };
 
 /// A model bound to an arena.
@@ -169,6 +169,7 @@ impl<'m, 'a> Interpreter<'m, 'a> {
             Kind::Softmax(p) => softmax::eval(p, ins[0], out),
             Kind::TransposeConv(p) => transpose_conv::eval(p, ins[0], out, scratch),
             Kind::LayerNorm(p) => layer_norm::eval(p, ins[0], out),
+            Kind::GridSample(p) => grid_sample::eval(p, ins[0], out),
         }
         .map_err(kernel)
     }

@@ -9,6 +9,7 @@ use crate::kernels::concat::{self, ConcatPlan, MAX_INPUTS};
 use crate::kernels::conv::{Conv2dParams, Conv2dPlan};
 use crate::kernels::elementwise::{AddParams, BinaryOp, BinaryPlan, MulParams};
 use crate::kernels::fully_connected::MatMulPlan;
+use crate::kernels::grid_sample::{GridSamplePlan, GridTap};
 use crate::kernels::layer_norm::LayerNormPlan;
 use crate::kernels::lut::LutPlan;
 use crate::kernels::pool::{PoolKind, PoolParams, PoolPlan};
@@ -50,6 +51,9 @@ pub enum Op {
     /// `[x, gamma (i32 [C]), beta (i64 [C])] → y` over the last axis; 2 words: the gamma shift
     /// `K`, ε as f32 bits.
     LayerNorm = 12,
+    /// `[x, taps (i32 [out_h·out_w, 6]: four u32 corner indices, four i16 Q14 weights))] → y`;
+    /// no words.
+    GridSample = 13,
 }
 
 impl Op {
@@ -68,6 +72,7 @@ impl Op {
             10 => Op::Softmax,
             11 => Op::TransposeConv2d,
             12 => Op::LayerNorm,
+            13 => Op::GridSample,
             _ => return None,
         })
     }
@@ -80,7 +85,7 @@ impl Op {
             Op::MaxPool | Op::AveragePool => 10,
             Op::Resize => 3,
             Op::Concat | Op::Softmax => 1,
-            Op::Lut => 0,
+            Op::Lut | Op::GridSample => 0,
             Op::TransposeConv2d => 12,
             Op::LayerNorm => 2,
         }
@@ -91,7 +96,7 @@ impl Op {
         match self {
             Op::Conv2d | Op::FullyConnected | Op::TransposeConv2d => (5, 5),
             Op::LayerNorm => (3, 3),
-            Op::Add | Op::Mul | Op::Lut => (2, 2),
+            Op::Add | Op::Mul | Op::Lut | Op::GridSample => (2, 2),
             Op::MaxPool | Op::AveragePool | Op::Resize | Op::Softmax => (1, 1),
             Op::Concat => (1, MAX_INPUTS),
         }
@@ -112,6 +117,7 @@ impl Op {
             Op::Softmax => "softmax",
             Op::TransposeConv2d => "transpose_conv2d",
             Op::LayerNorm => "layer_norm",
+            Op::GridSample => "grid_sample",
         }
     }
 }
@@ -140,6 +146,7 @@ pub(crate) enum Kind<'m> {
     Softmax(SoftmaxPlan),
     TransposeConv(TransposeConvPlan<'m>),
     LayerNorm(LayerNormPlan<'m>),
+    GridSample(GridSamplePlan<'m>),
 }
 
 impl Bound<'_> {
@@ -470,6 +477,35 @@ pub(crate) fn bind<'m>(m: &Model<'m>, n: usize, node: &NodeInfo) -> Result<Bound
             .map_err(kernel)?;
             shape_check(x.shape4())?;
             Kind::LayerNorm(plan)
+        }
+        Op::GridSample => {
+            let x = arena_input(0)?;
+            let (sx, zx) = activation(&x).ok_or(fault(Fault::Quant))?;
+            let t = tensor(1)?;
+            let raw = constant(m, &t, DType::I32).ok_or(fault(Fault::Storage))?;
+            let taps: &'m [GridTap] =
+                bytemuck::try_cast_slice(raw).map_err(|_| fault(Fault::Alignment))?;
+            let os = out.shape4();
+            if t.rank != 2 || t.dims[1] != 6 || out.rank != 4 {
+                return Err(fault(Fault::Shape));
+            }
+            let plan = GridSamplePlan::from_taps(
+                x.shape4(),
+                QuantParams {
+                    scale: sx,
+                    zero_point: zx,
+                },
+                QuantParams {
+                    scale: so,
+                    zero_point: zo,
+                },
+                os.h,
+                os.w,
+                taps,
+            )
+            .map_err(kernel)?;
+            shape_check(plan.output)?;
+            Kind::GridSample(plan)
         }
         Op::Softmax => {
             let x = arena_input(0)?;

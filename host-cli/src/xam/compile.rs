@@ -9,7 +9,8 @@
 //! resizes keep their input's quantization (TFLite's rule); softmax writes 1/256, −128.
 //!
 //! Supported ONNX ops (anything else is an error naming the node): Conv, Gemm / MatMul with a
-//! constant right-hand side, ConvTranspose (group 1), LayerNormalization (last axis), Relu, Clip,
+//! constant right-hand side, ConvTranspose (group 1), LayerNormalization (last axis), GridSample
+//! (a constant grid, zero padding), Relu, Clip,
 //! Sigmoid, Tanh, Add, Mul, MaxPool, AveragePool,
 //! GlobalAveragePool, ReduceMean over H and W, Resize, Concat, Softmax (last axis), Flatten / Reshape
 //! of an N×C×1×1 map to N×C, Identity.
@@ -378,6 +379,66 @@ fn lower(cx: &mut Ctx<'_>, i: usize, node: &Node, skip: &mut [bool]) -> Result<(
             cx.ids.insert(out, id);
         }
         "Conv" | "Gemm" | "MatMul" | "ConvTranspose" => lower_linear(cx, i, node, skip)?,
+        "GridSample" => {
+            node.check_attrs(&["align_corners", "mode", "padding_mode"])?;
+            if node.string("padding_mode", "zeros")? != "zeros" {
+                return Err(unsupported(node, "GridSample padding other than zeros"));
+            }
+            let mode = match node.string("mode", "linear")?.as_str() {
+                "linear" | "bilinear" => xalign_core::kernels::grid_sample::SampleMode::Bilinear,
+                "nearest" => xalign_core::kernels::grid_sample::SampleMode::Nearest,
+                m => return Err(unsupported(node, format!("GridSample mode {m}"))),
+            };
+            let align = node.int("align_corners", 0)? != 0;
+            let x = cx.input(node, 0)?;
+            let grid = cx.initializer(node, 1)?;
+            let gs = cx
+                .shape(&node.inputs[1])
+                .map(|s| s.to_vec())
+                .unwrap_or_default();
+            let xdims = cx.spec.tensors[x].dims.clone();
+            if gs.len() != 4 || gs[0] != 1 || gs[3] != 2 || xdims.len() != 4 {
+                return Err(unsupported(node, "GridSample with one constant 2-D grid"));
+            }
+            let (oh, ow) = (gs[1], gs[2]);
+            let (sx, zx) = cx.tensor_quant(x);
+            let qo = cx.quant(&out);
+            let mut table = vec![xalign_core::kernels::grid_sample::GridTap::default(); oh * ow];
+            xalign_core::kernels::grid_sample::GridSamplePlan::new(
+                Shape4::new(xdims[0], xdims[1], xdims[2], xdims[3]),
+                QuantParams {
+                    scale: sx,
+                    zero_point: zx,
+                },
+                QuantParams {
+                    scale: qo.0,
+                    zero_point: qo.1,
+                },
+                &grid,
+                oh,
+                ow,
+                mode,
+                align,
+                &mut table,
+            )
+            .map_err(|e| err(node, e.to_string()))?;
+            let bytes: Vec<u8> = bytemuck::cast_slice(&table).to_vec();
+            let tid = cx.constant(
+                &format!("{}/taps", node.name),
+                DType::I32,
+                vec![oh * ow, 6],
+                bytes,
+                QuantSpec::None,
+            );
+            let y = cx.arena(&out, qo).map_err(|e| err(node, e))?;
+            cx.spec.nodes.push(NodeSpec {
+                op: Op::GridSample,
+                inputs: vec![x, tid],
+                output: y,
+                params: vec![],
+                scratch: 0,
+            });
+        }
         "LayerNormalization" => {
             node.check_attrs(&["axis", "epsilon", "stash_type"])?;
             let rank = cx.shape(&node.inputs[0]).map_or(0, |s| s.len());

@@ -29,8 +29,10 @@ pub enum SampleMode {
     Nearest,
 }
 
-/// One output pixel's precomputed sampling taps.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+/// One output pixel's precomputed sampling taps (24 bytes, no padding: a model file stores the
+/// table as constant data and reads it in place).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, bytemuck::Pod, bytemuck::Zeroable)]
+#[repr(C)]
 pub struct GridTap {
     /// Flat pixel index (y·W + x) of each corner, or [`GridTap::OUTSIDE`].
     pub index: [u32; 4],
@@ -164,6 +166,46 @@ impl<'a> GridSamplePlan<'a> {
             input,
             output,
             taps: &table[..needed],
+            input_zero_point: input_q.zero_point,
+            output_zero_point: output_q.zero_point,
+            multiplier: m.multiplier,
+            shift: m.shift,
+        })
+    }
+
+    /// Binds an already built tap table (e.g. from a model file), checking every tap: each
+    /// corner index inside the `H·W` plane or [`GridTap::OUTSIDE`], each weight within ±2^14
+    /// (so `Σ w·(x − zp)` stays below 2^24). A bad tap is `CorruptGeometryTable { index }`.
+    pub fn from_taps(
+        input: Shape4,
+        input_q: QuantParams,
+        output_q: QuantParams,
+        out_h: usize,
+        out_w: usize,
+        taps: &'a [GridTap],
+    ) -> Result<Self> {
+        input.elements()?;
+        let output = Shape4::new(input.n, out_h, out_w, input.c);
+        output.elements()?;
+        check_len(taps.len(), out_h * out_w)?;
+        check_scale(input_q.scale)?;
+        check_scale(output_q.scale)?;
+        check_zero_point_i8(input_q.zero_point)?;
+        check_zero_point_i8(output_q.zero_point)?;
+        let m = quantize_multiplier(input_q.scale as f64 / (16384.0 * output_q.scale as f64))?;
+        let plane = input.h * input.w;
+        for (i, t) in taps.iter().enumerate() {
+            let ok = t.index.iter().zip(&t.weight).all(|(&ix, &w)| {
+                (ix == GridTap::OUTSIDE || (ix as usize) < plane) && (-16384..=16384).contains(&w)
+            });
+            if !ok {
+                return Err(Error::CorruptGeometryTable { index: i });
+            }
+        }
+        Ok(GridSamplePlan {
+            input,
+            output,
+            taps,
             input_zero_point: input_q.zero_point,
             output_zero_point: output_q.zero_point,
             multiplier: m.multiplier,
