@@ -368,7 +368,9 @@ fn run_direct(spec: &ModelSpec, input: &[i8]) -> Vec<Vec<i8>> {
                 .unwrap();
                 layer_norm::eval(&plan, &x, &mut out).unwrap();
             }
-            Op::Mul | Op::GridSample => unreachable!("not in the small test models"),
+            Op::Mul | Op::GridSample | Op::VoxelPool => {
+                unreachable!("not in the small test models")
+            }
         }
         vals[o] = Some(out.iter().map(|&v| v as u8).collect());
     }
@@ -591,4 +593,106 @@ fn bevfusion_head_runs_int8_from_one_xam() {
             survive(&b)
         })
         .unwrap();
+}
+
+#[test]
+fn voxel_pooling_runs_from_a_model_and_equals_the_kernel() {
+    use xalign_cli::int8::bev_pool::{nuscenes_rig, pool_i8, OwnedGeometry};
+    use xalign_cli::xam::builder::TensorSpec;
+    use xalign_core::kernels::voxel_pool::{DepthQuant, VoxelPoolParams};
+    use xalign_core::model::DType;
+    // BEVFusion's nuScenes rig at a quarter of the feature size.
+    let (mut params, cams) = nuscenes_rig();
+    params.feature_h = 8;
+    params.feature_w = 22;
+    params.depth.step = 2.0;
+    let g = OwnedGeometry::build(params, &cams).unwrap();
+    let shape = g.frustum.shape();
+    let (cams_n, d, ch) = (cams.len(), shape.depth_bins, 10);
+    let mut spec = ModelSpec::default();
+    let depth = spec.add(TensorSpec {
+        name: "depth".into(),
+        dtype: DType::U8,
+        dims: vec![cams_n, 8, 22, d],
+        quant: QuantSpec::PerTensor(1.0 / 256.0, 0),
+        data: None,
+    });
+    let context = spec.add(TensorSpec {
+        name: "context".into(),
+        dtype: DType::I8,
+        dims: vec![cams_n, 8, 22, ch],
+        quant: QuantSpec::PerTensor(0.05, -3),
+        data: None,
+    });
+    let bev = xalign_cli::xam::sensors::add_voxel_pool(
+        &mut spec,
+        &g,
+        depth,
+        context,
+        "camera_bev",
+        (0.02, 0),
+    )
+    .unwrap();
+    spec.inputs = vec![depth, context];
+    spec.outputs = vec![bev];
+    let (bytes, plan) = spec.write().unwrap();
+    assert!(plan.arena_bytes as f64 <= 1.05 * plan.lower_bound.0 as f64);
+    let owned = AlignedBytes::new(&bytes);
+    let m = Model::parse(owned.as_slice()).unwrap();
+    let mut arena = AlignedBytes::zeroed(m.arena_bytes());
+    let mut it = Interpreter::new(m, arena.as_mut_slice()).unwrap();
+    let mut rng = common::Rng(21);
+    let dq: Vec<u8> = (0..shape.pixels * d)
+        .map(|_| (rng.uniform() * 40.0) as u8)
+        .collect();
+    let cq: Vec<i8> = (0..shape.pixels * ch)
+        .map(|_| (rng.uniform() * 255.0 - 128.0) as i8)
+        .collect();
+    it.input_mut(0).unwrap().copy_from_slice(&dq);
+    it.input_mut(1).unwrap().copy_from_slice(&bytemuck_i8(&cq));
+    it.invoke().unwrap();
+    let want = pool_i8(
+        &g,
+        VoxelPoolParams {
+            channels: ch,
+            depth: DepthQuant {
+                scale: 1.0 / 256.0,
+                zero_point: 0,
+            },
+            context: QuantParams {
+                scale: 0.05,
+                zero_point: -3,
+            },
+            output: QuantParams {
+                scale: 0.02,
+                zero_point: 0,
+            },
+        },
+        &dq,
+        &cq,
+    )
+    .unwrap();
+    assert_eq!(it.output(0).unwrap(), &bytemuck_i8(&want)[..]);
+    // A corrupted entry (valid CRC) is refused at parse.
+    let entries = spec
+        .tensors
+        .iter()
+        .position(|t| t.name == "camera_bev/entries")
+        .unwrap();
+    let consts = m.header().sections[5].0;
+    let at = consts + m.tensor(entries).unwrap().offset + 4 * 3;
+    let mut bad = bytes.clone();
+    bad[at..at + 4].copy_from_slice(&u32::MAX.to_le_bytes());
+    repair_crc(&mut bad);
+    assert!(matches!(
+        Model::parse(AlignedBytes::new(&bad).as_slice()).unwrap_err(),
+        ModelError::Kernel {
+            error: xalign_core::Error::CorruptGeometryTable { index: 3 },
+            ..
+        }
+    ));
+}
+
+fn bytemuck_i8(v: &[i8]) -> Vec<u8> {
+    v.iter().map(|&x| x as u8).collect()
 }

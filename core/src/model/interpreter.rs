@@ -9,7 +9,7 @@ use super::Model;
 use crate::kernels::concat::MAX_INPUTS;
 use crate::kernels::{
     concat, conv, elementwise, fully_connected, grid_sample, layer_norm, lut, pool, resize,
-    softmax, transpose_conv,
+    softmax, transpose_conv, voxel_pool,
 };
 
 /// A model bound to an arena.
@@ -137,7 +137,7 @@ impl<'m, 'a> Interpreter<'m, 'a> {
     fn run_node(&mut self, n: usize) -> Result<(), ModelError> {
         let h = *self.model.header();
         let node = self.model.node(n)?;
-        let bound = bind(&self.model, n, &node)?;
+        let bound = bind(&self.model, n, &node, false)?;
         let bad = ModelError::Overlap {
             a: n as u16,
             b: u16::MAX,
@@ -170,6 +170,9 @@ impl<'m, 'a> Interpreter<'m, 'a> {
             Kind::TransposeConv(p) => transpose_conv::eval(p, ins[0], out, scratch),
             Kind::LayerNorm(p) => layer_norm::eval(p, ins[0], out),
             Kind::GridSample(p) => grid_sample::eval(p, ins[0], out),
+            Kind::VoxelPool(p, t) => {
+                voxel_pool::eval(p, t, bytemuck::cast_slice(ins[0]), ins[1], out, scratch)
+            }
         }
         .map_err(kernel)
     }

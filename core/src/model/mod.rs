@@ -218,7 +218,7 @@ impl<'m> Model<'m> {
             for k in node.inputs..node.inputs + node.outputs {
                 set(&mut written, self.node_tensor(&node, k));
             }
-            let bound = ops::bind(self, n, &node)?;
+            let bound = ops::bind(self, n, &node, true)?;
             if bound.scratch_bytes() > h.scratch_bytes {
                 return Err(ModelError::ScratchTooSmall {
                     node: n as u16,

@@ -16,6 +16,8 @@ use crate::kernels::pool::{PoolKind, PoolParams, PoolPlan};
 use crate::kernels::resize::{ResizeMethod, ResizePlan};
 use crate::kernels::softmax::SoftmaxPlan;
 use crate::kernels::transpose_conv::{TransposeConvParams, TransposeConvPlan};
+use crate::kernels::voxel_pool::geometry::{GeometryTable, Interval, TableShape};
+use crate::kernels::voxel_pool::{DepthQuant, VoxelPoolParams, VoxelPoolPlan};
 use crate::tensor::{QuantParams, Requant};
 use crate::{Padding, Shape4};
 
@@ -54,6 +56,10 @@ pub enum Op {
     /// `[x, taps (i32 [out_h·out_w, 6]: four u32 corner indices, four i16 Q14 weights))] → y`;
     /// no words.
     GridSample = 13,
+    /// `[depth (u8 [cams, fH, fW, D]), context (i8 [cams, fH, fW, C]), entries (i32
+    /// [kept]), intervals (i32 [occupied, 3])] → y [1, nx, ny, nz·C]`: LSS voxel pooling over a
+    /// precomputed BEVFusion interval table; no words.
+    VoxelPool = 14,
 }
 
 impl Op {
@@ -73,6 +79,7 @@ impl Op {
             11 => Op::TransposeConv2d,
             12 => Op::LayerNorm,
             13 => Op::GridSample,
+            14 => Op::VoxelPool,
             _ => return None,
         })
     }
@@ -85,7 +92,7 @@ impl Op {
             Op::MaxPool | Op::AveragePool => 10,
             Op::Resize => 3,
             Op::Concat | Op::Softmax => 1,
-            Op::Lut | Op::GridSample => 0,
+            Op::Lut | Op::GridSample | Op::VoxelPool => 0,
             Op::TransposeConv2d => 12,
             Op::LayerNorm => 2,
         }
@@ -96,6 +103,7 @@ impl Op {
         match self {
             Op::Conv2d | Op::FullyConnected | Op::TransposeConv2d => (5, 5),
             Op::LayerNorm => (3, 3),
+            Op::VoxelPool => (4, 4),
             Op::Add | Op::Mul | Op::Lut | Op::GridSample => (2, 2),
             Op::MaxPool | Op::AveragePool | Op::Resize | Op::Softmax => (1, 1),
             Op::Concat => (1, MAX_INPUTS),
@@ -118,6 +126,7 @@ impl Op {
             Op::TransposeConv2d => "transpose_conv2d",
             Op::LayerNorm => "layer_norm",
             Op::GridSample => "grid_sample",
+            Op::VoxelPool => "voxel_pool",
         }
     }
 }
@@ -147,6 +156,7 @@ pub(crate) enum Kind<'m> {
     TransposeConv(TransposeConvPlan<'m>),
     LayerNorm(LayerNormPlan<'m>),
     GridSample(GridSamplePlan<'m>),
+    VoxelPool(VoxelPoolPlan, GeometryTable<'m>),
 }
 
 impl Bound<'_> {
@@ -155,6 +165,7 @@ impl Bound<'_> {
             Kind::Conv(p) => p.scratch_bytes,
             Kind::Fc(p) => p.scratch_bytes,
             Kind::TransposeConv(p) => p.scratch_bytes,
+            Kind::VoxelPool(p, _) => p.scratch_bytes,
             _ => 0,
         }
     }
@@ -168,8 +179,14 @@ fn uword(p: &[u8], k: usize, fault: ModelError) -> Result<usize, ModelError> {
     usize::try_from(word(p, k)).map_err(|_| fault)
 }
 
-/// Validates node `n` and builds its kernel plan.
-pub(crate) fn bind<'m>(m: &Model<'m>, n: usize, node: &NodeInfo) -> Result<Bound<'m>, ModelError> {
+/// Validates node `n` and builds its kernel plan. `full` re-checks O(data) tables (the parser);
+/// the interpreter passes `false` for a model the parser accepted.
+pub(crate) fn bind<'m>(
+    m: &Model<'m>,
+    n: usize,
+    node: &NodeInfo,
+    full: bool,
+) -> Result<Bound<'m>, ModelError> {
     let fault = |fault| ModelError::Node {
         node: n as u16,
         fault,
@@ -192,9 +209,12 @@ pub(crate) fn bind<'m>(m: &Model<'m>, n: usize, node: &NodeInfo) -> Result<Bound
     let (so, zo) = activation(&out).ok_or(fault(Fault::Quant))?;
     let mut inputs = [0usize; MAX_INPUTS];
     let mut input_count = 0;
-    let mut arena_input = |k: usize| -> Result<TensorInfo, ModelError> {
+    // Records arena input `k`, which must be per-tensor quantized of type `dtype`.
+    let mut typed_input = |k: usize, dtype: DType| -> Result<TensorInfo, ModelError> {
         let t = tensor(k)?;
-        activation(&t).ok_or(fault(Fault::Quant))?;
+        if t.dtype != dtype || t.per_tensor().is_none() {
+            return Err(fault(Fault::Quant));
+        }
         if t.storage != Storage::Arena {
             return Err(fault(Fault::Storage));
         }
@@ -218,7 +238,7 @@ pub(crate) fn bind<'m>(m: &Model<'m>, n: usize, node: &NodeInfo) -> Result<Bound
     };
     let kind = match op {
         Op::Conv2d | Op::FullyConnected | Op::TransposeConv2d => {
-            let x = arena_input(0)?;
+            let x = typed_input(0, DType::I8)?;
             let w = constant(m, &tensor(1)?, DType::I8).ok_or(fault(Fault::Storage))?;
             let bias = constant(m, &tensor(2)?, DType::I32).ok_or(fault(Fault::Storage))?;
             let mult = constant(m, &tensor(3)?, DType::I32).ok_or(fault(Fault::Storage))?;
@@ -332,8 +352,8 @@ pub(crate) fn bind<'m>(m: &Model<'m>, n: usize, node: &NodeInfo) -> Result<Bound
             }
         }
         Op::Add | Op::Mul => {
-            let a = arena_input(0)?;
-            let b = arena_input(1)?;
+            let a = typed_input(0, DType::I8)?;
+            let b = typed_input(1, DType::I8)?;
             let (act_min, act_max) = act(0)?;
             let (sa, za) = activation(&a).ok_or(fault(Fault::Quant))?;
             let (sb, zb) = activation(&b).ok_or(fault(Fault::Quant))?;
@@ -348,7 +368,7 @@ pub(crate) fn bind<'m>(m: &Model<'m>, n: usize, node: &NodeInfo) -> Result<Bound
             Kind::Binary(plan)
         }
         Op::MaxPool | Op::AveragePool => {
-            let x = arena_input(0)?;
+            let x = typed_input(0, DType::I8)?;
             let u = |k| uword(p, k, fault(Fault::Params));
             let (act_min, act_max) = act(8)?;
             if activation(&x) != Some((so, zo)) {
@@ -376,7 +396,7 @@ pub(crate) fn bind<'m>(m: &Model<'m>, n: usize, node: &NodeInfo) -> Result<Bound
             Kind::Pool(plan)
         }
         Op::Resize => {
-            let x = arena_input(0)?;
+            let x = typed_input(0, DType::I8)?;
             if activation(&x) != Some((so, zo)) {
                 return Err(fault(Fault::Quant));
             }
@@ -415,7 +435,7 @@ pub(crate) fn bind<'m>(m: &Model<'m>, n: usize, node: &NodeInfo) -> Result<Bound
                 },
             ); MAX_INPUTS];
             for (k, part) in parts.iter_mut().enumerate().take(node.inputs) {
-                let x = arena_input(k)?;
+                let x = typed_input(k, DType::I8)?;
                 let (s, z) = activation(&x).ok_or(fault(Fault::Quant))?;
                 *part = (
                     x.shape4(),
@@ -438,7 +458,7 @@ pub(crate) fn bind<'m>(m: &Model<'m>, n: usize, node: &NodeInfo) -> Result<Bound
             Kind::Concat(plan)
         }
         Op::Lut => {
-            let x = arena_input(0)?;
+            let x = typed_input(0, DType::I8)?;
             let t = tensor(1)?;
             let table = constant(m, &t, DType::I8).ok_or(fault(Fault::Storage))?;
             if table.len() != 256 || t.rank != 1 {
@@ -452,7 +472,7 @@ pub(crate) fn bind<'m>(m: &Model<'m>, n: usize, node: &NodeInfo) -> Result<Bound
             Kind::Lut(plan)
         }
         Op::LayerNorm => {
-            let x = arena_input(0)?;
+            let x = typed_input(0, DType::I8)?;
             let (sx, zx) = activation(&x).ok_or(fault(Fault::Quant))?;
             let g = constant(m, &tensor(1)?, DType::I32).ok_or(fault(Fault::Storage))?;
             let b = constant(m, &tensor(2)?, DType::I64).ok_or(fault(Fault::Storage))?;
@@ -479,7 +499,7 @@ pub(crate) fn bind<'m>(m: &Model<'m>, n: usize, node: &NodeInfo) -> Result<Bound
             Kind::LayerNorm(plan)
         }
         Op::GridSample => {
-            let x = arena_input(0)?;
+            let x = typed_input(0, DType::I8)?;
             let (sx, zx) = activation(&x).ok_or(fault(Fault::Quant))?;
             let t = tensor(1)?;
             let raw = constant(m, &t, DType::I32).ok_or(fault(Fault::Storage))?;
@@ -507,8 +527,58 @@ pub(crate) fn bind<'m>(m: &Model<'m>, n: usize, node: &NodeInfo) -> Result<Bound
             shape_check(plan.output)?;
             Kind::GridSample(plan)
         }
+        Op::VoxelPool => {
+            // The depth input is u8; record it by hand (arena_input wants int8).
+            let depth = typed_input(0, DType::U8)?;
+            let (sd, zd) = depth.per_tensor().ok_or(fault(Fault::Quant))?;
+            let ctx = typed_input(1, DType::I8)?;
+            let (sc, zc) = activation(&ctx).ok_or(fault(Fault::Quant))?;
+            let et = tensor(2)?;
+            let it = tensor(3)?;
+            let entries = constant(m, &et, DType::I32).ok_or(fault(Fault::Storage))?;
+            let ivs = constant(m, &it, DType::I32).ok_or(fault(Fault::Storage))?;
+            let entries: &'m [u32] =
+                bytemuck::try_cast_slice(entries).map_err(|_| fault(Fault::Alignment))?;
+            let ivs: &'m [Interval] =
+                bytemuck::try_cast_slice(ivs).map_err(|_| fault(Fault::Alignment))?;
+            if et.rank != 1 || it.rank != 2 || it.dims[1] != 3 || depth.rank != 4 || ctx.rank != 4 {
+                return Err(fault(Fault::Shape));
+            }
+            let ch = ctx.dims[3];
+            let d = depth.dims[3];
+            if depth.dims[..3] != ctx.dims[..3] || out.elements() % ch != 0 {
+                return Err(fault(Fault::Shape));
+            }
+            let shape = TableShape {
+                pixels: ctx.elements() / ch,
+                depth_bins: d,
+                cells: out.elements() / ch,
+            };
+            let table = if full {
+                GeometryTable::new(entries, ivs, shape).map_err(kernel)?
+            } else {
+                GeometryTable::revalidated(entries, ivs, shape)
+            };
+            let params = VoxelPoolParams {
+                channels: ch,
+                depth: DepthQuant {
+                    scale: sd,
+                    zero_point: zd,
+                },
+                context: QuantParams {
+                    scale: sc,
+                    zero_point: zc,
+                },
+                output: QuantParams {
+                    scale: so,
+                    zero_point: zo,
+                },
+            };
+            let plan = VoxelPoolPlan::new(params, &table).map_err(kernel)?;
+            Kind::VoxelPool(plan, table)
+        }
         Op::Softmax => {
-            let x = arena_input(0)?;
+            let x = typed_input(0, DType::I8)?;
             let (sx, _) = activation(&x).ok_or(fault(Fault::Quant))?;
             if (so, zo) != (1.0 / 256.0, -128) {
                 return Err(fault(Fault::Quant));

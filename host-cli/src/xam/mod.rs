@@ -9,3 +9,4 @@ pub mod inspect;
 pub mod onnx_int8;
 pub mod planner;
 pub mod samples;
+pub mod sensors;

@@ -225,8 +225,9 @@ impl TableShape {
     }
 }
 
-/// The frustum points of one occupied BEV cell: `entries[start .. start + len]`.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+/// The frustum points of one occupied BEV cell: `entries[start .. start + len]`. 12 bytes, no
+/// padding (a model file stores the table as constant data and reads it in place).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, bytemuck::Pod, bytemuck::Zeroable)]
 #[repr(C)]
 pub struct Interval {
     /// First entry.
@@ -304,6 +305,22 @@ impl<'a> GeometryTable<'a> {
             shape,
             max_interval,
         })
+    }
+
+    /// Binds a table that [`GeometryTable::new`] already accepted (a model validated at parse
+    /// and borrowed immutably since): only the longest interval is recomputed, O(intervals).
+    pub(crate) fn revalidated(
+        entries: &'a [u32],
+        intervals: &'a [Interval],
+        shape: TableShape,
+    ) -> Self {
+        let max_interval = intervals.iter().map(|i| i.len as usize).max().unwrap_or(0);
+        GeometryTable {
+            entries,
+            intervals,
+            shape,
+            max_interval,
+        }
     }
 
     /// Entries, grouped by cell.
