@@ -368,7 +368,7 @@ fn run_direct(spec: &ModelSpec, input: &[i8]) -> Vec<Vec<i8>> {
                 .unwrap();
                 layer_norm::eval(&plan, &x, &mut out).unwrap();
             }
-            Op::Mul | Op::GridSample | Op::VoxelPool => {
+            Op::Mul | Op::GridSample | Op::VoxelPool | Op::Pillars => {
                 unreachable!("not in the small test models")
             }
         }
@@ -695,4 +695,96 @@ fn voxel_pooling_runs_from_a_model_and_equals_the_kernel() {
 
 fn bytemuck_i8(v: &[i8]) -> Vec<u8> {
     v.iter().map(|&x| x as u8).collect()
+}
+
+#[test]
+fn lidar_pillars_run_from_a_model_with_their_statistics() {
+    use xalign_cli::int8::pillars::{pillars_i8, OwnedPillarNet};
+    use xalign_cli::reference::pillars::PillarNetF32;
+    use xalign_core::kernels::pillars::{PaddedPoints, PillarAxis, PillarParams};
+    let axis = PillarAxis {
+        min: -51.2,
+        max: 51.2,
+        step: 0.8,
+    };
+    let p = PillarParams {
+        x: axis,
+        y: axis,
+        z_min: -5.0,
+        z_max: 3.0,
+        intensity_max: 255.0,
+        max_pillars: 3000,
+        max_points: 16,
+        padding: PaddedPoints::ZeroFeatures,
+    };
+    let mut rng = common::Rng(5);
+    let net = PillarNetF32 {
+        channels: 12,
+        weights: (0..12 * 9).map(|_| rng.normal() * 0.1).collect(),
+        bias: (0..12).map(|_| rng.normal() * 0.1).collect(),
+    };
+    let qnet = OwnedPillarNet::quantize(&p, &net, 0.01, -128).unwrap();
+    let capacity = 5000;
+    let mut spec = ModelSpec::default();
+    let io =
+        xalign_cli::xam::sensors::add_pillars(&mut spec, &p, &qnet, capacity, "lidar_bev").unwrap();
+    spec.inputs = vec![io.points, io.used_bytes];
+    spec.outputs = vec![io.canvas, io.stats];
+    let (bytes, _) = spec.write().unwrap();
+    let owned = AlignedBytes::new(&bytes);
+    let m = Model::parse(owned.as_slice()).unwrap();
+    let mut arena = AlignedBytes::zeroed(m.arena_bytes());
+    let mut it = Interpreter::new(m, arena.as_mut_slice()).unwrap();
+    // A sweep of 4 000 points, some hostile, then a few garbage bytes.
+    let mut sweep = Vec::new();
+    for i in 0..4000 {
+        let r = 1.0 + 60.0 * rng.uniform() as f32;
+        let a = (rng.uniform() * std::f64::consts::TAU) as f32;
+        let rec = match i % 97 {
+            0 => [f32::NAN, 0.0, 0.0, 0.0, 0.0],
+            1 => [1e9, 0.0, 0.0, 0.0, 0.0],
+            _ => [
+                r * a.cos(),
+                r * a.sin(),
+                -1.5 + rng.uniform() as f32,
+                100.0,
+                7.0,
+            ],
+        };
+        sweep.extend(rec.iter().flat_map(|v| v.to_le_bytes()));
+    }
+    sweep.extend_from_slice(&[1, 2, 3]);
+    for used in [sweep.len() as i32, 999_999_999, -5, 0] {
+        let buf = it.input_mut(0).unwrap();
+        buf.fill(0);
+        buf[..sweep.len()].copy_from_slice(&sweep);
+        it.input_mut(1)
+            .unwrap()
+            .copy_from_slice(&used.to_le_bytes());
+        it.invoke().unwrap();
+        let n = (used.max(0) as usize).min(capacity * 20);
+        let mut padded = sweep.clone();
+        padded.resize(capacity * 20, 0);
+        let (want, st) = pillars_i8(p, &qnet, &padded[..n]).unwrap();
+        let got: Vec<i8> = it.output(0).unwrap().iter().map(|&b| b as i8).collect();
+        assert_eq!(got, want, "used {used}");
+        let stats: Vec<i32> = it
+            .output(1)
+            .unwrap()
+            .chunks_exact(4)
+            .map(|c| i32::from_le_bytes(c.try_into().unwrap()))
+            .collect();
+        let expect = [
+            st.points,
+            st.trailing_bytes,
+            st.non_finite,
+            st.out_of_range,
+            st.pillar_overflow,
+            st.point_overflow,
+            st.kept,
+            st.pillars,
+        ]
+        .map(|v| v as i32);
+        assert_eq!(stats, expect, "used {used}");
+    }
 }

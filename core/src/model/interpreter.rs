@@ -8,8 +8,8 @@ use super::ops::{bind, Kind};
 use super::Model;
 use crate::kernels::concat::MAX_INPUTS;
 use crate::kernels::{
-    concat, conv, elementwise, fully_connected, grid_sample, layer_norm, lut, pool, resize,
-    softmax, transpose_conv, voxel_pool,
+    concat, conv, elementwise, fully_connected, grid_sample, layer_norm, lut, pillars, pool,
+    resize, softmax, transpose_conv, voxel_pool,
 };
 
 /// A model bound to an arena.
@@ -19,10 +19,10 @@ pub struct Interpreter<'m, 'a> {
     arena: &'a mut [u8],
 }
 
-/// The three read-only pieces of the arena around the two mutable ranges of a node (its
-/// output and the scratch), with their start offsets.
+/// The read-only pieces of the arena around a node's mutable ranges (its outputs and the
+/// scratch), with their start offsets.
 struct Rest<'x> {
-    pieces: [(usize, &'x [u8]); 3],
+    pieces: [(usize, &'x [u8]); 4],
 }
 
 impl<'x> Rest<'x> {
@@ -34,31 +34,34 @@ impl<'x> Rest<'x> {
     }
 }
 
-/// Splits the arena into the mutable `a` and `b` ranges (disjoint, as the plan guarantees) and
-/// the read-only rest. `None` if they overlap or leave the arena.
-#[allow(clippy::type_complexity)]
-fn carve(
-    arena: &mut [u8],
-    a: (usize, usize),
-    b: (usize, usize),
-) -> Option<(&mut [u8], &mut [u8], Rest<'_>)> {
-    let swap = b.0 < a.0;
-    let (first, second) = if swap { (b, a) } else { (a, b) };
-    if first.0 + first.1 > second.0 || second.0 + second.1 > arena.len() {
-        return None;
+/// Splits the arena into three mutable `(offset, len)` ranges (disjoint, as the plan
+/// guarantees; empty ones allowed) and the read-only rest. `None` if two overlap or one leaves
+/// the arena.
+fn carve(arena: &mut [u8], ranges: [(usize, usize); 3]) -> Option<([&mut [u8]; 3], Rest<'_>)> {
+    let mut order = [0usize, 1, 2];
+    order.sort_unstable_by_key(|&i| ranges[i]);
+    let mut rest: &mut [u8] = arena;
+    let mut base = 0usize;
+    let mut pieces: [(usize, &[u8]); 4] = [(0, &[]); 4];
+    let mut outs: [&mut [u8]; 3] = [&mut [], &mut [], &mut []];
+    for (k, &i) in order.iter().enumerate() {
+        let (start, len) = ranges[i];
+        let gap = start.checked_sub(base)?;
+        if gap > rest.len() {
+            return None;
+        }
+        let (g, r) = core::mem::take(&mut rest).split_at_mut(gap);
+        pieces[k] = (base, &*g);
+        if len > r.len() {
+            return None;
+        }
+        let (o, r) = r.split_at_mut(len);
+        outs[i] = o;
+        rest = r;
+        base = start + len;
     }
-    let (head, rest) = arena.split_at_mut(first.0);
-    let (r1, rest) = rest.split_at_mut(first.1);
-    let (mid, rest) = rest.split_at_mut(second.0 - first.0 - first.1);
-    let (r2, tail) = rest.split_at_mut(second.1);
-    let rest = Rest {
-        pieces: [
-            (0, &*head),
-            (first.0 + first.1, &*mid),
-            (second.0 + second.1, &*tail),
-        ],
-    };
-    Some(if swap { (r2, r1, rest) } else { (r1, r2, rest) })
+    pieces[3] = (base, &*rest);
+    Some((outs, Rest { pieces }))
 }
 
 impl<'m, 'a> Interpreter<'m, 'a> {
@@ -142,10 +145,13 @@ impl<'m, 'a> Interpreter<'m, 'a> {
             a: n as u16,
             b: u16::MAX,
         };
-        let (out, scratch, rest) = carve(
+        let out0 = (bound.output.offset, bound.output.bytes);
+        let out1 = bound
+            .second_output
+            .map_or((out0.0 + out0.1, 0), |t| (t.offset, t.bytes));
+        let ([out, out1, scratch], rest) = carve(
             self.arena,
-            (bound.output.offset, bound.output.bytes),
-            (h.scratch_offset, h.scratch_bytes),
+            [out0, out1, (h.scratch_offset, h.scratch_bytes)],
         )
         .ok_or(bad)?;
         let out: &mut [i8] = bytemuck::cast_slice_mut(out);
@@ -172,6 +178,37 @@ impl<'m, 'a> Interpreter<'m, 'a> {
             Kind::GridSample(p) => grid_sample::eval(p, ins[0], out),
             Kind::VoxelPool(p, t) => {
                 voxel_pool::eval(p, t, bytemuck::cast_slice(ins[0]), ins[1], out, scratch)
+            }
+            Kind::Pillars(p) => {
+                // The point bytes in use: the count input, clamped to the buffer.
+                let count = ins[1];
+                let n = if count.len() >= 4 {
+                    i32::from_le_bytes([
+                        count[0] as u8,
+                        count[1] as u8,
+                        count[2] as u8,
+                        count[3] as u8,
+                    ])
+                } else {
+                    0
+                };
+                let points: &[u8] = bytemuck::cast_slice(ins[0]);
+                let used = &points[..(n.max(0) as usize).min(points.len())];
+                pillars::eval(p, used, out, scratch).map(|st| {
+                    let v = [
+                        st.points,
+                        st.trailing_bytes,
+                        st.non_finite,
+                        st.out_of_range,
+                        st.pillar_overflow,
+                        st.point_overflow,
+                        st.kept,
+                        st.pillars,
+                    ];
+                    for (d, s) in out1.chunks_exact_mut(4).zip(v) {
+                        d.copy_from_slice(&(s.min(i32::MAX as usize) as i32).to_le_bytes());
+                    }
+                })
             }
         }
         .map_err(kernel)

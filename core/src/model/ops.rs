@@ -12,6 +12,7 @@ use crate::kernels::fully_connected::MatMulPlan;
 use crate::kernels::grid_sample::{GridSamplePlan, GridTap};
 use crate::kernels::layer_norm::LayerNormPlan;
 use crate::kernels::lut::LutPlan;
+use crate::kernels::pillars::{PaddedPoints, PillarAxis, PillarNet, PillarParams, PillarPlan};
 use crate::kernels::pool::{PoolKind, PoolParams, PoolPlan};
 use crate::kernels::resize::{ResizeMethod, ResizePlan};
 use crate::kernels::softmax::SoftmaxPlan;
@@ -60,6 +61,11 @@ pub enum Op {
     /// [kept]), intervals (i32 [occupied, 3])] → y [1, nx, ny, nz·C]`: LSS voxel pooling over a
     /// precomputed BEVFusion interval table; no words.
     VoxelPool = 14,
+    /// `[points (u8 [capacity·20], .pcd.bin records), used bytes (i32 [1]), w (int8 [C, 9]),
+    /// bias, multipliers, shifts] → [canvas (int8 [1, nx, ny, C]), stats (i32 [8])]`: LiDAR
+    /// pillars; 12 words: x min, max, step, y min, max, step, z min, max, intensity max (f32
+    /// bits), max pillars, max points per pillar, padding (0 zero features, 1 ignore).
+    Pillars = 15,
 }
 
 impl Op {
@@ -80,6 +86,7 @@ impl Op {
             12 => Op::LayerNorm,
             13 => Op::GridSample,
             14 => Op::VoxelPool,
+            15 => Op::Pillars,
             _ => return None,
         })
     }
@@ -93,14 +100,15 @@ impl Op {
             Op::Resize => 3,
             Op::Concat | Op::Softmax => 1,
             Op::Lut | Op::GridSample | Op::VoxelPool => 0,
-            Op::TransposeConv2d => 12,
+            Op::TransposeConv2d | Op::Pillars => 12,
             Op::LayerNorm => 2,
         }
     }
 
-    /// `(min, max)` inputs and the outputs (always 1).
+    /// `(min, max)` inputs.
     const fn arity(self) -> (usize, usize) {
         match self {
+            Op::Pillars => (6, 6),
             Op::Conv2d | Op::FullyConnected | Op::TransposeConv2d => (5, 5),
             Op::LayerNorm => (3, 3),
             Op::VoxelPool => (4, 4),
@@ -127,6 +135,15 @@ impl Op {
             Op::LayerNorm => "layer_norm",
             Op::GridSample => "grid_sample",
             Op::VoxelPool => "voxel_pool",
+            Op::Pillars => "pillars",
+        }
+    }
+
+    /// Outputs.
+    pub const fn outputs(self) -> usize {
+        match self {
+            Op::Pillars => 2,
+            _ => 1,
         }
     }
 }
@@ -139,6 +156,8 @@ pub(crate) struct Bound<'m> {
     pub input_count: usize,
     /// The output tensor.
     pub output: TensorInfo,
+    /// The second output (pillars' statistics).
+    pub second_output: Option<TensorInfo>,
 }
 
 // One `Bound` lives on the stack at a time (the concat plan's tables are 2 KiB); boxing the
@@ -157,6 +176,7 @@ pub(crate) enum Kind<'m> {
     LayerNorm(LayerNormPlan<'m>),
     GridSample(GridSamplePlan<'m>),
     VoxelPool(VoxelPoolPlan, GeometryTable<'m>),
+    Pillars(PillarPlan<'m>),
 }
 
 impl Bound<'_> {
@@ -166,6 +186,7 @@ impl Bound<'_> {
             Kind::Fc(p) => p.scratch_bytes,
             Kind::TransposeConv(p) => p.scratch_bytes,
             Kind::VoxelPool(p, _) => p.scratch_bytes,
+            Kind::Pillars(p) => p.scratch_bytes,
             _ => 0,
         }
     }
@@ -197,7 +218,7 @@ pub(crate) fn bind<'m>(
     };
     let op = Op::from_code(node.op).ok_or(fault(Fault::Op))?;
     let (lo, hi) = op.arity();
-    if node.outputs != 1 || node.inputs < lo || node.inputs > hi {
+    if node.outputs != op.outputs() || node.inputs < lo || node.inputs > hi {
         return Err(fault(Fault::Arity));
     }
     let p = m
@@ -209,10 +230,14 @@ pub(crate) fn bind<'m>(
     let (so, zo) = activation(&out).ok_or(fault(Fault::Quant))?;
     let mut inputs = [0usize; MAX_INPUTS];
     let mut input_count = 0;
-    // Records arena input `k`, which must be per-tensor quantized of type `dtype`.
+    // Records arena input `k`, of type `dtype`, per-tensor quantized unless it is raw i32.
     let mut typed_input = |k: usize, dtype: DType| -> Result<TensorInfo, ModelError> {
         let t = tensor(k)?;
-        if t.dtype != dtype || t.per_tensor().is_none() {
+        let quant_ok = match dtype {
+            DType::I32 => t.quant == super::format::Quant::None,
+            _ => t.per_tensor().is_some(),
+        };
+        if t.dtype != dtype || !quant_ok {
             return Err(fault(Fault::Quant));
         }
         if t.storage != Storage::Arena {
@@ -236,6 +261,7 @@ pub(crate) fn bind<'m>(
         }
         Ok((a, b))
     };
+    let mut second = None;
     let kind = match op {
         Op::Conv2d | Op::FullyConnected | Op::TransposeConv2d => {
             let x = typed_input(0, DType::I8)?;
@@ -577,6 +603,77 @@ pub(crate) fn bind<'m>(
             let plan = VoxelPoolPlan::new(params, &table).map_err(kernel)?;
             Kind::VoxelPool(plan, table)
         }
+        Op::Pillars => {
+            let pts = tensor(0)?;
+            if pts.dtype != DType::U8 || pts.storage != Storage::Arena || pts.rank != 1 {
+                return Err(fault(Fault::DType));
+            }
+            inputs[0] = m.node_tensor(node, 0);
+            let count = tensor(1)?;
+            if count.dtype != DType::I32 || count.storage != Storage::Arena || count.elements() != 1
+            {
+                return Err(fault(Fault::DType));
+            }
+            inputs[1] = m.node_tensor(node, 1);
+            input_count = 2;
+            let w_info = tensor(2)?;
+            let w = constant(m, &w_info, DType::I8).ok_or(fault(Fault::Storage))?;
+            let bias = constant(m, &tensor(3)?, DType::I32).ok_or(fault(Fault::Storage))?;
+            let mult = constant(m, &tensor(4)?, DType::I32).ok_or(fault(Fault::Storage))?;
+            let shift = constant(m, &tensor(5)?, DType::I32).ok_or(fault(Fault::Storage))?;
+            let cast = |b: &'m [u8]| -> Result<&'m [i32], ModelError> {
+                bytemuck::try_cast_slice(b).map_err(|_| fault(Fault::Alignment))
+            };
+            let (bias, mult, shift) = (cast(bias)?, cast(mult)?, cast(shift)?);
+            let f = |k: usize| f32::from_bits(word(p, k) as u32);
+            let u = |k| uword(p, k, fault(Fault::Params));
+            let params = PillarParams {
+                x: PillarAxis {
+                    min: f(0),
+                    max: f(1),
+                    step: f(2),
+                },
+                y: PillarAxis {
+                    min: f(3),
+                    max: f(4),
+                    step: f(5),
+                },
+                z_min: f(6),
+                z_max: f(7),
+                intensity_max: f(8),
+                max_pillars: u(9)?,
+                max_points: u(10)?,
+                padding: match word(p, 11) {
+                    0 => PaddedPoints::ZeroFeatures,
+                    1 => PaddedPoints::Ignore,
+                    _ => return Err(fault(Fault::Params)),
+                },
+            };
+            let net = PillarNet {
+                channels: w_info.dims[0],
+                weights: bytemuck::cast_slice(w),
+                bias,
+                requant: Requant {
+                    multipliers: mult,
+                    shifts: shift,
+                    output_zero_point: zo,
+                    act_min: zo,
+                    act_max: 127,
+                },
+            };
+            if w_info.rank != 2 || w_info.dims[1] != crate::kernels::pillars::DECORATED_FEATURES {
+                return Err(fault(Fault::Shape));
+            }
+            let plan = PillarPlan::new(params, net).map_err(kernel)?;
+            shape_check(Shape4::new(1, plan.nx, plan.ny, net.channels))?;
+            let stats = m.tensor(m.node_tensor(node, node.inputs + 1))?;
+            if stats.dtype != DType::I32 || stats.storage != Storage::Arena || stats.elements() != 8
+            {
+                return Err(fault(Fault::Shape));
+            }
+            second = Some(stats);
+            Kind::Pillars(plan)
+        }
         Op::Softmax => {
             let x = typed_input(0, DType::I8)?;
             let (sx, _) = activation(&x).ok_or(fault(Fault::Quant))?;
@@ -595,6 +692,7 @@ pub(crate) fn bind<'m>(
         inputs,
         input_count,
         output: out,
+        second_output: second,
     })
 }
 

@@ -55,6 +55,8 @@ pub struct NodeSpec {
     pub inputs: Vec<usize>,
     /// Output tensor id.
     pub output: usize,
+    /// A second output (pillars' statistics).
+    pub second_output: Option<usize>,
     /// Parameter words (`op.param_words()` of them).
     pub params: Vec<i32>,
     /// Scratch bytes the node's kernel needs (from its plan).
@@ -93,8 +95,10 @@ impl ModelSpec {
             for &i in &node.inputs {
                 last[i] = last[i].max(n + 1);
             }
-            first[node.output] = Some(n + 1);
-            last[node.output] = last[node.output].max(n + 1);
+            for o in std::iter::once(node.output).chain(node.second_output) {
+                first[o] = Some(n + 1);
+                last[o] = last[o].max(n + 1);
+            }
         }
         for &o in &self.outputs {
             last[o] = last_step;
@@ -198,10 +202,15 @@ impl ModelSpec {
             let mut rec = [0u8; NODE_BYTES];
             rec[0..2].copy_from_slice(&(n.op as u16).to_le_bytes());
             rec[4] = n.inputs.len() as u8;
-            rec[5] = 1;
+            rec[5] = 1 + n.second_output.is_some() as u8;
             rec[8..12].copy_from_slice(&((node_io.len() / 2) as u32).to_le_bytes());
             rec[12..16].copy_from_slice(&(params.len() as u32).to_le_bytes());
-            for &t in n.inputs.iter().chain(std::iter::once(&n.output)) {
+            for &t in n
+                .inputs
+                .iter()
+                .chain(std::iter::once(&n.output))
+                .chain(&n.second_output)
+            {
                 node_io.extend_from_slice(&(t as u16).to_le_bytes());
             }
             for w in &n.params {

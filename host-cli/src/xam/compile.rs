@@ -432,6 +432,7 @@ fn lower(cx: &mut Ctx<'_>, i: usize, node: &Node, skip: &mut [bool]) -> Result<(
             );
             let y = cx.arena(&out, qo).map_err(|e| err(node, e))?;
             cx.spec.nodes.push(NodeSpec {
+                second_output: None,
                 op: Op::GridSample,
                 inputs: vec![x, tid],
                 output: y,
@@ -482,6 +483,7 @@ fn lower(cx: &mut Ctx<'_>, i: usize, node: &Node, skip: &mut [bool]) -> Result<(
             let y = cx.arena(&out, qo).map_err(|e| err(node, e))?;
             let eps = node.float("epsilon", 1e-5)?;
             cx.spec.nodes.push(NodeSpec {
+                second_output: None,
                 op: Op::LayerNorm,
                 inputs: vec![x, gid, bid],
                 output: y,
@@ -532,6 +534,7 @@ fn lower(cx: &mut Ctx<'_>, i: usize, node: &Node, skip: &mut [bool]) -> Result<(
             );
             let y = cx.arena(&out, qo).map_err(|e| err(node, e))?;
             cx.spec.nodes.push(NodeSpec {
+                second_output: None,
                 op: Op::Lut,
                 inputs: vec![x, table],
                 output: y,
@@ -546,6 +549,7 @@ fn lower(cx: &mut Ctx<'_>, i: usize, node: &Node, skip: &mut [bool]) -> Result<(
             let y = cx.arena(&out, qo).map_err(|e| err(node, e))?;
             let op = if node.op == "Add" { Op::Add } else { Op::Mul };
             cx.spec.nodes.push(NodeSpec {
+                second_output: None,
                 op,
                 inputs: vec![a, b],
                 output: y,
@@ -631,6 +635,7 @@ fn lower(cx: &mut Ctx<'_>, i: usize, node: &Node, skip: &mut [bool]) -> Result<(
             };
             let w = |v: usize| v as i32;
             cx.spec.nodes.push(NodeSpec {
+                second_output: None,
                 op,
                 inputs: vec![x],
                 output: y,
@@ -672,6 +677,7 @@ fn lower(cx: &mut Ctx<'_>, i: usize, node: &Node, skip: &mut [bool]) -> Result<(
             let q = cx.tensor_quant(x);
             let y = cx.arena(&out, q).map_err(|e| err(node, e))?;
             cx.spec.nodes.push(NodeSpec {
+                second_output: None,
                 op: Op::Resize,
                 inputs: vec![x],
                 output: y,
@@ -695,6 +701,7 @@ fn lower(cx: &mut Ctx<'_>, i: usize, node: &Node, skip: &mut [bool]) -> Result<(
             let qo = cx.quant(&out);
             let y = cx.arena(&out, qo).map_err(|e| err(node, e))?;
             cx.spec.nodes.push(NodeSpec {
+                second_output: None,
                 op: Op::Concat,
                 inputs,
                 output: y,
@@ -723,6 +730,7 @@ fn lower(cx: &mut Ctx<'_>, i: usize, node: &Node, skip: &mut [bool]) -> Result<(
                 .arena(&out, (1.0 / 256.0, -128))
                 .map_err(|e| err(node, e))?;
             cx.spec.nodes.push(NodeSpec {
+                second_output: None,
                 op: Op::Softmax,
                 inputs: vec![x],
                 output: y,
@@ -750,6 +758,7 @@ fn lower(cx: &mut Ctx<'_>, i: usize, node: &Node, skip: &mut [bool]) -> Result<(
             // A 1×1 average pool is the identity copy into the 2-D tensor's bytes.
             cx.spec.tensors[y].dims = vec![xs[0], 1, 1, xs[1]];
             cx.spec.nodes.push(NodeSpec {
+                second_output: None,
                 op: Op::AveragePool,
                 inputs: vec![x],
                 output: y,
@@ -1061,6 +1070,7 @@ fn lower_linear(cx: &mut Ctx<'_>, i: usize, node: &Node, skip: &mut [bool]) -> R
             .scratch_bytes
     };
     cx.spec.nodes.push(NodeSpec {
+        second_output: None,
         op,
         inputs: vec![x, wid, bid, mid, sid],
         output: y,

@@ -69,6 +69,7 @@ pub fn add_voxel_pool(
         .map(|p| p.scratch_bytes)
         .unwrap_or(0);
     spec.nodes.push(NodeSpec {
+        second_output: None,
         op: Op::VoxelPool,
         inputs: vec![depth, context, entries, intervals],
         output: y,
@@ -76,4 +77,121 @@ pub fn add_voxel_pool(
         scratch,
     });
     Ok(y)
+}
+
+/// The tensors of a pillar node.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct PillarIo {
+    /// Graph input: the sweep's bytes (u8 `[capacity·20]`).
+    pub points: usize,
+    /// Graph input: how many of those bytes hold the sweep (i32 `[1]`).
+    pub used_bytes: usize,
+    /// The canvas (int8 `[1, nx, ny, C]`).
+    pub canvas: usize,
+    /// The statistics (i32 `[8]`: points, trailing bytes, non-finite, out of range, pillar
+    /// overflow, point overflow, kept, pillars).
+    pub stats: usize,
+}
+
+/// Adds a LiDAR pillar node with its two inputs (sized for `capacity` points) and two outputs.
+pub fn add_pillars(
+    spec: &mut ModelSpec,
+    params: &xalign_core::kernels::pillars::PillarParams,
+    net: &crate::int8::pillars::OwnedPillarNet,
+    capacity: usize,
+    name: &str,
+) -> Result<PillarIo, String> {
+    use xalign_core::kernels::pillars::{
+        PaddedPoints, PillarPlan, DECORATED_FEATURES, POINT_BYTES,
+    };
+    let plan = PillarPlan::new(*params, net.net()).map_err(|e| e.to_string())?;
+    let c = net.channels;
+    let arena = |spec: &mut ModelSpec, n: String, dtype, dims, quant| {
+        spec.add(TensorSpec {
+            name: n,
+            dtype,
+            dims,
+            quant,
+            data: None,
+        })
+    };
+    let points = arena(
+        spec,
+        format!("{name}/points"),
+        DType::U8,
+        vec![capacity * POINT_BYTES],
+        QuantSpec::PerTensor(1.0, 0),
+    );
+    let used_bytes = arena(
+        spec,
+        format!("{name}/used_bytes"),
+        DType::I32,
+        vec![1],
+        QuantSpec::None,
+    );
+    let i32_const = |spec: &mut ModelSpec, n: String, v: &[i32]| {
+        spec.add(TensorSpec {
+            name: n,
+            dtype: DType::I32,
+            dims: vec![v.len()],
+            quant: QuantSpec::None,
+            data: Some(v.iter().flat_map(|x| x.to_le_bytes()).collect()),
+        })
+    };
+    let w = spec.add(TensorSpec {
+        name: format!("{name}/weights"),
+        dtype: DType::I8,
+        dims: vec![c, DECORATED_FEATURES],
+        quant: QuantSpec::PerChannel {
+            axis: 0,
+            scales: net.weight_scales.clone(),
+        },
+        data: Some(net.weights.iter().map(|&v| v as u8).collect()),
+    });
+    let b = i32_const(spec, format!("{name}/bias"), &net.bias);
+    let m = i32_const(spec, format!("{name}/multipliers"), &net.multipliers);
+    let s = i32_const(spec, format!("{name}/shifts"), &net.shifts);
+    let canvas = arena(
+        spec,
+        name.to_string(),
+        DType::I8,
+        vec![1, plan.nx, plan.ny, c],
+        QuantSpec::PerTensor(net.output_scale, net.output_zero_point),
+    );
+    let stats = arena(
+        spec,
+        format!("{name}/stats"),
+        DType::I32,
+        vec![8],
+        QuantSpec::None,
+    );
+    let f = |v: f32| v.to_bits() as i32;
+    let p = params;
+    spec.nodes.push(NodeSpec {
+        second_output: Some(stats),
+        op: Op::Pillars,
+        inputs: vec![points, used_bytes, w, b, m, s],
+        output: canvas,
+        params: vec![
+            f(p.x.min),
+            f(p.x.max),
+            f(p.x.step),
+            f(p.y.min),
+            f(p.y.max),
+            f(p.y.step),
+            f(p.z_min),
+            f(p.z_max),
+            f(p.intensity_max),
+            p.max_pillars as i32,
+            p.max_points as i32,
+            (p.padding == PaddedPoints::Ignore) as i32,
+        ],
+        scratch: plan.scratch_bytes,
+    });
+    Ok(PillarIo {
+        points,
+        used_bytes,
+        canvas,
+        stats,
+    })
 }
