@@ -1,0 +1,137 @@
+//! The C ABI from Rust: the same calls a C integrator makes, on a compiled PyTorch export, and
+//! every error path (null pointers, misalignment, short arena with the size reported, bad
+//! indices, corrupt model).
+
+use std::path::PathBuf;
+use xalign_capi::*;
+use xalign_cli::onnx::load_file;
+use xalign_cli::xam::builder::AlignedBytes;
+use xalign_cli::xam::compile::compile;
+use xalign_cli::xam::samples::load_samples;
+use xalign_core::model::{Interpreter, Model};
+
+fn model() -> Vec<u8> {
+    let d = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../tests/golden/xam/small_bev");
+    let g = load_file(&d.join("model.onnx")).unwrap();
+    let sets: Vec<PathBuf> = (0..4)
+        .map(|k| d.join(format!("test_data_set_{k}")))
+        .collect();
+    compile(&g, &load_samples(&g, &sets).unwrap())
+        .unwrap()
+        .bytes
+}
+
+#[test]
+fn c_abi_runs_a_model_like_the_rust_api() {
+    let bytes = model();
+    let m = AlignedBytes::new(&bytes);
+    let (mp, ml) = (m.as_slice().as_ptr(), m.as_slice().len());
+    // SAFETY (whole test): every pointer passed is valid for the lengths given.
+    let needed = unsafe { xalign_arena_needed(mp, ml) };
+    let model_arena = Model::parse(m.as_slice()).unwrap().arena_bytes();
+    assert_eq!(needed, model_arena + XALIGN_HANDLE_BYTES);
+    // Too small: the status and the size needed.
+    let mut small = AlignedBytes::zeroed(needed - 16);
+    let mut h = std::ptr::null_mut();
+    let mut want = 0usize;
+    let s = unsafe {
+        xalign_init(
+            mp,
+            ml,
+            small.as_mut_slice().as_mut_ptr(),
+            needed - 16,
+            &mut h,
+            &mut want,
+        )
+    };
+    assert_eq!((s, want), (XalignStatus::ArenaTooSmall, needed));
+    let mut arena = AlignedBytes::zeroed(needed + 16);
+    // Misaligned arena.
+    let a = arena.as_mut_slice();
+    let s = unsafe {
+        xalign_init(
+            mp,
+            ml,
+            a.as_mut_ptr().add(1),
+            needed,
+            &mut h,
+            std::ptr::null_mut(),
+        )
+    };
+    assert_eq!(s, XalignStatus::Misaligned);
+    let s = unsafe { xalign_init(mp, ml, a.as_mut_ptr(), needed, &mut h, std::ptr::null_mut()) };
+    assert_eq!(s, XalignStatus::Ok);
+    let mut t = XalignTensor {
+        data: std::ptr::null_mut(),
+        bytes: 0,
+        dtype: 0,
+        rank: 0,
+        dims: [0; 4],
+        scale: 0.0,
+        zero_point: 0,
+    };
+    assert_eq!(unsafe { xalign_input(h, 0, &mut t) }, XalignStatus::Ok);
+    assert_eq!((t.dtype, t.rank, t.dims), (1, 4, [1, 16, 16, 8]));
+    let pattern: Vec<u8> = (0..t.bytes).map(|k| (k * 7) as u8).collect();
+    unsafe { std::ptr::copy_nonoverlapping(pattern.as_ptr(), t.data, t.bytes) };
+    assert_eq!(
+        unsafe { xalign_input(h, 1, &mut t) },
+        XalignStatus::NoSuchTensor
+    );
+    assert_eq!(unsafe { xalign_invoke(h) }, XalignStatus::Ok);
+    assert_eq!(unsafe { xalign_output(h, 0, &mut t) }, XalignStatus::Ok);
+    let got = unsafe { std::slice::from_raw_parts(t.data, t.bytes) }.to_vec();
+    // The same through the Rust API.
+    let mut arena2 = AlignedBytes::zeroed(model_arena);
+    let mut it =
+        Interpreter::new(Model::parse(m.as_slice()).unwrap(), arena2.as_mut_slice()).unwrap();
+    it.input_mut(0).unwrap().copy_from_slice(&pattern);
+    it.invoke().unwrap();
+    assert_eq!(it.output(0).unwrap(), &got[..]);
+    // Null pointers and a corrupt model.
+    assert_eq!(
+        unsafe { xalign_invoke(std::ptr::null_mut()) },
+        XalignStatus::NullPointer
+    );
+    assert_eq!(
+        unsafe { xalign_output(h, 0, std::ptr::null_mut()) },
+        XalignStatus::NullPointer
+    );
+    assert_eq!(
+        unsafe {
+            xalign_init(
+                std::ptr::null(),
+                0,
+                a.as_mut_ptr(),
+                needed,
+                &mut h,
+                std::ptr::null_mut(),
+            )
+        },
+        XalignStatus::NullPointer
+    );
+    let mut bad = bytes.clone();
+    bad[200] ^= 0x40;
+    let b = AlignedBytes::new(&bad);
+    let mut h2 = std::ptr::null_mut();
+    let s = unsafe {
+        xalign_init(
+            b.as_slice().as_ptr(),
+            bad.len(),
+            a.as_mut_ptr(),
+            needed,
+            &mut h2,
+            std::ptr::null_mut(),
+        )
+    };
+    assert_eq!(s, XalignStatus::BadModel);
+    assert_eq!(
+        unsafe { xalign_arena_needed(b.as_slice().as_ptr(), bad.len()) },
+        0
+    );
+    let msg = unsafe { std::ffi::CStr::from_ptr(xalign_status_message(5)) };
+    assert_eq!(
+        msg.to_str().unwrap(),
+        "arena smaller than xalign_arena_needed"
+    );
+}
