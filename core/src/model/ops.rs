@@ -192,8 +192,13 @@ impl Bound<'_> {
     }
 }
 
+/// Parameter word `k` (0 past the end: `bind` only reads the op's own words, which the parser
+/// checked are present, and this keeps a slip from being a panic).
 fn word(p: &[u8], k: usize) -> i32 {
-    i32::from_le_bytes([p[4 * k], p[4 * k + 1], p[4 * k + 2], p[4 * k + 3]])
+    match p.get(4 * k..4 * k + 4) {
+        Some(b) => i32::from_le_bytes([b[0], b[1], b[2], b[3]]),
+        None => 0,
+    }
 }
 
 fn uword(p: &[u8], k: usize, fault: ModelError) -> Result<usize, ModelError> {
@@ -278,32 +283,41 @@ pub(crate) fn bind<'m>(
             let shift: &'m [i32] =
                 bytemuck::try_cast_slice(shift).map_err(|_| fault(Fault::Alignment))?;
             let (_, zx) = activation(&x).ok_or(fault(Fault::Quant))?;
+            // The fused clamp's words follow the op's geometry words.
+            let (act_min, act_max) = act(match op {
+                Op::Conv2d => 9,
+                Op::TransposeConv2d => 10,
+                _ => 0,
+            })?;
+            let requant = Requant {
+                multipliers: mult,
+                shifts: shift,
+                output_zero_point: zo,
+                act_min,
+                act_max,
+            };
+            if op != Op::FullyConnected && (x.rank != 4 || w_info.rank != 4 || out.rank != 4) {
+                return Err(fault(Fault::Rank));
+            }
+            // Both convolutions start with stride h, w, dilation h, w, padding t, b, l, r.
+            let u = |k| uword(p, k, fault(Fault::Params));
+            let padding = || -> Result<Padding, ModelError> {
+                Ok(Padding {
+                    top: u(4)?,
+                    bottom: u(5)?,
+                    left: u(6)?,
+                    right: u(7)?,
+                })
+            };
             if op == Op::TransposeConv2d {
-                let (act_min, act_max) = act(10)?;
-                if x.rank != 4 || w_info.rank != 4 || out.rank != 4 {
-                    return Err(fault(Fault::Rank));
-                }
-                let u = |k| uword(p, k, fault(Fault::Params));
                 let params = TransposeConvParams {
                     stride_h: u(0)?,
                     stride_w: u(1)?,
                     dilation_h: u(2)?,
                     dilation_w: u(3)?,
-                    padding: Padding {
-                        top: u(4)?,
-                        bottom: u(5)?,
-                        left: u(6)?,
-                        right: u(7)?,
-                    },
+                    padding: padding()?,
                     output_padding_h: u(8)?,
                     output_padding_w: u(9)?,
-                };
-                let requant = Requant {
-                    multipliers: mult,
-                    shifts: shift,
-                    output_zero_point: zo,
-                    act_min,
-                    act_max,
                 };
                 let plan = TransposeConvPlan::new(
                     params,
@@ -318,30 +332,13 @@ pub(crate) fn bind<'m>(
                 shape_check(plan.output)?;
                 Kind::TransposeConv(plan)
             } else if op == Op::Conv2d {
-                let (act_min, act_max) = act(9)?;
-                if x.rank != 4 || w_info.rank != 4 || out.rank != 4 {
-                    return Err(fault(Fault::Rank));
-                }
-                let u = |k| uword(p, k, fault(Fault::Params));
                 let params = Conv2dParams {
                     stride_h: u(0)?,
                     stride_w: u(1)?,
                     dilation_h: u(2)?,
                     dilation_w: u(3)?,
-                    padding: Padding {
-                        top: u(4)?,
-                        bottom: u(5)?,
-                        left: u(6)?,
-                        right: u(7)?,
-                    },
+                    padding: padding()?,
                     groups: u(8)?,
-                };
-                let requant = Requant {
-                    multipliers: mult,
-                    shifts: shift,
-                    output_zero_point: zo,
-                    act_min,
-                    act_max,
                 };
                 let xs = x.shape4();
                 let ws = w_info.shape4();
@@ -351,7 +348,6 @@ pub(crate) fn bind<'m>(
                 shape_check(Shape4::new(xs.n, ho, wo, ws.n))?;
                 Kind::Conv(plan)
             } else {
-                let (act_min, act_max) = act(0)?;
                 if w_info.rank != 2 {
                     return Err(fault(Fault::Rank));
                 }
@@ -364,13 +360,6 @@ pub(crate) fn bind<'m>(
                 {
                     return Err(fault(Fault::Shape));
                 }
-                let requant = Requant {
-                    multipliers: mult,
-                    shifts: shift,
-                    output_zero_point: zo,
-                    act_min,
-                    act_max,
-                };
                 let plan =
                     MatMulPlan::fully_connected(rows, depth, units, zx, w8, 0, Some(bias), requant)
                         .map_err(kernel)?;

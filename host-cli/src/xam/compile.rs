@@ -1004,7 +1004,6 @@ fn lower_linear(cx: &mut Ctx<'_>, i: usize, node: &Node, skip: &mut [bool]) -> R
         QuantSpec::None,
     );
     let y = cx.arena(&out, qo).map_err(|e| err(node, e))?;
-    // The kernel's scratch, from its own plan.
     let requant = Requant {
         multipliers: &mult,
         shifts: &shift,
@@ -1013,29 +1012,31 @@ fn lower_linear(cx: &mut Ctx<'_>, i: usize, node: &Node, skip: &mut [bool]) -> R
         act_max: act_hi,
     };
     let xdims = cx.spec.tensors[x].dims.clone();
+    // The kernel's scratch, from its own plan. Both convolutions' words start with stride h,
+    // w, dilation h, w, padding t, b, l, r.
+    let p: Vec<usize> = params.iter().map(|&v| v as usize).collect();
+    let padding = || Padding {
+        top: p[4],
+        bottom: p[5],
+        left: p[6],
+        right: p[7],
+    };
+    let shape = |d: &[usize]| Shape4::new(d[0], d[1], d[2], d[3]);
     let scratch = if op == Op::TransposeConv2d {
-        let p = &params;
         let tp = xalign_core::kernels::transpose_conv::TransposeConvParams {
-            stride_h: p[0] as usize,
-            stride_w: p[1] as usize,
-            dilation_h: p[2] as usize,
-            dilation_w: p[3] as usize,
-            padding: Padding {
-                top: p[4] as usize,
-                bottom: p[5] as usize,
-                left: p[6] as usize,
-                right: p[7] as usize,
-            },
-            output_padding_h: p[8] as usize,
-            output_padding_w: p[9] as usize,
+            stride_h: p[0],
+            stride_w: p[1],
+            dilation_h: p[2],
+            dilation_w: p[3],
+            padding: padding(),
+            output_padding_h: p[8],
+            output_padding_w: p[9],
         };
-        let xs = Shape4::new(xdims[0], xdims[1], xdims[2], xdims[3]);
-        let fs = Shape4::new(dims[0], dims[1], dims[2], dims[3]);
         xalign_core::kernels::transpose_conv::TransposeConvPlan::new(
             tp,
-            xs,
+            shape(&xdims),
             zx,
-            fs,
+            shape(&dims),
             &wq,
             Some(&bq),
             requant,
@@ -1043,23 +1044,15 @@ fn lower_linear(cx: &mut Ctx<'_>, i: usize, node: &Node, skip: &mut [bool]) -> R
         .map_err(|e| err(node, e.to_string()))?
         .scratch_bytes
     } else if op == Op::Conv2d {
-        let p = &params;
         let cp = Conv2dParams {
-            stride_h: p[0] as usize,
-            stride_w: p[1] as usize,
-            dilation_h: p[2] as usize,
-            dilation_w: p[3] as usize,
-            padding: Padding {
-                top: p[4] as usize,
-                bottom: p[5] as usize,
-                left: p[6] as usize,
-                right: p[7] as usize,
-            },
-            groups: p[8] as usize,
+            stride_h: p[0],
+            stride_w: p[1],
+            dilation_h: p[2],
+            dilation_w: p[3],
+            padding: padding(),
+            groups: p[8],
         };
-        let xs = Shape4::new(xdims[0], xdims[1], xdims[2], xdims[3]);
-        let fs = Shape4::new(dims[0], dims[1], dims[2], dims[3]);
-        Conv2dPlan::new(cp, xs, zx, fs, &wq, Some(&bq), requant)
+        Conv2dPlan::new(cp, shape(&xdims), zx, shape(&dims), &wq, Some(&bq), requant)
             .map_err(|e| err(node, e.to_string()))?
             .scratch_bytes
     } else {
