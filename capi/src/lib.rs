@@ -203,6 +203,46 @@ fn describe(info: &xalign_core::model::TensorInfo, data: *mut u8) -> XalignTenso
     }
 }
 
+/// Fills `*out` with tensor `index` of a handle's inputs (`input`) or outputs.
+///
+/// # Safety
+/// `h` null or from `xalign_init` with its buffers alive; `out` null or writable.
+unsafe fn describe_io(
+    h: *mut core::ffi::c_void,
+    index: u32,
+    out: *mut XalignTensor,
+    input: bool,
+) -> XalignStatus {
+    // SAFETY: forwarded contract.
+    let h = match unsafe { handle(h) } {
+        Ok(h) => h,
+        Err(e) => return e,
+    };
+    if out.is_null() {
+        return XalignStatus::NullPointer;
+    }
+    let i = index as usize;
+    let it = &mut h.interpreter;
+    let info = if input {
+        it.input_info(i)
+    } else {
+        it.output_info(i)
+    };
+    let data = if input {
+        it.input_mut(i).map(|d| d.as_mut_ptr())
+    } else {
+        it.output(i).map(|d| d.as_ptr() as *mut u8)
+    };
+    match (info, data) {
+        (Ok(info), Ok(data)) => {
+            // SAFETY: `out` is non-null and writable.
+            unsafe { out.write(describe(&info, data)) };
+            XalignStatus::Ok
+        }
+        (Err(e), _) | (_, Err(e)) => status(e),
+    }
+}
+
 /// Graph input `index`: where to write it and how it is quantized.
 ///
 /// # Safety
@@ -214,24 +254,7 @@ pub unsafe extern "C" fn xalign_input(
     out: *mut XalignTensor,
 ) -> XalignStatus {
     // SAFETY: forwarded contract.
-    let h = match unsafe { handle(h) } {
-        Ok(h) => h,
-        Err(e) => return e,
-    };
-    if out.is_null() {
-        return XalignStatus::NullPointer;
-    }
-    let info = match h.interpreter.input_info(index as usize) {
-        Ok(i) => i,
-        Err(e) => return status(e),
-    };
-    let data = match h.interpreter.input_mut(index as usize) {
-        Ok(d) => d.as_mut_ptr(),
-        Err(e) => return status(e),
-    };
-    // SAFETY: `out` is non-null and writable.
-    unsafe { out.write(describe(&info, data)) };
-    XalignStatus::Ok
+    unsafe { describe_io(h, index, out, true) }
 }
 
 /// Graph output `index` after `xalign_invoke` (the pointer stays valid until the next invoke).
@@ -245,24 +268,7 @@ pub unsafe extern "C" fn xalign_output(
     out: *mut XalignTensor,
 ) -> XalignStatus {
     // SAFETY: forwarded contract.
-    let h = match unsafe { handle(h) } {
-        Ok(h) => h,
-        Err(e) => return e,
-    };
-    if out.is_null() {
-        return XalignStatus::NullPointer;
-    }
-    let info = match h.interpreter.output_info(index as usize) {
-        Ok(i) => i,
-        Err(e) => return status(e),
-    };
-    let data = match h.interpreter.output(index as usize) {
-        Ok(d) => d.as_ptr() as *mut u8,
-        Err(e) => return status(e),
-    };
-    // SAFETY: `out` is non-null and writable.
-    unsafe { out.write(describe(&info, data)) };
-    XalignStatus::Ok
+    unsafe { describe_io(h, index, out, false) }
 }
 
 /// Runs every node.

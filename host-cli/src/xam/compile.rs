@@ -166,17 +166,22 @@ impl Ctx<'_> {
 
     /// The consumer of `value` if it is a single Relu / Clip(0, hi) node: (its index, output,
     /// clamp in real units).
-    fn fused_activation(&self, value: &str, from: usize) -> Option<(usize, String, f32, f32)> {
+    /// The one node after `from` that reads `value`, if `value` has exactly one reader and is
+    /// not a graph output (the condition for fusing that reader into the producer).
+    fn single_consumer(&self, value: &str, from: usize) -> Option<(usize, &Node)> {
         if self.uses.get(value) != Some(&1) || self.graph.outputs.iter().any(|o| o.name == value) {
             return None;
         }
-        let (i, n) = self
-            .graph
+        self.graph
             .nodes
             .iter()
             .enumerate()
             .skip(from + 1)
-            .find(|(_, n)| n.inputs.iter().any(|x| x == value))?;
+            .find(|(_, n)| n.inputs.iter().any(|x| x == value))
+    }
+
+    fn fused_activation(&self, value: &str, from: usize) -> Option<(usize, String, f32, f32)> {
+        let (i, n) = self.single_consumer(value, from)?;
         match n.op.as_str() {
             "Relu" => Some((i, n.outputs[0].clone(), 0.0, f32::INFINITY)),
             "Clip" => {
@@ -195,16 +200,7 @@ impl Ctx<'_> {
     /// The consumer of `value` if it is a single Add of a constant vector: (its index, output,
     /// the vector).
     fn fused_bias(&self, value: &str, from: usize) -> Option<(usize, String, Vec<f32>)> {
-        if self.uses.get(value) != Some(&1) || self.graph.outputs.iter().any(|o| o.name == value) {
-            return None;
-        }
-        let (i, n) = self
-            .graph
-            .nodes
-            .iter()
-            .enumerate()
-            .skip(from + 1)
-            .find(|(_, n)| n.inputs.iter().any(|x| x == value))?;
+        let (i, n) = self.single_consumer(value, from)?;
         if n.op != "Add" || n.inputs.len() != 2 {
             return None;
         }
@@ -360,6 +356,17 @@ fn ints(node: &Node, name: &str, default: &[i64]) -> Result<Vec<usize>, Error> {
     let v = node.ints(name)?.unwrap_or_else(|| default.to_vec());
     v.iter()
         .map(|&x| usize::try_from(x).map_err(|_| node.invalid_attr(name, "negative")))
+        .collect()
+}
+
+/// A convolution's parameter words: stride h, w, dilation h, w, padding top, bottom, left,
+/// right (from ONNX's `[top, left, bottom, right]` pads), then `extra`, then the clamp.
+fn conv_words(s: &[usize], d: &[usize], p: &[usize], extra: &[usize], act: (i32, i32)) -> Vec<i32> {
+    [s[0], s[1], d[0], d[1], p[0], p[2], p[1], p[3]]
+        .iter()
+        .chain(extra)
+        .map(|&v| v as i32)
+        .chain([act.0, act.1])
         .collect()
 }
 
@@ -820,137 +827,90 @@ fn lower_linear(cx: &mut Ctx<'_>, i: usize, node: &Node, skip: &mut [bool]) -> R
         .map(|t| t.shape.clone())
         .or_else(|| cx.shape(&node.inputs[1]).map(|s| s.to_vec()))
         .ok_or_else(|| err(node, "weights without a shape"))?;
-    let (rows_w, ohwi, dims, params, op): (usize, Vec<f32>, Vec<usize>, Vec<i32>, Op) = if node.op
-        == "ConvTranspose"
-    {
-        node.check_attrs(&[
-            "strides",
-            "pads",
-            "dilations",
-            "group",
-            "kernel_shape",
-            "auto_pad",
-            "output_padding",
-        ])?;
-        no_auto_pad(node)?;
-        if node.int("group", 1)? != 1 {
-            return Err(unsupported(node, "grouped ConvTranspose"));
-        }
-        let [ci, o, kh, kw] = wshape[..] else {
-            return Err(unsupported(node, "only 2-D ConvTranspose"));
-        };
-        let s = ints(node, "strides", &[1, 1])?;
-        let d = ints(node, "dilations", &[1, 1])?;
-        let p = ints(node, "pads", &[0, 0, 0, 0])?;
-        let op_ = ints(node, "output_padding", &[0, 0])?;
-        let t = crate::int8::convt_to_ohwi(&w, ci, o, kh, kw);
-        let v = |u: usize| u as i32;
-        (
-            o,
-            t,
-            vec![o, kh, kw, ci],
-            vec![
-                v(s[0]),
-                v(s[1]),
-                v(d[0]),
-                v(d[1]),
-                v(p[0]),
-                v(p[2]),
-                v(p[1]),
-                v(p[3]),
-                v(op_[0]),
-                v(op_[1]),
-                act_lo,
-                act_hi,
-            ],
-            Op::TransposeConv2d,
-        )
-    } else if node.op == "Conv" {
-        node.check_attrs(&[
-            "strides",
-            "pads",
-            "dilations",
-            "group",
-            "kernel_shape",
-            "auto_pad",
-        ])?;
-        no_auto_pad(node)?;
-        let [o, ci, kh, kw] = wshape[..] else {
-            return Err(unsupported(node, "only 2-D convolution"));
-        };
-        let s = ints(node, "strides", &[1, 1])?;
-        let d = ints(node, "dilations", &[1, 1])?;
-        let p = ints(node, "pads", &[0, 0, 0, 0])?;
-        let g = node.int("group", 1)? as usize;
-        let mut t = vec![0.0f32; w.len()];
-        for a in 0..o {
-            for c in 0..ci {
-                for y in 0..kh {
-                    for z in 0..kw {
-                        t[((a * kh + y) * kw + z) * ci + c] = w[((a * ci + c) * kh + y) * kw + z];
-                    }
+    let (rows_w, ohwi, dims, params, op): (usize, Vec<f32>, Vec<usize>, Vec<i32>, Op) =
+        if node.op == "ConvTranspose" {
+            node.check_attrs(&[
+                "strides",
+                "pads",
+                "dilations",
+                "group",
+                "kernel_shape",
+                "auto_pad",
+                "output_padding",
+            ])?;
+            no_auto_pad(node)?;
+            if node.int("group", 1)? != 1 {
+                return Err(unsupported(node, "grouped ConvTranspose"));
+            }
+            let [ci, o, kh, kw] = wshape[..] else {
+                return Err(unsupported(node, "only 2-D ConvTranspose"));
+            };
+            let s = ints(node, "strides", &[1, 1])?;
+            let d = ints(node, "dilations", &[1, 1])?;
+            let p = ints(node, "pads", &[0, 0, 0, 0])?;
+            let op_ = ints(node, "output_padding", &[0, 0])?;
+            let t = crate::int8::convt_to_ohwi(&w, ci, o, kh, kw);
+            let words = conv_words(&s, &d, &p, &[op_[0], op_[1]], (act_lo, act_hi));
+            (o, t, vec![o, kh, kw, ci], words, Op::TransposeConv2d)
+        } else if node.op == "Conv" {
+            node.check_attrs(&[
+                "strides",
+                "pads",
+                "dilations",
+                "group",
+                "kernel_shape",
+                "auto_pad",
+            ])?;
+            no_auto_pad(node)?;
+            let [o, ci, kh, kw] = wshape[..] else {
+                return Err(unsupported(node, "only 2-D convolution"));
+            };
+            let s = ints(node, "strides", &[1, 1])?;
+            let d = ints(node, "dilations", &[1, 1])?;
+            let p = ints(node, "pads", &[0, 0, 0, 0])?;
+            let g = node.int("group", 1)? as usize;
+            let t = crate::int8::oihw_to_ohwi(&w, o, ci, kh, kw);
+            let words = conv_words(&s, &d, &p, &[g], (act_lo, act_hi));
+            (o, t, vec![o, kh, kw, ci], words, Op::Conv2d)
+        } else {
+            let trans_b = if node.op == "Gemm" {
+                node.check_attrs(&["alpha", "beta", "transA", "transB"])?;
+                if node.float("alpha", 1.0)? != 1.0
+                    || node.float("beta", 1.0)? != 1.0
+                    || node.int("transA", 0)? != 0
+                {
+                    return Err(unsupported(
+                        node,
+                        "only Gemm with alpha = beta = 1, transA = 0",
+                    ));
+                }
+                node.int("transB", 0)? != 0
+            } else {
+                false
+            };
+            let [a, b] = wshape[..] else {
+                return Err(unsupported(node, "weights must be 2-D"));
+            };
+            // Rows [units, depth].
+            let (units, depth) = if trans_b { (a, b) } else { (b, a) };
+            let mut t = vec![0.0f32; w.len()];
+            for u in 0..units {
+                for k in 0..depth {
+                    t[u * depth + k] = if trans_b {
+                        w[u * depth + k]
+                    } else {
+                        w[k * units + u]
+                    };
                 }
             }
-        }
-        let v = |u: usize| u as i32;
-        (
-            o,
-            t,
-            vec![o, kh, kw, ci],
-            vec![
-                v(s[0]),
-                v(s[1]),
-                v(d[0]),
-                v(d[1]),
-                v(p[0]),
-                v(p[2]),
-                v(p[1]),
-                v(p[3]),
-                v(g),
-                act_lo,
-                act_hi,
-            ],
-            Op::Conv2d,
-        )
-    } else {
-        let trans_b = if node.op == "Gemm" {
-            node.check_attrs(&["alpha", "beta", "transA", "transB"])?;
-            if node.float("alpha", 1.0)? != 1.0
-                || node.float("beta", 1.0)? != 1.0
-                || node.int("transA", 0)? != 0
-            {
-                return Err(unsupported(
-                    node,
-                    "only Gemm with alpha = beta = 1, transA = 0",
-                ));
-            }
-            node.int("transB", 0)? != 0
-        } else {
-            false
+            (
+                units,
+                t,
+                vec![units, depth],
+                vec![act_lo, act_hi],
+                Op::FullyConnected,
+            )
         };
-        let [a, b] = wshape[..] else {
-            return Err(unsupported(node, "weights must be 2-D"));
-        };
-        // Rows [units, depth].
-        let (units, depth) = if trans_b { (a, b) } else { (b, a) };
-        let mut t = vec![0.0f32; w.len()];
-        for u in 0..units {
-            for k in 0..depth {
-                t[u * depth + k] = if trans_b {
-                    w[u * depth + k]
-                } else {
-                    w[k * units + u]
-                };
-            }
-        }
-        (
-            units,
-            t,
-            vec![units, depth],
-            vec![act_lo, act_hi],
-            Op::FullyConnected,
-        )
-    };
     let bias_f = if let Some(b) = matmul_bias {
         b
     } else if node.inputs.len() > 2 && !node.inputs[2].is_empty() {

@@ -38,12 +38,11 @@ pub struct Int8Result {
 }
 
 fn sets(dir: &Path) -> Vec<PathBuf> {
-    let mut v: Vec<PathBuf> = (0..)
+    // In numeric order (a lexicographic sort would put set 10 before set 2).
+    (0..)
         .map(|k| dir.join(format!("test_data_set_{k}")))
         .take_while(|p| p.is_dir())
-        .collect();
-    v.sort();
-    v
+        .collect()
 }
 
 /// Runs one case.
