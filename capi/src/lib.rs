@@ -144,7 +144,7 @@ pub unsafe extern "C" fn xalign_init(
         }
         return XalignStatus::ArenaTooSmall;
     }
-    if arena as usize % 16 != 0 {
+    if !(arena as usize).is_multiple_of(16) {
         return XalignStatus::Misaligned;
     }
     // SAFETY: `arena` is valid for `arena_len ≥ XALIGN_HANDLE_BYTES + plan` writable bytes,

@@ -139,7 +139,8 @@ pub fn inverse_sqrt_q46(q: u64) -> i64 {
         return 0;
     }
     let sq = ((q as u128) << 40).isqrt(); // ≥ 2^20
-    (((1u128 << 66) + sq / 2) / sq) as i64
+                                          // `checked_div`: sq ≥ 2^20 here; it keeps a division panic out of the build.
+    ((1u128 << 66) + sq / 2).checked_div(sq).unwrap_or(0) as i64
 }
 
 #[cfg(test)]

@@ -1,40 +1,56 @@
-//! Small `wide` helpers shared by the fast paths. Loads go through fixed-size arrays from
-//! `chunks_exact`, so no bounds check survives and nothing can panic.
+//! Small `wide` helpers shared by the fast paths. Loads take fixed-size arrays (from `as_chunks`,
+//! `first_chunk` or [`chunk8`]), so no bounds check is left to fail and nothing can panic.
 
 use wide::{i16x16, i32x8, i8x16};
 
 /// Sign-extends 16 int8 values to i16 lanes.
 #[inline(always)]
-pub fn widen_i8x16(chunk: &[i8]) -> i16x16 {
-    let mut a = [0i8; 16];
-    a.copy_from_slice(&chunk[..16]);
-    i16x16::from_i8x16(i8x16::from(a))
+pub fn widen_i8x16(chunk: &[i8; 16]) -> i16x16 {
+    i16x16::from_i8x16(i8x16::from(*chunk))
 }
 
 /// Loads 16 i16 values.
 #[inline(always)]
-pub fn load_i16x16(chunk: &[i16]) -> i16x16 {
-    let mut a = [0i16; 16];
-    a.copy_from_slice(&chunk[..16]);
-    i16x16::from(a)
+pub fn load_i16x16(chunk: &[i16; 16]) -> i16x16 {
+    i16x16::from(*chunk)
 }
 
 /// Loads 8 i32 values.
 #[inline(always)]
-pub fn load_i32x8(chunk: &[i32]) -> i32x8 {
-    let mut a = [0i32; 8];
-    a.copy_from_slice(&chunk[..8]);
-    i32x8::from(a)
+pub fn load_i32x8(chunk: &[i32; 8]) -> i32x8 {
+    i32x8::from(*chunk)
 }
 
 /// Sign-extends 8 int8 values to i32 lanes.
 #[inline(always)]
-pub fn widen_i8x8_to_i32(chunk: &[i8]) -> i32x8 {
-    let mut a = [0i32; 8];
-    for (d, &s) in a.iter_mut().zip(chunk) {
-        *d = s as i32;
-    }
-    i32x8::from(a)
+pub fn widen_i8x8_to_i32(chunk: &[i8; 8]) -> i32x8 {
+    i32x8::from(chunk.map(i32::from))
+}
+
+/// The `N` values of `s` at `at..at + N`, or `None` past the end (every caller's plan has
+/// checked the range; the `Option` is what keeps the access free of a panic path).
+#[inline(always)]
+pub fn chunk_at<const N: usize, T>(s: &[T], at: usize) -> Option<&[T; N]> {
+    s.get(at..)?.first_chunk::<N>()
+}
+
+/// [`widen_i8x8_to_i32`] of `s[at..at + 8]`; zeros past the end (see [`chunk_at`]).
+#[inline(always)]
+pub fn widen_i8x8_at(s: &[i8], at: usize) -> i32x8 {
+    chunk_at::<8, i8>(s, at).map_or(i32x8::ZERO, widen_i8x8_to_i32)
+}
+
+/// `s[at..at + len]`, or an empty slice past the end (see [`chunk_at`]): loops over it then do
+/// nothing instead of reading out of bounds.
+#[inline(always)]
+pub fn part<T>(s: &[T], at: usize, len: usize) -> &[T] {
+    s.get(at..at.saturating_add(len)).unwrap_or(&[])
+}
+
+/// Mutable [`part`].
+#[inline(always)]
+pub fn part_mut<T>(s: &mut [T], at: usize, len: usize) -> &mut [T] {
+    s.get_mut(at..at.saturating_add(len)).unwrap_or(&mut [])
 }
 
 /// Takes `count` elements of `T` off the front of a byte scratch buffer (after aligning it),
@@ -63,44 +79,80 @@ pub const fn scratch_bytes_for<T>(count: usize) -> usize {
 /// Dot products of one i16 patch (length padded to a multiple of 16, at least the rows' length)
 /// with four int8 rows of equal length `k`, each row offset by `−row_zp` (an i16 in −255..=255
 /// after the subtraction, so every `pmaddwd` pair sum fits in i32).
+///
+/// Chunks come from `as_chunks`, so no access can go out of bounds: a patch or row shorter than
+/// the contract says ends the sums early (the plans make that impossible) instead of panicking.
 #[inline(always)]
 pub fn dot4(patch: &[i16], row_zp: i32, rows: [&[i8]; 4]) -> [i32; 4] {
-    let k = rows[0].len();
-    let full = k / 16;
     let zp = i16x16::splat(row_zp as i16);
+    let (pc, _) = patch.as_chunks::<16>();
+    let [(r0, t0), (r1, t1), (r2, t2), (r3, t3)] = rows.map(|r| r.as_chunks::<16>());
     let mut acc = [i32x8::ZERO; 4];
-    for j in 0..full {
-        let pv = load_i16x16(&patch[j * 16..]);
-        for r in 0..4 {
-            acc[r] += pv.dot(widen_i8x16(&rows[r][j * 16..]) - zp);
-        }
+    for ((((p, w0), w1), w2), w3) in pc.iter().zip(r0).zip(r1).zip(r2).zip(r3) {
+        let pv = load_i16x16(p);
+        acc[0] += pv.dot(widen_i8x16(w0) - zp);
+        acc[1] += pv.dot(widen_i8x16(w1) - zp);
+        acc[2] += pv.dot(widen_i8x16(w2) - zp);
+        acc[3] += pv.dot(widen_i8x16(w3) - zp);
     }
+    let tail = pc.get(r0.len()).map_or(&[][..], |c| &c[..]);
     let mut out = [0i32; 4];
-    for r in 0..4 {
-        let mut s = acc[r].reduce_add();
-        for t in full * 16..k {
-            s += patch[t] as i32 * (rows[r][t] as i32 - row_zp);
-        }
-        out[r] = s;
+    for ((o, a), t) in out.iter_mut().zip(acc).zip([t0, t1, t2, t3]) {
+        *o = a.reduce_add() + tail_dot(tail, row_zp, t);
     }
     out
+}
+
+/// The scalar part of a dot product past the last full chunk of 16.
+#[inline(always)]
+fn tail_dot(patch: &[i16], row_zp: i32, row: &[i8]) -> i32 {
+    patch
+        .iter()
+        .zip(row)
+        .map(|(&p, &w)| p as i32 * (w as i32 - row_zp))
+        .sum()
 }
 
 /// One-row version of [`dot4`].
 #[inline(always)]
 pub fn dot1(patch: &[i16], row_zp: i32, row: &[i8]) -> i32 {
-    let k = row.len();
-    let full = k / 16;
     let zp = i16x16::splat(row_zp as i16);
+    let (pc, _) = patch.as_chunks::<16>();
+    let (rc, rt) = row.as_chunks::<16>();
     let mut acc = i32x8::ZERO;
-    for j in 0..full {
-        acc += load_i16x16(&patch[j * 16..]).dot(widen_i8x16(&row[j * 16..]) - zp);
+    for (p, w) in pc.iter().zip(rc) {
+        acc += load_i16x16(p).dot(widen_i8x16(w) - zp);
     }
-    let mut s = acc.reduce_add();
-    for t in full * 16..k {
-        s += patch[t] as i32 * (row[t] as i32 - row_zp);
+    let tail = pc.get(rc.len()).map_or(&[][..], |c| &c[..]);
+    acc.reduce_add() + tail_dot(tail, row_zp, rt)
+}
+
+/// `store(&mut out[u], dot(patch, row u), u)` for each row (four rows per [`dot4`] pass, then
+/// [`dot1`]), until either the rows or `out` run out. The one loop the dense kernels share.
+#[inline(always)]
+pub fn dot_rows<'r, T>(
+    patch: &[i16],
+    row_zp: i32,
+    mut rows: impl Iterator<Item = &'r [i8]>,
+    out: &mut [T],
+    mut store: impl FnMut(&mut T, i32, usize),
+) {
+    let (quads, tail) = out.as_chunks_mut::<4>();
+    let full = 4 * quads.len();
+    for (q, d) in quads.iter_mut().enumerate() {
+        let (Some(r0), Some(r1), Some(r2), Some(r3)) =
+            (rows.next(), rows.next(), rows.next(), rows.next())
+        else {
+            return;
+        };
+        let accs = dot4(patch, row_zp, [r0, r1, r2, r3]);
+        for j in 0..4 {
+            store(&mut d[j], accs[j], 4 * q + j);
+        }
     }
-    s
+    for (j, (d, r)) in tail.iter_mut().zip(rows).enumerate() {
+        store(d, dot1(patch, row_zp, r), full + j);
+    }
 }
 
 /// `MultiplyByQuantizedMultiplier` on eight lanes with one (multiplier, shift), bit-identical to
@@ -173,30 +225,33 @@ pub fn rounding_divide_by_pot_x8(x: i32x8, exponent: i32) -> i32x8 {
 /// each patch chunk loaded once and used four times): `out[p][r]`, same contract as [`dot4`].
 #[inline(always)]
 pub fn dot4x2(p0: &[i16], p1: &[i16], row_zp: i32, rows: [&[i8]; 4]) -> [[i32; 4]; 2] {
-    let k = rows[0].len();
-    let full = k / 16;
     let zp = i16x16::splat(row_zp as i16);
+    let (c0, _) = p0.as_chunks::<16>();
+    let (c1, _) = p1.as_chunks::<16>();
+    let [(r0, t0), (r1, t1), (r2, t2), (r3, t3)] = rows.map(|r| r.as_chunks::<16>());
     let mut a0 = [i32x8::ZERO; 4];
     let mut a1 = [i32x8::ZERO; 4];
-    for j in 0..full {
-        let v0 = load_i16x16(&p0[j * 16..]);
-        let v1 = load_i16x16(&p1[j * 16..]);
-        for r in 0..4 {
-            let w = widen_i8x16(&rows[r][j * 16..]) - zp;
-            a0[r] += v0.dot(w);
-            a1[r] += v1.dot(w);
-        }
+    for (((((x0, x1), w0), w1), w2), w3) in c0.iter().zip(c1).zip(r0).zip(r1).zip(r2).zip(r3) {
+        let (v0, v1) = (load_i16x16(x0), load_i16x16(x1));
+        let w = widen_i8x16(w0) - zp;
+        a0[0] += v0.dot(w);
+        a1[0] += v1.dot(w);
+        let w = widen_i8x16(w1) - zp;
+        a0[1] += v0.dot(w);
+        a1[1] += v1.dot(w);
+        let w = widen_i8x16(w2) - zp;
+        a0[2] += v0.dot(w);
+        a1[2] += v1.dot(w);
+        let w = widen_i8x16(w3) - zp;
+        a0[3] += v0.dot(w);
+        a1[3] += v1.dot(w);
     }
+    let tail0 = c0.get(r0.len()).map_or(&[][..], |c| &c[..]);
+    let tail1 = c1.get(r0.len()).map_or(&[][..], |c| &c[..]);
     let mut out = [[0i32; 4]; 2];
-    for r in 0..4 {
-        let (mut s0, mut s1) = (a0[r].reduce_add(), a1[r].reduce_add());
-        for t in full * 16..k {
-            let w = rows[r][t] as i32 - row_zp;
-            s0 += p0[t] as i32 * w;
-            s1 += p1[t] as i32 * w;
-        }
-        out[0][r] = s0;
-        out[1][r] = s1;
+    for (r, t) in [t0, t1, t2, t3].into_iter().enumerate() {
+        out[0][r] = a0[r].reduce_add() + tail_dot(tail0, row_zp, t);
+        out[1][r] = a1[r].reduce_add() + tail_dot(tail1, row_zp, t);
     }
     out
 }

@@ -158,7 +158,7 @@ impl Header {
             let len = u32_at(bytes, 44 + 8 * i) as usize;
             let in_bounds =
                 off >= HEADER_BYTES && off.checked_add(len).is_some_and(|e| e <= file_len);
-            if !in_bounds || off % ALIGN != 0 {
+            if !in_bounds || !off.is_multiple_of(ALIGN) {
                 return Err(ModelError::Section { section: i as u8 });
             }
             *s = (off, len);
@@ -205,13 +205,13 @@ impl Header {
                 return Err(ModelError::Section { section: s as u8 });
             }
         }
-        if h.sections[Section::NodeIo as usize].1 % 2 != 0 {
+        if !h.sections[Section::NodeIo as usize].1.is_multiple_of(2) {
             return Err(ModelError::Section {
                 section: Section::NodeIo as u8,
             });
         }
-        let scratch_ok = h.arena_bytes % ALIGN == 0
-            && h.scratch_offset % ALIGN == 0
+        let scratch_ok = h.arena_bytes.is_multiple_of(ALIGN)
+            && h.scratch_offset.is_multiple_of(ALIGN)
             && h.scratch_offset
                 .checked_add(h.scratch_bytes)
                 .is_some_and(|e| e <= h.arena_bytes);
@@ -330,6 +330,12 @@ impl TensorInfo {
         self.dims[..self.rank.min(4)].iter().product()
     }
 
+    /// The innermost dimension (the rank is 1..=4 after decoding; the clamp lets the compiler
+    /// see the index is in bounds).
+    pub fn last_dim(&self) -> usize {
+        self.dims[self.rank.clamp(1, 4) - 1]
+    }
+
     /// The dims as NHWC, padding a lower rank with leading 1s.
     pub fn shape4(&self) -> crate::Shape4 {
         let mut d = [1usize; 4];
@@ -382,7 +388,7 @@ impl TensorInfo {
         if elements.checked_mul(dtype.size()) != Some(bytes) || bytes > i32::MAX as usize {
             return Err(fault(Fault::Size));
         }
-        if offset % ALIGN != 0 {
+        if !offset.is_multiple_of(ALIGN) {
             return Err(fault(Fault::Alignment));
         }
         let end = offset.checked_add(bytes).ok_or(fault(Fault::Bounds))?;
@@ -417,7 +423,7 @@ impl TensorInfo {
                 let axis = rec[40] as usize;
                 let scales = u32_at(rec, 36) as usize;
                 let ok = axis < rank
-                    && scales % 4 == 0
+                    && scales.is_multiple_of(4)
                     && scales
                         .checked_add(4 * dims[axis])
                         .is_some_and(|e| e <= consts_len);

@@ -38,25 +38,30 @@ impl<'x> Rest<'x> {
 /// guarantees; empty ones allowed) and the read-only rest. `None` if two overlap or one leaves
 /// the arena.
 fn carve(arena: &mut [u8], ranges: [(usize, usize); 3]) -> Option<([&mut [u8]; 3], Rest<'_>)> {
-    let mut order = [0usize, 1, 2];
-    order.sort_unstable_by_key(|&i| ranges[i]);
+    // The three ranges in arena order (three compare-and-swaps: a library sort would bring
+    // index checks the optimizer cannot remove).
+    let mut order = [(ranges[0], 0usize), (ranges[1], 1), (ranges[2], 2)];
+    for (a, b) in [(0, 1), (1, 2), (0, 1)] {
+        if order[a].0 > order[b].0 {
+            order.swap(a, b);
+        }
+    }
     let mut rest: &mut [u8] = arena;
     let mut base = 0usize;
     let mut pieces: [(usize, &[u8]); 4] = [(0, &[]); 4];
     let mut outs: [&mut [u8]; 3] = [&mut [], &mut [], &mut []];
-    for (k, &i) in order.iter().enumerate() {
-        let (start, len) = ranges[i];
+    for (k, &((start, len), i)) in order.iter().enumerate() {
         let gap = start.checked_sub(base)?;
         if gap > rest.len() {
             return None;
         }
         let (g, r) = core::mem::take(&mut rest).split_at_mut(gap);
-        pieces[k] = (base, &*g);
+        *pieces.get_mut(k)? = (base, &*g);
         if len > r.len() {
             return None;
         }
         let (o, r) = r.split_at_mut(len);
-        outs[i] = o;
+        *outs.get_mut(i)? = o;
         rest = r;
         base = start + len;
     }
@@ -73,7 +78,7 @@ impl<'m, 'a> Interpreter<'m, 'a> {
                 actual: arena.len(),
             });
         }
-        if arena.as_ptr() as usize % ALIGN != 0 {
+        if !(arena.as_ptr() as usize).is_multiple_of(ALIGN) {
             return Err(ModelError::ArenaMisaligned);
         }
         Ok(Interpreter { model, arena })
@@ -170,7 +175,7 @@ impl<'m, 'a> Interpreter<'m, 'a> {
             Kind::Binary(p) => elementwise::eval(p, ins[0], ins[1], out),
             Kind::Pool(p) => pool::eval(p, ins[0], out),
             Kind::Resize(p) => resize::eval(p, ins[0], out),
-            Kind::Concat(p) => concat::eval(p, &ins[..bound.input_count], out),
+            Kind::Concat(p) => concat::eval(p, ins.get(..bound.input_count).unwrap_or(&[]), out),
             Kind::Lut(p) => lut::eval(p, ins[0], out),
             Kind::Softmax(p, unsigned) => softmax::eval(p, ins[0], out).map(|()| {
                 if *unsigned {

@@ -34,7 +34,7 @@ impl<'m> Model<'m> {
         if cfg!(target_endian = "big") {
             return Err(ModelError::BigEndian);
         }
-        if bytes.as_ptr() as usize % ALIGN != 0 {
+        if !(bytes.as_ptr() as usize).is_multiple_of(ALIGN) {
             return Err(ModelError::Misaligned);
         }
         let header = Header::parse(bytes)?;
@@ -93,13 +93,16 @@ impl<'m> Model<'m> {
 
     /// Node `n`'s record.
     pub fn node(&self, n: usize) -> Result<NodeInfo, ModelError> {
+        let missing = ModelError::Node {
+            node: n as u16,
+            fault: Fault::TensorId,
+        };
         if n >= self.header.node_count {
-            return Err(ModelError::Node {
-                node: n as u16,
-                fault: Fault::TensorId,
-            });
+            return Err(missing);
         }
-        let rec = &self.section(Section::Nodes)[n * NODE_BYTES..(n + 1) * NODE_BYTES];
+        let nodes = self.section(Section::Nodes);
+        let rec = crate::kernels::simd_util::chunk_at::<NODE_BYTES, u8>(nodes, n * NODE_BYTES)
+            .ok_or(missing)?;
         NodeInfo::decode(rec, n, &self.header)
     }
 
@@ -197,8 +200,15 @@ impl<'m> Model<'m> {
         let h = &self.header;
         // Tensors written so far: graph inputs, then each node's output. A fixed bitmap.
         let mut written = [0u64; format::MAX_TENSORS / 64];
-        let set = |w: &mut [u64; format::MAX_TENSORS / 64], t: usize| w[t / 64] |= 1 << (t % 64);
-        let get = |w: &[u64; format::MAX_TENSORS / 64], t: usize| w[t / 64] >> (t % 64) & 1 == 1;
+        // Ids are below MAX_TENSORS (the header check); `get` keeps the bitmap panic-free.
+        let set = |w: &mut [u64; format::MAX_TENSORS / 64], t: usize| {
+            if let Some(word) = w.get_mut(t / 64) {
+                *word |= 1 << (t % 64);
+            }
+        };
+        let get = |w: &[u64; format::MAX_TENSORS / 64], t: usize| {
+            w.get(t / 64).is_some_and(|word| word >> (t % 64) & 1 == 1)
+        };
         for i in 0..h.input_count {
             set(&mut written, self.input_id(i)?);
         }

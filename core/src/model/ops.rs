@@ -1,6 +1,9 @@
 //! The ops a model can hold, their parameters (little-endian i32 words, a fixed count per op,
 //! docs/model-format.md) and how each node becomes a kernel plan. [`bind`] is the one place that
 //! turns a node into a plan: the parser calls it to validate, the interpreter to run.
+//!
+//! Divisions by dimensions or parameters use `checked_div`: decoded dims are ≥ 1, and a zero
+//! from a hostile file becomes a size the kernel plan rejects, never a division panic.
 
 use super::error::{Fault, ModelError};
 use super::format::{DType, NodeInfo, Storage, TensorInfo};
@@ -266,7 +269,7 @@ pub(crate) fn bind<'m>(
         if t.storage != Storage::Arena {
             return Err(fault(Fault::Storage));
         }
-        inputs[input_count] = m.node_tensor(node, k);
+        *inputs.get_mut(input_count).ok_or(fault(Fault::Arity))? = m.node_tensor(node, k);
         input_count += 1;
         Ok(t)
     };
@@ -369,12 +372,12 @@ pub(crate) fn bind<'m>(
                 if w_info.rank != 2 {
                     return Err(fault(Fault::Rank));
                 }
-                let depth = x.dims[x.rank - 1];
+                let depth = x.last_dim();
                 let units = w_info.dims[0];
-                let rows = x.elements() / depth;
+                let rows = x.elements().checked_div(depth).unwrap_or(0);
                 if w_info.dims[1] != depth
-                    || out.dims[out.rank - 1] != units
-                    || out.elements() / units != rows
+                    || out.last_dim() != units
+                    || out.elements().checked_div(units).unwrap_or(0) != rows
                 {
                     return Err(fault(Fault::Shape));
                 }
@@ -511,11 +514,11 @@ pub(crate) fn bind<'m>(
             let b = constant(m, &tensor(2)?, DType::I64).ok_or(fault(Fault::Storage))?;
             let g: &'m [i32] = bytemuck::try_cast_slice(g).map_err(|_| fault(Fault::Alignment))?;
             let b: &'m [i64] = bytemuck::try_cast_slice(b).map_err(|_| fault(Fault::Alignment))?;
-            let c = x.dims[x.rank - 1];
+            let c = x.last_dim();
             let shift = u32::try_from(word(p, 0)).map_err(|_| fault(Fault::Params))?;
             let eps = f32::from_bits(word(p, 1) as u32);
             let plan = LayerNormPlan::new(
-                x.elements() / c,
+                x.elements().checked_div(c).unwrap_or(0),
                 c,
                 QuantParams {
                     scale: sx,
@@ -579,7 +582,7 @@ pub(crate) fn bind<'m>(
             }
             let ch = ctx.dims[3];
             let d = depth.dims[3];
-            if depth.dims[..3] != ctx.dims[..3] || out.elements() % ch != 0 {
+            if depth.dims[..3] != ctx.dims[..3] || out.elements().checked_rem(ch) != Some(0) {
                 return Err(fault(Fault::Shape));
             }
             let shape = TableShape {
@@ -691,11 +694,11 @@ pub(crate) fn bind<'m>(
                 bytemuck::try_cast_slice(mult).map_err(|_| fault(Fault::Alignment))?;
             let shift: &'m [i32] =
                 bytemuck::try_cast_slice(shift).map_err(|_| fault(Fault::Alignment))?;
-            let width = out.dims[out.rank - 1];
+            let width = out.last_dim();
             let heads = uword(p, 0, fault(Fault::Params))?;
             // Q, K, V and the output: the same token-major matrix shape.
             for t in [&q, &k, &v] {
-                if t.elements() != out.elements() || t.dims[t.rank - 1] != width {
+                if t.elements() != out.elements() || t.last_dim() != width {
                     return Err(fault(Fault::Shape));
                 }
             }
@@ -706,9 +709,9 @@ pub(crate) fn bind<'m>(
                 activation(t).map(|(scale, zero_point)| QuantParams { scale, zero_point })
             };
             let plan = AttentionPlan::new(
-                out.elements() / width,
+                out.elements().checked_div(width).unwrap_or(0),
                 heads,
-                width / heads,
+                width.checked_div(heads).unwrap_or(0),
                 qp(&q).ok_or(fault(Fault::Quant))?,
                 qp(&k).ok_or(fault(Fault::Quant))?,
                 qp(&v).ok_or(fault(Fault::Quant))?,
@@ -732,8 +735,14 @@ pub(crate) fn bind<'m>(
                 return Err(fault(Fault::Quant));
             }
             let beta = f32::from_bits(word(p, 0) as u32);
-            let depth = x.dims[x.rank - 1];
-            let plan = SoftmaxPlan::new(x.elements() / depth, depth, sx, beta).map_err(kernel)?;
+            let depth = x.last_dim();
+            let plan = SoftmaxPlan::new(
+                x.elements().checked_div(depth).unwrap_or(0),
+                depth,
+                sx,
+                beta,
+            )
+            .map_err(kernel)?;
             shape_check(x.shape4())?;
             Kind::Softmax(plan, unsigned_softmax)
         }

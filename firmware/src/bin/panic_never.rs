@@ -4,8 +4,8 @@
 //! not exist. If any panic path survives optimization, this image does not link.
 //!
 //! Build: `cargo build --release --bin panic_never --target thumbv7em-none-eabihf`
-//! (`firmware/panic_report.sh` lists the functions that still reach a panic, and fails if the
-//! list grows beyond `firmware/panic_sites.txt`.)
+//! (`firmware/panic_never.sh` runs it in CI; when the link fails it lists every remaining call to
+//! a panic entry point with its source chain.)
 #![no_std]
 #![no_main]
 
@@ -80,7 +80,7 @@ fn panic(_: &core::panic::PanicInfo) -> ! {
     unsafe { xalign_core_has_a_reachable_panic() }
 }
 
-/// `--features panic-report`: a handler that links, so `panic_report.sh` can list the functions
+/// `--features panic-report`: a handler that links, so `panic_never.sh` can list the call sites
 /// that still reach a panic entry point.
 #[cfg(feature = "panic-report")]
 #[panic_handler]

@@ -316,7 +316,7 @@ mod tests {
                 assert!(f.join("pv").join(format!("{cam}.png")).is_file());
             }
             let lidar = std::fs::read(f.join("lidar.bin")).unwrap();
-            assert!(!lidar.is_empty() && lidar.len() % 20 == 0);
+            assert!(!lidar.is_empty() && lidar.len().is_multiple_of(20));
             let calib: rig::Calibration =
                 serde_json::from_slice(&std::fs::read(f.join("calib.json")).unwrap()).unwrap();
             assert_eq!(calib, rig::Calibration::nuscenes_like(48, 27));

@@ -1,12 +1,14 @@
 //! `wide` fast path, bit-identical to [`super::reference`]: scores are the conv kernel's i16
-//! `pmaddwd` dot products (`dot4`: the query row as a patch against four key rows, both offset
+//! `pmaddwd` dot products (`dot_rows`: the query row as a patch against four key rows, both offset
 //! by their zero points, so |·| ≤ 255),
 //! the softmax row is the softmax kernel's fast path, and `P·V` accumulates eight output
 //! dimensions per i32 lane vector. Integer sums are exact: only the order of additions differs.
 
 use super::AttentionPlan;
 use crate::error::{Error, Result};
-use crate::kernels::simd_util::{dot1, dot4, load_i32x8, take_scratch, widen_i8x8_to_i32};
+use crate::kernels::simd_util::{
+    dot_rows, load_i32x8, part, part_mut, take_scratch, widen_i8x8_to_i32,
+};
 use crate::kernels::softmax;
 use wide::i32x8;
 
@@ -26,58 +28,55 @@ pub fn eval(
         actual: have,
     };
     let (n, dh) = (plan.tokens, plan.head_dim);
-    let width = plan.heads * dh;
+    let width = (plan.heads * dh).max(1);
     let (scores, rest) = take_scratch::<i32>(scratch, n + dh).ok_or_else(err)?;
-    let (scores, acc) = scores.split_at_mut(n);
+    let (scores, acc) = scores.split_at_mut_checked(n).ok_or_else(err)?;
     let (probs, rest) = take_scratch::<u16>(rest, n).ok_or_else(err)?;
     let (patch, _) = take_scratch::<i16>(rest, dh.div_ceil(16) * 16).ok_or_else(err)?;
     patch.fill(0);
     let (zq, zk, zv) = (plan.q.zero_point, plan.k.zero_point, plan.v.zero_point);
     let zv8 = i32x8::splat(zv);
-    let full = dh / 8 * 8;
+    // Token rows are `width` wide; head h is the run `h·dh .. (h + 1)·dh` of each (every access
+    // is a chunk or a `run`, which the plan's checked lengths keep in bounds; see simd_util).
     for h in 0..plan.heads {
-        for i in 0..n {
+        let head = |rows| head_rows(rows, width, h * dh, dh);
+        for (i, qi) in head(q).enumerate() {
             // The query row minus its zero point as an i16 patch; four keys per `pmaddwd` pass
             // (each key row offset by its zero point inside `dot4`).
-            let qi = &q[i * width + h * dh..][..dh];
             for (p, &x) in patch.iter_mut().zip(qi) {
                 *p = (x as i32 - zq) as i16;
             }
-            let key = |j: usize| &k[j * width + h * dh..][..dh];
-            let mut j = 0;
-            while j + 4 <= n {
-                let r = dot4(patch, zk, [key(j), key(j + 1), key(j + 2), key(j + 3)]);
-                scores[j..j + 4].copy_from_slice(&r);
-                j += 4;
-            }
-            while j < n {
-                scores[j] = dot1(patch, zk, key(j));
-                j += 1;
-            }
+            dot_rows(patch, zk, head(k), scores, |d, acc, _| *d = acc);
             softmax::simd::eval_scores(&plan.softmax, scores, probs)?;
             acc.fill(0);
-            for (j, &p) in probs.iter().enumerate() {
+            let (a8, a_tail) = acc.as_chunks_mut::<8>();
+            for (&p, vj) in probs.iter().zip(head(v)) {
                 let w = p as i32;
                 if w == 0 {
                     continue;
                 }
-                let vj = &v[j * width + h * dh..][..dh];
                 let w8 = i32x8::splat(w);
-                let mut d = 0;
-                while d < full {
-                    let upd = load_i32x8(&acc[d..]) + w8 * (widen_i8x8_to_i32(&vj[d..]) - zv8);
-                    acc[d..d + 8].copy_from_slice(&upd.to_array());
-                    d += 8;
+                let (v8, v_tail) = vj.as_chunks::<8>();
+                for (a, x) in a8.iter_mut().zip(v8) {
+                    *a = (load_i32x8(a) + w8 * (widen_i8x8_to_i32(x) - zv8)).to_array();
                 }
-                for d in full..dh {
-                    acc[d] += w * (vj[d] as i32 - zv);
+                for (a, &x) in a_tail.iter_mut().zip(v_tail) {
+                    *a += w * (x as i32 - zv);
                 }
             }
-            let o = &mut out[i * width + h * dh..][..dh];
-            for (dst, &a) in o.iter_mut().zip(acc.iter()) {
+            for (dst, &a) in part_mut(out, i * width + h * dh, dh)
+                .iter_mut()
+                .zip(acc.iter())
+            {
                 *dst = plan.requant.apply(a, 0);
             }
         }
     }
     Ok(())
+}
+
+/// Columns `at .. at + dh` (one head) of every `width`-wide token row.
+#[inline(always)]
+fn head_rows(rows: &[i8], width: usize, at: usize, dh: usize) -> impl Iterator<Item = &[i8]> {
+    rows.chunks_exact(width).map(move |r| part(r, at, dh))
 }

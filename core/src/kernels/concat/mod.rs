@@ -115,7 +115,8 @@ impl ConcatPlan {
     /// inputs' blocks in order.
     pub(crate) fn blocks(&self, i: usize) -> (usize, usize) {
         let ax = axis_index(self.axis);
-        let d = dims(self.inputs[i]);
+        // `i` < count ≤ the input array (checked by `new`); `get` keeps this panic-free.
+        let d = self.inputs.get(i).map_or([0; 4], |&s| dims(s));
         let outer: usize = d[..ax].iter().product();
         let inner: usize = d[ax..].iter().product();
         (outer, inner)

@@ -162,7 +162,7 @@ impl<'a> Conv2dPlan<'a> {
         check_len(weights.len(), filter.elements()?)?;
         check_zero_point_i8(input_zero_point)?;
         let groups = params.groups;
-        if groups == 0 || input.c % groups != 0 || filter.n % groups != 0 {
+        if groups == 0 || !input.c.is_multiple_of(groups) || !filter.n.is_multiple_of(groups) {
             return Err(Error::InvalidGroups);
         }
         if filter.c * groups != input.c {

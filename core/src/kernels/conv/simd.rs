@@ -10,7 +10,8 @@
 use super::{Conv2dPlan, ConvOut};
 use crate::error::{Error, Result};
 use crate::kernels::simd_util::{
-    dot1, dot4, dot4x2, load_i32x8, requant_x8, take_scratch, widen_i8x8_to_i32,
+    chunk_at, dot1, dot4x2, dot_rows, load_i32x8, part, part_mut, requant_x8, take_scratch,
+    widen_i8x8_to_i32,
 };
 use crate::tensor::{check_scratch, Shape4};
 use wide::{i16x8, i32x8};
@@ -26,13 +27,23 @@ pub(crate) fn scratch_elems(
         // Transposed weights, accumulators and the expanded input row, all i32.
         Some((0, taps * filter.n + 2 * filter.n))
     } else {
-        let k = taps * filter.c;
         // Two output pixels' patches (the micro-kernel runs pixel pairs).
-        Some((2 * groups * k.div_ceil(16) * 16, 0))
+        Some((2 * groups * padded16(taps * filter.c), 0))
     }
 }
 
+/// A patch length: `k` rounded up to a multiple of 16, and at least 16 (a chunk size the
+/// optimizer can see is non-zero; plans reject `k = 0` anyway).
+#[inline(always)]
+fn padded16(k: usize) -> usize {
+    k.div_ceil(16).max(1).saturating_mul(16)
+}
+
 /// Fast-path convolution.
+///
+/// Every access below goes through chunks, `get` or the `simd_util` chunk helpers, so no input
+/// can reach a panic: the plan has checked every length, and if one were wrong the loops would
+/// stop early instead of reading out of bounds (`firmware/panic_never.sh` proves it for the build).
 pub fn eval(
     plan: &Conv2dPlan<'_>,
     input: &[i8],
@@ -85,63 +96,104 @@ fn grouped<T: ConvOut>(
     let (fs, os, p) = (plan.filter, plan.output, plan.params);
     let have = scratch.len();
     let k = fs.h * fs.w * fs.c;
-    let k_pad = k.div_ceil(16) * 16;
+    let out_per_group = fs.n.checked_div(p.groups).unwrap_or(0);
+    if k == 0 || out_per_group == 0 || os.c == 0 {
+        return Err(Error::ZeroDimension);
+    }
+    let k_pad = padded16(k);
     let span = p.groups * k_pad;
     let (patches, _) =
         take_scratch::<i16>(scratch, 2 * span).ok_or_else(|| scratch_err(plan, have))?;
     patches.fill(0);
-    let (pa, pb) = patches.split_at_mut(span);
-    let out_per_group = fs.n / p.groups;
-    for b in 0..os.n {
-        for oy in 0..os.h {
-            let mut ox = 0;
-            while ox < os.w {
-                let pair = ox + 1 < os.w;
-                gather(plan, input, b, oy, ox, pa);
-                if pair {
-                    gather(plan, input, b, oy, ox + 1, pb);
-                }
-                let o0 = os.offset(b, oy, ox, 0);
-                for g in 0..p.groups {
-                    let pg0 = &pa[g * k_pad..(g + 1) * k_pad];
-                    let pg1 = &pb[g * k_pad..(g + 1) * k_pad];
-                    let mut co = g * out_per_group;
-                    let end = co + out_per_group;
-                    while co + 4 <= end {
-                        let rows = [
-                            row(plan, co, k),
-                            row(plan, co + 1, k),
-                            row(plan, co + 2, k),
-                            row(plan, co + 3, k),
-                        ];
-                        if pair {
-                            let accs = dot4x2(pg0, pg1, 0, rows);
-                            for j in 0..4 {
-                                output[o0 + co + j] = T::finish(plan, accs[0][j], co + j);
-                                output[o0 + os.c + co + j] = T::finish(plan, accs[1][j], co + j);
-                            }
-                        } else {
-                            let accs = dot4(pg0, 0, rows);
-                            for j in 0..4 {
-                                output[o0 + co + j] = T::finish(plan, accs[j], co + j);
-                            }
-                        }
-                        co += 4;
-                    }
-                    while co < end {
-                        let r = row(plan, co, k);
-                        output[o0 + co] = T::finish(plan, dot1(pg0, 0, r), co);
-                        if pair {
-                            output[o0 + os.c + co] = T::finish(plan, dot1(pg1, 0, r), co);
-                        }
-                        co += 1;
-                    }
-                }
-                ox += if pair { 2 } else { 1 };
-            }
+    let (pa, pb) = patches
+        .split_at_mut_checked(span)
+        .ok_or_else(|| scratch_err(plan, have))?;
+    // One output row of pixels at a time, in pixel pairs, then the odd last pixel.
+    let pixel_rows = output.chunks_exact_mut((os.w * os.c).max(1));
+    for (r, out_row) in pixel_rows.take(os.n * os.h).enumerate() {
+        let (b, oy) = (r / os.h.max(1), r % os.h.max(1));
+        let mut pairs = out_row.chunks_exact_mut((2 * os.c).max(1));
+        for (i, pair) in pairs.by_ref().enumerate() {
+            let (o0, o1) = pair.split_at_mut(os.c.min(pair.len()));
+            gather(plan, input, b, oy, 2 * i, pa);
+            gather(plan, input, b, oy, 2 * i + 1, pb);
+            pixel_pair(plan, k, pa, pb, o0, o1);
+        }
+        let last = pairs.into_remainder();
+        if !last.is_empty() {
+            gather(plan, input, b, oy, os.w - 1, pa);
+            pixel_one(plan, k, pa, last);
         }
     }
     Ok(())
+}
+
+/// Output channels of two pixels from their patches: four weight rows at a time against both
+/// patches (`dot4x2`), then the channels left over one row at a time.
+#[inline(always)]
+fn pixel_pair<T: ConvOut>(
+    plan: &Conv2dPlan<'_>,
+    k: usize,
+    pa: &[i16],
+    pb: &[i16],
+    o0: &mut [T],
+    o1: &mut [T],
+) {
+    let groups = groups_of(plan, k, pa, o0).zip(groups_of(plan, k, pb, o1));
+    for ((pg0, w, og0, co0), (pg1, _, og1, _)) in groups {
+        let mut rows = w.chunks_exact(k.max(1));
+        let (q0, t0) = og0.as_chunks_mut::<4>();
+        let (q1, t1) = og1.as_chunks_mut::<4>();
+        let quads = q0.len();
+        for (qi, (d0, d1)) in q0.iter_mut().zip(q1).enumerate() {
+            let (Some(r0), Some(r1), Some(r2), Some(r3)) =
+                (rows.next(), rows.next(), rows.next(), rows.next())
+            else {
+                break;
+            };
+            let accs = dot4x2(pg0, pg1, 0, [r0, r1, r2, r3]);
+            let co = co0 + 4 * qi;
+            for j in 0..4 {
+                d0[j] = T::finish(plan, accs[0][j], co + j);
+                d1[j] = T::finish(plan, accs[1][j], co + j);
+            }
+        }
+        for (j, ((d0, d1), r)) in t0.iter_mut().zip(t1).zip(rows).enumerate() {
+            let co = co0 + 4 * quads + j;
+            *d0 = T::finish(plan, dot1(pg0, 0, r), co);
+            *d1 = T::finish(plan, dot1(pg1, 0, r), co);
+        }
+    }
+}
+
+/// [`pixel_pair`] for one pixel.
+#[inline(always)]
+fn pixel_one<T: ConvOut>(plan: &Conv2dPlan<'_>, k: usize, pa: &[i16], o: &mut [T]) {
+    for (pg, w, og, co0) in groups_of(plan, k, pa, o) {
+        dot_rows(pg, 0, w.chunks_exact(k.max(1)), og, |d, acc, u| {
+            *d = T::finish(plan, acc, co0 + u)
+        });
+    }
+}
+
+/// Per group: (its patch, its weight rows, its output channels, its first channel index).
+#[inline(always)]
+fn groups_of<'p, 'o, 'w, T>(
+    plan: &Conv2dPlan<'w>,
+    k: usize,
+    patch: &'p [i16],
+    out: &'o mut [T],
+) -> impl Iterator<Item = (&'p [i16], &'w [i8], &'o mut [T], usize)> + use<'p, 'o, 'w, T> {
+    let per_group = (plan.filter.n / plan.params.groups.max(1)).max(1);
+    let (kp, span, weights) = (padded16(k), per_group * k, plan.weights);
+    // Enumerated rather than zipped: a zip of chunk iterators divides by the chunk size in a
+    // function LLVM may not inline, which would leave a division-by-zero panic path.
+    out.chunks_exact_mut(per_group)
+        .enumerate()
+        .map(move |(g, og)| {
+            let w = part(weights, g * span, span);
+            (part(patch, g * kp, kp), w, og, g * per_group)
+        })
 }
 
 /// Gathers output pixel (b, oy, ox)'s receptive field of every group into `patch`
@@ -150,36 +202,33 @@ fn grouped<T: ConvOut>(
 #[inline(always)]
 fn gather(plan: &Conv2dPlan<'_>, input: &[i8], b: usize, oy: usize, ox: usize, patch: &mut [i16]) {
     let (is, fs, p) = (plan.input, plan.filter, plan.params);
-    let k_pad = (fs.h * fs.w * fs.c).div_ceil(16) * 16;
+    let k_pad = padded16(fs.h * fs.w * fs.c);
+    let cg = fs.c;
     let zp = plan.input_zero_point;
     for ky in 0..fs.h {
         let iy = (oy * p.stride_h + ky * p.dilation_h) as isize - p.padding.top as isize;
         for kx in 0..fs.w {
             let ix = (ox * p.stride_w + kx * p.dilation_w) as isize - p.padding.left as isize;
-            let tap = (ky * fs.w + kx) * fs.c;
+            let tap = (ky * fs.w + kx) * cg;
             let inside = iy >= 0 && iy < is.h as isize && ix >= 0 && ix < is.w as isize;
+            // Group g's channels of this tap in the patch (`part_mut`: in bounds by the
+            // scratch sizing, panic-free either way).
             if inside {
                 // One contiguous run of all groups' channels.
-                let base = is.offset(b, iy as usize, ix as usize, 0);
-                let src = &input[base..base + is.c];
+                let src = part(input, is.offset(b, iy as usize, ix as usize, 0), is.c);
                 for g in 0..p.groups {
-                    let dst = &mut patch[g * k_pad + tap..g * k_pad + tap + fs.c];
-                    for (d, &s) in dst.iter_mut().zip(&src[g * fs.c..(g + 1) * fs.c]) {
+                    let dst = part_mut(patch, g * k_pad + tap, cg);
+                    for (d, &s) in dst.iter_mut().zip(part(src, g * cg, cg)) {
                         *d = (s as i32 - zp) as i16;
                     }
                 }
             } else {
                 for g in 0..p.groups {
-                    patch[g * k_pad + tap..g * k_pad + tap + fs.c].fill(0);
+                    part_mut(patch, g * k_pad + tap, cg).fill(0);
                 }
             }
         }
     }
-}
-
-#[inline(always)]
-fn row<'a>(plan: &Conv2dPlan<'a>, co: usize, k: usize) -> &'a [i8] {
-    &plan.weights[co * k..(co + 1) * k]
 }
 
 #[inline(always)]
@@ -197,19 +246,24 @@ fn depthwise(
     let have = scratch.len();
     let taps = fs.h * fs.w;
     let cout = fs.n;
-    let mult = cout / is.c;
+    if taps == 0 || is.c == 0 || cout == 0 {
+        return Err(Error::ZeroDimension);
+    }
+    let mult = (cout / is.c).max(1);
     let (wt, rest) =
         take_scratch::<i32>(scratch, taps * cout).ok_or_else(|| scratch_err(plan, have))?;
     let (acc, rest) = take_scratch::<i32>(rest, cout).ok_or_else(|| scratch_err(plan, have))?;
     let (xe, _) = take_scratch::<i32>(rest, cout).ok_or_else(|| scratch_err(plan, have))?;
     // [co][tap] -> [tap][co], once per call (cout·taps moves against os.h·os.w·cout·taps MACs).
-    for co in 0..cout {
-        for t in 0..taps {
-            wt[t * cout + co] = plan.weights[co * taps + t] as i32;
+    for (co, taps_of_co) in plan.weights.chunks_exact(taps).enumerate() {
+        for (wt_tap, &w) in wt.chunks_exact_mut(cout).zip(taps_of_co) {
+            if let Some(d) = wt_tap.get_mut(co) {
+                *d = w as i32;
+            }
         }
     }
     let zp = plan.input_zero_point;
-    let full = cout / 8;
+    let zpv = i32x8::splat(zp);
     for b in 0..os.n {
         for oy in 0..os.h {
             for ox in 0..os.w {
@@ -226,42 +280,39 @@ fn depthwise(
                         if ix < 0 || ix >= is.w as isize {
                             continue;
                         }
-                        let base = is.offset(b, iy as usize, ix as usize, 0);
-                        let src = &input[base..base + is.c];
-                        let wrow = &wt[(ky * fs.w + kx) * cout..(ky * fs.w + kx + 1) * cout];
+                        let src = part(input, is.offset(b, iy as usize, ix as usize, 0), is.c);
+                        let wrow = part(wt, (ky * fs.w + kx) * cout, cout);
+                        let (a8, a_tail) = acc.as_chunks_mut::<8>();
+                        let (w8, w_tail) = wrow.as_chunks::<8>();
                         if mult == 1 {
                             // Output channel co reads input channel co: no expansion needed.
-                            let zpv = i32x8::splat(zp);
-                            for j in 0..full {
-                                let r = j * 8..j * 8 + 8;
-                                let a = load_i32x8(&acc[r.clone()])
-                                    + (widen_i8x8_to_i32(&src[r.clone()]) - zpv)
-                                        * load_i32x8(&wrow[r.clone()]);
-                                acc[r].copy_from_slice(&a.to_array());
+                            let (s8, s_tail) = src.as_chunks::<8>();
+                            for ((a, s), w) in a8.iter_mut().zip(s8).zip(w8) {
+                                let sum =
+                                    load_i32x8(a) + (widen_i8x8_to_i32(s) - zpv) * load_i32x8(w);
+                                *a = sum.to_array();
                             }
-                            for co in full * 8..cout {
-                                acc[co] += (src[co] as i32 - zp) * wrow[co];
+                            for ((a, &s), &w) in a_tail.iter_mut().zip(s_tail).zip(w_tail) {
+                                *a += (s as i32 - zp) * w;
                             }
                             continue;
                         }
                         // Output channel ic·mult + j reads input channel ic.
-                        for (ic, chunk) in xe.chunks_exact_mut(mult).enumerate() {
-                            chunk.fill(src[ic] as i32 - zp);
+                        for (chunk, &s) in xe.chunks_exact_mut(mult).zip(src) {
+                            chunk.fill(s as i32 - zp);
                         }
-                        for j in 0..full {
-                            let r = j * 8..j * 8 + 8;
-                            let a = load_i32x8(&acc[r.clone()])
-                                + load_i32x8(&xe[r.clone()]) * load_i32x8(&wrow[r.clone()]);
-                            acc[r].copy_from_slice(&a.to_array());
+                        let (x8, x_tail) = xe.as_chunks::<8>();
+                        for ((a, x), w) in a8.iter_mut().zip(x8).zip(w8) {
+                            *a = (load_i32x8(a) + load_i32x8(x) * load_i32x8(w)).to_array();
                         }
-                        for co in full * 8..cout {
-                            acc[co] += xe[co] * wrow[co];
+                        for ((a, &x), &w) in a_tail.iter_mut().zip(x_tail).zip(w_tail) {
+                            *a += x * w;
                         }
                     }
                 }
-                let out_base = os.offset(b, oy, ox, 0);
-                for co in 0..cout {
-                    output[out_base + co] = finish(plan, acc[co], co);
+                let out = part_mut(output, os.offset(b, oy, ox, 0), cout);
+                for (co, (o, &a)) in out.iter_mut().zip(acc.iter()).enumerate() {
+                    *o = finish(plan, a, co);
                 }
             }
         }
@@ -285,22 +336,26 @@ fn depthwise_m1(
     let have = scratch.len();
     let taps = fs.h * fs.w;
     let c = fs.n;
+    if taps == 0 || c == 0 {
+        return Err(Error::ZeroDimension);
+    }
     let (wt, _) = take_scratch::<i16>(scratch, taps * c).ok_or_else(|| scratch_err(plan, have))?;
-    for co in 0..c {
-        for t in 0..taps {
-            wt[t * c + co] = plan.weights[co * taps + t] as i16;
+    for (co, taps_of_co) in plan.weights.chunks_exact(taps).enumerate() {
+        for (wt_tap, &w) in wt.chunks_exact_mut(c).zip(taps_of_co) {
+            if let Some(d) = wt_tap.get_mut(co) {
+                *d = w as i16;
+            }
         }
     }
     let zp = plan.input_zero_point;
-    let full = c / 8;
+    let zp16 = i16x8::splat(zp as i16);
     for b in 0..os.n {
         for oy in 0..os.h {
             let iy0 = (oy * p.stride_h) as isize - p.padding.top as isize;
             for ox in 0..os.w {
                 let ix0 = (ox * p.stride_w) as isize - p.padding.left as isize;
-                let ob = os.offset(b, oy, ox, 0);
-                // The in-bounds taps of this pixel: (tap index, input offset).
-                let mut tap_list = [(0usize, 0usize); MAX_DW_TAPS];
+                // The in-bounds taps of this pixel: (their weights, their input channels).
+                let mut tap_list: [(&[i16], &[i8]); MAX_DW_TAPS] = [(&[], &[]); MAX_DW_TAPS];
                 let mut n_taps = 0;
                 for ky in 0..fs.h {
                     let iy = iy0 + (ky * p.dilation_h) as isize;
@@ -310,41 +365,42 @@ fn depthwise_m1(
                     for kx in 0..fs.w {
                         let ix = ix0 + (kx * p.dilation_w) as isize;
                         if ix >= 0 && ix < is.w as isize {
-                            tap_list[n_taps] =
-                                (ky * fs.w + kx, is.offset(b, iy as usize, ix as usize, 0));
-                            n_taps += 1;
+                            if let Some(slot) = tap_list.get_mut(n_taps) {
+                                let base = is.offset(b, iy as usize, ix as usize, 0);
+                                *slot = (part(wt, (ky * fs.w + kx) * c, c), part(input, base, c));
+                                n_taps += 1;
+                            }
                         }
                     }
                 }
-                let tap_list = &tap_list[..n_taps];
-                for j in 0..full {
+                let tap_list = tap_list.get(..n_taps).unwrap_or(&[]);
+                let out = part_mut(output, os.offset(b, oy, ox, 0), c);
+                let (o8, o_tail) = out.as_chunks_mut::<8>();
+                for (j, o) in o8.iter_mut().enumerate() {
                     let mut acc = i32x8::ZERO;
-                    for &(t, base) in tap_list {
-                        let mut xa = [0i16; 8];
-                        for (d, &s) in xa.iter_mut().zip(&input[base + j * 8..base + j * 8 + 8]) {
-                            *d = s as i16 - zp as i16;
+                    for &(w, x) in tap_list {
+                        if let (Some(w), Some(x)) =
+                            (chunk_at::<8, _>(w, j * 8), chunk_at::<8, _>(x, j * 8))
+                        {
+                            let x = i16x8::from(x.map(i16::from)) - zp16;
+                            acc += x.mul_widen(i16x8::from(*w));
                         }
-                        let mut wa = [0i16; 8];
-                        wa.copy_from_slice(&wt[t * c + j * 8..t * c + j * 8 + 8]);
-                        acc += i16x8::from(xa).mul_widen(i16x8::from(wa));
                     }
-                    if let Some(bias) = plan.bias {
-                        let mut ba = [0i32; 8];
-                        ba.copy_from_slice(&bias[j * 8..j * 8 + 8]);
-                        acc += i32x8::from(ba);
+                    if let Some(bias) = plan.bias.and_then(|b| chunk_at::<8, _>(b, j * 8)) {
+                        acc += i32x8::from(*bias);
                     }
-                    output[ob + j * 8..ob + j * 8 + 8].copy_from_slice(&requant_x8(
-                        &plan.requant,
-                        acc,
-                        j * 8,
-                    ));
+                    *o = requant_x8(&plan.requant, acc, j * 8);
                 }
-                for co in full * 8..c {
+                let c0 = 8 * o8.len();
+                for (i, o) in o_tail.iter_mut().enumerate() {
+                    let co = c0 + i;
                     let mut acc = 0i32;
-                    for &(t, base) in tap_list {
-                        acc += (input[base + co] as i32 - zp) * wt[t * c + co] as i32;
+                    for &(w, x) in tap_list {
+                        if let (Some(&w), Some(&x)) = (w.get(co), x.get(co)) {
+                            acc += (x as i32 - zp) * w as i32;
+                        }
                     }
-                    output[ob + co] = finish(plan, acc, co);
+                    *o = finish(plan, acc, co);
                 }
             }
         }

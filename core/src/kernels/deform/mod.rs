@@ -207,7 +207,12 @@ impl<'a> DeformPlan<'a> {
         check_len(weights.len(), filter.elements()?)?;
         check_zero_point_i8(input_zero_point)?;
         let (g, og) = (params.groups, params.offset_groups);
-        if g == 0 || og == 0 || input.c % g != 0 || filter.n % g != 0 || input.c % og != 0 {
+        if g == 0
+            || og == 0
+            || !input.c.is_multiple_of(g)
+            || !filter.n.is_multiple_of(g)
+            || !input.c.is_multiple_of(og)
+        {
             return Err(Error::InvalidGroups);
         }
         if filter.c * g != input.c {

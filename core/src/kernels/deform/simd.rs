@@ -7,7 +7,7 @@
 
 use super::{DeformPlan, Tap, MAX_DEFORM_TAPS};
 use crate::error::{Error, Result};
-use crate::kernels::simd_util::{dot1, dot4, dot4x2, take_scratch, widen_i8x8_to_i32};
+use crate::kernels::simd_util::{dot1, dot4, dot4x2, take_scratch, widen_i8x8_at};
 use crate::tensor::check_scratch;
 use wide::i32x8;
 
@@ -129,7 +129,7 @@ fn build_patch(
                     let mut s = i32x8::ZERO;
                     for (corner, &wt) in corners.iter().zip(&tap.weight) {
                         if wt != 0 {
-                            let x = widen_i8x8_to_i32(&corner[cc..]) - zp;
+                            let x = widen_i8x8_at(corner, cc) - zp;
                             s += x * i32x8::splat(wt);
                         }
                     }

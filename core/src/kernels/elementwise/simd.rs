@@ -4,7 +4,7 @@
 
 use super::{BinaryOp, BinaryPlan};
 use crate::error::Result;
-use crate::kernels::simd_util::{mbqm_x8, widen_i8x8_to_i32};
+use crate::kernels::simd_util::{mbqm_x8, part, part_mut, widen_i8x8_at};
 use wide::i32x8;
 
 /// Fast-path binary op.
@@ -20,24 +20,25 @@ pub fn eval(plan: &BinaryPlan, a: &[i8], b: &[i8], output: &mut [i8]) -> Result<
                 let ia = sa.offset(pick(sa.n, n), pick(sa.h, y), pick(sa.w, x), 0);
                 let ib = sb.offset(pick(sb.n, n), pick(sb.h, y), pick(sb.w, x), 0);
                 let ob = so.offset(n, y, x, 0);
-                let ra = &a[ia..ia + sa.c];
-                let rb = &b[ib..ib + sb.c];
-                let out = &mut output[ob..ob + c];
+                let ra = part(a, ia, sa.c);
+                let rb = part(b, ib, sb.c);
                 let lanes = |r: &[i8], j: usize| -> i32x8 {
-                    if r.len() == 1 {
-                        i32x8::splat(r[0] as i32)
-                    } else {
-                        widen_i8x8_to_i32(&r[j * 8..j * 8 + 8])
+                    match r {
+                        [x] => i32x8::splat(*x as i32),
+                        _ => widen_i8x8_at(r, j * 8),
                     }
                 };
-                for j in 0..full {
-                    let v = lanes_op(plan, lanes(ra, j), lanes(rb, j)).to_array();
-                    for (d, &s) in out[j * 8..j * 8 + 8].iter_mut().zip(&v) {
-                        *d = s as i8;
-                    }
+                let (o8, o_tail) = part_mut(output, ob, c).as_chunks_mut::<8>();
+                for (j, o) in o8.iter_mut().enumerate() {
+                    *o = lanes_op(plan, lanes(ra, j), lanes(rb, j))
+                        .to_array()
+                        .map(|s| s as i8);
                 }
-                for k in full * 8..c {
-                    out[k] = plan.element(ra[pick(ra.len(), k)], rb[pick(rb.len(), k)]);
+                // A side of length 1 is broadcast along the row; `get` keeps the tail in bounds.
+                let at = |r: &[i8], k: usize| r.get(pick(r.len(), k)).copied().unwrap_or(0);
+                for (i, o) in o_tail.iter_mut().enumerate() {
+                    let k = full * 8 + i;
+                    *o = plan.element(at(ra, k), at(rb, k));
                 }
             }
         }

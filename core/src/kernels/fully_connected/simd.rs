@@ -4,7 +4,7 @@
 
 use super::MatMulPlan;
 use crate::error::{Error, Result};
-use crate::kernels::simd_util::{dot1, dot4, take_scratch};
+use crate::kernels::simd_util::{dot_rows, part, part_mut, take_scratch};
 use crate::tensor::check_scratch;
 
 /// Fast-path batched matmul.
@@ -26,33 +26,24 @@ pub fn eval_matmul(
         actual: have,
     })?;
     row.fill(0);
-    let finish = |acc: i32, u: usize| plan.requant.apply_biased(acc, plan.bias, u);
+    let finish = |d: &mut i8, acc: i32, u: usize| *d = plan.requant.apply_biased(acc, plan.bias, u);
+    let (units, rows) = (s.units, s.rows);
     for b in 0..s.batches {
-        let rb = &rhs[b * s.units * d..(b + 1) * s.units * d];
-        for r in 0..s.rows {
-            let src = &lhs[(b * s.rows + r) * d..(b * s.rows + r + 1) * d];
-            for (dst, &x) in row.iter_mut().zip(src) {
+        // Every run is in bounds by `check_io`; `run` keeps the accesses panic-free.
+        let rb = part(rhs, b * units * d, units * d);
+        for r in 0..rows {
+            let at = b * rows + r;
+            for (dst, &x) in row.iter_mut().zip(part(lhs, at * d, d)) {
                 *dst = (x as i32 - plan.lhs_zero_point) as i16;
             }
-            let out = &mut output[(b * s.rows + r) * s.units..(b * s.rows + r + 1) * s.units];
-            let zr = plan.rhs_zero_point;
-            let mut u = 0;
-            while u + 4 <= s.units {
-                let rows = [
-                    &rb[u * d..(u + 1) * d],
-                    &rb[(u + 1) * d..(u + 2) * d],
-                    &rb[(u + 2) * d..(u + 3) * d],
-                    &rb[(u + 3) * d..(u + 4) * d],
-                ];
-                for (j, acc) in dot4(row, zr, rows).into_iter().enumerate() {
-                    out[u + j] = finish(acc, u + j);
-                }
-                u += 4;
-            }
-            while u < s.units {
-                out[u] = finish(dot1(row, zr, &rb[u * d..(u + 1) * d]), u);
-                u += 1;
-            }
+            let out = part_mut(output, at * units, units);
+            dot_rows(
+                row,
+                plan.rhs_zero_point,
+                rb.chunks_exact(d.max(1)),
+                out,
+                finish,
+            );
         }
     }
     Ok(())

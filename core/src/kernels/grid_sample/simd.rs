@@ -2,7 +2,7 @@
 
 use super::{GridSamplePlan, GridTap};
 use crate::error::Result;
-use crate::kernels::simd_util::widen_i8x8_to_i32;
+use crate::kernels::simd_util::{part_mut, widen_i8x8_at};
 use wide::i32x8;
 
 /// Fast-path grid sample.
@@ -15,31 +15,32 @@ pub fn eval(plan: &GridSamplePlan<'_>, input: &[i8], output: &mut [i8]) -> Resul
     let zp = plan.input_zero_point;
     for b in 0..os.n {
         for (p, tap) in plan.taps.iter().enumerate() {
-            let ob = (b * os.h * os.w + p) * c;
-            let out = &mut output[ob..ob + c];
-            for j in 0..full {
+            let out = part_mut(output, (b * os.h * os.w + p) * c, c);
+            let (o8, o_tail) = out.as_chunks_mut::<8>();
+            // Corner k of the tap starts at this input offset (None: outside, contributes 0).
+            let corner = |k: usize| -> Option<usize> {
+                let i = *tap.index.get(k)?;
+                (i != GridTap::OUTSIDE).then(|| (b * plane + i as usize) * is.c)
+            };
+            for (j, o) in o8.iter_mut().enumerate() {
                 let mut acc = i32x8::ZERO;
-                for k in 0..4 {
-                    if tap.index[k] == GridTap::OUTSIDE {
-                        continue;
+                for (k, &w) in tap.weight.iter().enumerate() {
+                    if let Some(base) = corner(k) {
+                        acc += (widen_i8x8_at(input, base + j * 8) - i32x8::splat(zp))
+                            * i32x8::splat(w as i32);
                     }
-                    let base = (b * plane + tap.index[k] as usize) * is.c + j * 8;
-                    acc += (widen_i8x8_to_i32(&input[base..base + 8]) - i32x8::splat(zp))
-                        * i32x8::splat(tap.weight[k] as i32);
                 }
-                for (d, &v) in out[j * 8..j * 8 + 8].iter_mut().zip(&acc.to_array()) {
-                    *d = plan.finish(v);
-                }
+                *o = acc.to_array().map(|v| plan.finish(v));
             }
-            for ch in full * 8..c {
+            for (i, o) in o_tail.iter_mut().enumerate() {
+                let ch = full * 8 + i;
                 let mut acc = 0i32;
-                for k in 0..4 {
-                    if tap.index[k] != GridTap::OUTSIDE {
-                        let x = input[(b * plane + tap.index[k] as usize) * is.c + ch] as i32;
-                        acc += tap.weight[k] as i32 * (x - zp);
+                for (k, &w) in tap.weight.iter().enumerate() {
+                    if let Some(&x) = corner(k).and_then(|base| input.get(base + ch)) {
+                        acc += w as i32 * (x as i32 - zp);
                     }
                 }
-                out[ch] = plan.finish(acc);
+                *o = plan.finish(acc);
             }
         }
     }

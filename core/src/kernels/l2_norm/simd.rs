@@ -4,7 +4,7 @@
 
 use super::L2NormPlan;
 use crate::error::Result;
-use crate::kernels::simd_util::widen_i8x8_to_i32;
+use crate::kernels::simd_util::widen_i8x8_at;
 use crate::tensor::check_len;
 use wide::i32x8;
 
@@ -26,7 +26,7 @@ pub fn eval(plan: &L2NormPlan, input: &[i8], output: &mut [i8]) -> Result<()> {
             if lanes == 8 {
                 let mut p = i32x8::ZERO;
                 for k in 0..len {
-                    let a = widen_i8x8_to_i32(&input[base + k * inner + i..]) - zp8;
+                    let a = widen_i8x8_at(input, base + k * inner + i) - zp8;
                     p += a * a;
                 }
                 for (v, &s) in inv.iter_mut().zip(p.to_array().iter()) {

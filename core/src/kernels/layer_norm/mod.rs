@@ -151,7 +151,8 @@ impl<'a> LayerNormPlan<'a> {
     #[inline]
     pub fn inverse_std(&self, v: i64) -> i64 {
         let c = self.channels as u64;
-        let q = ((v as u64 + c / 2) / c).saturating_add(self.epsilon_term);
+        // `checked_div`: plans have C ≥ 1; it keeps a division-by-zero panic out of the build.
+        let q = ((v as u64 + c / 2).checked_div(c).unwrap_or(0)).saturating_add(self.epsilon_term);
         crate::fixed_math::inverse_sqrt_q46(q)
     }
 
@@ -161,7 +162,10 @@ impl<'a> LayerNormPlan<'a> {
         let d = self.channels as i64 * a as i64 - s;
         let z = (d * inv + (1 << 29)) >> 30;
         let k = self.gamma_shift;
-        let y = (z * self.gamma[c] as i64 + self.beta[c] + (1i64 << (15 + k))) >> (16 + k);
+        // γ and β have C entries (checked by the plan); `get` keeps the access panic-free.
+        let gamma = self.gamma.get(c).copied().unwrap_or(0) as i64;
+        let beta = self.beta.get(c).copied().unwrap_or(0);
+        let y = (z * gamma + beta + (1i64 << (15 + k))) >> (16 + k);
         (y + self.output_zero_point as i64).clamp(-128, 127) as i8
     }
 }

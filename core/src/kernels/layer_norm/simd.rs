@@ -14,20 +14,21 @@ pub fn eval(plan: &LayerNormPlan<'_>, input: &[i8], output: &mut [i8]) -> Result
     let (r, c) = (plan.rows, plan.channels);
     check_len(input.len(), r * c)?;
     check_len(output.len(), r * c)?;
+    if c == 0 {
+        return Ok(());
+    }
     let zp = plan.input_zero_point;
     let zp8 = i32x8::splat(zp);
-    let full = c / 8 * 8;
     for (x, y) in input.chunks_exact(c).zip(output.chunks_exact_mut(c)) {
         let (mut s8, mut q8) = (i32x8::ZERO, i32x8::ZERO);
-        let mut i = 0;
-        while i < full {
-            let a = widen_i8x8_to_i32(&x[i..]) - zp8;
+        let (x8, x_tail) = x.as_chunks::<8>();
+        for e in x8 {
+            let a = widen_i8x8_to_i32(e) - zp8;
             s8 += a;
             q8 += a * a;
-            i += 8;
         }
         let (mut s, mut q) = (s8.reduce_add() as i64, q8.reduce_add() as i64);
-        for &e in &x[full..] {
+        for &e in x_tail {
             let a = (e as i32 - zp) as i64;
             s += a;
             q += a * a;

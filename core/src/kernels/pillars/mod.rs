@@ -39,7 +39,7 @@ pub mod reference;
 pub mod simd;
 
 use super::fully_connected::MatMulPlan;
-use super::simd_util::{scratch_bytes_for, take_scratch};
+use super::simd_util::{chunk_at, part, part_mut, scratch_bytes_for, take_scratch};
 use crate::error::{Error, GridAxis, Result};
 use crate::tensor::{check_len, Requant};
 
@@ -340,7 +340,12 @@ impl<'a> PillarPlan<'a> {
             ..PillarStats::default()
         };
         work.cell_pillar.fill(NO_PILLAR);
-        for (i, rec) in sweep.chunks_exact(POINT_BYTES).enumerate() {
+        // Every index below is in bounds by construction (`index` < nx, ny; pillars <
+        // max_pillars; counts < max_points; `work` sized from the same plan). The `get`s make
+        // that visible to the optimizer, so no panic path is left; none of their `else`
+        // branches can run.
+        let (records, _) = sweep.as_chunks::<POINT_BYTES>();
+        for (i, rec) in records.iter().enumerate() {
             let [x, y, z, intensity, _ring] = read_point(rec);
             if !(x.is_finite() && y.is_finite() && z.is_finite() && intensity.is_finite()) {
                 stats.non_finite += 1;
@@ -354,24 +359,40 @@ impl<'a> PillarPlan<'a> {
                 }
             };
             let cell = ix * self.ny + iy;
-            let mut pillar = work.cell_pillar[cell];
+            let Some(entry) = work.cell_pillar.get_mut(cell) else {
+                stats.out_of_range += 1;
+                continue;
+            };
+            let mut pillar = *entry;
             if pillar == NO_PILLAR {
                 if stats.pillars == p.max_pillars {
                     stats.pillar_overflow += 1;
                     continue;
                 }
                 pillar = stats.pillars as u32;
-                work.cell_pillar[cell] = pillar;
-                work.pillar_cell[pillar as usize] = cell as u32;
-                work.counts[pillar as usize] = 0;
+                *entry = pillar;
+                if let Some(c) = work.pillar_cell.get_mut(pillar as usize) {
+                    *c = cell as u32;
+                }
+                if let Some(n) = work.counts.get_mut(pillar as usize) {
+                    *n = 0;
+                }
                 stats.pillars += 1;
             }
-            let n = &mut work.counts[pillar as usize];
-            if *n as usize == p.max_points {
+            let Some(n) = work.counts.get_mut(pillar as usize) else {
+                stats.pillar_overflow += 1;
+                continue;
+            };
+            if *n as usize >= p.max_points {
                 stats.point_overflow += 1;
                 continue;
             }
-            work.slots[pillar as usize * p.max_points + *n as usize] = i as u32;
+            if let Some(slot) = work
+                .slots
+                .get_mut(pillar as usize * p.max_points + *n as usize)
+            {
+                *slot = i as u32;
+            }
             *n += 1;
             stats.kept += 1;
         }
@@ -381,11 +402,17 @@ impl<'a> PillarPlan<'a> {
     /// Decorates and quantizes the points of `pillar` into `features`; returns the point count.
     pub(crate) fn decorate(&self, sweep: &[u8], work: &mut Work<'_>, pillar: usize) -> usize {
         let p = &self.params;
-        let n = work.counts[pillar] as usize;
-        let slots = &work.slots[pillar * p.max_points..pillar * p.max_points + n];
-        let cell = work.pillar_cell[pillar] as usize;
-        let (ix, iy) = (cell / self.ny, cell % self.ny);
-        let point = |s: u32| read_point(&sweep[s as usize * POINT_BYTES..][..POINT_BYTES]);
+        // In bounds by `assign` (see there); `get` / `run` keep the accesses panic-free.
+        let n = work.counts.get(pillar).map_or(0, |&n| n as usize);
+        let slots = part(work.slots, pillar * p.max_points, n);
+        let n = slots.len();
+        let cell = work.pillar_cell.get(pillar).map_or(0, |&c| c as usize);
+        let ny = self.ny.max(1);
+        let (ix, iy) = (cell / ny, cell % ny);
+        let point = |s: u32| {
+            chunk_at::<POINT_BYTES, u8>(sweep, s as usize * POINT_BYTES)
+                .map_or([0.0; 5], read_point)
+        };
         let mut sum = [0.0f32; 3];
         for &s in slots {
             let q = point(s);
@@ -409,7 +436,7 @@ impl<'a> PillarPlan<'a> {
                 x - cx,
                 y - cy,
             ];
-            let out = &mut work.features[k * DECORATED_FEATURES..(k + 1) * DECORATED_FEATURES];
+            let out = part_mut(work.features, k * DECORATED_FEATURES, DECORATED_FEATURES);
             for ((o, v), s) in out.iter_mut().zip(f).zip(self.scales) {
                 *o = quantize_feature(v / s);
             }
@@ -455,7 +482,9 @@ pub(crate) fn run(
     work.wt.fill(0);
     for (i, &v) in w.iter().enumerate() {
         let (unit, f) = (i / DECORATED_FEATURES, i % DECORATED_FEATURES);
-        work.wt[((f / 2) * c + unit) * 2 + f % 2] = v as i16;
+        if let Some(d) = work.wt.get_mut(((f / 2) * c + unit) * 2 + f % 2) {
+            *d = v as i16;
+        }
     }
     let zero_point = plan.net.requant.output_zero_point as i8;
     canvas.fill(zero_point);
@@ -465,27 +494,29 @@ pub(crate) fn run(
             plan.params.padding == PaddedPoints::ZeroFeatures && n < plan.params.max_points;
         let rows = n + padded as usize;
         if padded {
-            work.features[n * DECORATED_FEATURES..rows * DECORATED_FEATURES].fill(0);
+            part_mut(work.features, n * DECORATED_FEATURES, DECORATED_FEATURES).fill(0);
         }
         let mut net = plan.net;
         net.shape.rows = rows;
-        let cell = work.pillar_cell[pillar] as usize;
+        // In bounds: rows ≤ max_points + 1 and the cell < nx·ny, as `work` and the canvas are
+        // sized; `run` / `run_mut` keep the slicing panic-free.
+        let cell = work.pillar_cell.get(pillar).map_or(0, |&c| c as usize);
         let job = PillarJob {
             net,
-            features: &work.features[..rows * DECORATED_FEATURES],
+            features: part(work.features, 0, rows * DECORATED_FEATURES),
             padded,
-            out_rows: &mut work.rows[..rows * c],
+            out_rows: part_mut(work.rows, 0, rows * c),
             fc: &mut *work.fc,
             wt: &*work.wt,
         };
-        pillar_net(job, &mut canvas[cell * c..(cell + 1) * c])?;
+        pillar_net(job, part_mut(canvas, cell * c, c))?;
     }
     Ok(stats)
 }
 
 /// Reads one record (x, y, z, intensity, ring).
 #[inline]
-pub(crate) fn read_point(rec: &[u8]) -> [f32; 5] {
+pub(crate) fn read_point(rec: &[u8; POINT_BYTES]) -> [f32; 5] {
     let mut v = [0.0f32; 5];
     for (k, o) in v.iter_mut().enumerate() {
         let b = [rec[4 * k], rec[4 * k + 1], rec[4 * k + 2], rec[4 * k + 3]];

@@ -10,7 +10,7 @@
 use super::{run, PillarJob, PillarPlan, PillarStats, DECORATED_FEATURES, WEIGHT_PAIRS};
 use crate::error::Result;
 use crate::kernels::fully_connected::simd as fc;
-use crate::kernels::simd_util::requant_x8;
+use crate::kernels::simd_util::{chunk_at, part, requant_x8};
 use wide::{i16x16, i32x8, i8x16};
 
 /// Fast-path pillar stage.
@@ -37,22 +37,18 @@ pub fn eval(
     }
 }
 
-fn load_i16x16(chunk: &[i16]) -> i16x16 {
-    let mut a = [0i16; 16];
-    a.copy_from_slice(&chunk[..16]);
-    i16x16::from(a)
-}
-
-/// A point's features as five broadcast pairs `(q[2p], q[2p+1])` for `pmaddwd`.
+/// A point's features as five broadcast pairs `(q[2p], q[2p+1])` for `pmaddwd` (the tenth
+/// feature, past the ninth, is 0).
 #[inline(always)]
-fn feature_pairs(q: &[i8]) -> [i16x16; WEIGHT_PAIRS] {
+fn feature_pairs(q: &[i8; DECORATED_FEATURES]) -> [i16x16; WEIGHT_PAIRS] {
     core::array::from_fn(|p| {
-        let lo = q[2 * p] as i16 as u16 as u32;
-        let hi = q.get(2 * p + 1).map_or(0, |&v| v as i16 as u16 as u32);
-        bytemuck::cast(i32x8::splat((lo | hi << 16) as i32))
+        let f = |i: usize| q.get(i).map_or(0, |&v| v as i16 as u16 as u32);
+        bytemuck::cast(i32x8::splat((f(2 * p) | f(2 * p + 1) << 16) as i32))
     })
 }
 
+// Lengths: `features` is `rows × 9`, `wt` is `5 × C × 2`, `bias` and `dst` are `C` (the job is
+// cut by `run` from the plan). Chunks, `part` and `chunk_at` keep every access panic-free.
 fn max_then_requant(job: PillarJob<'_, '_>, dst: &mut [i8]) -> Result<()> {
     let c = dst.len();
     let net = &job.net;
@@ -60,23 +56,21 @@ fn max_then_requant(job: PillarJob<'_, '_>, dst: &mut [i8]) -> Result<()> {
     let weights = net.weights.unwrap_or(&[]);
     let rq = &net.requant;
     // The padding row, if any, is last and all zero: its accumulator is the bias.
-    let points = job.features.len() / DECORATED_FEATURES - job.padded as usize;
-    let feats = &job.features[..points * DECORATED_FEATURES];
-    let full = c / 8 * 8;
-    for c0 in (0..full).step_by(8) {
+    let points = (job.features.len() / DECORATED_FEATURES).saturating_sub(job.padded as usize);
+    let (feats, _) = part(job.features, 0, points * DECORATED_FEATURES).as_chunks();
+    let (d8, d_tail) = dst.as_chunks_mut::<8>();
+    for (j, d) in d8.iter_mut().enumerate() {
+        let c0 = 8 * j;
         let w: [i16x16; WEIGHT_PAIRS] = core::array::from_fn(|p| {
-            let at = (p * c + c0) * 2;
-            load_i16x16(&job.wt[at..at + 16])
+            chunk_at::<16, i16>(job.wt, (p * c + c0) * 2).map_or(i16x16::ZERO, |a| (*a).into())
         });
-        let mut b = [0i32; 8];
-        b.copy_from_slice(&bias[c0..c0 + 8]);
-        let b = i32x8::from(b);
+        let b = chunk_at::<8, i32>(bias, c0).map_or(i32x8::ZERO, |a| (*a).into());
         let mut best = if job.padded {
             b
         } else {
             i32x8::splat(i32::MIN)
         };
-        for q in feats.chunks_exact(DECORATED_FEATURES) {
+        for q in feats {
             let qp = feature_pairs(q);
             let mut acc = b;
             for (wp, qp) in w.iter().zip(&qp) {
@@ -84,38 +78,35 @@ fn max_then_requant(job: PillarJob<'_, '_>, dst: &mut [i8]) -> Result<()> {
             }
             best = best.max(acc);
         }
-        dst[c0..c0 + 8].copy_from_slice(&requant_x8(rq, best, c0));
+        *d = requant_x8(rq, best, c0);
     }
-    for (k, d) in dst.iter_mut().enumerate().skip(full) {
-        let row = &weights[k * DECORATED_FEATURES..(k + 1) * DECORATED_FEATURES];
-        let mut best = if job.padded { bias[k] } else { i32::MIN };
-        for q in feats.chunks_exact(DECORATED_FEATURES) {
+    let full = 8 * d8.len();
+    for (i, d) in d_tail.iter_mut().enumerate() {
+        let k = full + i;
+        let row = part(weights, k * DECORATED_FEATURES, DECORATED_FEATURES);
+        let bk = bias.get(k).copied().unwrap_or(0);
+        let mut best = if job.padded { bk } else { i32::MIN };
+        for q in feats {
             let dot: i32 = row.iter().zip(q).map(|(&w, &x)| w as i32 * x as i32).sum();
-            best = best.max(bias[k] + dot);
+            best = best.max(bk + dot);
         }
         *d = rq.apply(best, k);
     }
     Ok(())
 }
 
-fn load(chunk: &[i8]) -> i8x16 {
-    let mut a = [0i8; 16];
-    a.copy_from_slice(chunk);
-    i8x16::from(a)
-}
-
 fn max_rows(rows: &[i8], dst: &mut [i8]) {
-    let c = dst.len();
-    let full = c / 16 * 16;
+    if dst.is_empty() {
+        return;
+    }
     dst.fill(i8::MIN);
-    for r in rows.chunks_exact(c) {
-        for (d, x) in dst[..full]
-            .chunks_exact_mut(16)
-            .zip(r[..full].chunks_exact(16))
-        {
-            d.copy_from_slice(&load(d).max(load(x)).to_array());
+    for r in rows.chunks_exact(dst.len()) {
+        let (d16, d_tail) = dst.as_chunks_mut::<16>();
+        let (r16, r_tail) = r.as_chunks::<16>();
+        for (d, x) in d16.iter_mut().zip(r16) {
+            *d = i8x16::from(*d).max(i8x16::from(*x)).to_array();
         }
-        for (d, &x) in dst[full..].iter_mut().zip(&r[full..]) {
+        for (d, &x) in d_tail.iter_mut().zip(r_tail) {
             *d = (*d).max(x);
         }
     }

@@ -117,11 +117,11 @@ impl PoolPlan {
     /// TFLite's rounded average.
     #[inline]
     pub(crate) fn average(&self, acc: i32, count: i32) -> i8 {
-        let avg = if acc > 0 {
-            (acc + count / 2) / count
-        } else {
-            (acc - count / 2) / count
-        };
+        // TFLite's rounding division; `checked_div` (windows are never empty, and |acc| is at
+        // most 128·count) keeps a division panic out of the build.
+        let half = count / 2;
+        let avg = if acc > 0 { acc + half } else { acc - half };
+        let avg = avg.checked_div(count).unwrap_or(0);
         avg.max(self.act_min).min(self.act_max) as i8
     }
 

@@ -3,7 +3,7 @@
 
 use super::{PoolKind, PoolPlan};
 use crate::error::Result;
-use crate::kernels::simd_util::widen_i8x8_to_i32;
+use crate::kernels::simd_util::{chunk_at, part_mut, widen_i8x8_at};
 use wide::{i32x8, i8x16};
 
 /// Fast-path pooling.
@@ -15,58 +15,52 @@ pub fn eval(plan: &PoolPlan, input: &[i8], output: &mut [i8]) -> Result<()> {
         for oy in 0..os.h {
             for ox in 0..os.w {
                 let (y0, y1, x0, x1) = plan.window(oy, ox);
-                let ob = os.offset(b, oy, ox, 0);
-                let out = &mut output[ob..ob + c];
+                let out = part_mut(output, os.offset(b, oy, ox, 0), c);
+                // Every window pixel's channel run (input reads go through `chunk_at` / `get`,
+                // in bounds by the plan's window; see simd_util).
+                let window =
+                    || (y0..y1).flat_map(move |y| (x0..x1).map(move |x| is.offset(b, y, x, 0)));
                 match plan.params.kind {
                     PoolKind::Max => {
-                        let full = c / 16;
-                        for j in 0..full {
+                        let lo = i8x16::splat(plan.act_min as i8);
+                        let hi = i8x16::splat(plan.act_max as i8);
+                        let (o16, o_tail) = out.as_chunks_mut::<16>();
+                        for (j, o) in o16.iter_mut().enumerate() {
                             let mut m = i8x16::splat(i8::MIN);
-                            for y in y0..y1 {
-                                for x in x0..x1 {
-                                    let base = is.offset(b, y, x, j * 16);
-                                    let mut a = [0i8; 16];
-                                    a.copy_from_slice(&input[base..base + 16]);
-                                    m = m.max(i8x16::from(a));
+                            for base in window() {
+                                if let Some(a) = chunk_at::<16, i8>(input, base + j * 16) {
+                                    m = m.max(i8x16::from(*a));
                                 }
                             }
-                            let lo = i8x16::splat(plan.act_min as i8);
-                            let hi = i8x16::splat(plan.act_max as i8);
-                            out[j * 16..j * 16 + 16].copy_from_slice(&m.max(lo).min(hi).to_array());
+                            *o = m.max(lo).min(hi).to_array();
                         }
-                        for ch in full * 16..c {
+                        for (i, o) in o_tail.iter_mut().enumerate() {
+                            let ch = 16 * o16.len() + i;
                             let mut m = i8::MIN as i32;
-                            for y in y0..y1 {
-                                for x in x0..x1 {
-                                    m = m.max(input[is.offset(b, y, x, ch)] as i32);
+                            for base in window() {
+                                if let Some(&x) = input.get(base + ch) {
+                                    m = m.max(x as i32);
                                 }
                             }
-                            out[ch] = m.max(plan.act_min).min(plan.act_max) as i8;
+                            *o = m.max(plan.act_min).min(plan.act_max) as i8;
                         }
                     }
                     PoolKind::Average => {
                         let count = ((y1 - y0) * (x1 - x0)) as i32;
-                        let full = c / 8;
-                        for j in 0..full {
+                        let (o8, o_tail) = out.as_chunks_mut::<8>();
+                        for (j, o) in o8.iter_mut().enumerate() {
                             let mut acc = i32x8::ZERO;
-                            for y in y0..y1 {
-                                for x in x0..x1 {
-                                    let base = is.offset(b, y, x, j * 8);
-                                    acc += widen_i8x8_to_i32(&input[base..base + 8]);
-                                }
+                            for base in window() {
+                                acc += widen_i8x8_at(input, base + j * 8);
                             }
-                            for (d, &s) in out[j * 8..j * 8 + 8].iter_mut().zip(&acc.to_array()) {
-                                *d = plan.average(s, count);
-                            }
+                            *o = acc.to_array().map(|s| plan.average(s, count));
                         }
-                        for ch in full * 8..c {
-                            let mut acc = 0i32;
-                            for y in y0..y1 {
-                                for x in x0..x1 {
-                                    acc += input[is.offset(b, y, x, ch)] as i32;
-                                }
-                            }
-                            out[ch] = plan.average(acc, count);
+                        for (i, o) in o_tail.iter_mut().enumerate() {
+                            let ch = 8 * o8.len() + i;
+                            let acc: i32 = window()
+                                .map(|base| input.get(base + ch).map_or(0, |&x| x as i32))
+                                .sum();
+                            *o = plan.average(acc, count);
                         }
                     }
                 }

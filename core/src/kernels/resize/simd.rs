@@ -3,7 +3,7 @@
 
 use super::{round_20, ResizeMethod, ResizePlan};
 use crate::error::Result;
-use crate::kernels::simd_util::widen_i8x8_to_i32;
+use crate::kernels::simd_util::{part, part_mut, widen_i8x8_at};
 use wide::i32x8;
 
 /// Fast-path resize.
@@ -14,14 +14,15 @@ pub fn eval(plan: &ResizePlan, input: &[i8], output: &mut [i8]) -> Result<()> {
     for b in 0..os.n {
         for y in 0..os.h {
             for x in 0..os.w {
-                let ob = os.offset(b, y, x, 0);
-                let out = &mut output[ob..ob + c];
+                let out = part_mut(output, os.offset(b, y, x, 0), c);
                 match plan.method {
                     ResizeMethod::Nearest => {
                         let iy = plan.nearest(y, is.h, os.h);
                         let ix = plan.nearest(x, is.w, os.w);
-                        let ib = is.offset(b, iy, ix, 0);
-                        out.copy_from_slice(&input[ib..ib + c]);
+                        let src = part(input, is.offset(b, iy, ix, 0), c);
+                        for (d, &s) in out.iter_mut().zip(src) {
+                            *d = s;
+                        }
                     }
                     ResizeMethod::Bilinear => {
                         let ly = plan.lerp_y(y);
@@ -34,29 +35,29 @@ pub fn eval(plan: &ResizePlan, input: &[i8], output: &mut [i8]) -> Result<()> {
                             ((1 << 10) - dy) * dx,
                             dy * dx,
                         ];
-                        let rows = [
-                            is.offset(b, ly.lo, lx.lo, 0),
-                            is.offset(b, ly.hi, lx.lo, 0),
-                            is.offset(b, ly.lo, lx.hi, 0),
-                            is.offset(b, ly.hi, lx.hi, 0),
+                        // The four corners' channel runs (in bounds by the plan's coordinates;
+                        // `run` makes a wrong one empty instead of a panic).
+                        let corners = [
+                            part(input, is.offset(b, ly.lo, lx.lo, 0), c),
+                            part(input, is.offset(b, ly.hi, lx.lo, 0), c),
+                            part(input, is.offset(b, ly.lo, lx.hi, 0), c),
+                            part(input, is.offset(b, ly.hi, lx.hi, 0), c),
                         ];
-                        let full = c / 8;
-                        for j in 0..full {
+                        let (o8, o_tail) = out.as_chunks_mut::<8>();
+                        for (j, o) in o8.iter_mut().enumerate() {
                             let mut s = i32x8::ZERO;
-                            for k in 0..4 {
-                                let base = rows[k] + j * 8;
-                                s += widen_i8x8_to_i32(&input[base..base + 8]) * i32x8::splat(w[k]);
+                            for (corner, &wk) in corners.iter().zip(&w) {
+                                s += widen_i8x8_at(corner, j * 8) * i32x8::splat(wk);
                             }
-                            for (d, &v) in out[j * 8..j * 8 + 8].iter_mut().zip(&s.to_array()) {
-                                *d = round_20(v);
-                            }
+                            *o = s.to_array().map(round_20);
                         }
-                        for ch in full * 8..c {
+                        for (i, o) in o_tail.iter_mut().enumerate() {
+                            let ch = 8 * o8.len() + i;
                             let mut s = 0i32;
-                            for k in 0..4 {
-                                s += input[rows[k] + ch] as i32 * w[k];
+                            for (corner, &wk) in corners.iter().zip(&w) {
+                                s += corner.get(ch).map_or(0, |&x| x as i32) * wk;
                             }
-                            out[ch] = round_20(s);
+                            *o = round_20(s);
                         }
                     }
                 }

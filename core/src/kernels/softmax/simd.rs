@@ -34,7 +34,7 @@ fn exp_x8(a: i32x8) -> i32x8 {
 #[inline(always)]
 fn diffs<T: Copy + Into<i64>>(x: &[T], c: usize, max: i64) -> [i64; 8] {
     let mut d = [i64::MIN; 8];
-    for (l, v) in x[c..].iter().take(8).enumerate() {
+    for (l, v) in x.get(c..).unwrap_or(&[]).iter().take(8).enumerate() {
         d[l] = (*v).into() - max;
     }
     d
@@ -94,19 +94,16 @@ fn row_i8(plan: &SoftmaxPlan, x: &[i8], out: &mut [i8]) {
         out.fill(-128);
         return;
     }
-    let n = x.len();
-    let mut c = 0;
-    while c < n {
-        let (s, keep) = scaled(plan, diffs(x, c, max));
+    for (j, o) in out.chunks_mut(8).enumerate() {
+        let (s, keep) = scaled(plan, diffs(x, 8 * j, max));
         let p = rdbp(srdhm(i32x8::splat(scale), exp_x8(s)), exponent) - i32x8::splat(128);
         let p = keep
             .blend(p, i32x8::splat(-128))
             .max(i32x8::splat(-128))
             .min(i32x8::splat(127));
-        for (l, &v) in p.to_array().iter().enumerate().take(n - c) {
-            out[c + l] = v as i8;
+        for (d, &v) in o.iter_mut().zip(&p.to_array()) {
+            *d = v as i8;
         }
-        c += 8;
     }
 }
 
@@ -118,23 +115,21 @@ fn row_u16(plan: &SoftmaxPlan, x: &[i32], out: &mut [u16]) {
         out.fill(0);
         return;
     }
-    let n = x.len();
-    let mut c = 0;
-    while c < n {
-        let (s, keep) = scaled(plan, diffs(x, c, max));
+    for (j, o) in out.chunks_mut(8).enumerate() {
+        let (s, keep) = scaled(plan, diffs(x, 8 * j, max));
         let p = rdbp(srdhm(i32x8::splat(scale), exp_x8(s)), exponent);
         let p = (p & keep).max(i32x8::ZERO).min(i32x8::splat(65535));
-        for (l, &v) in p.to_array().iter().enumerate().take(n - c) {
-            out[c + l] = v as u16;
+        for (d, &v) in o.iter_mut().zip(&p.to_array()) {
+            *d = v as u16;
         }
-        c += 8;
     }
 }
 
 /// Fast-path int8 softmax.
 pub fn eval(plan: &SoftmaxPlan, input: &[i8], output: &mut [i8]) -> Result<()> {
     check_io(plan, SoftmaxInput::Int8, input.len(), output.len())?;
-    let d = plan.depth;
+    // `max(1)`: the plan has depth ≥ 1; a chunk size the optimizer sees is non-zero.
+    let d = plan.depth.max(1);
     for (x, y) in input.chunks_exact(d).zip(output.chunks_exact_mut(d)) {
         row_i8(plan, x, y);
     }
@@ -144,7 +139,7 @@ pub fn eval(plan: &SoftmaxPlan, input: &[i8], output: &mut [i8]) -> Result<()> {
 /// Fast-path softmax of i32 score rows into u16 probabilities.
 pub fn eval_scores(plan: &SoftmaxPlan, scores: &[i32], output: &mut [u16]) -> Result<()> {
     check_io(plan, SoftmaxInput::Scores, scores.len(), output.len())?;
-    let d = plan.depth;
+    let d = plan.depth.max(1);
     for (x, y) in scores.chunks_exact(d).zip(output.chunks_exact_mut(d)) {
         row_u16(plan, x, y);
     }

@@ -153,8 +153,8 @@ impl<'a> TransposeConvPlan<'a> {
             check_len(b.len(), filter.n)?;
         }
         requant.validate(filter.n)?;
-        let scratch_bytes =
-            scratch_bytes_for::<i16>((filter.h * filter.w * filter.c).div_ceil(16) * 16);
+        let (patch, acc) = simd::scratch_elems(filter.c, filter.n);
+        let scratch_bytes = scratch_bytes_for::<i16>(patch) + scratch_bytes_for::<i32>(acc);
         Ok(TransposeConvPlan {
             input,
             filter,
@@ -179,10 +179,12 @@ impl<'a> TransposeConvPlan<'a> {
         size: usize,
     ) -> Option<usize> {
         let t = o as isize + pad as isize - (k * dilation) as isize;
-        if t < 0 || t % stride as isize != 0 {
+        // Plans have stride ≥ 1; `max(1)` lets the optimizer drop the division-by-zero panic.
+        let stride = stride.max(1) as isize;
+        if t < 0 || t % stride != 0 {
             return None;
         }
-        let i = (t / stride as isize) as usize;
+        let i = (t / stride) as usize;
         (i < size).then_some(i)
     }
 

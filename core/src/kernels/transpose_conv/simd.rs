@@ -1,14 +1,25 @@
-//! `wide` fast path: per output pixel, the contributing input pixels (zero-point offset, zero
-//! where no input lands) are gathered into an i16 patch laid out like a weight row, then dotted
-//! with four weight rows at a time, exactly like the dense conv path. Bit-identical to the
-//! reference (exact integer sums, another order).
+//! `wide` fast path. Per output pixel only the kernel taps that land on an input pixel
+//! contribute (one tap in `stride_h · stride_w` on average; exactly one when stride = kernel, the
+//! X-FF up-projection): for each such tap the input pixel's channels, offset by the zero point,
+//! form an i16 patch that is dotted (`pmaddwd`, four output channels at a time) with that tap's
+//! slice of every weight row, accumulating in i32. Bit-identical to the reference (exact integer
+//! sums, another order), and no multiply is spent on the taps that miss, which a dense
+//! `kh·kw·in` patch would fill with zeros.
 
 use super::TransposeConvPlan;
 use crate::error::{Error, Result};
-use crate::kernels::simd_util::{dot1, dot4, take_scratch};
+use crate::kernels::simd_util::{dot_rows, part, part_mut, take_scratch};
 use crate::tensor::check_scratch;
 
+/// (i16 patch elements, i32 accumulator elements) of scratch the fast path takes.
+pub(crate) fn scratch_elems(in_channels: usize, out_channels: usize) -> (usize, usize) {
+    (in_channels.div_ceil(16).max(1) * 16, out_channels)
+}
+
 /// Fast-path transposed convolution.
+///
+/// Every access goes through `run`, `chunks_exact` or `take_scratch` on lengths the plan has
+/// checked, so no input reaches a panic (`firmware/panic_never.sh` proves it for the build).
 pub fn eval(
     plan: &TransposeConvPlan<'_>,
     input: &[i8],
@@ -18,68 +29,52 @@ pub fn eval(
     plan.check_io(input, output)?;
     check_scratch(scratch.len(), plan.scratch_bytes)?;
     let (is, fs, os, p) = (plan.input, plan.filter, plan.output, plan.params);
-    let k = fs.h * fs.w * fs.c;
+    let (cin, cout) = (fs.c, fs.n);
+    let k = fs.h * fs.w * cin;
+    if k == 0 {
+        return Err(Error::ZeroDimension);
+    }
     let have = scratch.len();
-    let (patch, _) =
-        take_scratch::<i16>(scratch, k.div_ceil(16) * 16).ok_or(Error::ScratchTooSmall {
-            needed: plan.scratch_bytes,
-            actual: have,
-        })?;
+    let too_small = Error::ScratchTooSmall {
+        needed: plan.scratch_bytes,
+        actual: have,
+    };
+    let (patch_len, acc_len) = scratch_elems(cin, cout);
+    let (patch, rest) = take_scratch::<i16>(scratch, patch_len).ok_or(too_small)?;
+    let (acc, _) = take_scratch::<i32>(rest, acc_len).ok_or(too_small)?;
+    // Lanes past `cin` stay zero for the whole call.
     patch.fill(0);
-    let finish = |acc: i32, co: usize| plan.requant.apply_biased(acc, plan.bias, co);
+    let zp = plan.input_zero_point;
     for b in 0..os.n {
         for oy in 0..os.h {
             for ox in 0..os.w {
+                acc.fill(0);
                 for ky in 0..fs.h {
-                    let iy = TransposeConvPlan::source(
-                        oy,
-                        ky,
-                        p.padding.top,
-                        p.stride_h,
-                        p.dilation_h,
-                        is.h,
-                    );
+                    let top = (p.padding.top, p.stride_h, p.dilation_h, is.h);
+                    let Some(iy) = TransposeConvPlan::source(oy, ky, top.0, top.1, top.2, top.3)
+                    else {
+                        continue;
+                    };
                     for kx in 0..fs.w {
-                        let ix = TransposeConvPlan::source(
-                            ox,
-                            kx,
-                            p.padding.left,
-                            p.stride_w,
-                            p.dilation_w,
-                            is.w,
-                        );
-                        let tap = (ky * fs.w + kx) * fs.c;
-                        let dst = &mut patch[tap..tap + fs.c];
-                        match (iy, ix) {
-                            (Some(iy), Some(ix)) => {
-                                let base = is.offset(b, iy, ix, 0);
-                                for (d, &s) in dst.iter_mut().zip(&input[base..base + fs.c]) {
-                                    *d = (s as i32 - plan.input_zero_point) as i16;
-                                }
-                            }
-                            _ => dst.fill(0),
+                        let left = (p.padding.left, p.stride_w, p.dilation_w, is.w);
+                        let Some(ix) =
+                            TransposeConvPlan::source(ox, kx, left.0, left.1, left.2, left.3)
+                        else {
+                            continue;
+                        };
+                        let src = part(input, is.offset(b, iy, ix, 0), cin);
+                        for (d, &s) in patch.iter_mut().zip(src) {
+                            *d = (s as i32 - zp) as i16;
                         }
+                        // This tap's `cin` weights in every output channel's row.
+                        let tap = (ky * fs.w + kx) * cin;
+                        let rows = plan.weights.chunks_exact(k).map(|r| part(r, tap, cin));
+                        dot_rows(patch, 0, rows, acc, |a, dot, _| *a += dot);
                     }
                 }
-                let ob = os.offset(b, oy, ox, 0);
-                let out = &mut output[ob..ob + os.c];
-                let w = plan.weights;
-                let mut co = 0;
-                while co + 4 <= os.c {
-                    let rows = [
-                        &w[co * k..(co + 1) * k],
-                        &w[(co + 1) * k..(co + 2) * k],
-                        &w[(co + 2) * k..(co + 3) * k],
-                        &w[(co + 3) * k..(co + 4) * k],
-                    ];
-                    for (j, acc) in dot4(patch, 0, rows).into_iter().enumerate() {
-                        out[co + j] = finish(acc, co + j);
-                    }
-                    co += 4;
-                }
-                while co < os.c {
-                    out[co] = finish(dot1(patch, 0, &w[co * k..(co + 1) * k]), co);
-                    co += 1;
+                let out = part_mut(output, os.offset(b, oy, ox, 0), cout);
+                for (co, (o, &a)) in out.iter_mut().zip(acc.iter()).enumerate() {
+                    *o = plan.requant.apply_biased(a, plan.bias, co);
                 }
             }
         }

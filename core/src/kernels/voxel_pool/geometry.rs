@@ -280,11 +280,13 @@ impl<'a> GeometryTable<'a> {
         }
         let mut next_start = 0usize;
         let mut max_interval = 0usize;
+        let mut previous_cell = None;
         for (i, iv) in intervals.iter().enumerate() {
             let bad = iv.len == 0
                 || iv.start as usize != next_start
                 || iv.cell as usize >= shape.cells
-                || (i > 0 && iv.cell <= intervals[i - 1].cell);
+                || previous_cell.is_some_and(|c| iv.cell <= c);
+            previous_cell = Some(iv.cell);
             if bad {
                 return Err(Error::CorruptGeometryTable { index: i });
             }

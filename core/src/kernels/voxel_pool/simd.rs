@@ -8,7 +8,9 @@
 
 use super::{VoxelPoolPlan, MAX_I32_INTERVAL};
 use crate::error::{Error, Result};
-use crate::kernels::simd_util::{mbqm_x8, take_scratch, widen_i8x16, widen_i8x8_to_i32};
+use crate::kernels::simd_util::{
+    chunk_at, mbqm_x8, part, part_mut, take_scratch, widen_i8x16, widen_i8x8_at,
+};
 use crate::kernels::voxel_pool::geometry::GeometryTable;
 use crate::tensor::check_scratch;
 use wide::{i16x8, i32x8};
@@ -37,8 +39,10 @@ pub fn eval(
     output.fill(plan.params.output.zero_point as i8);
     let entries = table.entries();
     for iv in table.intervals() {
-        let points = &entries[iv.start as usize..(iv.start + iv.len) as usize];
-        let out = &mut output[iv.cell as usize * ch..(iv.cell as usize + 1) * ch];
+        // The table was validated against the plan (`GeometryTable::new`), so these runs are
+        // in bounds; `run` turns a bad one into an empty run instead of a panic.
+        let points = part(entries, iv.start as usize, iv.len as usize);
+        let out = part_mut(output, iv.cell as usize * ch, ch);
         if points.len() > MAX_I32_INTERVAL {
             long_interval(plan, points, depth, context, wide_acc, out);
         } else {
@@ -50,22 +54,20 @@ pub fn eval(
 
 /// Sign-extends 16 int8 values to two i16x8 halves.
 #[inline(always)]
-fn widen16(chunk: &[i8]) -> [i16x8; 2] {
+fn widen16(chunk: &[i8; 16]) -> [i16x8; 2] {
     bytemuck::cast(widen_i8x16(chunk))
 }
 
-/// Requantizes eight cell sums (zero-point correction applied) and stores them.
+/// Requantizes eight cell sums (zero-point correction applied).
 #[inline(always)]
-fn store8(plan: &VoxelPoolPlan, acc: i32x8, correction: i32, out: &mut [i8]) {
+fn requant8(plan: &VoxelPoolPlan, acc: i32x8, correction: i32) -> [i8; 8] {
     let q = plan.multiplier;
-    let v = (mbqm_x8(acc - i32x8::splat(correction), q.multiplier, q.shift)
+    (mbqm_x8(acc - i32x8::splat(correction), q.multiplier, q.shift)
         + i32x8::splat(plan.params.output.zero_point))
     .max(i32x8::splat(-128))
     .min(i32x8::splat(127))
-    .to_array();
-    for (d, &s) in out.iter_mut().zip(&v) {
-        *d = s as i8;
-    }
+    .to_array()
+    .map(|s| s as i8)
 }
 
 /// A cell of at most [`MAX_I32_INTERVAL`] points. First the points with a non-zero depth weight
@@ -89,48 +91,60 @@ fn short_interval(
     let mut weight_sum = 0i32;
     // Branch-free: every point is written at `n`, which advances only past a non-zero weight
     // (about one bin in five of a peaked softmax, so a branch would mispredict often). The
-    // slot at `n` always exists: `n` < points ≤ the list length while a point is pending.
+    // slot at `n` always exists: `n` < points ≤ the list length while a point is pending (the
+    // `if let` is never false; it keeps the store free of a panic path).
     for &e in points {
         let pixel = (e >> bits) as usize;
-        let p = depth[pixel * d_bins + (e & mask) as usize] as i32 - zd;
-        rows[n] = (pixel * ch) as u32;
-        weights[n] = p as i16;
+        let p = depth
+            .get(pixel * d_bins + (e & mask) as usize)
+            .map_or(0, |&d| d as i32 - zd);
+        if let (Some(r), Some(w)) = (rows.get_mut(n), weights.get_mut(n)) {
+            *r = (pixel * ch) as u32;
+            *w = p as i16;
+        }
         weight_sum += p;
         n += (p != 0) as usize;
     }
+    let n = n.min(rows.len()).min(weights.len());
     let (rows, weights) = (&rows[..n], &weights[..n]);
     let correction = plan.params.context.zero_point * weight_sum;
-    let mut c0 = 0;
-    while c0 + 32 <= ch {
+    let (o32, tail32) = out.as_chunks_mut::<32>();
+    for (q, o) in o32.iter_mut().enumerate() {
+        let c0 = 32 * q;
         let mut acc = [i32x8::ZERO; 4];
         for (&r, &w) in rows.iter().zip(weights) {
-            let row = &context[r as usize + c0..r as usize + c0 + 32];
+            let Some(row) = chunk_at::<32, i8>(context, r as usize + c0) else {
+                continue;
+            };
+            let [lo, hi]: &[[i8; 16]; 2] = bytemuck::cast_ref(row);
             let pv = i16x8::splat(w);
-            let [a, b] = widen16(&row[..16]);
-            let [c, d] = widen16(&row[16..]);
+            let [a, b] = widen16(lo);
+            let [c, d] = widen16(hi);
             acc[0] += a.mul_widen(pv);
             acc[1] += b.mul_widen(pv);
             acc[2] += c.mul_widen(pv);
             acc[3] += d.mul_widen(pv);
         }
-        for (k, a) in acc.iter().enumerate() {
-            store8(plan, *a, correction, &mut out[c0 + 8 * k..c0 + 8 * k + 8]);
+        let parts: &mut [[i8; 8]; 4] = bytemuck::cast_mut(o);
+        for (part, a) in parts.iter_mut().zip(acc) {
+            *part = requant8(plan, a, correction);
         }
-        c0 += 32;
     }
-    while c0 + 8 <= ch {
+    let c32 = 32 * o32.len();
+    let (o8, tail8) = tail32.as_chunks_mut::<8>();
+    for (q, o) in o8.iter_mut().enumerate() {
+        let c0 = c32 + 8 * q;
         let mut acc = i32x8::ZERO;
         for (&r, &w) in rows.iter().zip(weights) {
-            let x = widen_i8x8_to_i32(&context[r as usize + c0..r as usize + c0 + 8]);
-            acc += x * i32x8::splat(w as i32);
+            acc += widen_i8x8_at(context, r as usize + c0) * i32x8::splat(w as i32);
         }
-        store8(plan, acc, correction, &mut out[c0..c0 + 8]);
-        c0 += 8;
+        *o = requant8(plan, acc, correction);
     }
-    for (c, o) in out.iter_mut().enumerate().skip(c0) {
+    let c8 = c32 + 8 * o8.len();
+    for (i, o) in tail8.iter_mut().enumerate() {
         let mut acc = 0i32;
         for (&r, &w) in rows.iter().zip(weights) {
-            acc += w as i32 * context[r as usize + c] as i32;
+            acc += w as i32 * context.get(r as usize + c8 + i).map_or(0, |&x| x as i32);
         }
         *o = plan.requantize((acc - correction) as i64);
     }
@@ -152,9 +166,8 @@ fn long_interval(
     acc.fill(0);
     for &e in points {
         let (pixel, d) = plan.shape.decode(e);
-        let p = depth[pixel * d_bins + d] as i64 - zd;
-        let row = &context[pixel * ch..(pixel + 1) * ch];
-        for (a, &x) in acc.iter_mut().zip(row) {
+        let p = depth.get(pixel * d_bins + d).map_or(0, |&x| x as i64 - zd);
+        for (a, &x) in acc.iter_mut().zip(part(context, pixel * ch, ch)) {
             *a += p * (x as i64 - zc);
         }
     }

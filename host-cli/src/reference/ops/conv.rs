@@ -156,7 +156,7 @@ fn kernel_from(cx: &Ctx, w: &Tensor, n: usize) -> Result<Vec<usize>, Error> {
 
 fn group_of(cx: &Ctx, c: usize, m: usize) -> Result<usize, Error> {
     let g = cx.node.int("group", 1)?;
-    if g < 1 || c % g as usize != 0 || m % g as usize != 0 {
+    if g < 1 || !c.is_multiple_of(g as usize) || !m.is_multiple_of(g as usize) {
         return Err(cx.node.invalid_attr(
             "group",
             format!("{g} does not divide {c} input and {m} output channels"),
