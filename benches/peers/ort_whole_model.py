@@ -144,10 +144,12 @@ def main():
     ap.add_argument("--worker", default=None)
     ap.add_argument("--frames-dir", default=None)
     ap.add_argument("--qdir", default=None)
+    ap.add_argument("--xalign", default=os.path.join(ROOT, "target", "release", "xalign"),
+                    help="the xalign binary (e.g. target/native/release/xalign for a -C target-cpu=native build)")
     a = ap.parse_args()
     if a.worker:
         return worker(a)
-    xalign = os.path.join(ROOT, "target", "release", "xalign")
+    xalign = a.xalign
     tmp = tempfile.mkdtemp(prefix="xalign-whole-")
     fdir, qdir, out = os.path.join(tmp, "frames"), os.path.join(tmp, "q"), os.path.join(tmp, "out")
     os.makedirs(qdir)

@@ -580,3 +580,79 @@ simd_matches_reference!(
         Ok(())
     }
 );
+
+/// Deterministic pseudo-random bytes (xorshift), for the fixed-shape edge cases below.
+fn noise(n: usize, seed: u64) -> Vec<i8> {
+    let mut s = seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) | 1;
+    (0..n)
+        .map(|_| {
+            s ^= s << 13;
+            s ^= s >> 7;
+            s ^= s << 17;
+            (s >> 24) as i8
+        })
+        .collect()
+}
+
+/// The shapes the random cases rarely reach, on whatever fast path the build has (the portable
+/// `wide` path, or the AVX-512 VNNI tile under `-C target-cpu=native`): output rows of 4k, 4k + 1,
+/// 4k + 2 and 4k + 3 pixels (quads plus the pair / single remainder), rows of k = 64·m and
+/// 64·m + r bytes (masked tails), channel counts that are not a multiple of four, two groups,
+/// padding on every side, and the extreme input zero points (−128 makes `x − zp` reach 255;
+/// 127 makes the padded taps' `zp + 128` reach 255).
+#[test]
+fn conv_fast_path_edges_equal_reference() {
+    let mut cases = 0;
+    for (w, cin, cout, groups, k) in [
+        (9, 64, 70, 1, 1),
+        (10, 48, 33, 1, 3),
+        (11, 7, 5, 1, 3),
+        (12, 96, 16, 2, 3),
+        (5, 130, 9, 1, 1),
+        (4, 1, 3, 1, 5),
+    ] {
+        for zp in [-128, -1, 0, 127] {
+            let input = Shape4::new(2, 3, w, cin);
+            let filter = Shape4::new(cout, k, k, cin / groups);
+            let params = conv::Conv2dParams {
+                padding: Padding {
+                    top: k / 2,
+                    bottom: k / 2,
+                    left: k / 2,
+                    right: k / 2,
+                },
+                groups,
+                ..conv::Conv2dParams::default()
+            };
+            let seed = (w * 1000 + cin * 10 + cout) as u64 * 256 + (zp + 128) as u64;
+            let x = noise(input.n * input.h * input.w * input.c, seed);
+            let wts = noise(filter.n * filter.h * filter.w * filter.c, seed + 1);
+            let bias: Vec<i32> = (0..cout as i32).map(|c| c * 997 - 20_000).collect();
+            let mult: Vec<i32> = (0..cout as i32).map(|c| (1 << 30) + c * 12_345).collect();
+            let shift: Vec<i32> = (0..cout as i32).map(|c| -8 - c % 5).collect();
+            let rq = Requant {
+                multipliers: &mult,
+                shifts: &shift,
+                output_zero_point: -5,
+                act_min: -128,
+                act_max: 127,
+            };
+            let plan =
+                conv::Conv2dPlan::new(params, input, zp, filter, &wts, Some(&bias), rq).unwrap();
+            let o = plan.output;
+            let n = o.n * o.h * o.w * o.c;
+            let (mut a, mut b) = (vec![0i8; n], vec![1i8; n]);
+            let mut scratch = vec![0u8; plan.scratch_bytes];
+            conv::reference::eval(&plan, &x, &mut a).unwrap();
+            conv::simd::eval(&plan, &x, &mut b, &mut scratch).unwrap();
+            assert_eq!(
+                a, b,
+                "w {w}, cin {cin}, cout {cout}, groups {groups}, k {k}, zp {zp}"
+            );
+            // The outputs are not all clamped: the case exercises the arithmetic.
+            assert!(a.iter().any(|&v| v != -128 && v != 127));
+            cases += 1;
+        }
+    }
+    assert_eq!(cases, 24);
+}

@@ -292,21 +292,18 @@ pub fn mbqm_x8_lanes(x: i32x8, multiplier: [i32; 8], shift: [i32; 8]) -> i32x8 {
 /// Requantizes eight accumulators of channels `c0..c0 + 8` (bias already added) to int8.
 #[inline(always)]
 pub fn requant_x8(rq: &crate::tensor::Requant<'_>, acc: i32x8, c0: usize) -> [i8; 8] {
-    let mut m = [0i32; 8];
-    let mut s = [0i32; 8];
-    for l in 0..8 {
-        let (a, b) = rq.channel(c0 + l);
-        m[l] = a;
-        s[l] = b;
-    }
+    requant_lanes(rq, acc, core::array::from_fn(|l| c0 + l))
+}
+
+/// Requantizes eight accumulators, lane `l` of channel `channels[l]` (bias already added), to
+/// int8: [`crate::tensor::Requant::apply`] on eight lanes, bit-identical.
+#[inline(always)]
+pub fn requant_lanes(rq: &crate::tensor::Requant<'_>, acc: i32x8, channels: [usize; 8]) -> [i8; 8] {
+    let m = channels.map(|c| rq.channel(c).0);
+    let s = channels.map(|c| rq.channel(c).1);
     let v = mbqm_x8_lanes(acc, m, s) + i32x8::splat(rq.output_zero_point);
-    let v = v
-        .max(i32x8::splat(rq.act_min))
+    v.max(i32x8::splat(rq.act_min))
         .min(i32x8::splat(rq.act_max))
-        .to_array();
-    let mut o = [0i8; 8];
-    for l in 0..8 {
-        o[l] = v[l] as i8;
-    }
-    o
+        .to_array()
+        .map(|v| v as i8)
 }

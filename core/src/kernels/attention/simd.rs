@@ -1,16 +1,15 @@
 //! `wide` fast path, bit-identical to [`super::reference`]: scores are the conv kernel's i16
 //! `pmaddwd` dot products (`dot_rows`: the query row as a patch against four key rows, both offset
-//! by their zero points, so |·| ≤ 255),
-//! the softmax row is the softmax kernel's fast path, and `P·V` accumulates eight output
-//! dimensions per i32 lane vector. Integer sums are exact: only the order of additions differs.
+//! by their zero points, so |·| ≤ 255); the softmax row is the softmax kernel's fast path run in
+//! place on the score row (each exponential computed once); `P·V` multiplies the u16 probability
+//! with sixteen `v − zv` lanes in i16 → i32 (`pmullw`/`pmulhw`), correcting the sign of
+//! probabilities ≥ 2^15. Integer sums are exact: only the order of additions differs.
 
 use super::AttentionPlan;
 use crate::error::{Error, Result};
-use crate::kernels::simd_util::{
-    dot_rows, load_i32x8, part, part_mut, take_scratch, widen_i8x8_to_i32,
-};
+use crate::kernels::simd_util::{dot_rows, part, part_mut, take_scratch, widen_i8x16};
 use crate::kernels::softmax;
-use wide::i32x8;
+use wide::{i16x16, i16x8, i32x8};
 
 /// Fast-path attention (same scratch contract as the reference).
 pub fn eval(
@@ -35,7 +34,7 @@ pub fn eval(
     let (patch, _) = take_scratch::<i16>(rest, dh.div_ceil(16) * 16).ok_or_else(err)?;
     patch.fill(0);
     let (zq, zk, zv) = (plan.q.zero_point, plan.k.zero_point, plan.v.zero_point);
-    let zv8 = i32x8::splat(zv);
+    let zv16 = i16x16::splat(zv as i16);
     // Token rows are `width` wide; head h is the run `h·dh .. (h + 1)·dh` of each (every access
     // is a chunk or a `run`, which the plan's checked lengths keep in bounds; see simd_util).
     for h in 0..plan.heads {
@@ -47,19 +46,30 @@ pub fn eval(
                 *p = (x as i32 - zq) as i16;
             }
             dot_rows(patch, zk, head(k), scores, |d, acc, _| *d = acc);
-            softmax::simd::eval_scores(&plan.softmax, scores, probs)?;
+            softmax::simd::eval_scores_in_place(&plan.softmax, scores, probs)?;
             acc.fill(0);
-            let (a8, a_tail) = acc.as_chunks_mut::<8>();
+            let (a16, a_tail) = acc.as_chunks_mut::<16>();
             for (&p, vj) in probs.iter().zip(head(v)) {
-                let w = p as i32;
-                if w == 0 {
+                if p == 0 {
                     continue;
                 }
-                let w8 = i32x8::splat(w);
-                let (v8, v_tail) = vj.as_chunks::<8>();
-                for (a, x) in a8.iter_mut().zip(v8) {
-                    *a = (load_i32x8(a) + w8 * (widen_i8x8_to_i32(x) - zv8)).to_array();
+                // p·(v − zv) exactly from a signed 16 × 16 → 32 multiply: p ≥ 2^15 reads as
+                // p − 2^16, so (v − zv)·2^16 is added back (at most one or two keys a row).
+                let ps = i16x8::splat(p as i16);
+                let wrapped = p >= 0x8000;
+                let (v16, v_tail) = vj.as_chunks::<16>();
+                for (a, x) in a16.iter_mut().zip(v16) {
+                    let [lo, hi]: [i16x8; 2] = bytemuck::cast(widen_i8x16(x) - zv16);
+                    let (mut plo, mut phi) = (ps.mul_widen(lo), ps.mul_widen(hi));
+                    if wrapped {
+                        plo += i32x8::from_i16x8(lo) << 16;
+                        phi += i32x8::from_i16x8(hi) << 16;
+                    }
+                    let [a0, a1]: &mut [[i32; 8]; 2] = bytemuck::cast_mut(a);
+                    *a0 = (i32x8::from(*a0) + plo).to_array();
+                    *a1 = (i32x8::from(*a1) + phi).to_array();
                 }
+                let w = p as i32;
                 for (a, &x) in a_tail.iter_mut().zip(v_tail) {
                     *a += w * (x as i32 - zv);
                 }

@@ -20,6 +20,9 @@
 
 pub mod reference;
 pub mod simd;
+#[cfg(vnni_conv)]
+#[allow(unsafe_code)]
+mod vnni;
 
 use super::simd_util::scratch_bytes_for;
 use super::MAX_ACCUMULATION_DEPTH;
@@ -230,6 +233,12 @@ pub trait ConvOut: Copy + Default {
     const TYPE: ConvOutput;
     /// Bias, requantize and clamp output channel `c`.
     fn finish(plan: &Conv2dPlan<'_>, acc: i32, c: usize) -> Self;
+
+    /// [`ConvOut::finish`] of eight accumulators, lane `l` of channel `c[l]`.
+    #[inline(always)]
+    fn finish_lanes(plan: &Conv2dPlan<'_>, acc: [i32; 8], c: [usize; 8]) -> [Self; 8] {
+        core::array::from_fn(|l| Self::finish(plan, acc[l], c[l]))
+    }
 }
 
 impl ConvOut for i8 {
@@ -237,6 +246,14 @@ impl ConvOut for i8 {
     #[inline(always)]
     fn finish(plan: &Conv2dPlan<'_>, acc: i32, c: usize) -> i8 {
         plan.requant.apply_biased(acc, plan.bias, c)
+    }
+
+    /// Eight lanes at once (`requant_lanes`, bit-identical to `apply_biased`).
+    #[inline(always)]
+    fn finish_lanes(plan: &Conv2dPlan<'_>, acc: [i32; 8], c: [usize; 8]) -> [i8; 8] {
+        let bias = c.map(|c| plan.bias.and_then(|b| b.get(c)).copied().unwrap_or(0));
+        let acc = wide::i32x8::from(acc) + wide::i32x8::from(bias);
+        super::simd_util::requant_lanes(&plan.requant, acc, c)
     }
 }
 

@@ -145,3 +145,57 @@ pub fn eval_scores(plan: &SoftmaxPlan, scores: &[i32], output: &mut [u16]) -> Re
     }
     Ok(())
 }
+
+/// [`eval_scores`] on a scratch row it may overwrite: the first pass stores each exponential in
+/// place of its score, so the second pass only scales them (the exponential is computed once per
+/// element instead of twice). Bit-identical to [`eval_scores`]: a dropped lane stores 0, whose
+/// scaled value is 0, exactly what the mask gives there.
+pub fn eval_scores_in_place(
+    plan: &SoftmaxPlan,
+    scores: &mut [i32],
+    output: &mut [u16],
+) -> Result<()> {
+    check_io(plan, SoftmaxInput::Scores, scores.len(), output.len())?;
+    let d = plan.depth.max(1);
+    for (x, y) in scores.chunks_exact_mut(d).zip(output.chunks_exact_mut(d)) {
+        row_u16_in_place(plan, x, y);
+    }
+    Ok(())
+}
+
+fn row_u16_in_place(plan: &SoftmaxPlan, x: &mut [i32], out: &mut [u16]) {
+    let max = *x.iter().max().unwrap_or(&0) as i64;
+    let mut exact: i64 = 0;
+    for e8 in x.chunks_mut(8) {
+        let (s, keep) = scaled(plan, diffs(e8, 0, max));
+        let e = (exp_x8(s) & keep).to_array();
+        exact += e.iter().map(|&v| v as i64).sum::<i64>();
+        for (d, &v) in e8.iter_mut().zip(&e) {
+            *d = v;
+        }
+    }
+    let (scale, bits) = SoftmaxPlan::score_reciprocal(exact);
+    let exponent = bits + 31 - 16;
+    if exponent > 31 {
+        out.fill(0);
+        return;
+    }
+    let scale = i32x8::splat(scale);
+    let (e8, e_tail) = x.as_chunks::<8>();
+    let (o8, o_tail) = out.as_chunks_mut::<8>();
+    let p8 = |e: i32x8| {
+        rdbp(srdhm(scale, e), exponent)
+            .max(i32x8::ZERO)
+            .min(i32x8::splat(65535))
+    };
+    for (o, e) in o8.iter_mut().zip(e8) {
+        *o = p8(i32x8::from(*e)).to_array().map(|v| v as u16);
+    }
+    let mut last = [0i32; 8];
+    for (d, &e) in last.iter_mut().zip(e_tail) {
+        *d = e;
+    }
+    for (o, &v) in o_tail.iter_mut().zip(&p8(i32x8::from(last)).to_array()) {
+        *o = v as u16;
+    }
+}

@@ -1,0 +1,287 @@
+//! x86-64 AVX-512 VNNI path of the dense and grouped convolution (compiled only when the build
+//! enables `avx512f`, `avx512bw` and `avx512vnni`, e.g. `-C target-cpu=native` on this machine;
+//! the portable `wide` path in [`super::simd`] is always there). Bit-identical to
+//! [`super::reference`].
+//!
+//! `vpdpbusd` multiplies unsigned by signed bytes, four pairs per i32 lane, 64 multiply-adds
+//! per instruction. The patch therefore holds `u = x + 128` (`x ^ 0x80`) and, for taps outside
+//! the input, `zp + 128` (so that `u − (zp + 128) = x − zp` is 0 there, "skip the tap"). Then
+//!
+//! `Σ (x − zp)·w = Σ u·w − (zp + 128)·Σ w`
+//!
+//! over the whole weight row, with `Σ w` computed once per call. Every product is at most
+//! 255·128 and a row has at most `MAX_ACCUMULATION_DEPTH` = 65 536 of them, so `Σ u·w`,
+//! `(zp + 128)·Σ w` and their difference — the reference's accumulator — all fit i32: the
+//! wrapping arithmetic is exact.
+//!
+//! The micro-kernel is four output pixels × four output channels: 16 zmm accumulators, four
+//! patch and four weight loads per 64 bytes of the row. The last `k mod 64` bytes are masked
+//! loads (nothing past the row is read), and the sixteen sums are reduced four at a time with
+//! unpacks. Output rows whose width is not a multiple of four finish on the portable path.
+
+use super::{Conv2dPlan, ConvOut};
+use crate::kernels::simd_util::{part, part_mut};
+use core::arch::x86_64::*;
+
+/// Largest output channel count this path takes: the row sums live on the stack (4 KiB).
+pub(super) const MAX_CHANNELS: usize = 1024;
+
+/// Pixels per micro-kernel tile.
+pub(super) const PIXELS: usize = 4;
+
+/// `Σ w` of every weight row (`k` weights each).
+pub(super) fn row_sums(plan: &Conv2dPlan<'_>, k: usize, sums: &mut [i32; MAX_CHANNELS]) {
+    for (s, row) in sums.iter_mut().zip(plan.weights.chunks_exact(k.max(1))) {
+        *s = row.iter().map(|&w| w as i32).sum();
+    }
+}
+
+/// [`row_quads`] from code built without `#[target_feature]`.
+#[allow(clippy::too_many_arguments)]
+pub(super) fn row<T: ConvOut>(
+    plan: &Conv2dPlan<'_>,
+    input: &[i8],
+    b: usize,
+    oy: usize,
+    out_row: &mut [T],
+    patches: &mut [u8],
+    k_pad: usize,
+    sums: &[i32; MAX_CHANNELS],
+) -> usize {
+    // SAFETY: this module is compiled only under `cfg(vnni_conv)`, which core/build.rs sets only
+    // when the whole build enables avx512f, avx512bw and avx512vnni: the target CPU has them.
+    unsafe { row_quads(plan, input, b, oy, out_row, patches, k_pad, sums) }
+}
+
+/// Runs the first `PIXELS · ⌊w / PIXELS⌋` pixels of output row (b, oy) through the VNNI tile
+/// and returns how many pixels it wrote. `patches` holds `PIXELS` u8 patches of `span` bytes
+/// (every group's taps, each group padded to `k_pad`).
+#[allow(clippy::too_many_arguments)]
+#[target_feature(enable = "avx512f,avx512bw,avx512vnni")]
+pub(super) fn row_quads<T: ConvOut>(
+    plan: &Conv2dPlan<'_>,
+    input: &[i8],
+    b: usize,
+    oy: usize,
+    out_row: &mut [T],
+    patches: &mut [u8],
+    k_pad: usize,
+    sums: &[i32; MAX_CHANNELS],
+) -> usize {
+    let (fs, os, p) = (plan.filter, plan.output, plan.params);
+    let k = fs.h * fs.w * fs.c;
+    let span = p.groups * k_pad;
+    let per_group = (fs.n / p.groups.max(1)).max(1);
+    let offset = plan.input_zero_point + 128;
+    let tiles = os.w / PIXELS;
+    for t in 0..tiles {
+        for j in 0..PIXELS {
+            gather_u8(
+                plan,
+                input,
+                b,
+                oy,
+                PIXELS * t + j,
+                part_mut(patches, j * span, span),
+            );
+        }
+        let out = part_mut(out_row, PIXELS * t * os.c, PIXELS * os.c);
+        let mut px = out.chunks_exact_mut(os.c.max(1));
+        let (Some(o0), Some(o1), Some(o2), Some(o3)) = (px.next(), px.next(), px.next(), px.next())
+        else {
+            return PIXELS * t;
+        };
+        let mut outs = [o0, o1, o2, o3];
+        for g in 0..p.groups {
+            let pg: [&[u8]; PIXELS] =
+                core::array::from_fn(|j| part(patches, j * span + g * k_pad, k_pad));
+            let w = part(plan.weights, g * per_group * k, per_group * k);
+            let mut rows = w.chunks_exact(k.max(1));
+            let mut co = g * per_group;
+            let end = co + per_group;
+            // Four channels at a time, then one at a time.
+            while co + 4 <= end {
+                let (Some(r0), Some(r1), Some(r2), Some(r3)) =
+                    (rows.next(), rows.next(), rows.next(), rows.next())
+                else {
+                    break;
+                };
+                let acc = tile::<4>(pg, [r0, r1, r2, r3], k);
+                store(plan, &mut outs, co, &acc, offset, sums);
+                co += 4;
+            }
+            for r in rows.take(end - co) {
+                store(plan, &mut outs, co, &tile::<1>(pg, [r], k), offset, sums);
+                co += 1;
+            }
+        }
+    }
+    PIXELS * tiles
+}
+
+/// Corrects, biases and requantizes `acc[pixel][r]` into channel `co + r` of each pixel: four
+/// channels × two pixels per eight-lane requantization when `R = 4`, one by one otherwise.
+#[inline]
+#[target_feature(enable = "avx512f,avx512bw,avx512vnni")]
+fn store<T: ConvOut, const R: usize>(
+    plan: &Conv2dPlan<'_>,
+    outs: &mut [&mut [T]; PIXELS],
+    co: usize,
+    acc: &[[i32; R]; PIXELS],
+    offset: i32,
+    sums: &[i32; MAX_CHANNELS],
+) {
+    let corrected = |r: usize, v: i32| {
+        let sum = sums.get(co + r).copied().unwrap_or(0);
+        v.wrapping_sub(offset.wrapping_mul(sum))
+    };
+    if R == 4 {
+        let channels: [usize; 8] = core::array::from_fn(|l| co + l % 4);
+        let (first, second) = outs.split_at_mut(2);
+        for (pair, a) in [first, second].into_iter().zip(acc.chunks_exact(2)) {
+            let lanes: [i32; 8] = core::array::from_fn(|l| {
+                let v = a
+                    .get(l / 4)
+                    .and_then(|row| row.get(l % 4))
+                    .copied()
+                    .unwrap_or(0);
+                corrected(l % 4, v)
+            });
+            let y = T::finish_lanes(plan, lanes, channels);
+            for (j, o) in pair.iter_mut().enumerate() {
+                for (r, &v) in y.iter().skip(4 * j).take(4).enumerate() {
+                    if let Some(d) = o.get_mut(co + r) {
+                        *d = v;
+                    }
+                }
+            }
+        }
+        return;
+    }
+    for (o, a) in outs.iter_mut().zip(acc) {
+        for (r, &v) in a.iter().enumerate() {
+            if let Some(d) = o.get_mut(co + r) {
+                *d = T::finish(plan, corrected(r, v), co + r);
+            }
+        }
+    }
+}
+
+/// Gathers output pixel (b, oy, ox)'s receptive field as `x + 128` bytes (`zp + 128` where the
+/// window leaves the input), in the layout of [`super::simd`]'s i16 patch.
+#[inline]
+#[target_feature(enable = "avx512f,avx512bw,avx512vnni")]
+fn gather_u8(
+    plan: &Conv2dPlan<'_>,
+    input: &[i8],
+    b: usize,
+    oy: usize,
+    ox: usize,
+    patch: &mut [u8],
+) {
+    let (is, fs, p) = (plan.input, plan.filter, plan.params);
+    let k_pad = super::simd::padded16(fs.h * fs.w * fs.c);
+    let cg = fs.c;
+    let outside = (plan.input_zero_point + 128) as u8;
+    for ky in 0..fs.h {
+        let iy = (oy * p.stride_h + ky * p.dilation_h) as isize - p.padding.top as isize;
+        for kx in 0..fs.w {
+            let ix = (ox * p.stride_w + kx * p.dilation_w) as isize - p.padding.left as isize;
+            let tap = (ky * fs.w + kx) * cg;
+            let inside = iy >= 0 && iy < is.h as isize && ix >= 0 && ix < is.w as isize;
+            if inside {
+                let src = part(input, is.offset(b, iy as usize, ix as usize, 0), is.c);
+                for g in 0..p.groups {
+                    flip_sign(part_mut(patch, g * k_pad + tap, cg), part(src, g * cg, cg));
+                }
+            } else {
+                for g in 0..p.groups {
+                    part_mut(patch, g * k_pad + tap, cg).fill(outside);
+                }
+            }
+        }
+    }
+}
+
+/// `dst[i] = src[i] + 128` as u8 (`x ^ 0x80`), 32 bytes per vector op.
+#[inline]
+#[target_feature(enable = "avx512f,avx512bw,avx512vnni")]
+fn flip_sign(dst: &mut [u8], src: &[i8]) {
+    let (d32, d_tail) = dst.as_chunks_mut::<32>();
+    let (s32, s_tail) = src.as_chunks::<32>();
+    let flip = wide::u8x32::splat(0x80);
+    for (d, s) in d32.iter_mut().zip(s32) {
+        let s: [u8; 32] = bytemuck::cast(*s);
+        *d = (wide::u8x32::from(s) ^ flip).to_array();
+    }
+    for (d, &s) in d_tail.iter_mut().zip(s_tail) {
+        *d = s as u8 ^ 0x80;
+    }
+}
+
+/// 64 bytes of `s` from `at`, or the first `len < 64` of them with the rest zero (a masked load:
+/// the bytes past `len` are not read). Zero if `s` is shorter (never: the plan sized it).
+#[inline]
+#[target_feature(enable = "avx512f,avx512bw,avx512vnni")]
+fn load(s: &[u8], at: usize, len: usize) -> __m512i {
+    match s.get(at..at + len) {
+        // SAFETY: `full` is 64 readable bytes (`get` checked the range).
+        Some(full) if len == 64 => unsafe { _mm512_loadu_si512(full.as_ptr().cast()) },
+        // SAFETY: the mask selects the first `len < 64` bytes, all inside `part` (checked by
+        // `get`); masked-off bytes are not accessed (AVX-512 fault suppression).
+        Some(part) => unsafe { _mm512_maskz_loadu_epi8((1u64 << len) - 1, part.as_ptr().cast()) },
+        None => _mm512_setzero_si512(),
+    }
+}
+
+/// `acc[p][r] = Σ_i patch_p[i] · row_r[i]` over the `k` bytes of each row (u8 × i8).
+#[inline]
+#[target_feature(enable = "avx512f,avx512bw,avx512vnni")]
+fn tile<const R: usize>(patch: [&[u8]; PIXELS], rows: [&[i8]; R], k: usize) -> [[i32; R]; PIXELS] {
+    let mut acc = [[_mm512_setzero_si512(); R]; PIXELS];
+    let mut at = 0;
+    while at < k {
+        let len = (k - at).min(64);
+        let w: [__m512i; R] =
+            core::array::from_fn(|r| load(bytemuck::cast_slice(rows[r]), at, len));
+        for (a, p) in acc.iter_mut().zip(&patch) {
+            let x = load(p, at, len);
+            for (a, &w) in a.iter_mut().zip(&w) {
+                *a = _mm512_dpbusd_epi32(*a, x, w);
+            }
+        }
+        at += 64;
+    }
+    acc.map(|a| {
+        if R == 4 {
+            let s = reduce4([a[0], a[1 % R], a[2 % R], a[3 % R]]);
+            core::array::from_fn(|r| s[r])
+        } else {
+            a.map(|v| _mm512_reduce_add_epi32(v))
+        }
+    })
+}
+
+/// The four horizontal sums of four vectors: pairwise unpacks fold the sixteen lanes of each into
+/// one lane of every 128-bit block, then the four blocks are added.
+#[inline]
+#[target_feature(enable = "avx512f,avx512bw,avx512vnni")]
+fn reduce4(a: [__m512i; 4]) -> [i32; 4] {
+    let t0 = _mm512_add_epi32(
+        _mm512_unpacklo_epi32(a[0], a[1]),
+        _mm512_unpackhi_epi32(a[0], a[1]),
+    );
+    let t1 = _mm512_add_epi32(
+        _mm512_unpacklo_epi32(a[2], a[3]),
+        _mm512_unpackhi_epi32(a[2], a[3]),
+    );
+    let u = _mm512_add_epi32(_mm512_unpacklo_epi64(t0, t1), _mm512_unpackhi_epi64(t0, t1));
+    let h = _mm256_add_epi32(_mm512_castsi512_si256(u), _mm512_extracti64x4_epi64::<1>(u));
+    let q = _mm_add_epi32(_mm256_castsi256_si128(h), _mm256_extracti128_si256::<1>(h));
+    [
+        _mm_extract_epi32::<0>(q),
+        _mm_extract_epi32::<1>(q),
+        _mm_extract_epi32::<2>(q),
+        _mm_extract_epi32::<3>(q),
+    ]
+}
