@@ -7,7 +7,9 @@ same shapes (ort_conv.py), then a ratio table of medians.
     python3 benches/peers/compare.py --rustflags "-C target-cpu=native"
 
 Ratios > 1 mean xalign is faster. Criterion's median point estimate is used for xalign, the
-median of repeated session.run calls for ONNX Runtime.
+median of repeated session.run calls for ONNX Runtime. "% peak" is the roofline: xalign's GMAC/s
+against the int8 peak of the instructions its build uses on one core (`peak_macs_per_cycle`
+below × the clock in /proc/cpuinfo).
 """
 import argparse
 import json
@@ -37,6 +39,31 @@ def run_ours(rustflags, paths):
     return res
 
 
+def cpu_flags_and_ghz():
+    flags, mhz = set(), 0.0
+    try:
+        for line in open("/proc/cpuinfo"):
+            if line.startswith("flags") and not flags:
+                flags = set(line.split(":", 1)[1].split())
+            elif line.startswith("cpu MHz") and not mhz:
+                mhz = float(line.split(":", 1)[1])
+    except OSError:
+        pass
+    return flags, mhz / 1000.0
+
+
+def peak_macs_per_cycle(rustflags, flags):
+    """int8 MACs per cycle of the conv kernel's inner instruction, two issued per cycle: the AVX-512
+    VNNI tile (vpdpbusd zmm: 64 MACs) when the build targets this CPU and it has VNNI; otherwise
+    `wide`'s i16 pmaddwd: 16 MACs per ymm with AVX2, 8 per xmm on the SSE2 baseline."""
+    native = "target-cpu=native" in rustflags
+    if native and "avx512_vnni" in flags and "avx512bw" in flags:
+        return 128, "AVX-512 VNNI vpdpbusd"
+    if (native and "avx2" in flags) or "+avx2" in rustflags:
+        return 32, "AVX2 vpmaddwd"
+    return 16, "SSE2 pmaddwd"
+
+
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--rustflags", default="")
@@ -50,17 +77,22 @@ def main():
     for line in out.splitlines():
         r = json.loads(line)
         ort[(r["id"], r["variant"], r["threads"])] = r
+    flags, ghz = cpu_flags_and_ghz()
+    per_cycle, inst = peak_macs_per_cycle(a.rustflags, flags)
+    peak = per_cycle * ghz
     print(f"xalign build: RUSTFLAGS={a.rustflags or '(none)'}; medians in ms, GMAC/s in brackets; ratio = ORT time / xalign time")
+    print(f"roofline: {inst}, {per_cycle} MAC/cycle x {ghz:.2f} GHz = {peak:.0f} GMAC/s per core")
     print()
-    print("| shape | xalign simd | xalign reference | ORT s8×s8 1T | ratio | ORT u8×s8 1T | ratio | ORT f32 1T | ratio | ORT s8×s8 2T | ORT u8×s8 2T |")
-    print("|---|---|---|---|---|---|---|---|---|---|---|")
+    print("| shape | xalign simd | % peak | xalign reference | ORT s8×s8 1T | ratio | ORT u8×s8 1T | ratio | ORT f32 1T | ratio | ORT s8×s8 2T | ORT u8×s8 2T |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
     for sid in sorted({k[0] for k in ort}, key=lambda s: [k[0] for k in ort].index(s)):
         gm = ort[(sid, "f32", 1)]["gmacs"] * ort[(sid, "f32", 1)]["median_ms"]  # GMAC·ms
         def cell(ms):
             return f"{ms:.2f} ({gm / ms:.1f})" if ms else "–"
         s = ours.get((sid, "simd"))
         r = ours.get((sid, "reference"))
-        row = [sid, cell(s), cell(r)]
+        pct = f"{100 * gm / s / peak:.0f} %" if s and peak else "–"
+        row = [sid, cell(s), pct, cell(r)]
         for v in ("s8s8", "u8s8", "f32"):
             t = ort[(sid, v, 1)]["median_ms"]
             row += [cell(t), f"{t / s:.2f}×" if s else "–"]

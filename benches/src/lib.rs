@@ -25,6 +25,25 @@ pub struct ConvShape {
 /// paper's fuser conv (camera 80 + LiDAR 256 channels → 256).
 pub fn conv_shapes() -> Vec<ConvShape> {
     vec![
+        // The shipped X-Align-Tiny model's two heaviest conv shapes (`xalign inspect
+        // weights/all/model.xam`): the BEV encoder's 3×3 48→48 at 100×100 and a camera stage's
+        // 3×3 24→24 at 48×88 (one of the six cameras).
+        ConvShape {
+            id: "3x3_48to48_100x100",
+            hw: (100, 100),
+            cin: 48,
+            cout: 48,
+            k: 3,
+            groups: 1,
+        },
+        ConvShape {
+            id: "3x3_24to24_48x88",
+            hw: (48, 88),
+            cin: 24,
+            cout: 24,
+            k: 3,
+            groups: 1,
+        },
         ConvShape {
             id: "3x3_64to64_64x176",
             hw: (64, 176),

@@ -183,8 +183,24 @@ fn gather_u8(
     let k_pad = super::simd::padded16(fs.h * fs.w * fs.c);
     let cg = fs.c;
     let outside = (plan.input_zero_point + 128) as u8;
+    let ix0 = (ox * p.stride_w) as isize - p.padding.left as isize;
+    // With one group and no horizontal dilation, a kernel row whose taps are all inside the
+    // input is one contiguous run of `kw · cin` bytes in both the input (NHWC) and the patch.
+    let whole_rows = p.groups == 1 && p.dilation_w == 1;
+    let row_inside = ix0 >= 0 && ix0 as usize + fs.w <= is.w;
     for ky in 0..fs.h {
         let iy = (oy * p.stride_h + ky * p.dilation_h) as isize - p.padding.top as isize;
+        let iy_inside = iy >= 0 && iy < is.h as isize;
+        if whole_rows && (row_inside || !iy_inside) {
+            let dst = part_mut(patch, ky * fs.w * cg, fs.w * cg);
+            if iy_inside {
+                let src = part(input, is.offset(b, iy as usize, ix0 as usize, 0), fs.w * cg);
+                flip_sign(dst, src);
+            } else {
+                dst.fill(outside);
+            }
+            continue;
+        }
         for kx in 0..fs.w {
             let ix = (ox * p.stride_w + kx * p.dilation_w) as isize - p.padding.left as isize;
             let tap = (ky * fs.w + kx) * cg;

@@ -168,6 +168,11 @@ fn row_u16_in_place(plan: &SoftmaxPlan, x: &mut [i32], out: &mut [u16]) {
     let mut exact: i64 = 0;
     for e8 in x.chunks_mut(8) {
         let (s, keep) = scaled(plan, diffs(e8, 0, max));
+        // Eight scores all more than 31 units below the maximum are all dropped: no exp.
+        if keep == i32x8::ZERO {
+            e8.fill(0);
+            continue;
+        }
         let e = (exp_x8(s) & keep).to_array();
         exact += e.iter().map(|&v| v as i64).sum::<i64>();
         for (d, &v) in e8.iter_mut().zip(&e) {
