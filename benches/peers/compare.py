@@ -32,7 +32,7 @@ def run_ours(rustflags, paths):
     res = {}
     base = os.path.join(target, "criterion", "conv")
     for sid in os.listdir(base):
-        for path in ("simd", "reference"):
+        for path in paths.split(","):  # only this run's paths: criterion keeps older estimates
             f = os.path.join(base, sid, path, "new", "estimates.json")
             if os.path.exists(f):
                 res[(sid, path)] = json.load(open(f))["median"]["point_estimate"] / 1e6  # ms

@@ -14,7 +14,7 @@ use crate::kernels::simd_util::{
     widen_i8x8_to_i32,
 };
 use crate::tensor::{check_scratch, Shape4};
-use wide::{i16x8, i32x8};
+use wide::{i16x16, i16x8, i32x8};
 
 /// (i16 elements, i32 elements) of scratch the fast path takes, or None if it needs none.
 pub(crate) fn scratch_elems(
@@ -396,6 +396,16 @@ fn depthwise(
     Ok(())
 }
 
+/// Sign-extends eight int8 values to i16 lanes (one 16-lane widen of the zero-extended bytes,
+/// which compiles to a vector sign extension instead of eight scalar inserts).
+#[inline(always)]
+fn widen8_i16(x: &[i8; 8]) -> i16x8 {
+    let mut a = [0i8; 16];
+    a[..8].copy_from_slice(x);
+    let [lo, _]: [i16x8; 2] = bytemuck::cast(i16x16::from_i8x16(wide::i8x16::from(a)));
+    lo
+}
+
 /// Largest kernel the register-resident depthwise path takes (its tap list lives on the stack).
 const MAX_DW_TAPS: usize = 64;
 
@@ -425,13 +435,13 @@ fn depthwise_m1(
     }
     let zp = plan.input_zero_point;
     let zp16 = i16x8::splat(zp as i16);
+    // The in-bounds taps of a pixel: (tap index, input offset); one array for the whole call.
+    let mut tap_list = [(0usize, 0usize); MAX_DW_TAPS];
     for b in 0..os.n {
         for oy in 0..os.h {
             let iy0 = (oy * p.stride_h) as isize - p.padding.top as isize;
             for ox in 0..os.w {
                 let ix0 = (ox * p.stride_w) as isize - p.padding.left as isize;
-                // The in-bounds taps of this pixel: (their weights, their input channels).
-                let mut tap_list: [(&[i16], &[i8]); MAX_DW_TAPS] = [(&[], &[]); MAX_DW_TAPS];
                 let mut n_taps = 0;
                 for ky in 0..fs.h {
                     let iy = iy0 + (ky * p.dilation_h) as isize;
@@ -442,24 +452,23 @@ fn depthwise_m1(
                         let ix = ix0 + (kx * p.dilation_w) as isize;
                         if ix >= 0 && ix < is.w as isize {
                             if let Some(slot) = tap_list.get_mut(n_taps) {
-                                let base = is.offset(b, iy as usize, ix as usize, 0);
-                                *slot = (part(wt, (ky * fs.w + kx) * c, c), part(input, base, c));
+                                *slot =
+                                    (ky * fs.w + kx, is.offset(b, iy as usize, ix as usize, 0));
                                 n_taps += 1;
                             }
                         }
                     }
                 }
-                let tap_list = tap_list.get(..n_taps).unwrap_or(&[]);
+                let taps_here = tap_list.get(..n_taps).unwrap_or(&[]);
                 let out = part_mut(output, os.offset(b, oy, ox, 0), c);
                 let (o8, o_tail) = out.as_chunks_mut::<8>();
                 for (j, o) in o8.iter_mut().enumerate() {
                     let mut acc = i32x8::ZERO;
-                    for &(w, x) in tap_list {
-                        if let (Some(w), Some(x)) =
-                            (chunk_at::<8, _>(w, j * 8), chunk_at::<8, _>(x, j * 8))
-                        {
-                            let x = i16x8::from(x.map(i16::from)) - zp16;
-                            acc += x.mul_widen(i16x8::from(*w));
+                    for &(t, base) in taps_here {
+                        let x = chunk_at::<8, i8>(input, base + j * 8);
+                        let w = chunk_at::<8, i16>(wt, t * c + j * 8);
+                        if let (Some(x), Some(w)) = (x, w) {
+                            acc += (widen8_i16(x) - zp16).mul_widen(i16x8::from(*w));
                         }
                     }
                     if let Some(bias) = plan.bias.and_then(|b| chunk_at::<8, _>(b, j * 8)) {
@@ -471,8 +480,8 @@ fn depthwise_m1(
                 for (i, o) in o_tail.iter_mut().enumerate() {
                     let co = c0 + i;
                     let mut acc = 0i32;
-                    for &(w, x) in tap_list {
-                        if let (Some(&w), Some(&x)) = (w.get(co), x.get(co)) {
+                    for &(t, base) in taps_here {
+                        if let (Some(&x), Some(&w)) = (input.get(base + co), wt.get(t * c + co)) {
                             acc += (x as i32 - zp) * w as i32;
                         }
                     }
