@@ -189,6 +189,33 @@ pub fn mbqm_x8(x: i32x8, multiplier: i32, shift: i32) -> i32x8 {
 #[inline(always)]
 pub fn srdhm_lanes(a: i32x8, b: i32x8) -> i32x8 {
     use wide::CmpEq;
+    let min = i32x8::splat(i32::MIN);
+    (a.cmp_eq(min) & b.cmp_eq(min)).blend(i32x8::splat(i32::MAX), doubling_high_mul(a, b))
+}
+
+/// `low32((a·b + 2^30) >> 31)` per lane, AVX2: `vpmuldq` multiplies the even lanes and, after
+/// a 32-bit shift, the odd ones; the even results are the low halves of `(p + 2^30) >> 31`, the
+/// odd ones the high halves of `(p + 2^30) << 1` (the same bits one dword up), blended.
+#[cfg(all(target_arch = "x86_64", target_feature = "avx2"))]
+#[inline(always)]
+fn doubling_high_mul(a: i32x8, b: i32x8) -> i32x8 {
+    use safe_arch::*;
+    let (a, b): (m256i, m256i) = (bytemuck::cast(a), bytemuck::cast(b));
+    let nudge = set_splat_i64_m256i(1 << 30);
+    let even = add_i64_m256i(mul_i64_low_bits_m256i(a, b), nudge);
+    let odd = mul_i64_low_bits_m256i(shr_imm_u64_m256i::<32>(a), shr_imm_u64_m256i::<32>(b));
+    let odd = add_i64_m256i(odd, nudge);
+    let r = blend_imm_i32_m256i::<0b1010_1010>(
+        shr_imm_u64_m256i::<31>(even),
+        shl_imm_u64_m256i::<1>(odd),
+    );
+    bytemuck::cast(r)
+}
+
+/// [`doubling_high_mul`] on any target: i64 products of four lanes at a time.
+#[cfg(not(all(target_arch = "x86_64", target_feature = "avx2")))]
+#[inline(always)]
+fn doubling_high_mul(a: i32x8, b: i32x8) -> i32x8 {
     let (x, y) = (a.to_array(), b.to_array());
     let half = |v: &[i32; 8], k: usize| wide::i32x4::from([v[k], v[k + 1], v[k + 2], v[k + 3]]);
     let nudge = wide::i64x4::splat(1 << 30);
@@ -196,7 +223,7 @@ pub fn srdhm_lanes(a: i32x8, b: i32x8) -> i32x8 {
     let hi: [i32; 8] = bytemuck::cast((half(&x, 4).mul_widen(half(&y, 4)) + nudge) >> 31);
     // The low half of each i64: the even i32 on little-endian targets, the odd one otherwise.
     const L: usize = if cfg!(target_endian = "little") { 0 } else { 1 };
-    let o = i32x8::from([
+    i32x8::from([
         lo[L],
         lo[2 + L],
         lo[4 + L],
@@ -205,9 +232,7 @@ pub fn srdhm_lanes(a: i32x8, b: i32x8) -> i32x8 {
         hi[2 + L],
         hi[4 + L],
         hi[6 + L],
-    ]);
-    let min = i32x8::splat(i32::MIN);
-    (a.cmp_eq(min) & b.cmp_eq(min)).blend(i32x8::splat(i32::MAX), o)
+    ])
 }
 
 /// gemmlowp's `RoundingDivideByPOT` on eight lanes (`exponent` in 0..=31).
@@ -306,4 +331,95 @@ pub fn requant_lanes(rq: &crate::tensor::Requant<'_>, acc: i32x8, channels: [usi
         .min(i32x8::splat(rq.act_max))
         .to_array()
         .map(|v| v as i8)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::fixed::{multiply_by_quantized_multiplier, saturating_rounding_doubling_high_mul};
+
+    /// Edge values plus a deterministic spread: signs, zero, ±1, the nudge boundary 2^30, and
+    /// i32::MIN / MAX (MIN × MIN is gemmlowp's one saturating case).
+    fn values() -> [i32; 24] {
+        let mut v = [
+            i32::MIN,
+            i32::MIN + 1,
+            -(1 << 30) - 1,
+            -(1 << 30),
+            -65_537,
+            -3,
+            -1,
+            0,
+            1,
+            2,
+            3,
+            65_535,
+            (1 << 30) - 1,
+            1 << 30,
+            i32::MAX - 1,
+            i32::MAX,
+            0,
+            0,
+            0,
+            0,
+            0,
+            0,
+            0,
+            0,
+        ];
+        let mut s = 0x2545_F491_4F6C_DD1Du64;
+        for x in v.iter_mut().skip(16) {
+            s ^= s << 13;
+            s ^= s >> 7;
+            s ^= s << 17;
+            *x = (s >> 32) as i32;
+        }
+        v
+    }
+
+    /// The lane SRDHM (AVX2 `vpmuldq` path on AVX2 builds, the i64x4 path otherwise) equals
+    /// the scalar specification for every pair of edge values, in every lane position.
+    #[test]
+    fn srdhm_lanes_equals_scalar_on_edges() {
+        let v = values();
+        for (i, &a) in v.iter().enumerate() {
+            let b: [i32; 8] = core::array::from_fn(|l| v[(i + 3 * l + 1) % v.len()]);
+            for rot in 0..8 {
+                let av: [i32; 8] = core::array::from_fn(|l| if l == rot { a } else { b[7 - l] });
+                let got = srdhm_lanes(i32x8::from(av), i32x8::from(b)).to_array();
+                for l in 0..8 {
+                    assert_eq!(got[l], saturating_rounding_doubling_high_mul(av[l], b[l]));
+                }
+            }
+        }
+        let min = i32x8::splat(i32::MIN);
+        assert_eq!(srdhm_lanes(min, min).to_array(), [i32::MAX; 8]);
+    }
+
+    /// Per-lane multipliers and shifts (left and right) match the scalar requantization.
+    #[test]
+    fn mbqm_lanes_equals_scalar() {
+        let v = values();
+        let mult: [i32; 8] = [
+            1 << 30,
+            i32::MAX,
+            1_518_500_250,
+            1 << 30,
+            1_073_741_825,
+            2_000_000_000,
+            1_234_567_890,
+            1_500_000_000,
+        ];
+        let shift: [i32; 8] = [-31, -20, -1, 0, 1, 5, -8, 8];
+        for chunk in v.chunks_exact(8) {
+            let x: [i32; 8] = core::array::from_fn(|l| chunk[l] >> (shift[l].max(0)));
+            let got = mbqm_x8_lanes(i32x8::from(x), mult, shift).to_array();
+            for l in 0..8 {
+                assert_eq!(
+                    got[l],
+                    multiply_by_quantized_multiplier(x[l], mult[l], shift[l])
+                );
+            }
+        }
+    }
 }

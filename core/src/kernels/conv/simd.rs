@@ -452,8 +452,7 @@ fn depthwise_m1(
                         let ix = ix0 + (kx * p.dilation_w) as isize;
                         if ix >= 0 && ix < is.w as isize {
                             if let Some(slot) = tap_list.get_mut(n_taps) {
-                                *slot =
-                                    (ky * fs.w + kx, is.offset(b, iy as usize, ix as usize, 0));
+                                *slot = (ky * fs.w + kx, is.offset(b, iy as usize, ix as usize, 0));
                                 n_taps += 1;
                             }
                         }
