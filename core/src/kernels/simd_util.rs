@@ -250,11 +250,6 @@ pub fn rounding_divide_by_pot_x8(x: i32x8, exponent: i32) -> i32x8 {
 /// each patch chunk loaded once and used four times): `out[p][r]`, same contract as [`dot4`].
 #[inline(always)]
 pub fn dot4x2(p0: &[i16], p1: &[i16], row_zp: i32, rows: [&[i8]; 4]) -> [[i32; 4]; 2] {
-    // AVX-512 VNNI builds: `vpdpwssd`, 32 multiply-adds per instruction (bit-identical).
-    #[cfg(vnni_conv)]
-    if rows[0].len() >= 32 {
-        return crate::kernels::conv::vnni::dot4x2_i16(p0, p1, row_zp, rows);
-    }
     let zp = i16x16::splat(row_zp as i16);
     let (c0, _) = p0.as_chunks::<16>();
     let (c1, _) = p1.as_chunks::<16>();

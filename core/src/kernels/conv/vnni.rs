@@ -235,66 +235,6 @@ fn flip_sign(dst: &mut [u8], src: &[i8]) {
     }
 }
 
-/// [`crate::kernels::simd_util::dot4x2`] with `vpdpwssd`: i16 patch × widened i16 weights (minus
-/// `row_zp`), two products summed into each i32 lane, 32 multiply-adds per instruction, two
-/// patches against four rows (eight accumulators). Exact for the same reason as the `pmaddwd`
-/// path: each pair sum is at most 2·255·255 and the row length is capped. Used by the conv's
-/// pixel pairs and the deformable conv whenever rows have at least 32 weights.
-pub(crate) fn dot4x2_i16(p0: &[i16], p1: &[i16], row_zp: i32, rows: [&[i8]; 4]) -> [[i32; 4]; 2] {
-    // SAFETY: this module is compiled only under `cfg(vnni_conv)` (core/build.rs), i.e. when the
-    // whole build enables avx512f, avx512bw, avx512vl and avx512vnni.
-    unsafe { dot4x2_i16_vnni(p0, p1, row_zp, rows) }
-}
-
-#[inline]
-#[target_feature(enable = "avx512f,avx512bw,avx512vl,avx512vnni")]
-fn dot4x2_i16_vnni(p0: &[i16], p1: &[i16], row_zp: i32, rows: [&[i8]; 4]) -> [[i32; 4]; 2] {
-    let k = rows[0].len();
-    let zp = _mm512_set1_epi16(row_zp as i16);
-    let mut a0 = [_mm512_setzero_si512(); 4];
-    let mut a1 = [_mm512_setzero_si512(); 4];
-    let mut at = 0;
-    while at < k {
-        let len = (k - at).min(32);
-        let (x0, x1) = (load_i16(p0, at, len), load_i16(p1, at, len));
-        for ((a0, a1), row) in a0.iter_mut().zip(a1.iter_mut()).zip(rows) {
-            // Lanes past `len` hold −zp after the subtraction, against patch lanes that are 0.
-            let w = _mm512_sub_epi16(_mm512_cvtepi8_epi16(load_i8x32(row, at, len)), zp);
-            *a0 = _mm512_dpwssd_epi32(*a0, x0, w);
-            *a1 = _mm512_dpwssd_epi32(*a1, x1, w);
-        }
-        at += 32;
-    }
-    [reduce4(a0), reduce4(a1)]
-}
-
-/// 32 i16 of `s` from `at`, or the first `len < 32` with the rest zero (masked: not read).
-#[inline]
-#[target_feature(enable = "avx512f,avx512bw,avx512vl,avx512vnni")]
-fn load_i16(s: &[i16], at: usize, len: usize) -> __m512i {
-    match s.get(at..at + len) {
-        // SAFETY: `full` is 32 readable i16 (`get` checked the range).
-        Some(full) if len == 32 => unsafe { _mm512_loadu_si512(full.as_ptr().cast()) },
-        // SAFETY: the mask selects the first `len < 32` elements, all inside `part`; masked-off
-        // elements are not accessed (AVX-512 fault suppression).
-        Some(part) => unsafe { _mm512_maskz_loadu_epi16((1u32 << len) - 1, part.as_ptr().cast()) },
-        None => _mm512_setzero_si512(),
-    }
-}
-
-/// 32 i8 of `s` from `at`, or the first `len < 32` with the rest zero (masked: not read).
-#[inline]
-#[target_feature(enable = "avx512f,avx512bw,avx512vl,avx512vnni")]
-fn load_i8x32(s: &[i8], at: usize, len: usize) -> __m256i {
-    match s.get(at..at + len) {
-        // SAFETY: `full` is 32 readable bytes (`get` checked the range).
-        Some(full) if len == 32 => unsafe { _mm256_loadu_si256(full.as_ptr().cast()) },
-        // SAFETY: as in `load_i16`, for bytes.
-        Some(part) => unsafe { _mm256_maskz_loadu_epi8((1u32 << len) - 1, part.as_ptr().cast()) },
-        None => _mm256_setzero_si256(),
-    }
-}
-
 /// 64 bytes of `s` from `at`, or the first `len < 64` of them with the rest zero (a masked load:
 /// the bytes past `len` are not read). Zero if `s` is shorter (never: the plan sized it).
 #[inline]
