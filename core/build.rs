@@ -1,12 +1,24 @@
-//! Sets `cfg(vnni_conv)` when the target has AVX-512 F/BW and VNNI enabled at compile time (e.g.
-//! `-C target-cpu=native` on a machine with `avx512_vnni`): the conv kernel's `vpdpbusd` path
-//! (`src/kernels/conv/vnni.rs`) is then compiled in. One name for one long `cfg(all(...))`.
+//! Picks the conv kernel's VNNI tile (`src/kernels/conv/vnni.rs`) from the target features
+//! enabled at compile time (e.g. `-C target-cpu=native`): `cfg(vnni512)` with AVX-512 F/BW and
+//! VNNI, else `cfg(vnni256)` with AVX2 and AVX-VNNI; either sets `cfg(vnni_conv)`. One name for
+//! one long `cfg(all(...))`.
 fn main() {
     println!("cargo::rustc-check-cfg=cfg(vnni_conv)");
+    println!("cargo::rustc-check-cfg=cfg(vnni512)");
+    println!("cargo::rustc-check-cfg=cfg(vnni256)");
     let arch = std::env::var("CARGO_CFG_TARGET_ARCH").unwrap_or_default();
     let features = std::env::var("CARGO_CFG_TARGET_FEATURE").unwrap_or_default();
     let has = |f: &str| features.split(',').any(|x| x == f);
-    if arch == "x86_64" && has("avx512f") && has("avx512bw") && has("avx512vnni") {
+    let x86 = arch == "x86_64";
+    let v512 = x86 && has("avx512f") && has("avx512bw") && has("avx512vnni");
+    let v256 = x86 && !v512 && has("avx2") && has("avxvnni");
+    if v512 {
+        println!("cargo::rustc-cfg=vnni512");
+    }
+    if v256 {
+        println!("cargo::rustc-cfg=vnni256");
+    }
+    if v512 || v256 {
         println!("cargo::rustc-cfg=vnni_conv");
     }
 }

@@ -1,7 +1,9 @@
-//! x86-64 AVX-512 VNNI path of the dense and grouped convolution (compiled only when the build
-//! enables `avx512f`, `avx512bw` and `avx512vnni`, e.g. `-C target-cpu=native` on this machine;
-//! the portable `wide` path in [`super::simd`] is always there). Bit-identical to
-//! [`super::reference`].
+//! x86-64 VNNI path of the dense and grouped convolution, compiled only when the build enables
+//! AVX-512 VNNI (`avx512f`, `avx512bw`, `avx512vnni`: 64-byte `zmm` steps, e.g. `-C
+//! target-cpu=native` on this machine) or, without AVX-512, AVX-VNNI (`avx2`, `avxvnni`: the
+//! same `vpdpbusd` on 32-byte `ymm`); `core/build.rs` picks one (`cfg(vnni512)` /
+//! `cfg(vnni256)`, both setting `cfg(vnni_conv)`). The portable `wide` path in [`super::simd`]
+//! is always there. Bit-identical to [`super::reference`].
 //!
 //! `vpdpbusd` multiplies unsigned by signed bytes, four pairs per i32 lane, 64 multiply-adds
 //! per instruction. The patch therefore holds `u = x + 128` (`x ^ 0x80`) and, for taps outside
@@ -21,7 +23,6 @@
 
 use super::{Conv2dPlan, ConvOut};
 use crate::kernels::simd_util::{part, part_mut};
-use core::arch::x86_64::*;
 
 /// Largest output channel count this path takes: the row sums live on the stack (4 KiB).
 pub(super) const MAX_CHANNELS: usize = 1024;
@@ -49,7 +50,8 @@ pub(super) fn row<T: ConvOut>(
     sums: &[i32; MAX_CHANNELS],
 ) -> usize {
     // SAFETY: this module is compiled only under `cfg(vnni_conv)`, which core/build.rs sets only
-    // when the whole build enables avx512f, avx512bw and avx512vnni: the target CPU has them.
+    // when the whole build enables the features of the selected tile (avx512f, avx512bw and
+    // avx512vnni for `vnni512`; avx2 and avxvnni for `vnni256`): the target CPU has them.
     unsafe { row_quads(plan, input, b, oy, out_row, patches, k_pad, sums) }
 }
 
@@ -57,7 +59,8 @@ pub(super) fn row<T: ConvOut>(
 /// and returns how many pixels it wrote. `patches` holds `PIXELS` u8 patches of `span` bytes
 /// (every group's taps, each group padded to `k_pad`).
 #[allow(clippy::too_many_arguments)]
-#[target_feature(enable = "avx512f,avx512bw,avx512vnni")]
+#[cfg_attr(vnni512, target_feature(enable = "avx512f,avx512bw,avx512vnni"))]
+#[cfg_attr(vnni256, target_feature(enable = "avx2,avxvnni"))]
 pub(super) fn row_quads<T: ConvOut>(
     plan: &Conv2dPlan<'_>,
     input: &[i8],
@@ -122,7 +125,8 @@ pub(super) fn row_quads<T: ConvOut>(
 /// Corrects, biases and requantizes `acc[pixel][r]` into channel `co + r` of each pixel: four
 /// channels × two pixels per eight-lane requantization when `R = 4`, one by one otherwise.
 #[inline]
-#[target_feature(enable = "avx512f,avx512bw,avx512vnni")]
+#[cfg_attr(vnni512, target_feature(enable = "avx512f,avx512bw,avx512vnni"))]
+#[cfg_attr(vnni256, target_feature(enable = "avx2,avxvnni"))]
 fn store<T: ConvOut, const R: usize>(
     plan: &Conv2dPlan<'_>,
     outs: &mut [&mut [T]; PIXELS],
@@ -170,7 +174,8 @@ fn store<T: ConvOut, const R: usize>(
 /// Gathers output pixel (b, oy, ox)'s receptive field as `x + 128` bytes (`zp + 128` where the
 /// window leaves the input), in the layout of [`super::simd`]'s i16 patch.
 #[inline]
-#[target_feature(enable = "avx512f,avx512bw,avx512vnni")]
+#[cfg_attr(vnni512, target_feature(enable = "avx512f,avx512bw,avx512vnni"))]
+#[cfg_attr(vnni256, target_feature(enable = "avx2,avxvnni"))]
 fn gather_u8(
     plan: &Conv2dPlan<'_>,
     input: &[i8],
@@ -221,7 +226,8 @@ fn gather_u8(
 
 /// `dst[i] = src[i] + 128` as u8 (`x ^ 0x80`), 32 bytes per vector op.
 #[inline]
-#[target_feature(enable = "avx512f,avx512bw,avx512vnni")]
+#[cfg_attr(vnni512, target_feature(enable = "avx512f,avx512bw,avx512vnni"))]
+#[cfg_attr(vnni256, target_feature(enable = "avx2,avxvnni"))]
 fn flip_sign(dst: &mut [u8], src: &[i8]) {
     let (d32, d_tail) = dst.as_chunks_mut::<32>();
     let (s32, s_tail) = src.as_chunks::<32>();
@@ -235,69 +241,162 @@ fn flip_sign(dst: &mut [u8], src: &[i8]) {
     }
 }
 
-/// 64 bytes of `s` from `at`, or the first `len < 64` of them with the rest zero (a masked load:
-/// the bytes past `len` are not read). Zero if `s` is shorter (never: the plan sized it).
+/// `acc[p][r] = Σ_i patch_p[i] · row_r[i]` over the `k` bytes of each row (u8 × i8), one
+/// vector of [`lanes::BYTES`] bytes per step.
 #[inline]
-#[target_feature(enable = "avx512f,avx512bw,avx512vnni")]
-fn load(s: &[u8], at: usize, len: usize) -> __m512i {
-    match s.get(at..at + len) {
-        // SAFETY: `full` is 64 readable bytes (`get` checked the range).
-        Some(full) if len == 64 => unsafe { _mm512_loadu_si512(full.as_ptr().cast()) },
-        // SAFETY: the mask selects the first `len < 64` bytes, all inside `part` (checked by
-        // `get`); masked-off bytes are not accessed (AVX-512 fault suppression).
-        Some(part) => unsafe { _mm512_maskz_loadu_epi8((1u64 << len) - 1, part.as_ptr().cast()) },
-        None => _mm512_setzero_si512(),
-    }
-}
-
-/// `acc[p][r] = Σ_i patch_p[i] · row_r[i]` over the `k` bytes of each row (u8 × i8).
-#[inline]
-#[target_feature(enable = "avx512f,avx512bw,avx512vnni")]
+#[cfg_attr(vnni512, target_feature(enable = "avx512f,avx512bw,avx512vnni"))]
+#[cfg_attr(vnni256, target_feature(enable = "avx2,avxvnni"))]
 fn tile<const R: usize>(patch: [&[u8]; PIXELS], rows: [&[i8]; R], k: usize) -> [[i32; R]; PIXELS] {
-    let mut acc = [[_mm512_setzero_si512(); R]; PIXELS];
+    let mut acc = [[lanes::zero(); R]; PIXELS];
     let mut at = 0;
     while at < k {
-        let len = (k - at).min(64);
-        let w: [__m512i; R] =
-            core::array::from_fn(|r| load(bytemuck::cast_slice(rows[r]), at, len));
+        let len = (k - at).min(lanes::BYTES);
+        let w: [lanes::V; R] =
+            core::array::from_fn(|r| lanes::load(bytemuck::cast_slice(rows[r]), at, len));
         for (a, p) in acc.iter_mut().zip(&patch) {
-            let x = load(p, at, len);
+            let x = lanes::load(p, at, len);
             for (a, &w) in a.iter_mut().zip(&w) {
-                *a = _mm512_dpbusd_epi32(*a, x, w);
+                *a = lanes::dpbusd(*a, x, w);
             }
         }
-        at += 64;
+        at += lanes::BYTES;
     }
     acc.map(|a| {
         if R == 4 {
-            let s = reduce4([a[0], a[1 % R], a[2 % R], a[3 % R]]);
+            let s = lanes::reduce4([a[0], a[1 % R], a[2 % R], a[3 % R]]);
             core::array::from_fn(|r| s[r])
         } else {
-            a.map(|v| _mm512_reduce_add_epi32(v))
+            a.map(|v| lanes::reduce4([v, lanes::zero(), lanes::zero(), lanes::zero()])[0])
         }
     })
 }
 
-/// The four horizontal sums of four vectors: pairwise unpacks fold the sixteen lanes of each into
-/// one lane of every 128-bit block, then the four blocks are added.
-#[inline]
-#[target_feature(enable = "avx512f,avx512bw,avx512vnni")]
-fn reduce4(a: [__m512i; 4]) -> [i32; 4] {
-    let t0 = _mm512_add_epi32(
-        _mm512_unpacklo_epi32(a[0], a[1]),
-        _mm512_unpackhi_epi32(a[0], a[1]),
-    );
-    let t1 = _mm512_add_epi32(
-        _mm512_unpacklo_epi32(a[2], a[3]),
-        _mm512_unpackhi_epi32(a[2], a[3]),
-    );
-    let u = _mm512_add_epi32(_mm512_unpacklo_epi64(t0, t1), _mm512_unpackhi_epi64(t0, t1));
-    let h = _mm256_add_epi32(_mm512_castsi512_si256(u), _mm512_extracti64x4_epi64::<1>(u));
-    let q = _mm_add_epi32(_mm256_castsi256_si128(h), _mm256_extracti128_si256::<1>(h));
-    [
-        _mm_extract_epi32::<0>(q),
-        _mm_extract_epi32::<1>(q),
-        _mm_extract_epi32::<2>(q),
-        _mm_extract_epi32::<3>(q),
-    ]
+/// AVX-512 VNNI: 64-byte `zmm` steps, masked loads for the row tail.
+#[cfg(vnni512)]
+mod lanes {
+    use core::arch::x86_64::*;
+
+    /// One vector.
+    pub type V = __m512i;
+    /// Bytes per vector (u8 × i8 products per `dpbusd`).
+    pub const BYTES: usize = 64;
+
+    #[inline]
+    #[target_feature(enable = "avx512f,avx512bw,avx512vnni")]
+    pub fn zero() -> V {
+        _mm512_setzero_si512()
+    }
+
+    /// 64 bytes of `s` from `at`, or the first `len < 64` of them with the rest zero (a masked
+    /// load: the bytes past `len` are not read). Zero if `s` is shorter (never: the plan sized it).
+    #[inline]
+    #[target_feature(enable = "avx512f,avx512bw,avx512vnni")]
+    pub fn load(s: &[u8], at: usize, len: usize) -> V {
+        match s.get(at..at + len) {
+            // SAFETY: `full` is 64 readable bytes (`get` checked the range).
+            Some(full) if len == BYTES => unsafe { _mm512_loadu_si512(full.as_ptr().cast()) },
+            // SAFETY: the mask selects the first `len < 64` bytes, all inside `part` (checked
+            // by `get`); masked-off bytes are not accessed (AVX-512 fault suppression).
+            Some(part) => unsafe {
+                _mm512_maskz_loadu_epi8((1u64 << len) - 1, part.as_ptr().cast())
+            },
+            None => _mm512_setzero_si512(),
+        }
+    }
+
+    /// `acc + Σ_4 u8·i8` per i32 lane.
+    #[inline]
+    #[target_feature(enable = "avx512f,avx512bw,avx512vnni")]
+    pub fn dpbusd(acc: V, x: V, w: V) -> V {
+        _mm512_dpbusd_epi32(acc, x, w)
+    }
+
+    /// The four horizontal sums of four vectors: pairwise unpacks fold the sixteen lanes of each
+    /// into one lane of every 128-bit block, then the four blocks are added.
+    #[inline]
+    #[target_feature(enable = "avx512f,avx512bw,avx512vnni")]
+    pub fn reduce4(a: [V; 4]) -> [i32; 4] {
+        let t0 = _mm512_add_epi32(
+            _mm512_unpacklo_epi32(a[0], a[1]),
+            _mm512_unpackhi_epi32(a[0], a[1]),
+        );
+        let t1 = _mm512_add_epi32(
+            _mm512_unpacklo_epi32(a[2], a[3]),
+            _mm512_unpackhi_epi32(a[2], a[3]),
+        );
+        let u = _mm512_add_epi32(_mm512_unpacklo_epi64(t0, t1), _mm512_unpackhi_epi64(t0, t1));
+        let h = _mm256_add_epi32(_mm512_castsi512_si256(u), _mm512_extracti64x4_epi64::<1>(u));
+        let q = _mm_add_epi32(_mm256_castsi256_si128(h), _mm256_extracti128_si256::<1>(h));
+        [
+            _mm_extract_epi32::<0>(q),
+            _mm_extract_epi32::<1>(q),
+            _mm_extract_epi32::<2>(q),
+            _mm_extract_epi32::<3>(q),
+        ]
+    }
+}
+
+/// AVX-VNNI (VEX `vpdpbusd` on `ymm`, e.g. Alder Lake and later client cores without AVX-512):
+/// 32-byte steps; AVX2 has no byte-masked load, so a row tail is copied into a zeroed buffer.
+#[cfg(vnni256)]
+mod lanes {
+    use core::arch::x86_64::*;
+
+    /// One vector.
+    pub type V = __m256i;
+    /// Bytes per vector.
+    pub const BYTES: usize = 32;
+
+    #[inline]
+    #[target_feature(enable = "avx2,avxvnni")]
+    pub fn zero() -> V {
+        _mm256_setzero_si256()
+    }
+
+    /// 32 bytes of `s` from `at`, or the first `len < 32` of them with the rest zero.
+    #[inline]
+    #[target_feature(enable = "avx2,avxvnni")]
+    pub fn load(s: &[u8], at: usize, len: usize) -> V {
+        let mut tail = [0u8; BYTES];
+        let bytes: &[u8; BYTES] = match s.get(at..at + len) {
+            Some(full) if len == BYTES => full.first_chunk().unwrap_or(&tail),
+            Some(part) => {
+                tail.iter_mut().zip(part).for_each(|(d, &b)| *d = b);
+                &tail
+            }
+            None => &tail,
+        };
+        // SAFETY: `bytes` is 32 readable bytes.
+        unsafe { _mm256_loadu_si256(bytes.as_ptr().cast()) }
+    }
+
+    /// `acc + Σ_4 u8·i8` per i32 lane.
+    #[inline]
+    #[target_feature(enable = "avx2,avxvnni")]
+    pub fn dpbusd(acc: V, x: V, w: V) -> V {
+        _mm256_dpbusd_avx_epi32(acc, x, w)
+    }
+
+    /// The four horizontal sums of four vectors (unpacks within the 128-bit halves, then the
+    /// halves added).
+    #[inline]
+    #[target_feature(enable = "avx2,avxvnni")]
+    pub fn reduce4(a: [V; 4]) -> [i32; 4] {
+        let t0 = _mm256_add_epi32(
+            _mm256_unpacklo_epi32(a[0], a[1]),
+            _mm256_unpackhi_epi32(a[0], a[1]),
+        );
+        let t1 = _mm256_add_epi32(
+            _mm256_unpacklo_epi32(a[2], a[3]),
+            _mm256_unpackhi_epi32(a[2], a[3]),
+        );
+        let u = _mm256_add_epi32(_mm256_unpacklo_epi64(t0, t1), _mm256_unpackhi_epi64(t0, t1));
+        let q = _mm_add_epi32(_mm256_castsi256_si128(u), _mm256_extracti128_si256::<1>(u));
+        [
+            _mm_extract_epi32::<0>(q),
+            _mm_extract_epi32::<1>(q),
+            _mm_extract_epi32::<2>(q),
+            _mm_extract_epi32::<3>(q),
+        ]
+    }
 }
