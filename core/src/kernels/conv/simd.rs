@@ -259,10 +259,33 @@ fn groups_of<'p, 'o, 'w, T>(
 /// outside the input are zero.
 #[inline(always)]
 fn gather(plan: &Conv2dPlan<'_>, input: &[i8], b: usize, oy: usize, ox: usize, patch: &mut [i16]) {
+    let zp = plan.input_zero_point;
+    gather_into(plan, input, b, oy, ox, patch, 0, |dst, src| {
+        for (d, &s) in dst.iter_mut().zip(src) {
+            *d = (s as i32 - zp) as i16;
+        }
+    });
+}
+
+/// The patch walk shared by the i16 patches here and the VNNI tile's u8 patches: every tap of
+/// output pixel (b, oy, ox), `convert` writing a run of input channels into the patch and
+/// `outside` filling the taps where the window leaves the input. Accesses go through `part` /
+/// `part_mut` (in bounds by the scratch sizing, panic-free either way).
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+pub(super) fn gather_into<E: Copy>(
+    plan: &Conv2dPlan<'_>,
+    input: &[i8],
+    b: usize,
+    oy: usize,
+    ox: usize,
+    patch: &mut [E],
+    outside: E,
+    convert: impl Fn(&mut [E], &[i8]),
+) {
     let (is, fs, p) = (plan.input, plan.filter, plan.params);
     let k_pad = padded16(fs.h * fs.w * fs.c);
     let cg = fs.c;
-    let zp = plan.input_zero_point;
     let ix0 = (ox * p.stride_w) as isize - p.padding.left as isize;
     // With one group and no horizontal dilation, a kernel row whose taps are all inside the
     // input is one contiguous run of `kw · cin` bytes in both the input (NHWC) and the patch.
@@ -274,33 +297,27 @@ fn gather(plan: &Conv2dPlan<'_>, input: &[i8], b: usize, oy: usize, ox: usize, p
         if whole_rows && (row_inside || !iy_inside) {
             let dst = part_mut(patch, ky * fs.w * cg, fs.w * cg);
             if iy_inside {
-                let src = part(input, is.offset(b, iy as usize, ix0 as usize, 0), fs.w * cg);
-                for (d, &s) in dst.iter_mut().zip(src) {
-                    *d = (s as i32 - zp) as i16;
-                }
+                convert(
+                    dst,
+                    part(input, is.offset(b, iy as usize, ix0 as usize, 0), fs.w * cg),
+                );
             } else {
-                dst.fill(0);
+                dst.fill(outside);
             }
             continue;
         }
         for kx in 0..fs.w {
-            let ix = (ox * p.stride_w + kx * p.dilation_w) as isize - p.padding.left as isize;
+            let ix = ix0 + (kx * p.dilation_w) as isize;
             let tap = (ky * fs.w + kx) * cg;
-            let inside = iy >= 0 && iy < is.h as isize && ix >= 0 && ix < is.w as isize;
-            // Group g's channels of this tap in the patch (`part_mut`: in bounds by the
-            // scratch sizing, panic-free either way).
-            if inside {
+            if iy_inside && ix >= 0 && ix < is.w as isize {
                 // One contiguous run of all groups' channels.
                 let src = part(input, is.offset(b, iy as usize, ix as usize, 0), is.c);
                 for g in 0..p.groups {
-                    let dst = part_mut(patch, g * k_pad + tap, cg);
-                    for (d, &s) in dst.iter_mut().zip(part(src, g * cg, cg)) {
-                        *d = (s as i32 - zp) as i16;
-                    }
+                    convert(part_mut(patch, g * k_pad + tap, cg), part(src, g * cg, cg));
                 }
             } else {
                 for g in 0..p.groups {
-                    part_mut(patch, g * k_pad + tap, cg).fill(0);
+                    part_mut(patch, g * k_pad + tap, cg).fill(outside);
                 }
             }
         }

@@ -172,10 +172,8 @@ fn store<T: ConvOut, const R: usize>(
 }
 
 /// Gathers output pixel (b, oy, ox)'s receptive field as `x + 128` bytes (`zp + 128` where the
-/// window leaves the input), in the layout of [`super::simd`]'s i16 patch.
+/// window leaves the input), in the layout of [`super::simd`]'s i16 patch (its walk).
 #[inline]
-#[cfg_attr(vnni512, target_feature(enable = "avx512f,avx512bw,avx512vnni"))]
-#[cfg_attr(vnni256, target_feature(enable = "avx2,avxvnni"))]
 fn gather_u8(
     plan: &Conv2dPlan<'_>,
     input: &[i8],
@@ -184,50 +182,12 @@ fn gather_u8(
     ox: usize,
     patch: &mut [u8],
 ) {
-    let (is, fs, p) = (plan.input, plan.filter, plan.params);
-    let k_pad = super::simd::padded16(fs.h * fs.w * fs.c);
-    let cg = fs.c;
     let outside = (plan.input_zero_point + 128) as u8;
-    let ix0 = (ox * p.stride_w) as isize - p.padding.left as isize;
-    // With one group and no horizontal dilation, a kernel row whose taps are all inside the
-    // input is one contiguous run of `kw · cin` bytes in both the input (NHWC) and the patch.
-    let whole_rows = p.groups == 1 && p.dilation_w == 1;
-    let row_inside = ix0 >= 0 && ix0 as usize + fs.w <= is.w;
-    for ky in 0..fs.h {
-        let iy = (oy * p.stride_h + ky * p.dilation_h) as isize - p.padding.top as isize;
-        let iy_inside = iy >= 0 && iy < is.h as isize;
-        if whole_rows && (row_inside || !iy_inside) {
-            let dst = part_mut(patch, ky * fs.w * cg, fs.w * cg);
-            if iy_inside {
-                let src = part(input, is.offset(b, iy as usize, ix0 as usize, 0), fs.w * cg);
-                flip_sign(dst, src);
-            } else {
-                dst.fill(outside);
-            }
-            continue;
-        }
-        for kx in 0..fs.w {
-            let ix = (ox * p.stride_w + kx * p.dilation_w) as isize - p.padding.left as isize;
-            let tap = (ky * fs.w + kx) * cg;
-            let inside = iy >= 0 && iy < is.h as isize && ix >= 0 && ix < is.w as isize;
-            if inside {
-                let src = part(input, is.offset(b, iy as usize, ix as usize, 0), is.c);
-                for g in 0..p.groups {
-                    flip_sign(part_mut(patch, g * k_pad + tap, cg), part(src, g * cg, cg));
-                }
-            } else {
-                for g in 0..p.groups {
-                    part_mut(patch, g * k_pad + tap, cg).fill(outside);
-                }
-            }
-        }
-    }
+    super::simd::gather_into(plan, input, b, oy, ox, patch, outside, flip_sign);
 }
 
-/// `dst[i] = src[i] + 128` as u8 (`x ^ 0x80`), 32 bytes per vector op.
+/// `dst[i] = src[i] + 128` as u8 (`x ^ 0x80`), 32 bytes per vector op (`wide`, AVX2 here).
 #[inline]
-#[cfg_attr(vnni512, target_feature(enable = "avx512f,avx512bw,avx512vnni"))]
-#[cfg_attr(vnni256, target_feature(enable = "avx2,avxvnni"))]
 fn flip_sign(dst: &mut [u8], src: &[i8]) {
     let (d32, d_tail) = dst.as_chunks_mut::<32>();
     let (s32, s_tail) = src.as_chunks::<32>();
