@@ -258,6 +258,9 @@ pub fn dot4x2(p0: &[i16], p1: &[i16], row_zp: i32, rows: [&[i8]; 4]) -> [[i32; 4
     let mut a1 = [i32x8::ZERO; 4];
     for (((((x0, x1), w0), w1), w2), w3) in c0.iter().zip(c1).zip(r0).zip(r1).zip(r2).zip(r3) {
         let (v0, v1) = (load_i16x16(x0), load_i16x16(x1));
+        // Written out row by row on purpose: a loop over `[w0, w1, w2, w3]` indexing the
+        // accumulator arrays made LLVM spill them, and the whole model's convs went from 124 to
+        // 186 ms (`xalign profile`, default target).
         let w = widen_i8x16(w0) - zp;
         a0[0] += v0.dot(w);
         a1[0] += v1.dot(w);

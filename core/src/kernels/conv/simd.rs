@@ -102,14 +102,19 @@ fn grouped<T: ConvOut>(
     }
     let k_pad = padded16(k);
     let span = p.groups * k_pad;
-    let sums = vnni_sums(plan, k);
+    // The VNNI tile's row sums (builds with `cfg(vnni_conv)` only), computed once per call.
+    #[cfg(vnni_conv)]
+    let sums = super::vnni::row_sums(plan, k);
     // One output row of pixels at a time: the VNNI tile (when built) takes pixel quads, then
     // pixel pairs, then the odd last pixel. Patch positions past `k` are never read, so the
     // scratch needs no clearing and the two paths can share it.
     let pixel_rows = output.chunks_exact_mut((os.w * os.c).max(1));
     for (r, out_row) in pixel_rows.take(os.n * os.h).enumerate() {
         let (b, oy) = (r / os.h.max(1), r % os.h.max(1));
-        let done = vnni_row(plan, input, b, oy, out_row, scratch, k_pad, &sums);
+        #[cfg(vnni_conv)]
+        let done = super::vnni::row(plan, input, b, oy, out_row, scratch, k_pad, &sums);
+        #[cfg(not(vnni_conv))]
+        let done = 0;
         let (patches, _) =
             take_scratch::<i16>(scratch, 2 * span).ok_or_else(|| scratch_err(plan, have))?;
         let (pa, pb) = patches
@@ -130,60 +135,6 @@ fn grouped<T: ConvOut>(
         }
     }
     Ok(())
-}
-
-/// The weight row sums the VNNI tile needs, or `None` where it does not run.
-#[cfg(vnni_conv)]
-fn vnni_sums(plan: &Conv2dPlan<'_>, k: usize) -> Option<[i32; super::vnni::MAX_CHANNELS]> {
-    if plan.filter.n > super::vnni::MAX_CHANNELS {
-        return None;
-    }
-    let mut sums = [0i32; super::vnni::MAX_CHANNELS];
-    super::vnni::row_sums(plan, k, &mut sums);
-    Some(sums)
-}
-
-/// Pixels of output row (b, oy) the VNNI tile wrote (its u8 patches reuse the i16 scratch:
-/// `PIXELS · span` bytes, the same as two i16 patches).
-#[cfg(vnni_conv)]
-#[allow(clippy::too_many_arguments)]
-fn vnni_row<T: ConvOut>(
-    plan: &Conv2dPlan<'_>,
-    input: &[i8],
-    b: usize,
-    oy: usize,
-    out_row: &mut [T],
-    scratch: &mut [u8],
-    k_pad: usize,
-    sums: &Option<[i32; super::vnni::MAX_CHANNELS]>,
-) -> usize {
-    let span = plan.params.groups * k_pad;
-    let Some(sums) = sums else { return 0 };
-    let Some((patches, _)) = take_scratch::<u8>(scratch, super::vnni::PIXELS * span) else {
-        return 0;
-    };
-    super::vnni::row(plan, input, b, oy, out_row, patches, k_pad, sums)
-}
-
-#[cfg(not(vnni_conv))]
-fn vnni_sums(_: &Conv2dPlan<'_>, _: usize) -> Option<()> {
-    None
-}
-
-#[cfg(not(vnni_conv))]
-#[allow(clippy::too_many_arguments)]
-#[inline(always)]
-fn vnni_row<T>(
-    _: &Conv2dPlan<'_>,
-    _: &[i8],
-    _: usize,
-    _: usize,
-    _: &mut [T],
-    _: &mut [u8],
-    _: usize,
-    _: &Option<()>,
-) -> usize {
-    0
 }
 
 /// Output channels of two pixels from their patches: four weight rows at a time against both

@@ -22,7 +22,7 @@
 //! unpacks. Output rows whose width is not a multiple of four finish on the portable path.
 
 use super::{Conv2dPlan, ConvOut};
-use crate::kernels::simd_util::{part, part_mut};
+use crate::kernels::simd_util::{part, part_mut, take_scratch};
 
 /// Largest output channel count this path takes: the row sums live on the stack (4 KiB).
 pub(super) const MAX_CHANNELS: usize = 1024;
@@ -30,14 +30,22 @@ pub(super) const MAX_CHANNELS: usize = 1024;
 /// Pixels per micro-kernel tile.
 pub(super) const PIXELS: usize = 4;
 
-/// `Σ w` of every weight row (`k` weights each).
-pub(super) fn row_sums(plan: &Conv2dPlan<'_>, k: usize, sums: &mut [i32; MAX_CHANNELS]) {
+/// `Σ w` of every weight row (`k` weights each), once per call; `None` (the tile does not run)
+/// past [`MAX_CHANNELS`] output channels.
+pub(super) fn row_sums(plan: &Conv2dPlan<'_>, k: usize) -> Option<[i32; MAX_CHANNELS]> {
+    if plan.filter.n > MAX_CHANNELS {
+        return None;
+    }
+    let mut sums = [0i32; MAX_CHANNELS];
     for (s, row) in sums.iter_mut().zip(plan.weights.chunks_exact(k.max(1))) {
         *s = row.iter().map(|&w| w as i32).sum();
     }
+    Some(sums)
 }
 
-/// [`row_quads`] from code built without `#[target_feature]`.
+/// Pixels of output row (b, oy) the tile wrote ([`row_quads`], from code built without
+/// `#[target_feature]`): 0 without row sums or scratch. Its u8 patches reuse the conv's i16
+/// scratch (`PIXELS · span` bytes, the same as two i16 patches).
 #[allow(clippy::too_many_arguments)]
 pub(super) fn row<T: ConvOut>(
     plan: &Conv2dPlan<'_>,
@@ -45,10 +53,15 @@ pub(super) fn row<T: ConvOut>(
     b: usize,
     oy: usize,
     out_row: &mut [T],
-    patches: &mut [u8],
+    scratch: &mut [u8],
     k_pad: usize,
-    sums: &[i32; MAX_CHANNELS],
+    sums: &Option<[i32; MAX_CHANNELS]>,
 ) -> usize {
+    let Some(sums) = sums else { return 0 };
+    let span = PIXELS * plan.params.groups * k_pad;
+    let Some((patches, _)) = take_scratch::<u8>(scratch, span) else {
+        return 0;
+    };
     // SAFETY: this module is compiled only under `cfg(vnni_conv)`, which core/build.rs sets only
     // when the whole build enables the features of the selected tile (avx512f, avx512bw and
     // avx512vnni for `vnni512`; avx2 and avxvnni for `vnni256`): the target CPU has them.
