@@ -1,4 +1,4 @@
-//! int8 multi-head attention benches (one query row at a time), `wide` path and, on the small
+//! int8 multi-head attention benches (the blocked fast path at the plan's scratch), and, on the small
 //! shape, the reference. Throughput in the two matmuls' MACs (2·heads·N²·dh). IDs:
 //! `attention/<shape>/<path>`; `benches/peers/compare_f32.py --bench attention --peer
 //! ort_attention.py` times ONNX Runtime's f32 attention in the same run.

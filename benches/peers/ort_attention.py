@@ -12,6 +12,7 @@ from ort_timing import time_session
 
 SHAPES = [
     ("attn_64tok_8x4", 64, 8, 4),
+    ("attn_625tok_4x16", 625, 4, 16),
     ("attn_4096tok_8x32", 4096, 8, 32),
 ]
 

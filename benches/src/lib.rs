@@ -301,6 +301,14 @@ pub fn attention_shapes() -> Vec<AttentionShape> {
             head_dim: 4,
             with_reference: true,
         },
+        // The shipped model's X-FF fuser: 25×25 BEV tokens, 64 wide, 4 heads of 16.
+        AttentionShape {
+            id: "attn_625tok_4x16",
+            tokens: 625,
+            heads: 4,
+            head_dim: 16,
+            with_reference: false,
+        },
         AttentionShape {
             id: "attn_4096tok_8x32",
             tokens: 4096,

@@ -473,7 +473,7 @@ pub fn profile(model_path: &Path, frame_paths: &[PathBuf]) -> Result<String, Str
     let mut order: Vec<usize> = (0..nodes).collect();
     order.sort_by(|&a, &b| med[b].total_cmp(&med[a]));
     let _ = writeln!(r, "slowest nodes:");
-    for &k in order.iter().take(12) {
+    for &k in order.iter().take(20) {
         let (op, macs, name) = &info[k];
         let rate = if med[k] > 0.0 {
             *macs as f64 / (med[k] * 1e6)

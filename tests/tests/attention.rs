@@ -91,10 +91,16 @@ fn simd_equals_reference_and_f64_within_2_lsb() {
             let (m, s) = ([pv.multiplier], [pv.shift]);
             let zo = c.zp[2];
             let plan = plan_for(&c, &m, &s, zo);
-            let mut scratch = vec![0u8; plan.scratch_bytes];
+            // Garbage in the scratch: neither path may depend on its contents.
+            let mut scratch = vec![0xA5u8; plan.scratch_bytes];
             let (mut a, mut b) = (vec![0i8; plan.len()], vec![1i8; plan.len()]);
             attention::reference::eval(&plan, &c.q, &c.k, &c.v, &mut a, &mut scratch).unwrap();
+            // The blocked path (the plan's scratch), then the row path (the minimum).
             attention::simd::eval(&plan, &c.q, &c.k, &c.v, &mut b, &mut scratch).unwrap();
+            prop_assert_eq!(&a, &b);
+            b.fill(1);
+            let min = &mut scratch[..plan.min_scratch_bytes];
+            attention::simd::eval(&plan, &c.q, &c.k, &c.v, &mut b, min).unwrap();
             prop_assert_eq!(&a, &b);
             // f64 attention on the dequantized inputs.
             let deq = |x: &[i8], i: usize| -> Vec<f64> {
@@ -149,12 +155,19 @@ fn scratch_is_linear_in_tokens_and_exactly_sufficient() {
     // 256 embedding, 8 heads of 32.
     let paper = AttentionPlan::new(4096, 8, 32, q, q, q, 1.0 / 32f32.sqrt(), rq).unwrap();
     let n_by_n = 4096 * 4096 * 4;
-    // 4128 i32 + 4096 u16 + 32 i16, plus alignment slack.
-    assert_eq!(paper.scratch_bytes, 24_773);
+    // The row path: 4128 i32 + 4096 u16 + 32 i16, plus alignment slack.
+    assert_eq!(paper.min_scratch_bytes, 24_773);
     assert!(
-        paper.scratch_bytes * 100 < n_by_n,
+        paper.min_scratch_bytes * 100 < n_by_n,
         "far below an N×N score matrix"
     );
+    // The blocked path: packed Kᵀ (512 blocks × 16 pairs) and V (2 blocks × 2048 pairs × 2) as
+    // 32-byte chunks, 32 column sums, four rows of 4096 scores, of 2048 probability pairs and of
+    // 16 query pairs, each with its alignment slack.
+    let blocked = 512 * 16 * 32 + 1 + 2 * 2048 * 2 * 32 + 1 + 32 * 4 + 3;
+    let blocked = blocked + 4 * 512 * 32 + 3 + 4 * 2048 * 4 + 3 + 4 * 16 * 4 + 3;
+    assert_eq!(paper.scratch_bytes, blocked);
+    assert!(paper.scratch_bytes * 100 < 2 * n_by_n, "O(N·dh), not N×N");
     // Exactly the stated scratch suffices, one byte less does not (at 1024 tokens to keep the
     // test fast; the bound is the same formula).
     let plan = AttentionPlan::new(512, 2, 32, q, q, q, 0.2, rq).unwrap();
@@ -162,9 +175,21 @@ fn scratch_is_linear_in_tokens_and_exactly_sufficient() {
     let mut out = vec![0i8; plan.len()];
     let mut scratch = vec![0u8; plan.scratch_bytes];
     attention::eval(&plan, &x, &x, &x, &mut out, &mut scratch).unwrap();
-    // The bytes the three arrays occupy: one fewer cannot work, whatever the alignment.
+    let blocked = out.clone();
+    // The minimum runs too (the row path), with the same bytes out.
+    out.fill(0);
+    let min = plan.min_scratch_bytes;
+    attention::eval(&plan, &x, &x, &x, &mut out, &mut scratch[..min]).unwrap();
+    assert_eq!(out, blocked);
+    // The bytes the row path's three arrays occupy: one fewer cannot work, whatever the
+    // alignment.
     let short = 4 * (512 + 32) + 2 * 512 + 2 * 32 - 1;
-    assert!(attention::eval(&plan, &x, &x, &x, &mut out, &mut scratch[..short]).is_err());
+    for s in [short, short / 2, 0] {
+        assert!(attention::eval(&plan, &x, &x, &x, &mut out, &mut scratch[..s]).is_err());
+        assert!(
+            attention::reference::eval(&plan, &x, &x, &x, &mut out, &mut scratch[..s]).is_err()
+        );
+    }
 }
 
 #[test]

@@ -61,6 +61,11 @@ fn scores_simd_equals_reference_and_f64_within_1_lsb() {
             softmax::reference::eval_scores(&plan, &s, &mut a).unwrap();
             softmax::simd::eval_scores(&plan, &s, &mut b).unwrap();
             prop_assert_eq!(&a, &b);
+            // The in-place variant attention uses (it overwrites the scores).
+            let mut s2 = s.clone();
+            b.fill(1);
+            softmax::simd::eval_scores_in_place(&plan, &mut s2, &mut b).unwrap();
+            prop_assert_eq!(&a, &b);
             for (row_s, row_q) in s.chunks(d).zip(a.chunks(d)) {
                 let max = *row_s.iter().max().unwrap() as f64;
                 let e: Vec<f64> = row_s
@@ -76,6 +81,59 @@ fn scores_simd_equals_reference_and_f64_within_1_lsb() {
             Ok(())
         })
         .unwrap();
+}
+
+/// Score rows at the ends of i32 (differences that overflow i32 are dropped, thresholds below
+/// i32::MIN clamp), the largest and smallest units the plan takes, every tail length and a row
+/// of the longest depth: both fast variants equal the reference.
+#[test]
+fn scores_fast_paths_equal_reference_at_the_extremes() {
+    let check = |plan: &SoftmaxPlan, s: &[i32]| {
+        let n = s.len();
+        let (mut a, mut b, mut c) = (vec![0u16; n], vec![1u16; n], vec![2u16; n]);
+        softmax::reference::eval_scores(plan, s, &mut a).unwrap();
+        softmax::simd::eval_scores(plan, s, &mut b).unwrap();
+        let mut s2 = s.to_vec();
+        softmax::simd::eval_scores_in_place(plan, &mut s2, &mut c).unwrap();
+        assert_eq!(a, b);
+        assert_eq!(a, c);
+        a
+    };
+    let mut seed = 7u64;
+    let mut next = || {
+        seed = seed.wrapping_mul(6_364_136_223_846_793_005).wrapping_add(1);
+        (seed >> 32) as i32
+    };
+    // 31/2^31 is the smallest unit a plan takes (its radius must fit i32); 0.5 a sharp one.
+    for unit in [31.0 / 2147483647.0 * 1.0001, 1e-6, 1e-3, 0.5] {
+        for n in 1..=40 {
+            let plan = SoftmaxPlan::new_scores(1, n, unit, 1.0).unwrap();
+            let edges = [i32::MIN, i32::MAX, 0, -1, i32::MIN + 1, i32::MAX - 1];
+            let rows: [Vec<i32>; 4] = [
+                (0..n).map(|i| edges[i % edges.len()]).collect(),
+                (0..n).map(|_| next()).collect(),
+                (0..n).map(|i| i32::MIN + (i as i32) * 3).collect(),
+                (0..n).map(|_| next() >> 12).collect(),
+            ];
+            for row in &rows {
+                check(&plan, row);
+            }
+        }
+    }
+    // The longest row: 65 535 scores, one sharp maximum among near-uniform ones.
+    let n = softmax::MAX_DEPTH_SCORES;
+    let plan = SoftmaxPlan::new_scores(1, n, 1e-4, 1.0).unwrap();
+    let mut row: Vec<i32> = (0..n).map(|_| next() >> 16).collect();
+    row[40_000] = 200_000;
+    let p = check(&plan, &row);
+    assert!(p[40_000] > 60_000, "{}", p[40_000]);
+    let flat = vec![5i32; n];
+    let p = check(&plan, &flat);
+    assert!(
+        p.iter().all(|&v| v == 1),
+        "65536/65535 rounds to 1: {:?}",
+        &p[..4]
+    );
 }
 
 #[test]

@@ -235,6 +235,53 @@ fn doubling_high_mul(a: i32x8, b: i32x8) -> i32x8 {
     ])
 }
 
+/// The softmax's Q5.26 score difference `(d·m + 2^(r−1)) >> r` (i64 arithmetic, the scalar
+/// [`crate::kernels::softmax::SoftmaxPlan::scaled_score_diff`]) on eight lanes, for `d ≤ 0`
+/// with `−d < 2^31`, `m > 0` and `1 ≤ r ≤ 63`, whose result fits i32 (the plan's radius).
+///
+/// With `p = −d·m ≥ 0` (an unsigned 32 × 32 → 64 product), `floor((h − p)/2^r)` for
+/// `h = 2^(r−1)` is `−floor((p + h − 1)/2^r)`: a logical shift, which AVX2 has for i64 lanes
+/// (it lacks the arithmetic one).
+// (AVX-512 builds run `softmax/avx512.rs`'s sixteen-lane version instead; tested either way.)
+#[cfg_attr(
+    all(target_arch = "x86_64", target_feature = "avx512f"),
+    allow(dead_code)
+)]
+#[inline(always)]
+pub fn score_diff_lanes(d: i32x8, m: i32, r: i32) -> i32x8 {
+    score_diff_impl(i32x8::ZERO - d, m, r)
+}
+
+/// [`score_diff_lanes`] on AVX2: `vpmuludq` on the even lanes and, after a 32-bit shift, the
+/// odd ones; `vpsrlq` by a register count; the odd results shifted back up and blended.
+#[cfg(all(target_arch = "x86_64", target_feature = "avx2"))]
+#[cfg_attr(target_feature = "avx512f", allow(dead_code))]
+#[inline(always)]
+fn score_diff_impl(neg_d: i32x8, m: i32, r: i32) -> i32x8 {
+    use safe_arch::*;
+    let nd: m256i = bytemuck::cast(neg_d);
+    let m = set_splat_i64_m256i(m as u32 as i64);
+    let nudge = set_splat_i64_m256i((1i64 << (r - 1).clamp(0, 62)) - 1);
+    let count = set_i64_m128i(0, r.clamp(0, 64) as i64);
+    let even = shr_all_u64_m256i(add_i64_m256i(mul_u64_low_bits_m256i(nd, m), nudge), count);
+    let odd = mul_u64_low_bits_m256i(shr_imm_u64_m256i::<32>(nd), m);
+    let odd = shr_all_u64_m256i(add_i64_m256i(odd, nudge), count);
+    let q = blend_imm_i32_m256i::<0b1010_1010>(even, shl_imm_u64_m256i::<32>(odd));
+    i32x8::ZERO - bytemuck::cast::<m256i, i32x8>(q)
+}
+
+/// [`score_diff_lanes`] on any target: the same formula lane by lane in u64.
+#[cfg(not(all(target_arch = "x86_64", target_feature = "avx2")))]
+#[inline(always)]
+fn score_diff_impl(neg_d: i32x8, m: i32, r: i32) -> i32x8 {
+    let nudge = (1u64 << (r - 1).clamp(0, 62)) - 1;
+    let r = r.clamp(0, 63) as u32;
+    i32x8::from(neg_d.to_array().map(|nd| {
+        let p = nd as u32 as u64 * m as u32 as u64;
+        ((p + nudge) >> r) as i32
+    })) * i32x8::splat(-1)
+}
+
 /// gemmlowp's `RoundingDivideByPOT` on eight lanes (`exponent` in 0..=31).
 #[inline(always)]
 pub fn rounding_divide_by_pot_x8(x: i32x8, exponent: i32) -> i32x8 {
@@ -397,6 +444,57 @@ mod tests {
         }
         let min = i32x8::splat(i32::MIN);
         assert_eq!(srdhm_lanes(min, min).to_array(), [i32::MAX; 8]);
+    }
+
+    /// The softmax's score difference matches its i64 scalar on every edge the contract
+    /// admits: d from 0 to −(2^31 − 1), multipliers 2^30 ..= i32::MAX, shifts 1 ..= 32 (the
+    /// plan's range), rounding ties (d·m an odd multiple of 2^(r−1)).
+    #[test]
+    fn score_diff_lanes_equals_scalar() {
+        let ds = [
+            0,
+            -1,
+            -2,
+            -3,
+            -(1 << 20),
+            -(1 << 30),
+            -(1 << 30) - 1,
+            -1_234_567_891,
+            -(i32::MAX - 1),
+            -i32::MAX,
+            -7,
+            -65_536,
+            -65_537,
+            -999_999,
+            -5,
+            -(1 << 26),
+        ];
+        let ms = [
+            1 << 30,
+            (1 << 30) + 1,
+            1_518_500_250,
+            2_000_000_000,
+            i32::MAX,
+        ];
+        for &m in &ms {
+            for r in 1..=32 {
+                let scalar = |d: i32| (d as i64 * m as i64 + (1i64 << (r - 1))) >> r;
+                let fits: [i32; 16] = ds.map(|d| if scalar(d) >= i32::MIN as i64 { d } else { 0 });
+                for chunk in fits.chunks_exact(8) {
+                    let d: [i32; 8] = chunk.try_into().unwrap();
+                    let got = score_diff_lanes(i32x8::from(d), m, r).to_array();
+                    for l in 0..8 {
+                        assert_eq!(got[l] as i64, scalar(d[l]), "d {} m {m} r {r}", d[l]);
+                    }
+                }
+            }
+        }
+        // A tie: d·m = −2^(r−1) rounds up to 0 (half up), −3·2^(r−1) to −1.
+        let d = i32x8::from([-1, -3, -1, -3, 0, 0, 0, 0]);
+        assert_eq!(
+            score_diff_lanes(d, 1 << 30, 31).to_array()[..4],
+            [0, -1, 0, -1]
+        );
     }
 
     /// Per-lane multipliers and shifts (left and right) match the scalar requantization.

@@ -198,7 +198,8 @@ impl Bound<'_> {
             Kind::Fc(p) => p.scratch_bytes,
             Kind::TransposeConv(p) => p.scratch_bytes,
             Kind::VoxelPool(p, _) => p.scratch_bytes,
-            Kind::Attention(p) => p.scratch_bytes,
+            // The minimum: a model sized for the row path still runs (the blocked path needs more).
+            Kind::Attention(p) => p.min_scratch_bytes,
             Kind::Pillars(p) => p.scratch_bytes,
             _ => 0,
         }

@@ -8,14 +8,23 @@
 //!    probabilities `p/65536` (8 bits would round every weight of a 4096-key row to zero);
 //! 3. `o[i,d] = Σ_j p[j]·(v[j,d] − zv)`, i32, requantized with `M = sv / (65536·so)`.
 //!
-//! Memory: the plan's scratch is one row of `N` i32 scores, `N` u16 probabilities, `dh` i32
-//! accumulators and the query row as i16 — O(N + dh), never N×N (4096 tokens, 32 per head:
-//! 24 773 bytes).
+//! Memory, never N×N. Two fast paths, chosen by the scratch the caller gives (both bit-identical
+//! to the reference):
+//! - **row** ([`AttentionPlan::min_scratch_bytes`], which the reference also takes): one row of
+//!   `N` i32 scores, `N` u16 probabilities, `dh` i32 accumulators and the query row as i16 —
+//!   O(N + dh) (4096 tokens, 32 per head: 24 773 bytes);
+//! - **blocked** ([`AttentionPlan::scratch_bytes`], what the compiler reserves): K and V of one
+//!   head packed once as i16 pairs for `pmaddwd`, and four query rows of scores at a time
+//!   (`blocked.rs`) — O(N·dh) (4096 tokens, 32 per head: about 610 KiB).
+//!
+//! A model whose arena was sized for the row path still loads and runs (the interpreter checks
+//! the minimum).
 //!
 //! Overflow: `|q − zq|, |k − zk| ≤ 255`, so a score is at most `dh·65 025` (`dh ≤ 32 767`).
 //! The probabilities of a row sum to at most `65 536 + N/2` (each rounds by ≤ ½), so with
 //! `|v − zv| ≤ 255`, `|o| ≤ 255·(65 536 + N/2) < 2^25` for every `N ≤ 65 535`.
 
+pub mod blocked;
 pub mod reference;
 pub mod simd;
 
@@ -46,8 +55,10 @@ pub struct AttentionPlan<'a> {
     pub softmax: SoftmaxPlan,
     /// Requantization of `P·V` (per-tensor, `sv / (256·so)`).
     pub requant: Requant<'a>,
-    /// Scratch bytes `eval` needs.
+    /// Scratch bytes of the blocked fast path (what callers should give `eval`).
     pub scratch_bytes: usize,
+    /// Scratch bytes `eval` needs at least (the row path and the reference).
+    pub min_scratch_bytes: usize,
 }
 
 impl<'a> AttentionPlan<'a> {
@@ -80,9 +91,12 @@ impl<'a> AttentionPlan<'a> {
             .ok_or(Error::SizeOverflow)?;
         requant.validate(1)?;
         let softmax = SoftmaxPlan::new_scores(1, tokens, q.scale as f64 * k.scale as f64, beta)?;
-        let scratch_bytes = scratch_bytes_for::<i32>(tokens + head_dim)
+        let min_scratch_bytes = scratch_bytes_for::<i32>(tokens + head_dim)
             + scratch_bytes_for::<u16>(tokens)
             + scratch_bytes_for::<i16>(head_dim.div_ceil(16) * 16);
+        let scratch_bytes = blocked::Layout::new(tokens, head_dim)
+            .scratch_bytes()
+            .max(min_scratch_bytes);
         Ok(AttentionPlan {
             tokens,
             heads,
@@ -93,6 +107,7 @@ impl<'a> AttentionPlan<'a> {
             softmax,
             requant,
             scratch_bytes,
+            min_scratch_bytes,
         })
     }
 

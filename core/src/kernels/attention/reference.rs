@@ -6,7 +6,7 @@ use crate::kernels::simd_util::take_scratch;
 use crate::kernels::softmax;
 
 /// Reference attention. `scratch` holds one score row, one probability row and `dh`
-/// accumulators ([`AttentionPlan::scratch_bytes`]).
+/// accumulators ([`AttentionPlan::min_scratch_bytes`]).
 pub fn eval(
     plan: &AttentionPlan<'_>,
     q: &[i8],
@@ -18,7 +18,7 @@ pub fn eval(
     plan.check_io(q, k, v, out)?;
     let have = scratch.len();
     let err = || Error::ScratchTooSmall {
-        needed: plan.scratch_bytes,
+        needed: plan.min_scratch_bytes,
         actual: have,
     };
     let (n, dh) = (plan.tokens, plan.head_dim);

@@ -1,4 +1,5 @@
-//! `wide` fast path, bit-identical to [`super::reference`]: scores are the conv kernel's i16
+//! The row fast path (used when the scratch is below [`super::AttentionPlan::scratch_bytes`]
+//! but at least the minimum; [`super::blocked`] otherwise), bit-identical to [`super::reference`]: scores are the conv kernel's i16
 //! `pmaddwd` dot products (`dot_rows`: the query row as a patch against four key rows, both offset
 //! by their zero points, so |·| ≤ 255); the softmax row is the softmax kernel's fast path run in
 //! place on the score row (each exponential computed once); `P·V` multiplies the u16 probability
@@ -20,10 +21,15 @@ pub fn eval(
     out: &mut [i8],
     scratch: &mut [u8],
 ) -> Result<()> {
+    // Scratch for the blocked path (what the plan asks for): four query rows at a time on K and
+    // V packed per head. Less (at least the minimum): this one, a query row at a time.
+    if scratch.len() >= super::blocked::Layout::new(plan.tokens, plan.head_dim).scratch_bytes() {
+        return super::blocked::eval(plan, q, k, v, out, scratch);
+    }
     plan.check_io(q, k, v, out)?;
     let have = scratch.len();
     let err = || Error::ScratchTooSmall {
-        needed: plan.scratch_bytes,
+        needed: plan.min_scratch_bytes,
         actual: have,
     };
     let (n, dh) = (plan.tokens, plan.head_dim);

@@ -18,6 +18,9 @@
 //! like the int8 path's would lose up to 2^−16 per element — and each output is
 //! `RoundingDivideByPOT(SRDHM(1/sum, e), bits_over_unit + 15)`, clamped to 0..=65535.
 
+#[cfg(all(target_arch = "x86_64", target_feature = "avx512f"))]
+#[allow(unsafe_code)]
+mod avx512;
 pub mod reference;
 pub mod simd;
 

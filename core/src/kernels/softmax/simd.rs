@@ -6,7 +6,11 @@
 use super::{check_io, SoftmaxInput, SoftmaxPlan, INT8_ACCUMULATION_BITS};
 use crate::error::Result;
 use crate::fixed_math::{get_reciprocal, EXP_BARREL, EXP_MINUS_ONE_EIGHTH, ONE_THIRD};
+#[cfg(not(all(target_arch = "x86_64", target_feature = "avx512f")))]
+use crate::kernels::simd_util::score_diff_lanes;
 use crate::kernels::simd_util::{rounding_divide_by_pot_x8 as rdbp, srdhm_lanes as srdhm};
+#[cfg(not(all(target_arch = "x86_64", target_feature = "avx512f")))]
+use wide::CmpLt;
 use wide::{i32x8, CmpEq};
 
 /// exp on Q5.26 inputs ≤ 0, Q0.31 out: `fixed_math::exp_on_negative_values(·, 5)` on lanes.
@@ -164,27 +168,64 @@ pub fn eval_scores_in_place(
 }
 
 fn row_u16_in_place(plan: &SoftmaxPlan, x: &mut [i32], out: &mut [u16]) {
-    let max = *x.iter().max().unwrap_or(&0) as i64;
-    let mut exact: i64 = 0;
-    for e8 in x.chunks_mut(8) {
-        let (s, keep) = scaled(plan, diffs(e8, 0, max));
-        // Eight scores all more than 31 units below the maximum are all dropped: no exp.
-        if keep == i32x8::ZERO {
-            e8.fill(0);
-            continue;
-        }
-        let e = (exp_x8(s) & keep).to_array();
-        exact += e.iter().map(|&v| v as i64).sum::<i64>();
-        for (d, &v) in e8.iter_mut().zip(&e) {
-            *d = v;
-        }
-    }
+    let max = x.iter().copied().max().unwrap_or(0);
+    // Lanes count where `s − max ≥ diff_min`, i.e. `s ≥ max + diff_min` (clamped: below
+    // i32::MIN every score counts). On those lanes `s − max` is exact in i32 (|d| ≤ |diff_min|).
+    let threshold = (max as i64 + plan.diff_min).max(i32::MIN as i64) as i32;
+    let exact = exponentials_in_place(x, max, threshold, plan.multiplier, 31 - plan.shift);
     let (scale, bits) = SoftmaxPlan::score_reciprocal(exact);
     let exponent = bits + 31 - 16;
     if exponent > 31 {
         out.fill(0);
         return;
     }
+    probabilities(x, out, scale, exponent);
+}
+
+/// Replaces each score by its exponential (0 where dropped) and returns their exact sum. The sum
+/// is kept as two i32 lane sums of the low and high 16 bits of each exponential (< 2^31): a row
+/// has at most 65 535 / 8 + 1 chunks, so a lane sums at most 8 192 values below 2^16 (< 2^29).
+#[cfg(not(all(target_arch = "x86_64", target_feature = "avx512f")))]
+fn exponentials_in_place(x: &mut [i32], max: i32, threshold: i32, m: i32, r: i32) -> i64 {
+    let (x8, x_tail) = x.as_chunks_mut::<8>();
+    let (mut lo, mut hi) = (i32x8::ZERO, i32x8::ZERO);
+    let mut exp8 = |c: &mut [i32; 8], live: i32x8| {
+        let s = i32x8::from(*c);
+        let keep = !s.cmp_lt(i32x8::splat(threshold)) & live;
+        // Eight scores all more than 31 units below the maximum are all dropped: no exp.
+        if keep.none() {
+            *c = [0; 8];
+            return;
+        }
+        let d = (s - i32x8::splat(max)) & keep;
+        let e = exp_x8(score_diff_lanes(d, m, r)) & keep;
+        lo += e & i32x8::splat(0xFFFF);
+        hi += e >> 16;
+        *c = e.to_array();
+    };
+    for c in x8.iter_mut() {
+        exp8(c, i32x8::splat(-1));
+    }
+    if !x_tail.is_empty() {
+        let (mut last, mut live) = ([0i32; 8], [0i32; 8]);
+        for ((d, l), &v) in last.iter_mut().zip(live.iter_mut()).zip(x_tail.iter()) {
+            (*d, *l) = (v, -1);
+        }
+        exp8(&mut last, i32x8::from(live));
+        for (d, &v) in x_tail.iter_mut().zip(&last) {
+            *d = v;
+        }
+    }
+    let lane_sum = |v: i32x8| v.to_array().iter().map(|&x| x as i64).sum::<i64>();
+    (lane_sum(hi) << 16) + lane_sum(lo)
+}
+
+#[cfg(all(target_arch = "x86_64", target_feature = "avx512f"))]
+use super::avx512::exponentials_in_place;
+
+/// The u16 probabilities of a row of exponentials.
+#[cfg(not(all(target_arch = "x86_64", target_feature = "avx512f")))]
+fn probabilities(x: &[i32], out: &mut [u16], scale: i32, exponent: i32) {
     let scale = i32x8::splat(scale);
     let (e8, e_tail) = x.as_chunks::<8>();
     let (o8, o_tail) = out.as_chunks_mut::<8>();
@@ -204,3 +245,6 @@ fn row_u16_in_place(plan: &SoftmaxPlan, x: &mut [i32], out: &mut [u16]) {
         *o = v as u16;
     }
 }
+
+#[cfg(all(target_arch = "x86_64", target_feature = "avx512f"))]
+use super::avx512::probabilities;

@@ -1,0 +1,264 @@
+//! The blocked fast path, bit-identical to [`super::reference`]: per head, K and V are packed
+//! once into i16 pairs so that both matrix products are `pmaddwd` over pairs with a broadcast
+//! operand, and four query rows share every load:
+//! - **scores**: `Kᵀ` as `[key block of 8][dim pair][8 keys × 2 dims]`; one `pmaddwd` of a
+//!   broadcast query dim pair `(q[2t] − zq, q[2t+1] − zq)` gives eight keys' partial sums, no
+//!   horizontal reduction;
+//! - **softmax**: the softmax kernel's fast path, in place on each score row;
+//! - **`P·V`**: V as `[16-dim block][key pair][2 × (8 dims × 2 keys)]`; one `pmaddwd` of a
+//!   broadcast probability pair gives eight dims' partial sums over two keys.
+//!
+//! Probabilities are u16 (0..=65535), which `pmaddwd`'s i16 lanes cannot hold, so the kernel
+//! multiplies `p − 32768` (an exact i16: the u16 with its top bit flipped) and adds
+//! `32768·Σ_j (v[j,d] − zv)` per dim afterwards. Partial sums may then leave i32: all sums
+//! are wrapping, so the result is exact modulo 2^32, and the true `Σ_j p[j]·(v[j,d] − zv)` is
+//! below 2^25 in magnitude (mod.rs), hence exact. Each `pmaddwd` pair sum is at most
+//! `2·32 768·255 < 2^31`: no lane saturates. Score pairs are bounded as in the row path.
+//!
+//! Padding: keys past `N` in a key block of `Kᵀ` and past an odd `N` in V are zero, dims past
+//! `dh` are zero in both, so padded lanes add nothing; padded scores are never read. Query rows
+//! past `N` in the last block have zero queries, no softmax and no output.
+
+use super::AttentionPlan;
+use crate::error::{Error, Result};
+use crate::kernels::simd_util::{part, part_mut, scratch_bytes_for, take_scratch};
+use crate::kernels::softmax;
+use wide::{i16x16, i32x8};
+
+/// Query rows per block (four rows × two eight-dim accumulators fit the 16 AVX2 registers).
+pub const ROWS: usize = 4;
+
+/// `(p − 32768)` as an i16 lane is the u16 `p` with its top bit flipped; a pair of them in one
+/// u32 word.
+const FLIP_PAIR: u32 = 0x8000_8000;
+
+/// Sizes of the packed buffers for `tokens` keys of `head_dim` dims.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Layout {
+    /// Blocks of eight keys (`⌈N/8⌉`).
+    pub key_blocks: usize,
+    /// Dim pairs (`⌈dh/2⌉`).
+    pub dim_pairs: usize,
+    /// Key pairs (`⌈N/2⌉`).
+    pub key_pairs: usize,
+    /// Blocks of sixteen dims (`⌈dh/16⌉`).
+    pub dim_blocks: usize,
+}
+
+impl Layout {
+    /// The layout of a plan's shape.
+    pub const fn new(tokens: usize, head_dim: usize) -> Self {
+        Layout {
+            key_blocks: tokens.div_ceil(8),
+            dim_pairs: head_dim.div_ceil(2),
+            key_pairs: tokens.div_ceil(2),
+            dim_blocks: head_dim.div_ceil(16),
+        }
+    }
+
+    /// Scratch bytes: packed `Kᵀ` and V, V's column sums, `ROWS` score rows, `ROWS` probability
+    /// rows and `ROWS` packed query rows.
+    pub const fn scratch_bytes(&self) -> usize {
+        scratch_bytes_for::<[i16; 16]>(self.key_blocks * self.dim_pairs)
+            + scratch_bytes_for::<[i16; 16]>(self.dim_blocks * self.key_pairs * 2)
+            + scratch_bytes_for::<i32>(self.dim_blocks * 16)
+            + scratch_bytes_for::<[i32; 8]>(ROWS * self.key_blocks)
+            + scratch_bytes_for::<u32>(ROWS * self.key_blocks * 4)
+            + scratch_bytes_for::<u32>(ROWS * self.dim_pairs)
+    }
+}
+
+/// One u32 word holding two i16 lanes in memory order (so a broadcast of it is a pair).
+#[inline(always)]
+fn pair_word(a: i32, b: i32) -> u32 {
+    bytemuck::cast([a as i16, b as i16])
+}
+
+/// Sixteen i16 lanes repeating the pair `w`.
+#[inline(always)]
+fn splat_pair(w: u32) -> i16x16 {
+    bytemuck::cast(i32x8::splat(w as i32))
+}
+
+/// Blocked attention; `scratch` must hold [`Layout::scratch_bytes`] (the caller checked it).
+pub fn eval(
+    plan: &AttentionPlan<'_>,
+    q: &[i8],
+    k: &[i8],
+    v: &[i8],
+    out: &mut [i8],
+    scratch: &mut [u8],
+) -> Result<()> {
+    plan.check_io(q, k, v, out)?;
+    let have = scratch.len();
+    let err = || Error::ScratchTooSmall {
+        needed: plan.scratch_bytes,
+        actual: have,
+    };
+    let (n, dh) = (plan.tokens, plan.head_dim);
+    let width = (plan.heads * dh).max(1);
+    let lay = Layout::new(n, dh);
+    let (kb, dp, kp, db) = (lay.key_blocks, lay.dim_pairs, lay.key_pairs, lay.dim_blocks);
+    let (kt, rest) = take_scratch::<[i16; 16]>(scratch, kb * dp).ok_or_else(err)?;
+    let (vp, rest) = take_scratch::<[i16; 16]>(rest, db * kp * 2).ok_or_else(err)?;
+    let (colsum, rest) = take_scratch::<i32>(rest, db * 16).ok_or_else(err)?;
+    let (scores, rest) = take_scratch::<[i32; 8]>(rest, ROWS * kb).ok_or_else(err)?;
+    let (probs, rest) = take_scratch::<u32>(rest, ROWS * kb * 4).ok_or_else(err)?;
+    let (qw, _) = take_scratch::<u32>(rest, ROWS * dp).ok_or_else(err)?;
+    let (zq, zk, zv) = (plan.q.zero_point, plan.k.zero_point, plan.v.zero_point);
+    let bias = 32_768i32;
+
+    for h in 0..plan.heads {
+        let head = |rows, j| head_row(rows, width, h * dh, dh, j);
+        pack_keys(kt, dp, n, |j| head(k, j), zk);
+        pack_values(vp, colsum, kp, n, |j| head(v, j), zv);
+        for i0 in (0..n).step_by(ROWS) {
+            let rows = (n - i0).min(ROWS);
+            // The block's query rows minus zq as dim-pair words (zero rows past N).
+            for r in 0..ROWS {
+                let qi = if r < rows { head(q, i0 + r) } else { &[] };
+                for (t, w) in part_mut(qw, r * dp, dp).iter_mut().enumerate() {
+                    let at = |d: usize| qi.get(d).map_or(0, |&x| x as i32 - zq);
+                    *w = pair_word(at(2 * t), at(2 * t + 1));
+                }
+            }
+            block_scores(kt, qw, scores, kb, dp);
+            for r in 0..rows {
+                let s = part_mut(scores.as_flattened_mut(), r * kb * 8, n);
+                let p = part_mut(bytemuck::cast_slice_mut(probs), r * kb * 8, n);
+                softmax::simd::eval_scores_in_place(&plan.softmax, s, p)?;
+                for w in part_mut(probs, r * kb * 4, kp) {
+                    *w ^= FLIP_PAIR;
+                }
+            }
+            for b in 0..db {
+                let acc = block_pv(part(vp, b * kp * 2, kp * 2), probs, kb * 4, kp);
+                let sums = part(colsum, b * 16, 16);
+                for (r, acc) in acc.iter().enumerate().take(rows) {
+                    let lanes: [i32; 16] = bytemuck::cast(acc.map(|a| a.to_array()));
+                    let dims = (dh - (b * 16).min(dh)).min(16);
+                    let dst = part_mut(out, (i0 + r) * width + h * dh + b * 16, dims);
+                    for ((o, &a), &c) in dst.iter_mut().zip(&lanes).zip(sums) {
+                        *o = plan.requant.apply(a.wrapping_add(c.wrapping_mul(bias)), 0);
+                    }
+                }
+            }
+        }
+    }
+    Ok(())
+}
+
+/// Token `j`'s columns `at .. at + dh` (one head) in `width`-wide rows.
+#[inline(always)]
+fn head_row(rows: &[i8], width: usize, at: usize, dh: usize, j: usize) -> &[i8] {
+    part(rows, j * width + at, dh)
+}
+
+/// `Kᵀ` of one head: chunk `block·dp + t` holds keys `8·block ..+8`, dims `2t, 2t + 1` as
+/// interleaved pairs, minus zk; zero past `N` and past `dh`.
+fn pack_keys<'k>(
+    kt: &mut [[i16; 16]],
+    dp: usize,
+    n: usize,
+    key: impl Fn(usize) -> &'k [i8],
+    zk: i32,
+) {
+    kt.fill([0; 16]);
+    for j in 0..n {
+        let (block, lane) = (j / 8, j % 8);
+        let row = key(j);
+        for (t, c) in part_mut(kt, block * dp, dp).iter_mut().enumerate() {
+            for (half, d) in [2 * t, 2 * t + 1].into_iter().enumerate() {
+                if let (Some(&x), Some(dst)) = (row.get(d), c.get_mut(2 * lane + half)) {
+                    *dst = (x as i32 - zk) as i16;
+                }
+            }
+        }
+    }
+}
+
+/// V of one head: chunk `(b·kp + j2)·2 + c` holds dims `16b + 8c ..+8` of keys `2·j2, 2·j2 + 1`
+/// as interleaved pairs, minus zv; zero past `N` and past `dh`. `colsum[d] = Σ_j (v[j,d] − zv)`.
+fn pack_values<'v>(
+    vp: &mut [[i16; 16]],
+    colsum: &mut [i32],
+    kp: usize,
+    n: usize,
+    value: impl Fn(usize) -> &'v [i8],
+    zv: i32,
+) {
+    vp.fill([0; 16]);
+    colsum.fill(0);
+    for j in 0..n {
+        let (j2, half) = (j / 2, j % 2);
+        for (d, &x) in value(j).iter().enumerate() {
+            let x = x as i32 - zv;
+            let (b, c, lane) = (d / 16, (d / 8) % 2, d % 8);
+            if let Some(chunk) = vp.get_mut((b * kp + j2) * 2 + c) {
+                if let Some(dst) = chunk.get_mut(2 * lane + half) {
+                    *dst = x as i16;
+                }
+            }
+            if let Some(s) = colsum.get_mut(d) {
+                *s += x;
+            }
+        }
+    }
+}
+
+/// Scores of the block's `ROWS` query rows against every key: row `r`, keys `8·block ..+8` go
+/// to `scores[r·kb + block]`.
+#[inline(never)]
+fn block_scores(kt: &[[i16; 16]], qw: &[u32], scores: &mut [[i32; 8]], kb: usize, dp: usize) {
+    let (q0, q1, q2, q3) = (
+        part(qw, 0, dp),
+        part(qw, dp, dp),
+        part(qw, 2 * dp, dp),
+        part(qw, 3 * dp, dp),
+    );
+    for block in 0..kb {
+        let mut s = [i32x8::ZERO; ROWS];
+        let lanes = part(kt, block * dp, dp)
+            .iter()
+            .zip(q0)
+            .zip(q1)
+            .zip(q2)
+            .zip(q3);
+        for ((((kv, &w0), &w1), &w2), &w3) in lanes {
+            let kv = i16x16::from(*kv);
+            s[0] += splat_pair(w0).dot(kv);
+            s[1] += splat_pair(w1).dot(kv);
+            s[2] += splat_pair(w2).dot(kv);
+            s[3] += splat_pair(w3).dot(kv);
+        }
+        for (r, s) in s.iter().enumerate() {
+            if let Some(dst) = scores.get_mut(r * kb + block) {
+                *dst = s.to_array();
+            }
+        }
+    }
+}
+
+/// `Σ_j (p[j] − 32768)·(v[j,d] − zv)` (wrapping) for one 16-dim block of V (`vb`: two chunks
+/// per key pair) and the block's `ROWS` probability rows (`stride` words apart, `kp` pairs each).
+#[inline(never)]
+fn block_pv(vb: &[[i16; 16]], probs: &[u32], stride: usize, kp: usize) -> [[i32x8; 2]; ROWS] {
+    let (p0, p1, p2, p3) = (
+        part(probs, 0, kp),
+        part(probs, stride, kp),
+        part(probs, 2 * stride, kp),
+        part(probs, 3 * stride, kp),
+    );
+    let mut acc = [[i32x8::ZERO; 2]; ROWS];
+    let (pairs, _) = vb.as_chunks::<2>();
+    let lanes = pairs.iter().zip(p0).zip(p1).zip(p2).zip(p3);
+    for (((([v0, v1], &w0), &w1), &w2), &w3) in lanes {
+        let (v0, v1) = (i16x16::from(*v0), i16x16::from(*v1));
+        for (a, w) in acc.iter_mut().zip([w0, w1, w2, w3]) {
+            let p = splat_pair(w);
+            a[0] += p.dot(v0);
+            a[1] += p.dot(v1);
+        }
+    }
+    acc
+}

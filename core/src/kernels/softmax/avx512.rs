@@ -1,0 +1,222 @@
+//! AVX-512 F lanes for the score-row softmax (compiled only when the build enables `avx512f`,
+//! e.g. `-C target-cpu=native` here): the same gemmlowp formulas as [`super::simd`]'s `exp_x8`
+//! and output scaling on sixteen lanes, bit-identical to [`super::reference`].
+//!
+//! Why: the exponential is a chain of twelve rounding doubling multiplies, each a pair of
+//! 64-bit-lane `vpmuldq`; on eight-lane `wide` vectors it was most of the attention kernel's
+//! time. Sixteen lanes halve the instructions, mask registers replace the blends, and the
+//! intrinsics keep LLVM from turning the odd-lane `vpmuldq` into `vpmullq` (a 3-µop, 15-cycle
+//! multiply) as it did with the `wide` code on AVX-512 DQ targets.
+//!
+//! Every intrinsic here is a value operation (vectors come from and go to arrays by `bytemuck`
+//! casts; no pointer is read), safe inside `#[target_feature(enable = "avx512f")]` functions.
+//! The one `unsafe` is the call into them from code compiled without the attribute, in
+//! [`exponentials_in_place`] and [`probabilities`]: this module exists only when the whole build
+//! enables AVX-512 F.
+
+use crate::fixed_math::{EXP_BARREL, EXP_MINUS_ONE_EIGHTH, ONE_THIRD};
+use core::arch::x86_64::*;
+
+/// Sixteen i32 lanes.
+type Lanes = __m512i;
+
+/// Lanes from an array.
+#[inline]
+#[target_feature(enable = "avx512f")]
+fn load(a: [i32; 16]) -> Lanes {
+    bytemuck::cast(a)
+}
+
+/// An array from lanes.
+#[inline]
+#[target_feature(enable = "avx512f")]
+fn store(v: Lanes) -> [i32; 16] {
+    bytemuck::cast(v)
+}
+
+#[inline]
+#[target_feature(enable = "avx512f")]
+fn splat(x: i32) -> Lanes {
+    _mm512_set1_epi32(x)
+}
+
+/// `SaturatingRoundingDoublingHighMul` per lane as `low32((a·b + 2^30) >> 31)` (exact for
+/// either sign, see `simd_util::mbqm_x8`); `a = b = i32::MIN` gives `i32::MAX`.
+#[inline]
+#[target_feature(enable = "avx512f")]
+fn srdhm(a: Lanes, b: Lanes) -> Lanes {
+    let nudge = _mm512_set1_epi64(1 << 30);
+    let even = _mm512_add_epi64(_mm512_mul_epi32(a, b), nudge);
+    let odd = _mm512_mul_epi32(_mm512_srli_epi64::<32>(a), _mm512_srli_epi64::<32>(b));
+    let odd = _mm512_add_epi64(odd, nudge);
+    let r = _mm512_mask_blend_epi32(
+        0xAAAA,
+        _mm512_srli_epi64::<31>(even),
+        _mm512_slli_epi64::<1>(odd),
+    );
+    let min = splat(i32::MIN);
+    let both_min = _mm512_cmpeq_epi32_mask(a, min) & _mm512_cmpeq_epi32_mask(b, min);
+    _mm512_mask_mov_epi32(r, both_min, splat(i32::MAX))
+}
+
+/// gemmlowp's `RoundingDivideByPOT` per lane (`exponent` in 0..=31).
+#[inline]
+#[target_feature(enable = "avx512f")]
+fn rdbp(x: Lanes, exponent: i32) -> Lanes {
+    let mask = splat(((1i64 << exponent.clamp(0, 31)) - 1) as i32);
+    let remainder = _mm512_and_si512(x, mask);
+    let negative = _mm512_cmplt_epi32_mask(x, _mm512_setzero_si512());
+    // threshold = mask/2, plus one for negative x.
+    let threshold = _mm512_mask_add_epi32(
+        _mm512_srai_epi32::<1>(mask),
+        negative,
+        _mm512_srai_epi32::<1>(mask),
+        splat(1),
+    );
+    let count = _mm_cvtsi32_si128(exponent.clamp(0, 31));
+    let shifted = _mm512_sra_epi32(x, count);
+    let up = _mm512_cmpgt_epi32_mask(remainder, threshold);
+    _mm512_mask_add_epi32(shifted, up, shifted, splat(1))
+}
+
+/// exp on Q5.26 inputs ≤ 0, Q0.31 out: `fixed_math::exp_on_negative_values(·, 5)` per lane.
+#[inline]
+#[target_feature(enable = "avx512f")]
+fn exp(a: Lanes) -> Lanes {
+    let one_quarter = splat(1 << 24);
+    let amq = _mm512_sub_epi32(_mm512_and_si512(a, splat((1 << 24) - 1)), one_quarter);
+    // Rescale Q5 → Q0 (×32, cannot saturate on [−1/4, 0)), plus 1/8: the Taylor point.
+    let x = _mm512_add_epi32(_mm512_slli_epi32::<5>(amq), splat(1 << 28));
+    let x2 = srdhm(x, x);
+    let x3 = srdhm(x2, x);
+    let x4 = srdhm(x2, x2);
+    let inner = srdhm(_mm512_add_epi32(rdbp(x4, 2), x3), splat(ONE_THIRD));
+    let poly = rdbp(_mm512_add_epi32(inner, x2), 1);
+    let c = splat(EXP_MINUS_ONE_EIGHTH);
+    let mut r = _mm512_add_epi32(c, srdhm(c, _mm512_add_epi32(x, poly)));
+    let rem = _mm512_sub_epi32(amq, a);
+    for (k, m) in EXP_BARREL {
+        let bit_set = _mm512_test_epi32_mask(rem, splat(1 << (26 + k)));
+        r = _mm512_mask_mov_epi32(r, bit_set, srdhm(r, splat(m)));
+    }
+    let zero = _mm512_cmpeq_epi32_mask(a, _mm512_setzero_si512());
+    _mm512_mask_mov_epi32(r, zero, splat(i32::MAX))
+}
+
+/// The softmax's Q5.26 score difference `(d·m + 2^(r−1)) >> r` in i64 per lane (the scalar
+/// `SoftmaxPlan::scaled_score_diff`), for `d ≤ 0`, `m > 0`, `1 ≤ r ≤ 63`, results that fit i32:
+/// `vpmuldq` of the even lanes and of the odd ones shifted down, `vpsraq`, blended back.
+#[inline]
+#[target_feature(enable = "avx512f")]
+fn score_diff(d: Lanes, m: i32, r: i32) -> Lanes {
+    let m = _mm512_set1_epi64(m as i64);
+    let nudge = _mm512_set1_epi64(1i64 << (r - 1).clamp(0, 62));
+    let count = _mm_cvtsi32_si128(r.clamp(0, 63));
+    let even = _mm512_add_epi64(_mm512_mul_epi32(d, m), nudge);
+    let odd = _mm512_add_epi64(_mm512_mul_epi32(_mm512_srli_epi64::<32>(d), m), nudge);
+    let (even, odd) = (_mm512_sra_epi64(even, count), _mm512_sra_epi64(odd, count));
+    _mm512_mask_blend_epi32(0xAAAA, even, _mm512_slli_epi64::<32>(odd))
+}
+
+/// First pass of a score row: for sixteen scores `s`, the exponential of `s − max` where
+/// `s ≥ threshold` and `live`, else 0.
+#[inline]
+#[target_feature(enable = "avx512f")]
+fn exp_of_scores(s: Lanes, live: u16, max: i32, threshold: i32, m: i32, r: i32) -> Lanes {
+    let keep = _mm512_mask_cmpge_epi32_mask(live, s, splat(threshold));
+    let d = _mm512_maskz_sub_epi32(keep, s, splat(max));
+    _mm512_maskz_mov_epi32(keep, exp(score_diff(d, m, r)))
+}
+
+/// Whether any of sixteen scores counts (`s ≥ threshold`).
+#[inline]
+#[target_feature(enable = "avx512f")]
+fn any_kept(s: Lanes, threshold: i32) -> bool {
+    _mm512_cmpge_epi32_mask(s, splat(threshold)) != 0
+}
+
+/// `(Σ low 16 bits, Σ high 16 bits)` lane sums, accumulated (exponentials are ≥ 0).
+#[inline]
+#[target_feature(enable = "avx512f")]
+fn accumulate(sums: (Lanes, Lanes), e: Lanes) -> (Lanes, Lanes) {
+    (
+        _mm512_add_epi32(sums.0, _mm512_and_si512(e, splat(0xFFFF))),
+        _mm512_add_epi32(sums.1, _mm512_srli_epi32::<16>(e)),
+    )
+}
+
+/// The u16 probabilities of sixteen exponentials: `RoundingDivideByPOT(SRDHM(scale, e),
+/// exponent)` clamped to 0..=65535.
+#[inline]
+#[target_feature(enable = "avx512f")]
+fn probabilities16(e: Lanes, scale: i32, exponent: i32) -> [u16; 16] {
+    let p = rdbp(srdhm(splat(scale), e), exponent);
+    let p = _mm512_min_epi32(_mm512_max_epi32(p, _mm512_setzero_si512()), splat(65535));
+    store(p).map(|v| v as u16)
+}
+
+/// [`exponentials_lanes`]: each score replaced by its exponential (0 where dropped), their exact
+/// sum returned. A row has at most 65 535 / 16 + 1 chunks, so each lane sum of 16-bit halves
+/// stays below 2^28.
+pub fn exponentials_in_place(x: &mut [i32], max: i32, threshold: i32, m: i32, r: i32) -> i64 {
+    // SAFETY: the module is compiled only with `target_feature = "avx512f"` enabled for the
+    // whole build, so the CPU it runs on has AVX-512 F; the function only computes on values.
+    unsafe { exponentials_lanes(x, max, threshold, m, r) }
+}
+
+/// The u16 probabilities of a row of exponentials ([`probabilities_lanes`]).
+pub fn probabilities(x: &[i32], out: &mut [u16], scale: i32, exponent: i32) {
+    // SAFETY: as in `exponentials_in_place`.
+    unsafe { probabilities_lanes(x, out, scale, exponent) }
+}
+
+#[target_feature(enable = "avx512f")]
+fn exponentials_lanes(x: &mut [i32], max: i32, threshold: i32, m: i32, r: i32) -> i64 {
+    let (x16, x_tail) = x.as_chunks_mut::<16>();
+    let zero = _mm512_setzero_si512();
+    let mut sums = (zero, zero);
+    for c in x16.iter_mut() {
+        let s = load(*c);
+        // Sixteen scores all more than 31 units below the maximum are all dropped: no exp.
+        if !any_kept(s, threshold) {
+            *c = [0; 16];
+            continue;
+        }
+        let e = exp_of_scores(s, u16::MAX, max, threshold, m, r);
+        sums = accumulate(sums, e);
+        *c = store(e);
+    }
+    if !x_tail.is_empty() {
+        let mut last = [0i32; 16];
+        for (d, &s) in last.iter_mut().zip(x_tail.iter()) {
+            *d = s;
+        }
+        let live = (1u16 << x_tail.len().min(15)) - 1;
+        let e = exp_of_scores(load(last), live, max, threshold, m, r);
+        sums = accumulate(sums, e);
+        for (d, &e) in x_tail.iter_mut().zip(&store(e)) {
+            *d = e;
+        }
+    }
+    let lane_sum = |l: Lanes| store(l).iter().map(|&x| x as i64).sum::<i64>();
+    (lane_sum(sums.1) << 16) + lane_sum(sums.0)
+}
+
+#[target_feature(enable = "avx512f")]
+fn probabilities_lanes(x: &[i32], out: &mut [u16], scale: i32, exponent: i32) {
+    let (e16, e_tail) = x.as_chunks::<16>();
+    let (o16, o_tail) = out.as_chunks_mut::<16>();
+    for (o, e) in o16.iter_mut().zip(e16) {
+        *o = probabilities16(load(*e), scale, exponent);
+    }
+    let mut last = [0i32; 16];
+    for (d, &e) in last.iter_mut().zip(e_tail) {
+        *d = e;
+    }
+    for (o, &p) in o_tail
+        .iter_mut()
+        .zip(&probabilities16(load(last), scale, exponent))
+    {
+        *o = p;
+    }
+}
