@@ -345,16 +345,12 @@ pub fn mbqm_x8_lanes(x: i32x8, multiplier: [i32; 8], shift: [i32; 8]) -> i32x8 {
     }
     #[cfg(not(feature = "single-rounding"))]
     {
-        let mut left = [0i32; 8];
-        let mut right = [0i32; 8];
-        for l in 0..8 {
-            left[l] = shift[l].max(0);
-            right[l] = (-shift[l]).clamp(0, 31);
-        }
-        let h = srdhm_lanes(x << i32x8::from(left), i32x8::from(multiplier));
+        let s = i32x8::from(shift);
+        let left = s.max(i32x8::ZERO);
+        let e = (i32x8::ZERO - s).max(i32x8::ZERO).min(i32x8::splat(31));
+        let h = srdhm_lanes(x << left, i32x8::from(multiplier));
         // Rounding divide by a per-lane power of two (gemmlowp's formula, lane by lane).
         use wide::{CmpGt, CmpLt};
-        let e = i32x8::from(right);
         let ones = i32x8::splat(1);
         // (1 << 31) − 1 wraps to i32::MAX as the scalar path's i64 arithmetic gives.
         let mask = (ones << e) - ones;
@@ -368,6 +364,22 @@ pub fn mbqm_x8_lanes(x: i32x8, multiplier: [i32; 8], shift: [i32; 8]) -> i32x8 {
 #[inline(always)]
 pub fn requant_x8(rq: &crate::tensor::Requant<'_>, acc: i32x8, c0: usize) -> [i8; 8] {
     requant_lanes(rq, acc, core::array::from_fn(|l| c0 + l))
+}
+
+/// Requantizes eight accumulators (bias already added) with lane `l`'s multiplier `m[l]` and
+/// shift `s[l]` to int8: [`crate::fixed::requantize`] on eight lanes, bit-identical.
+#[inline(always)]
+pub fn requant_vec(
+    rq: &crate::tensor::Requant<'_>,
+    acc: i32x8,
+    m: [i32; 8],
+    s: [i32; 8],
+) -> [i8; 8] {
+    let v = mbqm_x8_lanes(acc, m, s) + i32x8::splat(rq.output_zero_point);
+    v.max(i32x8::splat(rq.act_min))
+        .min(i32x8::splat(rq.act_max))
+        .to_array()
+        .map(|v| v as i8)
 }
 
 /// Requantizes eight accumulators, lane `l` of channel `channels[l]` (bias already added), to

@@ -239,6 +239,32 @@ pub trait ConvOut: Copy + Default {
     fn finish_lanes(plan: &Conv2dPlan<'_>, acc: [i32; 8], c: [usize; 8]) -> [Self; 8] {
         core::array::from_fn(|l| Self::finish(plan, acc[l], c[l]))
     }
+
+    /// The output element of a value already requantized and clamped to the plan's range.
+    fn from_requantized(v: i32) -> Self;
+
+    /// Requantizes eight accumulators whose bias is already added, lane `l` with multiplier
+    /// `m[l]` and shift `s[l]` (the channel's, from contiguous per-call tables): the same
+    /// [`crate::fixed::requantize`] as [`ConvOut::finish`], bit-identical.
+    #[inline(always)]
+    fn finish_prepared(
+        plan: &Conv2dPlan<'_>,
+        biased: wide::i32x8,
+        m: [i32; 8],
+        s: [i32; 8],
+    ) -> [Self; 8] {
+        let (a, rq) = (biased.to_array(), &plan.requant);
+        core::array::from_fn(|l| {
+            Self::from_requantized(crate::fixed::requantize(
+                a[l],
+                m[l],
+                s[l],
+                rq.output_zero_point,
+                rq.act_min,
+                rq.act_max,
+            ))
+        })
+    }
 }
 
 impl ConvOut for i8 {
@@ -255,6 +281,22 @@ impl ConvOut for i8 {
         let acc = wide::i32x8::from(acc) + wide::i32x8::from(bias);
         super::simd_util::requant_lanes(&plan.requant, acc, c)
     }
+
+    #[inline(always)]
+    fn from_requantized(v: i32) -> i8 {
+        v as i8
+    }
+
+    /// Eight lanes of vector arithmetic (`requant_vec`).
+    #[inline(always)]
+    fn finish_prepared(
+        plan: &Conv2dPlan<'_>,
+        biased: wide::i32x8,
+        m: [i32; 8],
+        s: [i32; 8],
+    ) -> [i8; 8] {
+        super::simd_util::requant_vec(&plan.requant, biased, m, s)
+    }
 }
 
 impl ConvOut for i16 {
@@ -262,6 +304,11 @@ impl ConvOut for i16 {
     #[inline(always)]
     fn finish(plan: &Conv2dPlan<'_>, acc: i32, c: usize) -> i16 {
         plan.requant.apply_biased_i16(acc, plan.bias, c)
+    }
+
+    #[inline(always)]
+    fn from_requantized(v: i32) -> i16 {
+        v as i16
     }
 }
 

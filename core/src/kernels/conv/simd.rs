@@ -102,9 +102,9 @@ fn grouped<T: ConvOut>(
     }
     let k_pad = padded16(k);
     let span = p.groups * k_pad;
-    // The VNNI tile's row sums (builds with `cfg(vnni_conv)` only), computed once per call.
+    // The VNNI tile's epilogue tables (builds with `cfg(vnni_conv)` only), once per call.
     #[cfg(vnni_conv)]
-    let sums = super::vnni::row_sums(plan, k);
+    let epilogue = super::vnni::prepare(plan, k);
     // One output row of pixels at a time: the VNNI tile (when built) takes pixel quads, then
     // pixel pairs, then the odd last pixel. Patch positions past `k` are never read, so the
     // scratch needs no clearing and the two paths can share it.
@@ -112,7 +112,7 @@ fn grouped<T: ConvOut>(
     for (r, out_row) in pixel_rows.take(os.n * os.h).enumerate() {
         let (b, oy) = (r / os.h.max(1), r % os.h.max(1));
         #[cfg(vnni_conv)]
-        let done = super::vnni::row(plan, input, b, oy, out_row, scratch, k_pad, &sums);
+        let done = super::vnni::row(plan, input, b, oy, out_row, scratch, k_pad, &epilogue);
         #[cfg(not(vnni_conv))]
         let done = 0;
         let (patches, _) =

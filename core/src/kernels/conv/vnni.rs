@@ -22,7 +22,7 @@
 //! unpacks. Output rows whose width is not a multiple of four finish on the portable path.
 
 use super::{Conv2dPlan, ConvOut};
-use crate::kernels::simd_util::{part, part_mut, take_scratch};
+use crate::kernels::simd_util::{chunk_at, part, part_mut, take_scratch};
 
 /// Largest output channel count this path takes: the row sums live on the stack (4 KiB).
 pub(super) const MAX_CHANNELS: usize = 1024;
@@ -30,17 +30,40 @@ pub(super) const MAX_CHANNELS: usize = 1024;
 /// Pixels per micro-kernel tile.
 pub(super) const PIXELS: usize = 4;
 
-/// `Σ w` of every weight row (`k` weights each), once per call; `None` (the tile does not run)
-/// past [`MAX_CHANNELS`] output channels.
-pub(super) fn row_sums(plan: &Conv2dPlan<'_>, k: usize) -> Option<[i32; MAX_CHANNELS]> {
+/// Per-channel epilogue tables of one call, contiguous so that a tile's four channels are
+/// vector loads (not per-lane look-ups): the bias with the tile's correction folded in,
+/// `bias[c] − (zp + 128)·Σw[c]` (wrapping, as the reference's bias add: exact, see the module
+/// comment), and the channel's multiplier and shift.
+pub(super) struct Epilogue {
+    bias: [i32; MAX_CHANNELS],
+    mult: [i32; MAX_CHANNELS],
+    shift: [i32; MAX_CHANNELS],
+}
+
+/// The epilogue tables of a call (`k` weights per row); `None` (the tile does not run) past
+/// [`MAX_CHANNELS`] output channels.
+pub(super) fn prepare(plan: &Conv2dPlan<'_>, k: usize) -> Option<Epilogue> {
     if plan.filter.n > MAX_CHANNELS {
         return None;
     }
-    let mut sums = [0i32; MAX_CHANNELS];
-    for (s, row) in sums.iter_mut().zip(plan.weights.chunks_exact(k.max(1))) {
-        *s = row.iter().map(|&w| w as i32).sum();
+    let offset = plan.input_zero_point + 128;
+    let mut e = Epilogue {
+        bias: [0; MAX_CHANNELS],
+        mult: [0; MAX_CHANNELS],
+        shift: [0; MAX_CHANNELS],
+    };
+    let rows = plan.weights.chunks_exact(k.max(1)).take(plan.filter.n);
+    for (c, row) in rows.enumerate() {
+        let sum: i32 = row.iter().map(|&w| w as i32).sum();
+        let bias = plan.bias.and_then(|b| b.get(c)).copied().unwrap_or(0);
+        let (m, s) = plan.requant.channel(c);
+        if let (Some(b), Some(mm), Some(ss)) =
+            (e.bias.get_mut(c), e.mult.get_mut(c), e.shift.get_mut(c))
+        {
+            (*b, *mm, *ss) = (bias.wrapping_sub(offset.wrapping_mul(sum)), m, s);
+        }
     }
-    Some(sums)
+    Some(e)
 }
 
 /// Pixels of output row (b, oy) the tile wrote ([`row_quads`], from code built without
@@ -55,9 +78,9 @@ pub(super) fn row<T: ConvOut>(
     out_row: &mut [T],
     scratch: &mut [u8],
     k_pad: usize,
-    sums: &Option<[i32; MAX_CHANNELS]>,
+    epilogue: &Option<Epilogue>,
 ) -> usize {
-    let Some(sums) = sums else { return 0 };
+    let Some(ep) = epilogue else { return 0 };
     let span = PIXELS * plan.params.groups * k_pad;
     let Some((patches, _)) = take_scratch::<u8>(scratch, span) else {
         return 0;
@@ -65,7 +88,7 @@ pub(super) fn row<T: ConvOut>(
     // SAFETY: this module is compiled only under `cfg(vnni_conv)`, which core/build.rs sets only
     // when the whole build enables the features of the selected tile (avx512f, avx512bw and
     // avx512vnni for `vnni512`; avx2 and avxvnni for `vnni256`): the target CPU has them.
-    unsafe { row_quads(plan, input, b, oy, out_row, patches, k_pad, sums) }
+    unsafe { row_quads(plan, input, b, oy, out_row, patches, k_pad, ep) }
 }
 
 /// Runs the first `PIXELS · ⌊w / PIXELS⌋` pixels of output row (b, oy) through the VNNI tile
@@ -82,13 +105,12 @@ pub(super) fn row_quads<T: ConvOut>(
     out_row: &mut [T],
     patches: &mut [u8],
     k_pad: usize,
-    sums: &[i32; MAX_CHANNELS],
+    ep: &Epilogue,
 ) -> usize {
     let (fs, os, p) = (plan.filter, plan.output, plan.params);
     let k = fs.h * fs.w * fs.c;
     let span = p.groups * k_pad;
     let per_group = (fs.n / p.groups.max(1)).max(1);
-    let offset = plan.input_zero_point + 128;
     let tiles = os.w / PIXELS;
     for t in 0..tiles {
         for j in 0..PIXELS {
@@ -123,11 +145,11 @@ pub(super) fn row_quads<T: ConvOut>(
                     break;
                 };
                 let acc = tile::<4>(pg, [r0, r1, r2, r3], k);
-                store(plan, &mut outs, co, &acc, offset, sums);
+                store(plan, &mut outs, co, &acc, ep);
                 co += 4;
             }
             for r in rows.take(end - co) {
-                store(plan, &mut outs, co, &tile::<1>(pg, [r], k), offset, sums);
+                store(plan, &mut outs, co, &tile::<1>(pg, [r], k), ep);
                 co += 1;
             }
         }
@@ -135,8 +157,9 @@ pub(super) fn row_quads<T: ConvOut>(
     PIXELS * tiles
 }
 
-/// Corrects, biases and requantizes `acc[pixel][r]` into channel `co + r` of each pixel: four
-/// channels × two pixels per eight-lane requantization when `R = 4`, one by one otherwise.
+/// Corrects, biases and requantizes `acc[pixel][r]` into channel `co + r` of each pixel from
+/// the epilogue tables: four channels × two pixels per eight-lane requantization when `R = 4`,
+/// one by one otherwise.
 #[inline]
 #[cfg_attr(vnni512, target_feature(enable = "avx512f,avx512bw,avx512vnni"))]
 #[cfg_attr(vnni256, target_feature(enable = "avx2,avxvnni"))]
@@ -145,40 +168,43 @@ fn store<T: ConvOut, const R: usize>(
     outs: &mut [&mut [T]; PIXELS],
     co: usize,
     acc: &[[i32; R]; PIXELS],
-    offset: i32,
-    sums: &[i32; MAX_CHANNELS],
+    ep: &Epilogue,
 ) {
-    let corrected = |r: usize, v: i32| {
-        let sum = sums.get(co + r).copied().unwrap_or(0);
-        v.wrapping_sub(offset.wrapping_mul(sum))
-    };
     if R == 4 {
-        let channels: [usize; 8] = core::array::from_fn(|l| co + l % 4);
+        // The four channels' table entries, twice (two pixels per eight lanes).
+        let twice = |t: &[i32; MAX_CHANNELS]| -> [i32; 8] {
+            let q = chunk_at::<4, i32>(t, co).copied().unwrap_or([0; 4]);
+            core::array::from_fn(|l| q[l % 4])
+        };
+        let (bias, m, s) = (twice(&ep.bias), twice(&ep.mult), twice(&ep.shift));
         let (first, second) = outs.split_at_mut(2);
         for (pair, a) in [first, second].into_iter().zip(acc.chunks_exact(2)) {
             let lanes: [i32; 8] = core::array::from_fn(|l| {
-                let v = a
-                    .get(l / 4)
+                a.get(l / 4)
                     .and_then(|row| row.get(l % 4))
                     .copied()
-                    .unwrap_or(0);
-                corrected(l % 4, v)
+                    .unwrap_or(0)
             });
-            let y = T::finish_lanes(plan, lanes, channels);
+            let biased = wide::i32x8::from(lanes) + wide::i32x8::from(bias);
+            let y = T::finish_prepared(plan, biased, m, s);
             for (j, o) in pair.iter_mut().enumerate() {
-                for (r, &v) in y.iter().skip(4 * j).take(4).enumerate() {
-                    if let Some(d) = o.get_mut(co + r) {
-                        *d = v;
-                    }
+                if let (Some(d), Some(v)) = (o.get_mut(co..co + 4), y.get(4 * j..4 * j + 4)) {
+                    d.copy_from_slice(v);
                 }
             }
         }
         return;
     }
+    let rq = &plan.requant;
     for (o, a) in outs.iter_mut().zip(acc) {
         for (r, &v) in a.iter().enumerate() {
-            if let Some(d) = o.get_mut(co + r) {
-                *d = T::finish(plan, corrected(r, v), co + r);
+            let c = co + r;
+            let at = |t: &[i32; MAX_CHANNELS]| t.get(c).copied().unwrap_or(0);
+            if let Some(d) = o.get_mut(c) {
+                let biased = v.wrapping_add(at(&ep.bias));
+                let (zp, lo, hi) = (rq.output_zero_point, rq.act_min, rq.act_max);
+                let q = crate::fixed::requantize(biased, at(&ep.mult), at(&ep.shift), zp, lo, hi);
+                *d = T::from_requantized(q);
             }
         }
     }
@@ -234,14 +260,12 @@ fn tile<const R: usize>(patch: [&[u8]; PIXELS], rows: [&[i8]; R], k: usize) -> [
         }
         at += lanes::BYTES;
     }
-    acc.map(|a| {
-        if R == 4 {
-            let s = lanes::reduce4([a[0], a[1 % R], a[2 % R], a[3 % R]]);
-            core::array::from_fn(|r| s[r])
-        } else {
-            a.map(|v| lanes::reduce4([v, lanes::zero(), lanes::zero(), lanes::zero()])[0])
-        }
-    })
+    if R == 4 {
+        let quad = acc.map(|a| [a[0], a[1 % R], a[2 % R], a[3 % R]]);
+        let s = lanes::reduce16(quad);
+        return core::array::from_fn(|p| core::array::from_fn(|r| s[4 * p + r]));
+    }
+    acc.map(|a| a.map(|v| lanes::reduce4([v, lanes::zero(), lanes::zero(), lanes::zero()])[0]))
 }
 
 /// AVX-512 VNNI: 64-byte `zmm` steps, masked loads for the row tail.
@@ -307,6 +331,40 @@ mod lanes {
             _mm_extract_epi32::<3>(q),
         ]
     }
+
+    /// The horizontal sums of a 4 × 4 tile of vectors, `out[4p + r] = Σ a[p][r]`: per pixel
+    /// the unpack stage of [`reduce4`] leaves four 128-bit blocks of partial sums; a 4 × 4
+    /// transpose of blocks (`vshufi32x4`) and two adds finish all sixteen in one vector,
+    /// without extracting lanes one by one.
+    #[inline]
+    #[target_feature(enable = "avx512f,avx512bw,avx512vnni")]
+    pub fn reduce16(a: [[V; 4]; 4]) -> [i32; 16] {
+        let blocks = |a: [V; 4]| {
+            let t0 = _mm512_add_epi32(
+                _mm512_unpacklo_epi32(a[0], a[1]),
+                _mm512_unpackhi_epi32(a[0], a[1]),
+            );
+            let t1 = _mm512_add_epi32(
+                _mm512_unpacklo_epi32(a[2], a[3]),
+                _mm512_unpackhi_epi32(a[2], a[3]),
+            );
+            _mm512_add_epi32(_mm512_unpacklo_epi64(t0, t1), _mm512_unpackhi_epi64(t0, t1))
+        };
+        let [u0, u1, u2, u3] = a.map(blocks);
+        // [u0.b0 + u0.b2, u0.b1 + u0.b3, u1.b0 + u1.b2, u1.b1 + u1.b3], and for u2, u3.
+        let pair = |x: V, y: V| {
+            _mm512_add_epi32(
+                _mm512_shuffle_i32x4::<0b01_00_01_00>(x, y),
+                _mm512_shuffle_i32x4::<0b11_10_11_10>(x, y),
+            )
+        };
+        let (s01, s23) = (pair(u0, u1), pair(u2, u3));
+        let r = _mm512_add_epi32(
+            _mm512_shuffle_i32x4::<0b10_00_10_00>(s01, s23),
+            _mm512_shuffle_i32x4::<0b11_01_11_01>(s01, s23),
+        );
+        bytemuck::cast(r)
+    }
 }
 
 /// AVX-VNNI (VEX `vpdpbusd` on `ymm`, e.g. Alder Lake and later client cores without AVX-512):
@@ -371,5 +429,13 @@ mod lanes {
             _mm_extract_epi32::<2>(q),
             _mm_extract_epi32::<3>(q),
         ]
+    }
+
+    /// `out[4p + r] = Σ a[p][r]`: [`reduce4`] per pixel.
+    #[inline]
+    #[target_feature(enable = "avx2,avxvnni")]
+    pub fn reduce16(a: [[V; 4]; 4]) -> [i32; 16] {
+        let [p0, p1, p2, p3] = [reduce4(a[0]), reduce4(a[1]), reduce4(a[2]), reduce4(a[3])];
+        core::array::from_fn(|l| [p0, p1, p2, p3][l / 4][l % 4])
     }
 }
