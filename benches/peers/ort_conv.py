@@ -14,21 +14,28 @@ import onnx
 from onnx import TensorProto, helper
 from ort_timing import time_session
 
+# (id, input hw, cin, cout, kernel, groups, stride); SAME padding k // 2.
 SHAPES = [
-    ("3x3_48to48_100x100", (100, 100), 48, 48, 3, 1),
-    ("3x3_24to24_48x88", (48, 88), 24, 24, 3, 1),
-    ("3x3_64to64_64x176", (64, 176), 64, 64, 3, 1),
-    ("1x1_256to256_128x128", (128, 128), 256, 256, 1, 1),
-    ("dw3x3_256_128x128", (128, 128), 256, 256, 3, 256),
-    ("3x3_336to256_128x128", (128, 128), 336, 256, 3, 1),
+    ("3x3_48to48_100x100", (100, 100), 48, 48, 3, 1, 1),
+    ("3x3_24to24_48x88", (48, 88), 24, 24, 3, 1, 1),
+    ("3x3s2_3to24_96x176", (96, 176), 3, 24, 3, 1, 2),
+    ("3x3_64to64_64x176", (64, 176), 64, 64, 3, 1, 1),
+    ("1x1_256to256_128x128", (128, 128), 256, 256, 1, 1, 1),
+    ("dw3x3_256_128x128", (128, 128), 256, 256, 3, 256, 1),
+    ("3x3_336to256_128x128", (128, 128), 336, 256, 3, 1, 1),
 ]
 
 
-def model(variant, hw, cin, cout, k, groups):
+def out_hw(hw, k, stride):
+    return tuple((n + 2 * (k // 2) - k) // stride + 1 for n in hw)
+
+
+def model(variant, hw, cin, cout, k, groups, stride):
     rng = np.random.default_rng(7)
     h, w = hw
+    oh, ow = out_hw(hw, k, stride)
     pads = [k // 2] * 4
-    attrs = dict(kernel_shape=[k, k], pads=pads, group=groups)
+    attrs = dict(kernel_shape=[k, k], pads=pads, group=groups, strides=[stride, stride])
     wshape = [cout, cin // groups, k, k]
     if variant == "f32":
         W = helper.make_tensor("W", TensorProto.FLOAT, wshape, rng.normal(0, 0.1, wshape).astype(np.float32).flatten())
@@ -53,7 +60,7 @@ def model(variant, hw, cin, cout, k, groups):
         node = helper.make_node("QLinearConv", ["x", "xs", "xz", "W", "ws", "wz", "ys", "yz", "B"], ["y"], **attrs)
         xt = act
     g = helper.make_graph([node], "conv", [helper.make_tensor_value_info("x", xt, [1, cin, h, w])],
-                          [helper.make_tensor_value_info("y", xt, [1, cout, h, w])], inits)
+                          [helper.make_tensor_value_info("y", xt, [1, cout, oh, ow])], inits)
     m = helper.make_model(g, opset_imports=[helper.make_opsetid("", 17)])
     m.ir_version = 8
     return m.SerializeToString(), xt
@@ -72,10 +79,11 @@ def feeds_for(xt, shape):
 
 def main():
     reps = int(sys.argv[1]) if len(sys.argv) > 1 else 11
-    for sid, hw, cin, cout, k, groups in SHAPES:
-        macs = hw[0] * hw[1] * cout * k * k * (cin // groups)
+    for sid, hw, cin, cout, k, groups, stride in SHAPES:
+        oh, ow = out_hw(hw, k, stride)
+        macs = oh * ow * cout * k * k * (cin // groups)
         for variant in ["f32", "s8s8", "u8s8"]:
-            data, xt = model(variant, hw, cin, cout, k, groups)
+            data, xt = model(variant, hw, cin, cout, k, groups, stride)
             for threads in [1, 2]:
                 t = time_session(data, feeds_for(xt, [1, cin, hw[0], hw[1]]), threads, reps)
                 print(json.dumps(dict(id=sid, variant=variant, threads=threads, median_ms=t * 1e3, gmacs=macs / t / 1e9)), flush=True)

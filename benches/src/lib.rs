@@ -19,6 +19,16 @@ pub struct ConvShape {
     pub k: usize,
     /// Groups (cin for depthwise).
     pub groups: usize,
+    /// Stride (both axes).
+    pub stride: usize,
+}
+
+impl ConvShape {
+    /// Output height and width (SAME padding `k/2`).
+    pub fn out_hw(&self) -> (usize, usize) {
+        let o = |n: usize| (n + 2 * (self.k / 2) - self.k) / self.stride + 1;
+        (o(self.hw.0), o(self.hw.1))
+    }
 }
 
 /// The shapes issue #2 names: the camera encoder's 3×3, the BEV 1×1, a depthwise 3×3, and the
@@ -35,6 +45,7 @@ pub fn conv_shapes() -> Vec<ConvShape> {
             cout: 48,
             k: 3,
             groups: 1,
+            stride: 1,
         },
         ConvShape {
             id: "3x3_24to24_48x88",
@@ -43,6 +54,18 @@ pub fn conv_shapes() -> Vec<ConvShape> {
             cout: 24,
             k: 3,
             groups: 1,
+            stride: 1,
+        },
+        // The shipped model's first camera conv (one camera, RGB in): k = 27, the epilogue and
+        // the gather dominate.
+        ConvShape {
+            id: "3x3s2_3to24_96x176",
+            hw: (96, 176),
+            cin: 3,
+            cout: 24,
+            k: 3,
+            groups: 1,
+            stride: 2,
         },
         ConvShape {
             id: "3x3_64to64_64x176",
@@ -51,6 +74,7 @@ pub fn conv_shapes() -> Vec<ConvShape> {
             cout: 64,
             k: 3,
             groups: 1,
+            stride: 1,
         },
         ConvShape {
             id: "1x1_256to256_128x128",
@@ -59,6 +83,7 @@ pub fn conv_shapes() -> Vec<ConvShape> {
             cout: 256,
             k: 1,
             groups: 1,
+            stride: 1,
         },
         ConvShape {
             id: "dw3x3_256_128x128",
@@ -67,6 +92,7 @@ pub fn conv_shapes() -> Vec<ConvShape> {
             cout: 256,
             k: 3,
             groups: 256,
+            stride: 1,
         },
         ConvShape {
             id: "3x3_336to256_128x128",
@@ -75,6 +101,7 @@ pub fn conv_shapes() -> Vec<ConvShape> {
             cout: 256,
             k: 3,
             groups: 1,
+            stride: 1,
         },
     ]
 }
@@ -120,13 +147,15 @@ impl ConvFixture {
         }
     }
 
-    /// The plan (SAME padding, stride 1).
+    /// The plan (SAME padding `k/2`, the shape's stride).
     pub fn plan(&self) -> Conv2dPlan<'_> {
         let s = &self.shape;
         let p = s.k / 2;
         let params = Conv2dParams {
             padding: Padding::same_all(p),
             groups: s.groups,
+            stride_h: s.stride,
+            stride_w: s.stride,
             ..Conv2dParams::default()
         };
         let rq = Requant {
@@ -150,7 +179,8 @@ impl ConvFixture {
 
     /// Output element count.
     pub fn output_len(&self) -> usize {
-        self.shape.hw.0 * self.shape.hw.1 * self.shape.cout
+        let (h, w) = self.shape.out_hw();
+        h * w * self.shape.cout
     }
 }
 

@@ -225,7 +225,9 @@ fn gather_u8(
     super::simd::gather_into(plan, input, b, oy, ox, patch, outside, flip_sign);
 }
 
-/// `dst[i] = src[i] + 128` as u8 (`x ^ 0x80`), 32 bytes per vector op (`wide`, AVX2 here).
+/// `dst[i] = src[i] + 128` as u8 (`x ^ 0x80`): 32 bytes per vector op (`wide`, AVX2 here), then
+/// 8 per u64 word, then bytes (kernel rows are `kw·cin` bytes: 144, 72, 9 on the shipped model,
+/// so most of a tail is words, not bytes).
 #[inline]
 fn flip_sign(dst: &mut [u8], src: &[i8]) {
     let (d32, d_tail) = dst.as_chunks_mut::<32>();
@@ -234,6 +236,12 @@ fn flip_sign(dst: &mut [u8], src: &[i8]) {
     for (d, s) in d32.iter_mut().zip(s32) {
         let s: [u8; 32] = bytemuck::cast(*s);
         *d = (wide::u8x32::from(s) ^ flip).to_array();
+    }
+    let (d8, d_tail) = d_tail.as_chunks_mut::<8>();
+    let (s8, s_tail) = s_tail.as_chunks::<8>();
+    for (d, s) in d8.iter_mut().zip(s8) {
+        let s: [u8; 8] = bytemuck::cast(*s);
+        *d = (u64::from_ne_bytes(s) ^ 0x8080_8080_8080_8080).to_ne_bytes();
     }
     for (d, &s) in d_tail.iter_mut().zip(s_tail) {
         *d = s as u8 ^ 0x80;
