@@ -170,6 +170,41 @@ fn store<T: ConvOut, const R: usize>(
     acc: &[[i32; R]; PIXELS],
     ep: &Epilogue,
 ) {
+    // AVX-512: the tile's sixteen sums (pixel-major) in one vector, requantized at once.
+    #[cfg(all(vnni512, not(feature = "single-rounding")))]
+    if R == 4 && T::TYPE == super::ConvOutput::I8 {
+        use crate::kernels::avx512_util::{requantize, Lanes};
+        use core::arch::x86_64::_mm512_add_epi32;
+        let sums: [i32; 16] = core::array::from_fn(|l| {
+            acc.get(l / 4)
+                .and_then(|a| a.get(l % 4))
+                .copied()
+                .unwrap_or(0)
+        });
+        let rep = |t: &[i32; MAX_CHANNELS]| -> Lanes {
+            let q = chunk_at::<4, i32>(t, co).copied().unwrap_or([0; 4]);
+            bytemuck::cast::<[i32; 16], Lanes>(core::array::from_fn(|l| q[l % 4]))
+        };
+        let rq = &plan.requant;
+        let biased = _mm512_add_epi32(bytemuck::cast(sums), rep(&ep.bias));
+        let (zp, lo, hi) = (rq.output_zero_point, rq.act_min, rq.act_max);
+        let y: [i32; 16] = bytemuck::cast(requantize(
+            biased,
+            rep(&ep.mult),
+            rep(&ep.shift),
+            zp,
+            lo,
+            hi,
+        ));
+        for (p, o) in outs.iter_mut().enumerate() {
+            if let (Some(d), Some(v)) = (o.get_mut(co..co + 4), y.get(4 * p..4 * p + 4)) {
+                for (d, &v) in d.iter_mut().zip(v) {
+                    *d = T::from_requantized(v);
+                }
+            }
+        }
+        return;
+    }
     if R == 4 {
         // The four channels' table entries, twice (two pixels per eight lanes).
         let twice = |t: &[i32; MAX_CHANNELS]| -> [i32; 8] {

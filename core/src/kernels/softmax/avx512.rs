@@ -15,10 +15,8 @@
 //! enables AVX-512 F.
 
 use crate::fixed_math::{EXP_BARREL, EXP_MINUS_ONE_EIGHTH, ONE_THIRD};
+use crate::kernels::avx512_util::{rdbp, splat, srdhm, Lanes};
 use core::arch::x86_64::*;
-
-/// Sixteen i32 lanes.
-type Lanes = __m512i;
 
 /// Lanes from an array.
 #[inline]
@@ -32,51 +30,6 @@ fn load(a: [i32; 16]) -> Lanes {
 #[target_feature(enable = "avx512f")]
 fn store(v: Lanes) -> [i32; 16] {
     bytemuck::cast(v)
-}
-
-#[inline]
-#[target_feature(enable = "avx512f")]
-fn splat(x: i32) -> Lanes {
-    _mm512_set1_epi32(x)
-}
-
-/// `SaturatingRoundingDoublingHighMul` per lane as `low32((a·b + 2^30) >> 31)` (exact for
-/// either sign, see `simd_util::mbqm_x8`); `a = b = i32::MIN` gives `i32::MAX`.
-#[inline]
-#[target_feature(enable = "avx512f")]
-fn srdhm(a: Lanes, b: Lanes) -> Lanes {
-    let nudge = _mm512_set1_epi64(1 << 30);
-    let even = _mm512_add_epi64(_mm512_mul_epi32(a, b), nudge);
-    let odd = _mm512_mul_epi32(_mm512_srli_epi64::<32>(a), _mm512_srli_epi64::<32>(b));
-    let odd = _mm512_add_epi64(odd, nudge);
-    let r = _mm512_mask_blend_epi32(
-        0xAAAA,
-        _mm512_srli_epi64::<31>(even),
-        _mm512_slli_epi64::<1>(odd),
-    );
-    let min = splat(i32::MIN);
-    let both_min = _mm512_cmpeq_epi32_mask(a, min) & _mm512_cmpeq_epi32_mask(b, min);
-    _mm512_mask_mov_epi32(r, both_min, splat(i32::MAX))
-}
-
-/// gemmlowp's `RoundingDivideByPOT` per lane (`exponent` in 0..=31).
-#[inline]
-#[target_feature(enable = "avx512f")]
-fn rdbp(x: Lanes, exponent: i32) -> Lanes {
-    let mask = splat(((1i64 << exponent.clamp(0, 31)) - 1) as i32);
-    let remainder = _mm512_and_si512(x, mask);
-    let negative = _mm512_cmplt_epi32_mask(x, _mm512_setzero_si512());
-    // threshold = mask/2, plus one for negative x.
-    let threshold = _mm512_mask_add_epi32(
-        _mm512_srai_epi32::<1>(mask),
-        negative,
-        _mm512_srai_epi32::<1>(mask),
-        splat(1),
-    );
-    let count = _mm_cvtsi32_si128(exponent.clamp(0, 31));
-    let shifted = _mm512_sra_epi32(x, count);
-    let up = _mm512_cmpgt_epi32_mask(remainder, threshold);
-    _mm512_mask_add_epi32(shifted, up, shifted, splat(1))
 }
 
 /// exp on Q5.26 inputs ≤ 0, Q0.31 out: `fixed_math::exp_on_negative_values(·, 5)` per lane.

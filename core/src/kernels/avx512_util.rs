@@ -1,0 +1,76 @@
+//! Sixteen-lane AVX-512 F forms of the gemmlowp fixed-point helpers (`simd_util`'s eight-lane
+//! ones), bit-identical to the scalar `crate::fixed` functions; compiled only when the whole
+//! build enables `avx512f`. Used by the score-row softmax (`softmax/avx512.rs`) and the VNNI
+//! conv tile's epilogue (`conv/vnni.rs`).
+//!
+//! Every function is `#[target_feature(enable = "avx512f")]` and computes on values only (no
+//! pointer is read), so callers with the feature call them without `unsafe`.
+
+use core::arch::x86_64::*;
+
+/// Sixteen i32 lanes.
+pub(crate) type Lanes = __m512i;
+
+/// All lanes `x`.
+#[inline]
+#[target_feature(enable = "avx512f")]
+pub(crate) fn splat(x: i32) -> Lanes {
+    _mm512_set1_epi32(x)
+}
+
+/// `SaturatingRoundingDoublingHighMul` per lane as `low32((a·b + 2^30) >> 31)` (exact for
+/// either sign, see `simd_util::mbqm_x8`); `a = b = i32::MIN` gives `i32::MAX`.
+#[inline]
+#[target_feature(enable = "avx512f")]
+pub(crate) fn srdhm(a: Lanes, b: Lanes) -> Lanes {
+    let nudge = _mm512_set1_epi64(1 << 30);
+    let even = _mm512_add_epi64(_mm512_mul_epi32(a, b), nudge);
+    let odd = _mm512_mul_epi32(_mm512_srli_epi64::<32>(a), _mm512_srli_epi64::<32>(b));
+    let odd = _mm512_add_epi64(odd, nudge);
+    let r = _mm512_mask_blend_epi32(
+        0xAAAA,
+        _mm512_srli_epi64::<31>(even),
+        _mm512_slli_epi64::<1>(odd),
+    );
+    let min = splat(i32::MIN);
+    let both_min = _mm512_cmpeq_epi32_mask(a, min) & _mm512_cmpeq_epi32_mask(b, min);
+    _mm512_mask_mov_epi32(r, both_min, splat(i32::MAX))
+}
+
+/// gemmlowp's `RoundingDivideByPOT` per lane with one `exponent` (0..=31).
+#[inline]
+#[target_feature(enable = "avx512f")]
+pub(crate) fn rdbp(x: Lanes, exponent: i32) -> Lanes {
+    rdbp_lanes(x, splat(exponent.clamp(0, 31)))
+}
+
+/// gemmlowp's `RoundingDivideByPOT` with lane `l`'s exponent `e[l]` (each in 0..=31):
+/// `(x >> e) + (remainder > mask/2 + (x < 0))`.
+#[inline]
+#[target_feature(enable = "avx512f")]
+pub(crate) fn rdbp_lanes(x: Lanes, e: Lanes) -> Lanes {
+    let one = splat(1);
+    // (1 << 31) − 1 wraps to i32::MAX, as the scalar path's i64 arithmetic gives.
+    let mask = _mm512_sub_epi32(_mm512_sllv_epi32(one, e), one);
+    let remainder = _mm512_and_si512(x, mask);
+    let negative = _mm512_cmplt_epi32_mask(x, _mm512_setzero_si512());
+    let half = _mm512_srai_epi32::<1>(mask);
+    let threshold = _mm512_mask_add_epi32(half, negative, half, one);
+    let shifted = _mm512_srav_epi32(x, e);
+    let up = _mm512_cmpgt_epi32_mask(remainder, threshold);
+    _mm512_mask_add_epi32(shifted, up, shifted, one)
+}
+
+/// `crate::fixed::requantize` per lane (bias already added): `MultiplyByQuantizedMultiplier`
+/// with lane `l`'s multiplier `m[l]` and shift `s[l]` (double rounding: `x << max(s, 0)`,
+/// SRDHM, rounding divide by `2^min(max(−s, 0), 31)`), plus the zero point, clamped.
+#[inline]
+#[target_feature(enable = "avx512f")]
+pub(crate) fn requantize(x: Lanes, m: Lanes, s: Lanes, zp: i32, lo: i32, hi: i32) -> Lanes {
+    let zero = _mm512_setzero_si512();
+    let left = _mm512_max_epi32(s, zero);
+    let right = _mm512_min_epi32(_mm512_max_epi32(_mm512_sub_epi32(zero, s), zero), splat(31));
+    let h = srdhm(_mm512_sllv_epi32(x, left), m);
+    let v = _mm512_add_epi32(rdbp_lanes(h, right), splat(zp));
+    _mm512_min_epi32(_mm512_max_epi32(v, splat(lo)), splat(hi))
+}
