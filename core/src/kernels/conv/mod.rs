@@ -228,7 +228,7 @@ impl<'a> Conv2dPlan<'a> {
 }
 
 /// An output element type of the convolution: how an accumulator becomes one.
-pub trait ConvOut: Copy + Default {
+pub trait ConvOut: Copy + Default + bytemuck::Pod {
     /// The plan output type that writes this element.
     const TYPE: ConvOutput;
     /// Bias, requantize and clamp output channel `c`.

@@ -38,6 +38,9 @@ pub(super) struct Epilogue {
     bias: [i32; MAX_CHANNELS],
     mult: [i32; MAX_CHANNELS],
     shift: [i32; MAX_CHANNELS],
+    /// The weights packed for the broadcast tile, when they fit (AVX-512 builds).
+    #[cfg(vnni512)]
+    packed: packed::Weights,
 }
 
 /// The epilogue tables of a call (`k` weights per row); `None` (the tile does not run) past
@@ -51,6 +54,8 @@ pub(super) fn prepare(plan: &Conv2dPlan<'_>, k: usize) -> Option<Epilogue> {
         bias: [0; MAX_CHANNELS],
         mult: [0; MAX_CHANNELS],
         shift: [0; MAX_CHANNELS],
+        #[cfg(vnni512)]
+        packed: packed::Weights::new(plan, k),
     };
     let rows = plan.weights.chunks_exact(k.max(1)).take(plan.filter.n);
     for (c, row) in rows.enumerate() {
@@ -130,6 +135,12 @@ pub(super) fn row_quads<T: ConvOut>(
             return PIXELS * t;
         };
         let mut outs = [o0, o1, o2, o3];
+        #[cfg(all(vnni512, not(feature = "single-rounding")))]
+        if ep.packed.ready && T::TYPE == super::ConvOutput::I8 {
+            let pg: [&[u8]; PIXELS] = core::array::from_fn(|j| part(patches, j * span, k_pad));
+            packed::pixels(plan, &ep.packed, pg, &mut outs, ep);
+            continue;
+        }
         for g in 0..p.groups {
             let pg: [&[u8]; PIXELS] =
                 core::array::from_fn(|j| part(patches, j * span + g * k_pad, k_pad));
@@ -174,7 +185,7 @@ fn store<T: ConvOut, const R: usize>(
     #[cfg(all(vnni512, not(feature = "single-rounding")))]
     if R == 4 && T::TYPE == super::ConvOutput::I8 {
         use crate::kernels::avx512_util::{requantize, Lanes};
-        use core::arch::x86_64::_mm512_add_epi32;
+        use core::arch::x86_64::{_mm512_add_epi32, _mm512_cvtepi32_epi8};
         let sums: [i32; 16] = core::array::from_fn(|l| {
             acc.get(l / 4)
                 .and_then(|a| a.get(l % 4))
@@ -188,19 +199,13 @@ fn store<T: ConvOut, const R: usize>(
         let rq = &plan.requant;
         let biased = _mm512_add_epi32(bytemuck::cast(sums), rep(&ep.bias));
         let (zp, lo, hi) = (rq.output_zero_point, rq.act_min, rq.act_max);
-        let y: [i32; 16] = bytemuck::cast(requantize(
-            biased,
-            rep(&ep.mult),
-            rep(&ep.shift),
-            zp,
-            lo,
-            hi,
-        ));
+        let y = requantize(biased, rep(&ep.mult), rep(&ep.shift), zp, lo, hi);
+        // In the int8 range already: `vpmovdb` truncates to the same bytes.
+        let bytes: [i8; 16] = bytemuck::cast(_mm512_cvtepi32_epi8(y));
         for (p, o) in outs.iter_mut().enumerate() {
-            if let (Some(d), Some(v)) = (o.get_mut(co..co + 4), y.get(4 * p..4 * p + 4)) {
-                for (d, &v) in d.iter_mut().zip(v) {
-                    *d = T::from_requantized(v);
-                }
+            let o: &mut [i8] = bytemuck::try_cast_slice_mut(o).unwrap_or(&mut []);
+            if let (Some(d), Some(v)) = (o.get_mut(co..co + 4), bytes.get(4 * p..4 * p + 4)) {
+                d.copy_from_slice(v);
             }
         }
         return;
@@ -309,6 +314,143 @@ fn tile<const R: usize>(patch: [&[u8]; PIXELS], rows: [&[i8]; R], k: usize) -> [
         return core::array::from_fn(|p| core::array::from_fn(|r| s[4 * p + r]));
     }
     acc.map(|a| a.map(|v| lanes::reduce4([v, lanes::zero(), lanes::zero(), lanes::zero()])[0]))
+}
+
+/// The broadcast tile (AVX-512, one group, int8 out): weights packed once per call as
+/// `[16-channel block][k/4][16 channels × 4 bytes]`, so one `vpdpbusd` of a pixel's broadcast
+/// patch dword against one 64-byte weight vector advances sixteen output channels by four
+/// taps. Four pixels × up to four blocks (sixteen zmm accumulators) per pass; the sums come out
+/// as sixteen consecutive channels of one pixel, so there is no horizontal reduction and the
+/// epilogue loads its tables contiguously. Weight bytes past `k` and past the last channel are
+/// zero, so the patch bytes past `k` (not cleared) multiply zero.
+#[cfg(vnni512)]
+mod packed {
+    use super::{lanes, Epilogue, PIXELS};
+    use crate::kernels::avx512_util::requantize;
+    use crate::kernels::conv::{Conv2dPlan, ConvOut};
+    use crate::kernels::simd_util::chunk_at;
+    use core::arch::x86_64::*;
+
+    /// Bytes of packed weights a call may hold (on the stack, inside the epilogue tables).
+    pub const BYTES: usize = 64 * 1024;
+
+    /// Packed weights of one call.
+    pub struct Weights {
+        bytes: [u8; BYTES],
+        /// Dwords per weight row (`⌈k/4⌉`).
+        k4: usize,
+        /// Blocks of sixteen output channels.
+        blocks: usize,
+        /// Packed (the layout fits and the plan has one group).
+        pub ready: bool,
+    }
+
+    impl Weights {
+        pub fn new(plan: &Conv2dPlan<'_>, k: usize) -> Self {
+            let (k4, blocks) = (k.div_ceil(4), plan.filter.n.div_ceil(16));
+            let mut w = Weights {
+                bytes: [0; BYTES],
+                k4,
+                blocks,
+                ready: false,
+            };
+            // A partial last block leaves lanes idle: with 24 channels (one block and a half)
+            // the four-channel tile measured faster (0.37 vs 0.41 ms on 3×3 24→24, 48×88), with
+            // a single dword row or whole blocks the broadcast tile (48→48: 1.75 vs 1.90 ms).
+            let whole_blocks = plan.filter.n % 16 == 0 || k <= 64;
+            if plan.params.groups != 1 || k4 * 64 * blocks > BYTES || k == 0 || !whole_blocks {
+                return w;
+            }
+            for (co, row) in plan.weights.chunks_exact(k).enumerate() {
+                for (i, &x) in row.iter().enumerate() {
+                    let at = ((co / 16) * k4 + i / 4) * 64 + (co % 16) * 4 + i % 4;
+                    if let Some(d) = w.bytes.get_mut(at) {
+                        *d = x as u8;
+                    }
+                }
+            }
+            w.ready = true;
+            w
+        }
+    }
+
+    /// All output channels of four pixels from their u8 patches.
+    #[inline]
+    #[target_feature(enable = "avx512f,avx512bw,avx512vnni")]
+    pub fn pixels<T: ConvOut>(
+        plan: &Conv2dPlan<'_>,
+        w: &Weights,
+        patches: [&[u8]; PIXELS],
+        outs: &mut [&mut [T]; PIXELS],
+        ep: &Epilogue,
+    ) {
+        let mut b0 = 0;
+        while b0 < w.blocks {
+            match w.blocks - b0 {
+                1 => finish(plan, outs, b0, &kernel::<1>(w, patches, b0), ep),
+                2 => finish(plan, outs, b0, &kernel::<2>(w, patches, b0), ep),
+                3 => finish(plan, outs, b0, &kernel::<3>(w, patches, b0), ep),
+                _ => finish(plan, outs, b0, &kernel::<4>(w, patches, b0), ep),
+            }
+            b0 += 4;
+        }
+    }
+
+    /// `acc[p][b]`: blocks `b0 .. b0 + B` of pixel `p`, sixteen channels each.
+    #[inline]
+    #[target_feature(enable = "avx512f,avx512bw,avx512vnni")]
+    fn kernel<const B: usize>(
+        w: &Weights,
+        patches: [&[u8]; PIXELS],
+        b0: usize,
+    ) -> [[__m512i; B]; PIXELS] {
+        let mut acc = [[_mm512_setzero_si512(); B]; PIXELS];
+        // Each pixel's patch as dwords, read straight from memory so that the broadcast is a
+        // `vpbroadcastd` load (a dword through a general register costs two shuffle µops).
+        let [p0, p1, p2, p3] = patches.map(|p| p.as_chunks::<4>().0);
+        let dwords = p0.iter().zip(p1).zip(p2).zip(p3).take(w.k4);
+        for (kd, (((d0, d1), d2), d3)) in dwords.enumerate() {
+            let x = [d0, d1, d2, d3].map(|d| _mm512_set1_epi32(i32::from_ne_bytes(*d)));
+            for (b, wb) in (b0..b0 + B).enumerate() {
+                let wv = lanes::load(&w.bytes, (wb * w.k4 + kd) * 64, 64);
+                for (a, &x) in acc.iter_mut().zip(&x) {
+                    a[b] = _mm512_dpbusd_epi32(a[b], x, wv);
+                }
+            }
+        }
+        acc
+    }
+
+    /// Requantizes `acc` (blocks from `b0`) into each pixel's output channels.
+    #[inline]
+    #[target_feature(enable = "avx512f,avx512bw,avx512vnni")]
+    fn finish<T: ConvOut, const B: usize>(
+        plan: &Conv2dPlan<'_>,
+        outs: &mut [&mut [T]; PIXELS],
+        b0: usize,
+        acc: &[[__m512i; B]; PIXELS],
+        ep: &Epilogue,
+    ) {
+        let rq = &plan.requant;
+        let (zp, lo, hi) = (rq.output_zero_point, rq.act_min, rq.act_max);
+        let cout = plan.filter.n;
+        for b in 0..B {
+            let co = (b0 + b) * 16;
+            let table = |t: &[i32; super::MAX_CHANNELS]| -> __m512i {
+                bytemuck::cast(chunk_at::<16, i32>(t, co).copied().unwrap_or([0; 16]))
+            };
+            let (bias, m, s) = (table(&ep.bias), table(&ep.mult), table(&ep.shift));
+            let n = cout.saturating_sub(co).min(16);
+            for (o, a) in outs.iter_mut().zip(acc) {
+                let y = requantize(_mm512_add_epi32(a[b], bias), m, s, zp, lo, hi);
+                let bytes: [i8; 16] = bytemuck::cast(_mm512_cvtepi32_epi8(y));
+                let o: &mut [i8] = bytemuck::try_cast_slice_mut(o).unwrap_or(&mut []);
+                if let (Some(d), Some(v)) = (o.get_mut(co..co + n), bytes.get(..n)) {
+                    d.copy_from_slice(v);
+                }
+            }
+        }
+    }
 }
 
 /// AVX-512 VNNI: 64-byte `zmm` steps, masked loads for the row tail.
