@@ -357,7 +357,7 @@ mod packed {
             // A partial last block leaves lanes idle: with 24 channels (one block and a half)
             // the four-channel tile measured faster (0.37 vs 0.41 ms on 3×3 24→24, 48×88), with
             // a single dword row or whole blocks the broadcast tile (48→48: 1.75 vs 1.90 ms).
-            let whole_blocks = plan.filter.n % 16 == 0 || k <= 64;
+            let whole_blocks = plan.filter.n.is_multiple_of(16) || k <= 64;
             if plan.params.groups != 1 || k4 * 64 * blocks > BYTES || k == 0 || !whole_blocks {
                 return w;
             }
