@@ -1,4 +1,4 @@
-//! int8 multi-head scaled dot-product attention, one query row at a time.
+//! int8 multi-head scaled dot-product attention (the specification: one query row at a time).
 //!
 //! Inputs token-major (`[N, H·dh]`, head `h` in columns `h·dh .. (h+1)·dh` — the NHWC layout of
 //! an `H'×W'` patch grid is already token-major): Q, K, V int8 per-tensor affine. For each head
@@ -15,7 +15,7 @@
 //!   O(N + dh) (4096 tokens, 32 per head: 24 773 bytes);
 //! - **blocked** ([`AttentionPlan::scratch_bytes`], what the compiler reserves): K and V of one
 //!   head packed once as i16 pairs for `pmaddwd`, and four query rows of scores at a time
-//!   (`blocked.rs`) — O(N·dh) (4096 tokens, 32 per head: about 610 KiB).
+//!   (`blocked.rs`) — O(N·dh) (4096 tokens, 32 per head: 622 990 bytes).
 //!
 //! A model whose arena was sized for the row path still loads and runs (the interpreter checks
 //! the minimum).

@@ -16,15 +16,25 @@
 //! `(zp + 128)·Σ w` and their difference — the reference's accumulator — all fit i32: the
 //! wrapping arithmetic is exact.
 //!
-//! The micro-kernel is four output pixels × four output channels: 16 zmm accumulators, four
-//! patch and four weight loads per 64 bytes of the row. The last `k mod 64` bytes are masked
-//! loads (nothing past the row is read), and the sixteen sums are reduced four at a time with
-//! unpacks. Output rows whose width is not a multiple of four finish on the portable path.
+//! Two micro-kernels, both four output pixels wide:
+//! - the **broadcast tile** (AVX-512, one group, int8 out, whole 16-channel blocks or
+//!   `k ≤ 64`; [`packed`]): weights packed once per call, one `vpdpbusd` of a pixel's
+//!   broadcast patch dword advances sixteen channels, no horizontal reduction;
+//! - the **four-channel tile** otherwise: 16 accumulators (4 pixels × 4 channels), four patch
+//!   and four weight loads per vector of the row, the last `k mod 64` bytes by masked loads
+//!   (nothing past the row is read), the sixteen sums reduced in one vector (a 4 × 4 block
+//!   transpose, `lanes::reduce16`).
+//!
+//! Both end in the same epilogue: per-call contiguous tables ([`Epilogue`]: the bias with the
+//! correction `−(zp + 128)·Σw` folded in, the multipliers and shifts) and, on AVX-512, sixteen
+//! lanes of requantization at once (`kernels/avx512_util.rs`). Output rows whose width is not a
+//! multiple of four finish on the portable path.
 
 use super::{Conv2dPlan, ConvOut};
 use crate::kernels::simd_util::{chunk_at, part, part_mut, take_scratch};
 
-/// Largest output channel count this path takes: the row sums live on the stack (4 KiB).
+/// Largest output channel count this path takes: the epilogue tables live on the stack (12 KiB,
+/// plus 64 KiB of packed weights on AVX-512 builds).
 pub(super) const MAX_CHANNELS: usize = 1024;
 
 /// Pixels per micro-kernel tile.
