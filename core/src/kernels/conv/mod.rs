@@ -234,12 +234,6 @@ pub trait ConvOut: Copy + Default + bytemuck::Pod {
     /// Bias, requantize and clamp output channel `c`.
     fn finish(plan: &Conv2dPlan<'_>, acc: i32, c: usize) -> Self;
 
-    /// [`ConvOut::finish`] of eight accumulators, lane `l` of channel `c[l]`.
-    #[inline(always)]
-    fn finish_lanes(plan: &Conv2dPlan<'_>, acc: [i32; 8], c: [usize; 8]) -> [Self; 8] {
-        core::array::from_fn(|l| Self::finish(plan, acc[l], c[l]))
-    }
-
     /// The output element of a value already requantized and clamped to the plan's range.
     fn from_requantized(v: i32) -> Self;
 
@@ -272,14 +266,6 @@ impl ConvOut for i8 {
     #[inline(always)]
     fn finish(plan: &Conv2dPlan<'_>, acc: i32, c: usize) -> i8 {
         plan.requant.apply_biased(acc, plan.bias, c)
-    }
-
-    /// Eight lanes at once (`requant_lanes`, bit-identical to `apply_biased`).
-    #[inline(always)]
-    fn finish_lanes(plan: &Conv2dPlan<'_>, acc: [i32; 8], c: [usize; 8]) -> [i8; 8] {
-        let bias = c.map(|c| plan.bias.and_then(|b| b.get(c)).copied().unwrap_or(0));
-        let acc = wide::i32x8::from(acc) + wide::i32x8::from(bias);
-        super::simd_util::requant_lanes(&plan.requant, acc, c)
     }
 
     #[inline(always)]

@@ -421,8 +421,8 @@ mod packed {
         let dwords = p0.iter().zip(p1).zip(p2).zip(p3).take(w.k4);
         for (kd, (((d0, d1), d2), d3)) in dwords.enumerate() {
             let x = [d0, d1, d2, d3].map(|d| _mm512_set1_epi32(i32::from_ne_bytes(*d)));
-            for (b, wb) in (b0..b0 + B).enumerate() {
-                let wv = lanes::load(&w.bytes, (wb * w.k4 + kd) * 64, 64);
+            for b in 0..B {
+                let wv = lanes::load(&w.bytes, ((b0 + b) * w.k4 + kd) * 64, 64);
                 for (a, &x) in acc.iter_mut().zip(&x) {
                     a[b] = _mm512_dpbusd_epi32(a[b], x, wv);
                 }
