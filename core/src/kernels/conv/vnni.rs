@@ -503,11 +503,11 @@ mod lanes {
         _mm512_dpbusd_epi32(acc, x, w)
     }
 
-    /// The four horizontal sums of four vectors: pairwise unpacks fold the sixteen lanes of each
-    /// into one lane of every 128-bit block, then the four blocks are added.
+    /// The unpack stage of a four-vector reduction: lane `r` of every 128-bit block holds a
+    /// partial sum of `a[r]` (the four blocks together sum to its horizontal sum).
     #[inline]
     #[target_feature(enable = "avx512f,avx512bw,avx512vnni")]
-    pub fn reduce4(a: [V; 4]) -> [i32; 4] {
+    fn blocks(a: [V; 4]) -> V {
         let t0 = _mm512_add_epi32(
             _mm512_unpacklo_epi32(a[0], a[1]),
             _mm512_unpackhi_epi32(a[0], a[1]),
@@ -516,7 +516,14 @@ mod lanes {
             _mm512_unpacklo_epi32(a[2], a[3]),
             _mm512_unpackhi_epi32(a[2], a[3]),
         );
-        let u = _mm512_add_epi32(_mm512_unpacklo_epi64(t0, t1), _mm512_unpackhi_epi64(t0, t1));
+        _mm512_add_epi32(_mm512_unpacklo_epi64(t0, t1), _mm512_unpackhi_epi64(t0, t1))
+    }
+
+    /// The four horizontal sums of four vectors: [`blocks`], then the four blocks are added.
+    #[inline]
+    #[target_feature(enable = "avx512f,avx512bw,avx512vnni")]
+    pub fn reduce4(a: [V; 4]) -> [i32; 4] {
+        let u = blocks(a);
         let h = _mm256_add_epi32(_mm512_castsi512_si256(u), _mm512_extracti64x4_epi64::<1>(u));
         let q = _mm_add_epi32(_mm256_castsi256_si128(h), _mm256_extracti128_si256::<1>(h));
         [
@@ -528,24 +535,13 @@ mod lanes {
     }
 
     /// The horizontal sums of a 4 × 4 tile of vectors, `out[4p + r] = Σ a[p][r]`: per pixel
-    /// the unpack stage of [`reduce4`] leaves four 128-bit blocks of partial sums; a 4 × 4
-    /// transpose of blocks (`vshufi32x4`) and two adds finish all sixteen in one vector,
-    /// without extracting lanes one by one.
+    /// [`blocks`] leaves four 128-bit blocks of partial sums; a 4 × 4 transpose of blocks
+    /// (`vshufi32x4`) and two adds finish all sixteen in one vector, without extracting lanes
+    /// one by one.
     #[inline]
     #[target_feature(enable = "avx512f,avx512bw,avx512vnni")]
     pub fn reduce16(a: [[V; 4]; 4]) -> [i32; 16] {
-        let blocks = |a: [V; 4]| {
-            let t0 = _mm512_add_epi32(
-                _mm512_unpacklo_epi32(a[0], a[1]),
-                _mm512_unpackhi_epi32(a[0], a[1]),
-            );
-            let t1 = _mm512_add_epi32(
-                _mm512_unpacklo_epi32(a[2], a[3]),
-                _mm512_unpackhi_epi32(a[2], a[3]),
-            );
-            _mm512_add_epi32(_mm512_unpacklo_epi64(t0, t1), _mm512_unpackhi_epi64(t0, t1))
-        };
-        let [u0, u1, u2, u3] = a.map(blocks);
+        let [u0, u1, u2, u3] = [blocks(a[0]), blocks(a[1]), blocks(a[2]), blocks(a[3])];
         // [u0.b0 + u0.b2, u0.b1 + u0.b3, u1.b0 + u1.b2, u1.b1 + u1.b3], and for u2, u3.
         let pair = |x: V, y: V| {
             _mm512_add_epi32(
