@@ -663,3 +663,68 @@ fn conv_fast_path_edges_equal_reference() {
     }
     assert_eq!(cases, 40);
 }
+
+/// The fully connected entry (`fully_connected::eval`), which VNNI builds route through the 1×1
+/// convolution tile for four rows or more: every row count around the pixel quad and the
+/// shipped model's 625 tokens, depths and unit counts off and on the 16-lane blocks, extreme
+/// zero points, per-channel and per-tensor requantization; at the route's scratch and at the
+/// stated minimum.
+#[test]
+fn fully_connected_entry_equals_reference() {
+    let mut cases = 0;
+    for (rows, depth, units) in [
+        (1, 7, 3),
+        (3, 64, 16),
+        (4, 64, 16),
+        (5, 33, 48),
+        (9, 128, 64),
+        (13, 100, 49),
+        (625, 64, 64),
+        (625, 64, 128),
+        (7, 300, 1030),
+    ] {
+        for (zp, per_channel) in [(-128, true), (0, false), (127, true)] {
+            let seed = (rows * 10_000 + depth * 10 + units) as u64 * 256 + (zp + 128) as u64;
+            let x = noise(rows * depth, seed);
+            let w = noise(units * depth, seed + 1);
+            let bias: Vec<i32> = (0..units as i32).map(|c| c * 311 - 9_000).collect();
+            let n = if per_channel { units } else { 1 };
+            let mult: Vec<i32> = (0..n as i32).map(|c| (1 << 30) + c * 7_919).collect();
+            let shift: Vec<i32> = (0..n as i32).map(|c| -7 - c % 4).collect();
+            let rq = Requant {
+                multipliers: &mult,
+                shifts: &shift,
+                output_zero_point: 3,
+                act_min: -128,
+                act_max: 127,
+            };
+            let plan = fully_connected::MatMulPlan::fully_connected(
+                rows,
+                depth,
+                units,
+                zp,
+                &w,
+                0,
+                Some(&bias),
+                rq,
+            )
+            .unwrap();
+            let (mut a, mut b) = (vec![0i8; rows * units], vec![1i8; rows * units]);
+            let mut scratch = vec![0u8; plan.fast_scratch_bytes()];
+            fully_connected::reference::eval_matmul(&plan, &x, &w, &mut a).unwrap();
+            fully_connected::eval(&plan, &x, &mut b, &mut scratch).unwrap();
+            assert_eq!(a, b, "rows {rows}, depth {depth}, units {units}, zp {zp}");
+            // The stated minimum (the `wide` matmul): the same bytes.
+            b.fill(1);
+            let min = &mut scratch[..plan.scratch_bytes];
+            fully_connected::eval(&plan, &x, &mut b, min).unwrap();
+            assert_eq!(
+                a, b,
+                "minimum scratch: rows {rows}, depth {depth}, units {units}"
+            );
+            assert!(a.iter().any(|&v| v != -128 && v != 127));
+            cases += 1;
+        }
+    }
+    assert_eq!(cases, 27);
+}

@@ -155,6 +155,16 @@ impl<'a> MatMulPlan<'a> {
         check_len(out.len(), s.batches * s.rows * s.units)
     }
 
+    /// Scratch bytes at which [`eval`] also takes the 1×1-convolution route of VNNI builds
+    /// (`simd::eval_fc`; a few hundred bytes): at least [`MatMulPlan::scratch_bytes`]. The
+    /// route is opportunistic — `scratch_bytes` stays the contract, so plans embedded in other
+    /// ops and arenas sized before the route existed keep working — and bit-identical.
+    pub fn fast_scratch_bytes(&self) -> usize {
+        simd::as_conv(self)
+            .map_or(0, |c| c.scratch_bytes)
+            .max(self.scratch_bytes)
+    }
+
     pub(crate) fn bound_weights(&self) -> Result<&'a [i8]> {
         self.weights.ok_or(Error::ShapeMismatch)
     }
@@ -168,7 +178,10 @@ pub fn eval(
     scratch: &mut [u8],
 ) -> Result<()> {
     let w = plan.bound_weights()?;
-    eval_matmul(plan, input, w, output, scratch)
+    if cfg!(feature = "force-scalar") {
+        return reference::eval_matmul(plan, input, w, output);
+    }
+    simd::eval_fc(plan, input, w, output, scratch)
 }
 
 /// Runs a batched matmul with the right-hand side given as `[batches, units, depth]` rows.

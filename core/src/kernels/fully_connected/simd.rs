@@ -4,8 +4,48 @@
 
 use super::MatMulPlan;
 use crate::error::{Error, Result};
+use crate::kernels::conv::{self, Conv2dParams, Conv2dPlan};
 use crate::kernels::simd_util::{dot_rows, part, part_mut, take_scratch};
 use crate::tensor::check_scratch;
+use crate::tensor::Shape4;
+
+/// The fully connected layer as the 1×1 convolution it is (`[rows, depth]` as one row of
+/// `rows` pixels, the weights `[units, 1, 1, depth]`), when the build has a VNNI conv tile,
+/// the weights are symmetric and there are at least four rows (the tile's pixel quad): the
+/// same sum, bias and requantization, bit-identical (tested against the reference).
+pub(crate) fn as_conv<'a>(plan: &MatMulPlan<'a>) -> Option<Conv2dPlan<'a>> {
+    let s = plan.shape;
+    if !cfg!(vnni_conv) || s.batches != 1 || s.rows < 4 || plan.rhs_zero_point != 0 {
+        return None;
+    }
+    Conv2dPlan::new(
+        Conv2dParams::default(),
+        Shape4::new(1, 1, s.rows, s.depth),
+        plan.lhs_zero_point,
+        Shape4::new(s.units, 1, 1, s.depth),
+        plan.weights?,
+        plan.bias,
+        plan.requant,
+    )
+    .ok()
+}
+
+/// Fast-path fully connected layer: [`as_conv`]'s route where it applies, else
+/// [`eval_matmul`].
+pub fn eval_fc(
+    plan: &MatMulPlan<'_>,
+    input: &[i8],
+    weights: &[i8],
+    output: &mut [i8],
+    scratch: &mut [u8],
+) -> Result<()> {
+    if let Some(c) = as_conv(plan) {
+        if scratch.len() >= c.scratch_bytes {
+            return conv::simd::eval(&c, input, output, scratch);
+        }
+    }
+    eval_matmul(plan, input, weights, output, scratch)
+}
 
 /// Fast-path batched matmul.
 pub fn eval_matmul(
