@@ -728,3 +728,66 @@ fn fully_connected_entry_equals_reference() {
     }
     assert_eq!(cases, 27);
 }
+
+/// Transposed convs with stride = kernel and no padding (the X-FF up-projection), which VNNI
+/// builds run as one 1×1 conv per kernel phase when the scratch holds the conv's: square and
+/// non-square phases, the shipped model's 4×4 64→48, two batches, runs of input pixels longer
+/// than one 32 KiB output buffer, extreme zero points, with and without bias; at a roomy scratch
+/// and at the plan's own.
+#[test]
+fn transpose_conv_phases_equal_reference() {
+    let mut cases = 0;
+    for (n, h, w, k, cin, cout) in [
+        (1, 5, 5, (4, 4), 64, 48),
+        (2, 3, 7, (2, 3), 9, 17),
+        (1, 1, 1, (1, 1), 3, 1),
+        (1, 30, 30, (2, 2), 16, 40),
+    ] {
+        for (zp, with_bias) in [(-128, true), (127, false), (0, true)] {
+            let params = transpose_conv::TransposeConvParams {
+                stride_h: k.0,
+                stride_w: k.1,
+                dilation_h: 1,
+                dilation_w: 1,
+                padding: Padding::default(),
+                output_padding_h: 0,
+                output_padding_w: 0,
+            };
+            let is = Shape4::new(n, h, w, cin);
+            let fs = Shape4::new(cout, k.0, k.1, cin);
+            let seed = (h * 1000 + w * 10 + cin) as u64 * 512 + (zp + 128) as u64;
+            let x = noise(n * h * w * cin, seed);
+            let wt = noise(cout * k.0 * k.1 * cin, seed + 1);
+            let bias: Vec<i32> = (0..cout as i32).map(|c| c * 523 - 7_000).collect();
+            let mult: Vec<i32> = (0..cout as i32).map(|c| (1 << 30) + c * 4_099).collect();
+            let shift: Vec<i32> = (0..cout as i32).map(|c| -7 - c % 3).collect();
+            let rq = Requant {
+                multipliers: &mult,
+                shifts: &shift,
+                output_zero_point: -2,
+                act_min: -128,
+                act_max: 127,
+            };
+            let b = with_bias.then_some(bias.as_slice());
+            let plan =
+                transpose_conv::TransposeConvPlan::new(params, is, zp, fs, &wt, b, rq).unwrap();
+            let o = plan.output;
+            assert_eq!((o.h, o.w), (h * k.0, w * k.1));
+            let len = o.n * o.h * o.w * o.c;
+            let (mut a, mut got) = (vec![0i8; len], vec![1i8; len]);
+            transpose_conv::reference::eval(&plan, &x, &mut a).unwrap();
+            for scratch_len in [plan.scratch_bytes + 4096, plan.scratch_bytes] {
+                got.fill(1);
+                let mut scratch = vec![0u8; scratch_len];
+                transpose_conv::simd::eval(&plan, &x, &mut got, &mut scratch).unwrap();
+                assert_eq!(
+                    a, got,
+                    "{h}×{w}, k {k:?}, {cin}→{cout}, zp {zp}, {scratch_len} B"
+                );
+            }
+            assert!(a.iter().any(|&v| v != -128 && v != 127));
+            cases += 1;
+        }
+    }
+    assert_eq!(cases, 12);
+}

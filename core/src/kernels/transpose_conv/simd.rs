@@ -28,6 +28,12 @@ pub fn eval(
 ) -> Result<()> {
     plan.check_io(input, output)?;
     check_scratch(scratch.len(), plan.scratch_bytes)?;
+    #[cfg(vnni_conv)]
+    if phases::applies(plan) {
+        if let Some(done) = phases::eval(plan, input, output, scratch) {
+            return done;
+        }
+    }
     let (is, fs, os, p) = (plan.input, plan.filter, plan.output, plan.params);
     let (cin, cout) = (fs.c, fs.n);
     let k = fs.h * fs.w * cin;
@@ -80,4 +86,99 @@ pub fn eval(
         }
     }
     Ok(())
+}
+
+/// Stride = kernel, no padding, no dilation (the X-FF up-projection) on VNNI builds: every
+/// output pixel takes exactly one tap, so each kernel phase `(ky, kx)` is a 1×1 convolution of
+/// all input pixels with that tap's `[cout][cin]` weights, written to the output pixels
+/// `(y·sh + ky, x·sw + kx)`. Run on the conv kernel's VNNI tiles through a stack buffer of
+/// [`phases::OUT_BYTES`] output bytes at a time; the same sum, bias and requantization as the
+/// reference, bit-identical (tested). Opportunistic: without scratch for the 1×1 conv the
+/// portable path above runs.
+#[cfg(vnni_conv)]
+mod phases {
+    use super::TransposeConvPlan;
+    use crate::error::Result;
+    use crate::kernels::conv::{self, Conv2dParams, Conv2dPlan};
+    use crate::kernels::simd_util::{part, part_mut};
+    use crate::tensor::Shape4;
+
+    /// Output bytes of one 1×1 conv call (a run of input pixels × cout).
+    pub const OUT_BYTES: usize = 32 * 1024;
+    /// Weight bytes of one phase (`cout · cin`).
+    const WEIGHT_BYTES: usize = 16 * 1024;
+
+    pub fn applies(plan: &TransposeConvPlan<'_>) -> bool {
+        let (fs, p) = (plan.filter, plan.params);
+        let pad = p.padding;
+        p.stride_h == fs.h
+            && p.stride_w == fs.w
+            && p.dilation_h == 1
+            && p.dilation_w == 1
+            && pad.top + pad.bottom + pad.left + pad.right == 0
+            && p.output_padding_h == 0
+            && p.output_padding_w == 0
+            && plan.output.h == plan.input.h * fs.h
+            && plan.output.w == plan.input.w * fs.w
+            && fs.n * fs.c <= WEIGHT_BYTES
+            && fs.n <= OUT_BYTES
+    }
+
+    /// `None` when a phase's conv plan or scratch does not fit (the caller runs its own loop).
+    pub fn eval(
+        plan: &TransposeConvPlan<'_>,
+        input: &[i8],
+        output: &mut [i8],
+        scratch: &mut [u8],
+    ) -> Option<Result<()>> {
+        let (is, fs, os) = (plan.input, plan.filter, plan.output);
+        let (cin, cout) = (fs.c, fs.n);
+        let k = fs.h * fs.w * cin;
+        let pixels = is.n * is.h * is.w;
+        let run = (OUT_BYTES / cout.max(1)).max(1);
+        let mut w = [0i8; WEIGHT_BYTES];
+        let mut out = [0i8; OUT_BYTES];
+        for ky in 0..fs.h {
+            for kx in 0..fs.w {
+                // This tap's cin weights of every output channel, contiguous.
+                let tap = (ky * fs.w + kx) * cin;
+                for (co, dst) in w.chunks_exact_mut(cin.max(1)).take(cout).enumerate() {
+                    dst.copy_from_slice(part(plan.weights, co * k + tap, cin).get(..cin)?);
+                }
+                let mut first = 0;
+                while first < pixels {
+                    let n = run.min(pixels - first);
+                    let cp = Conv2dPlan::new(
+                        Conv2dParams::default(),
+                        Shape4::new(1, 1, n, cin),
+                        plan.input_zero_point,
+                        Shape4::new(cout, 1, 1, cin),
+                        w.get(..cout * cin)?,
+                        plan.bias,
+                        plan.requant,
+                    )
+                    .ok()?;
+                    if scratch.len() < cp.scratch_bytes {
+                        return None;
+                    }
+                    let src = part(input, first * cin, n * cin);
+                    let dst = out.get_mut(..n * cout)?;
+                    if let Err(e) = conv::simd::eval(&cp, src, dst, scratch) {
+                        return Some(Err(e));
+                    }
+                    let (h, w) = (is.h.max(1), is.w.max(1));
+                    for (i, px) in dst.chunks_exact(cout.max(1)).enumerate() {
+                        let at = first + i;
+                        let (b, y, x) = (at / (h * w), (at / w) % h, at % w);
+                        let o = os.offset(b, y * fs.h + ky, x * fs.w + kx, 0);
+                        for (d, &v) in part_mut(output, o, cout).iter_mut().zip(px) {
+                            *d = v;
+                        }
+                    }
+                    first += n;
+                }
+            }
+        }
+        Some(Ok(()))
+    }
 }
