@@ -138,20 +138,32 @@ fn simd_equals_reference() {
                 any::<i8>(),
             ),
             |(c, m, s, zo)| {
+                // Per-tensor on odd output zero points, else per channel (the fast path's
+                // eight-lane finish reads a multiplier and shift per lane); no bias on odd
+                // input zero points.
+                let cout = c.filter.n;
+                let (m, s): (Vec<i32>, Vec<i32>) = if zo % 2 != 0 {
+                    (m, vec![s])
+                } else {
+                    (0..cout as i32)
+                        .map(|o| ((m[0] - o * 977).max(1 << 30), (s - o % 3).max(-31)))
+                        .unzip()
+                };
                 let rq = Requant {
                     multipliers: &m,
-                    shifts: &[s],
+                    shifts: &s,
                     output_zero_point: zo as i32,
                     act_min: -128,
                     act_max: 127,
                 };
+                let bias = (c.zp % 2 == 0).then_some(c.bias.as_slice());
                 let plan = DeformPlan::new(
                     c.params,
                     c.input,
                     c.zp,
                     c.filter,
                     &c.w,
-                    Some(&c.bias),
+                    bias,
                     c.offset_scale,
                     c.mask.is_some(),
                     rq,
@@ -550,4 +562,100 @@ fn plan_errors() {
     assert!(out.iter().all(|&v| v == 9));
     deform::eval(&ok, &x, &off, Some(&mask), &mut out, &mut scratch).unwrap();
     assert!(OffsetScale::from_scale(1e30).is_err());
+}
+
+/// Wide channel runs (the AVX-512 builds sample 32 channels per step and finish the rest on
+/// eight lanes and one by one): runs of 32, 33, 71 and 64 channels (two conv groups of 64,
+/// two offset groups of 48), with zero offsets (every tap on one pixel: the Q15 weight 32768
+/// case), fractional offsets up to ±3 px, and up to ±6 px (taps wholly and partly outside the image), with and
+/// without a mask, at the extreme input zero points; per-channel requantization, with and
+/// without bias. Fast path == reference bit for bit.
+#[test]
+fn wide_channel_runs_equal_reference() {
+    let mut seed = 0x2545_f491u64;
+    let mut next = move || {
+        seed = seed
+            .wrapping_mul(6_364_136_223_846_793_005)
+            .wrapping_add(1_442_695_040_888_963_407);
+        (seed >> 33) as u32
+    };
+    let mut cases = 0;
+    for (cin, groups, offset_groups, cout) in [
+        (32, 1, 1, 8),
+        (33, 1, 1, 13),
+        (71, 1, 1, 16),
+        (128, 2, 1, 20),
+        (96, 1, 2, 9),
+    ] {
+        for offsets_kind in 0..3 {
+            for (zp, masked, with_bias) in
+                [(-128, false, true), (127, true, false), (3, true, true)]
+            {
+                let input = Shape4::new(1, 5, 6, cin);
+                let filter = Shape4::new(cout, 3, 3, cin / groups);
+                let params = DeformParams {
+                    padding: Padding {
+                        top: 1,
+                        bottom: 1,
+                        left: 1,
+                        right: 1,
+                    },
+                    groups,
+                    offset_groups,
+                    ..DeformParams::default()
+                };
+                let x: Vec<i8> = (0..input.n * input.h * input.w * cin)
+                    .map(|_| next() as i8)
+                    .collect();
+                let w: Vec<i8> = (0..cout * 9 * (cin / groups))
+                    .map(|_| next() as i8)
+                    .collect();
+                let bias: Vec<i32> = (0..cout as i32).map(|c| c * 3_001 - 20_000).collect();
+                let mult: Vec<i32> = (0..cout as i32).map(|c| (1 << 30) + c * 7_919).collect();
+                let shift: Vec<i32> = (0..cout as i32).map(|c| -9 - c % 4).collect();
+                let n_off = 5 * 6 * 2 * offset_groups * 9;
+                let offsets: Vec<i16> = (0..n_off)
+                    .map(|_| match offsets_kind {
+                        0 => 0,
+                        1 => (next() % 6001) as i16 - 3000,
+                        // Up to ±6 px on a 5×6 image: many taps wholly or partly outside.
+                        _ => (next() % 12_001) as i16 - 6_000,
+                    })
+                    .collect();
+                let mask: Vec<u8> = (0..n_off / 2).map(|_| next() as u8).collect();
+                let rq = Requant {
+                    multipliers: &mult,
+                    shifts: &shift,
+                    output_zero_point: -5,
+                    act_min: -128,
+                    act_max: 127,
+                };
+                let plan = DeformPlan::new(
+                    params,
+                    input,
+                    zp,
+                    filter,
+                    &w,
+                    with_bias.then_some(bias.as_slice()),
+                    1.0 / 1024.0,
+                    masked,
+                    rq,
+                )
+                .unwrap();
+                let mask = masked.then_some(mask.as_slice());
+                let len = plan.output.n * plan.output.h * plan.output.w * cout;
+                let (mut a, mut b) = (vec![0i8; len], vec![1i8; len]);
+                deform::reference::eval(&plan, &x, &offsets, mask, &mut a).unwrap();
+                let mut scratch = vec![0u8; plan.scratch_bytes];
+                deform::simd::eval(&plan, &x, &offsets, mask, &mut b, &mut scratch).unwrap();
+                assert_eq!(a, b, "{cin}/{groups}/{offset_groups}→{cout}, offsets {offsets_kind}, zp {zp}, mask {masked}");
+                assert!(
+                    a.iter().any(|&v| v != -128 && v != 127 && v != -5),
+                    "saturated: {a:?}"
+                );
+                cases += 1;
+            }
+        }
+    }
+    assert_eq!(cases, 45);
 }

@@ -22,7 +22,7 @@ pub mod reference;
 pub mod simd;
 #[cfg(vnni_conv)]
 #[allow(unsafe_code)]
-mod vnni;
+pub(crate) mod vnni;
 
 use super::simd_util::scratch_bytes_for;
 use super::MAX_ACCUMULATION_DEPTH;

@@ -465,7 +465,7 @@ mod packed {
 
 /// AVX-512 VNNI: 64-byte `zmm` steps, masked loads for the row tail.
 #[cfg(vnni512)]
-mod lanes {
+pub(crate) mod lanes {
     use core::arch::x86_64::*;
 
     /// One vector.

@@ -32,6 +32,9 @@
 
 pub mod reference;
 pub mod simd;
+#[cfg(vnni512)]
+#[allow(unsafe_code)]
+mod vnni;
 
 use super::conv::Conv2dParams;
 use super::simd_util::scratch_bytes_for;
@@ -247,7 +250,9 @@ impl<'a> DeformPlan<'a> {
         Shape4::new(input.n, oh, ow, 2 * og * taps).elements()?;
         requant.validate(filter.n)?;
         let k_pad = depth.div_ceil(16) * 16;
-        let scratch_bytes = scratch_bytes_for::<i16>(2 * g * k_pad);
+        // One i16 patch per pixel of the fast path's tile (four: the AVX-512 tile; the portable
+        // one uses two), so the size is the same on every build.
+        let scratch_bytes = scratch_bytes_for::<i16>(4 * g * k_pad);
         Ok(DeformPlan {
             input,
             filter,

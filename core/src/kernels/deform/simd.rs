@@ -2,14 +2,18 @@
 //! pixel and offset group instead of once per use, the modulated samples of eight channels at a
 //! time (i32 lanes, the same integer formula), written into an i16 patch laid out like a weight
 //! row (`[tap][channel]`), and the weighted sums are the conv kernel's `pmaddwd` dot products,
-//! two output pixels by four output channels at a time. Integer sums are exact, so only the
-//! order of additions differs.
+//! two output pixels by four output channels at a time, requantized eight channels at a time.
+//! AVX-512 VNNI builds (`cfg(vnni512)`, `vnni.rs`) sample 32 channels per step with `pmaddwd`
+//! on corner pairs and take four output pixels per tile with `vpdpwssd`. Integer sums are
+//! exact, so only the order of additions differs.
 
 use super::{DeformPlan, Tap, MAX_DEFORM_TAPS};
 use crate::error::{Error, Result};
-use crate::kernels::simd_util::{dot1, dot4, dot4x2, take_scratch, widen_i8x8_at};
+use crate::kernels::simd_util::{
+    dot1, load_i32x8, part, part_mut, requant_x8, take_scratch, widen_i8x8_at,
+};
 use crate::tensor::check_scratch;
-use wide::i32x8;
+use wide::{i16x8, i32x8};
 
 /// Fast-path deformable convolution.
 pub fn eval(
@@ -27,59 +31,114 @@ pub fn eval(
     let k_pad = k.div_ceil(16) * 16;
     let span = p.groups * k_pad;
     let have = scratch.len();
-    let (patches, _) = take_scratch::<i16>(scratch, 2 * span).ok_or(Error::ScratchTooSmall {
-        needed: plan.scratch_bytes,
-        actual: have,
-    })?;
+    let (patches, _) =
+        take_scratch::<i16>(scratch, PIXELS * span).ok_or(Error::ScratchTooSmall {
+            needed: plan.scratch_bytes,
+            actual: have,
+        })?;
     patches.fill(0);
-    let (pa, pb) = patches.split_at_mut(span);
+    let mut chunks = patches.chunks_exact_mut(span.max(1));
+    let mut tiles: [&mut [i16]; PIXELS] =
+        core::array::from_fn(|_| chunks.next().unwrap_or_default());
     let out_per_group = fs.n / p.groups;
     for b in 0..os.n {
         for oy in 0..os.h {
             let mut ox = 0;
             while ox < os.w {
-                let pair = ox + 1 < os.w;
-                build_patch(plan, input, offsets, mask, b, oy, ox, pa);
-                if pair {
-                    build_patch(plan, input, offsets, mask, b, oy, ox + 1, pb);
+                // The last tile of a row may be partial: its spare patches keep stale samples
+                // whose sums are computed and dropped.
+                let count = PIXELS.min(os.w - ox);
+                for (px, tile) in tiles.iter_mut().enumerate().take(count) {
+                    build_patch(plan, input, offsets, mask, b, oy, ox + px, tile);
                 }
                 let o0 = os.offset(b, oy, ox, 0);
                 for g in 0..p.groups {
-                    let pg0 = &pa[g * k_pad..(g + 1) * k_pad];
-                    let pg1 = &pb[g * k_pad..(g + 1) * k_pad];
-                    let row = |co: usize| &plan.weights[co * k..(co + 1) * k];
+                    let pg: [&[i16]; PIXELS] =
+                        core::array::from_fn(|px| part(tiles[px], g * k_pad, k_pad));
+                    let row = |co: usize| part(plan.weights, co * k, k);
                     let mut co = g * out_per_group;
                     let end = co + out_per_group;
-                    while co + 4 <= end {
-                        let rows = [row(co), row(co + 1), row(co + 2), row(co + 3)];
-                        if pair {
-                            let accs = dot4x2(pg0, pg1, 0, rows);
-                            for j in 0..4 {
-                                output[o0 + co + j] = plan.finish(accs[0][j], co + j);
-                                output[o0 + os.c + co + j] = plan.finish(accs[1][j], co + j);
+                    // Eight channels at a time: two four-row dots per patch, then bias and
+                    // requantization on eight lanes (bit-identical to `DeformPlan::finish`).
+                    while co + 8 <= end {
+                        let lo = dot_tile(pg, [row(co), row(co + 1), row(co + 2), row(co + 3)]);
+                        let hi = dot_tile(pg, [row(co + 4), row(co + 5), row(co + 6), row(co + 7)]);
+                        for px in 0..count {
+                            let q = finish_x8(plan, join(lo[px], hi[px]), co);
+                            let dst = part_mut(output, o0 + px * os.c + co, 8);
+                            for (d, v) in dst.iter_mut().zip(q) {
+                                *d = v;
                             }
-                        } else {
-                            let accs = dot4(pg0, 0, rows);
-                            for j in 0..4 {
-                                output[o0 + co + j] = plan.finish(accs[j], co + j);
+                        }
+                        co += 8;
+                    }
+                    while co + 4 <= end {
+                        let accs = dot_tile(pg, [row(co), row(co + 1), row(co + 2), row(co + 3)]);
+                        for (px, acc) in accs.iter().enumerate().take(count) {
+                            let dst = part_mut(output, o0 + px * os.c + co, 4);
+                            for (j, d) in dst.iter_mut().enumerate() {
+                                *d = plan.finish(acc[j], co + j);
                             }
                         }
                         co += 4;
                     }
                     while co < end {
                         let r = row(co);
-                        output[o0 + co] = plan.finish(dot1(pg0, 0, r), co);
-                        if pair {
-                            output[o0 + os.c + co] = plan.finish(dot1(pg1, 0, r), co);
+                        for (px, patch) in pg.iter().enumerate().take(count) {
+                            if let Some(d) = output.get_mut(o0 + px * os.c + co) {
+                                *d = plan.finish(dot1(patch, 0, r), co);
+                            }
                         }
                         co += 1;
                     }
                 }
-                ox += if pair { 2 } else { 1 };
+                ox += count;
             }
         }
     }
     Ok(())
+}
+
+/// Output pixels per tile: four on AVX-512 VNNI builds (sixteen `zmm` accumulators; every
+/// weight vector is read once per four pixels, which keeps the weight stream from L2 below
+/// the `vpdpwssd` rate), two with the portable dot.
+#[cfg(vnni512)]
+pub(super) const PIXELS: usize = 4;
+#[cfg(not(vnni512))]
+pub(super) const PIXELS: usize = 2;
+
+/// The tile's patches against four rows (`out[p][r]`): `vpdpwssd` on AVX-512 VNNI builds, the
+/// portable `pmaddwd` dot elsewhere; the same exact integer sums.
+#[inline(always)]
+fn dot_tile(p: [&[i16]; PIXELS], rows: [&[i8]; 4]) -> [[i32; 4]; PIXELS] {
+    #[cfg(vnni512)]
+    {
+        super::vnni::dot_quad(p, rows)
+    }
+    #[cfg(not(vnni512))]
+    {
+        crate::kernels::simd_util::dot4x2(p[0], p[1], 0, rows)
+    }
+}
+
+/// Two four-channel sums side by side as eight lanes.
+#[inline(always)]
+fn join(lo: [i32; 4], hi: [i32; 4]) -> i32x8 {
+    i32x8::from([lo[0], lo[1], lo[2], lo[3], hi[0], hi[1], hi[2], hi[3]])
+}
+
+/// [`DeformPlan::finish`] for channels `co..co + 8` on eight lanes: `acc + 16·bias` (wrapping,
+/// as the scalar form), then the per-channel requantization.
+#[inline(always)]
+fn finish_x8(plan: &DeformPlan<'_>, acc: i32x8, co: usize) -> [i8; 8] {
+    let acc = match plan.bias {
+        Some(b) => {
+            let bias: &[i32; 8] = part(b, co, 8).try_into().unwrap_or(&[0; 8]);
+            acc + (load_i32x8(bias) << super::SAMPLE_FRAC_BITS)
+        }
+        None => acc,
+    };
+    requant_x8(&plan.requant, acc, co)
 }
 
 /// Writes every modulated sample of one output pixel into `patch`: group `g`'s segment starts at
@@ -117,32 +176,48 @@ fn build_patch(
             let g = c / cg;
             let run_end = c_end.min((g + 1) * cg);
             for (t, tap) in tab.iter().enumerate().take(taps) {
-                let dst = &mut patch[g * k_pad + t * cg..];
-                let corners: [&[i8]; 4] =
-                    core::array::from_fn(|n| &input[(b * plane + tap.pixel[n]) * is.c..]);
-                let mut cc = c;
-                if tap.weight == [0; 4] {
-                    dst[c - g * cg..run_end - g * cg].fill(0);
+                // This run's samples of tap `t` (the plan sized the patch, so the range exists).
+                let (lo, hi) = (
+                    g * k_pad + t * cg + c - g * cg,
+                    g * k_pad + t * cg + run_end - g * cg,
+                );
+                let Some(run) = patch.get_mut(lo..hi) else {
                     continue;
+                };
+                // AVX-512 builds sample the run's whole 32-channel chunks first.
+                #[cfg(vnni512)]
+                let (run, c) = {
+                    let len = run.len();
+                    let rows = tap
+                        .pixel
+                        .map(|px| part(input, (b * plane + px) * is.c + c, len));
+                    let done =
+                        super::vnni::sample_run(rows, tap.weight, plan.input_zero_point, run);
+                    (run.get_mut(done..).unwrap_or(&mut []), c + done)
+                };
+                // The corners that count: their pixels' channels `c..run_end`, and weights.
+                let mut live: [(&[i8], i32); 4] = [(&[], 0); 4];
+                let mut n = 0;
+                for (&pixel, &wt) in tap.pixel.iter().zip(&tap.weight) {
+                    if wt != 0 {
+                        let at = (b * plane + pixel) * is.c + c;
+                        live[n % 4] = (part(input, at, run.len()), wt);
+                        n += 1;
+                    }
                 }
-                while cc + 8 <= run_end {
+                let live = live.get(..n).unwrap_or(&[]);
+                let (chunks, tail) = run.as_chunks_mut::<8>();
+                for (i, out) in chunks.iter_mut().enumerate() {
                     let mut s = i32x8::ZERO;
-                    for (corner, &wt) in corners.iter().zip(&tap.weight) {
-                        if wt != 0 {
-                            let x = widen_i8x8_at(corner, cc) - zp;
-                            s += x * i32x8::splat(wt);
-                        }
+                    for &(row, wt) in live {
+                        s += (widen_i8x8_at(row, 8 * i) - zp) * i32x8::splat(wt);
                     }
-                    let v: i32x8 = (s + half) >> 11;
-                    let v = v.to_array();
-                    for (l, &e) in v.iter().enumerate() {
-                        dst[cc - g * cg + l] = e as i16;
-                    }
-                    cc += 8;
+                    // |v| ≤ 4080 (module docs), so the narrowing keeps every value.
+                    *out = i16x8::from_i32x8_truncate((s + half) >> 11).to_array();
                 }
-                while cc < run_end {
-                    dst[cc - g * cg] = plan.sample(input, b, tap, cc) as i16;
-                    cc += 1;
+                let done = c + 8 * chunks.len();
+                for (j, d) in tail.iter_mut().enumerate() {
+                    *d = plan.sample(input, b, tap, done + j) as i16;
                 }
             }
             c = run_end;
