@@ -377,6 +377,9 @@ fn fast_path_equals_reference_bit_for_bit() {
         (16, 0, 0, -7, 4000, 0),
         (33, 128, 64, 0, 4000, 700),
         (80, 0, -5, -100, 6000, 0),
+        // AVX-512 builds sum 32 then 16 channels per step, then 8, then one: every mix.
+        (57, 255, -128, 127, 5000, 901),
+        (48, 3, 100, -3, 5000, 0),
         // Beyond the i32 bound: the long-interval path, with the saturation in play.
         (
             9,

@@ -64,7 +64,7 @@ pub(crate) fn rdbp_lanes(x: Lanes, e: Lanes) -> Lanes {
 /// `crate::fixed::requantize` per lane (bias already added): `MultiplyByQuantizedMultiplier`
 /// with lane `l`'s multiplier `m[l]` and shift `s[l]` (double rounding: `x << max(s, 0)`,
 /// SRDHM, rounding divide by `2^min(max(−s, 0), 31)`), plus the zero point, clamped.
-#[cfg_attr(not(vnni512), allow(dead_code))] // the VNNI conv tile's epilogue
+#[cfg_attr(any(not(vnni512), feature = "single-rounding"), allow(dead_code))] // the VNNI tiles' epilogues
 #[inline]
 #[target_feature(enable = "avx512f")]
 pub(crate) fn requantize(x: Lanes, m: Lanes, s: Lanes, zp: i32, lo: i32, hi: i32) -> Lanes {

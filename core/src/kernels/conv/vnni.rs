@@ -48,8 +48,11 @@ pub(super) struct Epilogue {
     bias: [i32; MAX_CHANNELS],
     mult: [i32; MAX_CHANNELS],
     shift: [i32; MAX_CHANNELS],
-    /// The weights packed for the broadcast tile, when they fit (AVX-512 builds).
+    /// The weights packed for the broadcast tile, when they fit (AVX-512 builds; the tile's
+    /// epilogue rounds once per lane the double-rounding way, so `single-rounding` builds
+    /// leave it unused).
     #[cfg(vnni512)]
+    #[cfg_attr(feature = "single-rounding", allow(dead_code))]
     packed: packed::Weights,
 }
 
@@ -334,6 +337,7 @@ fn tile<const R: usize>(patch: [&[u8]; PIXELS], rows: [&[i8]; R], k: usize) -> [
 /// epilogue loads its tables contiguously. Weight bytes past `k` and past the last channel are
 /// zero, so the patch bytes past `k` (not cleared) multiply zero.
 #[cfg(vnni512)]
+#[cfg_attr(feature = "single-rounding", allow(dead_code))] // see `Epilogue::packed`
 mod packed {
     use super::{lanes, Epilogue, PIXELS};
     use crate::kernels::avx512_util::requantize;

@@ -23,6 +23,9 @@
 pub mod geometry;
 pub mod reference;
 pub mod simd;
+#[cfg(vnni512)]
+#[allow(unsafe_code)]
+mod vnni;
 
 use super::simd_util::scratch_bytes_for;
 use crate::error::{Error, Result};

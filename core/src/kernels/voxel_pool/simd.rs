@@ -8,12 +8,10 @@
 
 use super::{VoxelPoolPlan, MAX_I32_INTERVAL};
 use crate::error::{Error, Result};
-use crate::kernels::simd_util::{
-    chunk_at, mbqm_x8, part, part_mut, take_scratch, widen_i8x16, widen_i8x8_at,
-};
+use crate::kernels::simd_util::{mbqm_x8, part, part_mut, take_scratch, widen_i8x8_at};
 use crate::kernels::voxel_pool::geometry::GeometryTable;
 use crate::tensor::check_scratch;
-use wide::{i16x8, i32x8};
+use wide::i32x8;
 
 /// Fast-path voxel pooling.
 pub fn eval(
@@ -52,10 +50,31 @@ pub fn eval(
     Ok(())
 }
 
-/// Sign-extends 16 int8 values to two i16x8 halves.
+/// Requantizes `N` (a multiple of 16) cell sums into `out`: sixteen lanes at a time on AVX-512
+/// (double rounding), eight with `single-rounding`.
+#[cfg(vnni512)]
 #[inline(always)]
-fn widen16(chunk: &[i8; 16]) -> [i16x8; 2] {
-    bytemuck::cast(widen_i8x16(chunk))
+fn finish<const N: usize>(
+    plan: &VoxelPoolPlan,
+    sums: &[i32; N],
+    correction: i32,
+    out: &mut [i8; N],
+) {
+    #[cfg(not(feature = "single-rounding"))]
+    {
+        let q = plan.multiplier;
+        let zp = plan.params.output.zero_point;
+        super::vnni::requantize_into(sums, correction, q.multiplier, q.shift, zp, out);
+    }
+    #[cfg(feature = "single-rounding")]
+    for (o, s) in out
+        .as_chunks_mut::<8>()
+        .0
+        .iter_mut()
+        .zip(sums.as_chunks::<8>().0)
+    {
+        *o = requant8(plan, i32x8::from(*s), correction);
+    }
 }
 
 /// Requantizes eight cell sums (zero-point correction applied).
@@ -87,8 +106,15 @@ fn short_interval(
     let zd = plan.params.depth.zero_point;
     let bits = plan.shape.depth_bits();
     let mask = (1u32 << bits) - 1;
-    let mut n = 0;
-    let mut weight_sum = 0i32;
+    // AVX-512 builds decode and gather sixteen points at a time first.
+    #[cfg(vnni512)]
+    let (points, mut n, mut weight_sum) = {
+        let (used, n, sum) =
+            super::vnni::gather_weights(points, depth, bits, d_bins, ch, zd, rows, weights);
+        (points.get(used..).unwrap_or(&[]), n, sum)
+    };
+    #[cfg(not(vnni512))]
+    let (mut n, mut weight_sum) = (0, 0i32);
     // Branch-free: every point is written at `n`, which advances only past a non-zero weight
     // (about one bin in five of a peaked softmax, so a branch would mispredict often). The
     // slot at `n` always exists: `n` < points ≤ the list length while a point is pending (the
@@ -111,26 +137,37 @@ fn short_interval(
     let (o32, tail32) = out.as_chunks_mut::<32>();
     for (q, o) in o32.iter_mut().enumerate() {
         let c0 = 32 * q;
-        let mut acc = [i32x8::ZERO; 4];
-        for (&r, &w) in rows.iter().zip(weights) {
-            let Some(row) = chunk_at::<32, i8>(context, r as usize + c0) else {
-                continue;
-            };
-            let [lo, hi]: &[[i8; 16]; 2] = bytemuck::cast_ref(row);
-            let pv = i16x8::splat(w);
-            let [a, b] = widen16(lo);
-            let [c, d] = widen16(hi);
-            acc[0] += a.mul_widen(pv);
-            acc[1] += b.mul_widen(pv);
-            acc[2] += c.mul_widen(pv);
-            acc[3] += d.mul_widen(pv);
-        }
-        let parts: &mut [[i8; 8]; 4] = bytemuck::cast_mut(o);
-        for (part, a) in parts.iter_mut().zip(acc) {
-            *part = requant8(plan, a, correction);
+        #[cfg(vnni512)]
+        finish(
+            plan,
+            &super::vnni::sums32(context, rows, weights, c0),
+            correction,
+            o,
+        );
+        #[cfg(not(vnni512))]
+        {
+            let acc = sums32(context, rows, weights, c0);
+            let parts: &mut [[i8; 8]; 4] = bytemuck::cast_mut(o);
+            for (part, a) in parts.iter_mut().zip(acc) {
+                *part = requant8(plan, a, correction);
+            }
         }
     }
     let c32 = 32 * o32.len();
+    // AVX-512 builds take a 16-channel chunk next (80 = 32 + 32 + 16 channels in BEVFusion).
+    #[cfg(vnni512)]
+    let (tail32, c32) = match tail32.split_first_chunk_mut::<16>() {
+        Some((o, rest)) => {
+            finish(
+                plan,
+                &super::vnni::sums16(context, rows, weights, c32),
+                correction,
+                o,
+            );
+            (rest, c32 + 16)
+        }
+        None => (tail32, c32),
+    };
     let (o8, tail8) = tail32.as_chunks_mut::<8>();
     for (q, o) in o8.iter_mut().enumerate() {
         let c0 = c32 + 8 * q;
@@ -148,6 +185,32 @@ fn short_interval(
         }
         *o = plan.requantize((acc - correction) as i64);
     }
+}
+
+/// The portable form of `vnni::sums32`: `Σ_j weights[j] · context[rows[j] + c0 + c]` for `c`
+/// in `0..32`, four i32x8 sums kept in registers across all points.
+#[cfg(not(vnni512))]
+#[inline(always)]
+fn sums32(context: &[i8], rows: &[u32], weights: &[i16], c0: usize) -> [i32x8; 4] {
+    use crate::kernels::simd_util::{chunk_at, widen_i8x16};
+    use wide::i16x8;
+    // Sign-extends 16 int8 values to two i16x8 halves.
+    let widen16 = |chunk: &[i8; 16]| -> [i16x8; 2] { bytemuck::cast(widen_i8x16(chunk)) };
+    let mut acc = [i32x8::ZERO; 4];
+    for (&r, &w) in rows.iter().zip(weights) {
+        let Some(row) = chunk_at::<32, i8>(context, r as usize + c0) else {
+            continue;
+        };
+        let [lo, hi]: &[[i8; 16]; 2] = bytemuck::cast_ref(row);
+        let pv = i16x8::splat(w);
+        let [a, b] = widen16(lo);
+        let [c, d] = widen16(hi);
+        acc[0] += a.mul_widen(pv);
+        acc[1] += b.mul_widen(pv);
+        acc[2] += c.mul_widen(pv);
+        acc[3] += d.mul_widen(pv);
+    }
+    acc
 }
 
 /// A cell with more points than i32 sums exactly: the reference's i64 arithmetic.
