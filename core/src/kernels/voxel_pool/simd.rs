@@ -109,8 +109,13 @@ fn short_interval(
     // AVX-512 builds decode and gather sixteen points at a time first.
     #[cfg(vnni512)]
     let (points, mut n, mut weight_sum) = {
-        let (used, n, sum) =
-            super::vnni::gather_weights(points, depth, bits, d_bins, ch, zd, rows, weights);
+        let decode = super::vnni::Decode {
+            bits,
+            depth_bins: d_bins,
+            channels: ch,
+            depth_zero_point: zd,
+        };
+        let (used, n, sum) = super::vnni::gather_weights(points, depth, decode, rows, weights);
         (points.get(used..).unwrap_or(&[]), n, sum)
     };
     #[cfg(not(vnni512))]

@@ -131,33 +131,42 @@ fn pair16(interleave: __m512i, a: __m128i, b: __m128i, wp: __m512i, acc: __m512i
 /// on the rest. Stops early — never reads or writes out of bounds — where fewer than sixteen
 /// slots are left in `rows` or `weights`, or a lane's dword would reach past `depth`.
 #[inline(always)]
-#[allow(clippy::too_many_arguments)]
 pub(super) fn gather_weights(
     points: &[u32],
     depth: &[u8],
-    bits: u32,
-    depth_bins: usize,
-    ch: usize,
-    zd: i32,
+    decode: Decode,
     rows: &mut [u32],
     weights: &mut [i16],
 ) -> (usize, usize, i32) {
     // SAFETY: as in `sums32`.
-    unsafe { gather_avx512(points, depth, bits, depth_bins, ch, zd, rows, weights) }
+    unsafe { gather_avx512(points, depth, decode, rows, weights) }
 }
 
-#[allow(clippy::too_many_arguments)]
+/// How a cell's table entries decode: `entry >> bits` is the pixel, the low `bits` the depth
+/// bin; the depth weight is `depth[pixel · depth_bins + bin] − depth_zero_point`, the context
+/// row starts at `pixel · channels`.
+#[derive(Debug, Clone, Copy)]
+pub(super) struct Decode {
+    pub bits: u32,
+    pub depth_bins: usize,
+    pub channels: usize,
+    pub depth_zero_point: i32,
+}
+
 #[target_feature(enable = "avx512f,avx512bw,avx512vnni")]
 fn gather_avx512(
     points: &[u32],
     depth: &[u8],
-    bits: u32,
-    depth_bins: usize,
-    ch: usize,
-    zd: i32,
+    decode: Decode,
     rows: &mut [u32],
     weights: &mut [i16],
 ) -> (usize, usize, i32) {
+    let Decode {
+        bits,
+        depth_bins,
+        channels: ch,
+        depth_zero_point: zd,
+    } = decode;
     // Byte indices are gathered as signed i32 dwords: the whole depth tensor must be below
     // 2^31 bytes, and lane `i`'s dword `idx..idx + 4` inside it (`idx < len − 3`).
     let limit = depth.len().saturating_sub(3);
