@@ -25,6 +25,22 @@ pub(super) fn sums16(context: &[i8], rows: &[u32], weights: &[i16], c0: usize) -
     unsafe { sums16_avx512(context, rows, weights, c0) }
 }
 
+/// The points two at a time (row offsets, weights); an odd last point is paired with itself at
+/// weight 0, which adds nothing.
+#[inline(always)]
+fn pairs<'a>(
+    rows: &'a [u32],
+    weights: &'a [i16],
+) -> impl Iterator<Item = ([u32; 2], [i16; 2])> + 'a {
+    let (rp, r_odd) = rows.as_chunks::<2>();
+    let (wp, w_odd) = weights.as_chunks::<2>();
+    let last = match (r_odd.first(), w_odd.first()) {
+        (Some(&r), Some(&w)) if rp.len() == wp.len() => Some(([r, r], [w, 0])),
+        _ => None,
+    };
+    rp.iter().copied().zip(wp.iter().copied()).chain(last)
+}
+
 /// The weight pair `(a, b)` in every dword: `a` in the low half, as `vpdpwssd` pairs words.
 #[inline]
 #[target_feature(enable = "avx512f,avx512bw,avx512vnni")]
@@ -59,22 +75,14 @@ fn sums32_avx512(context: &[i8], rows: &[u32], weights: &[i16], c0: usize) -> [i
     // Per 128-bit block `L`, `unpacklo` interleaves channels 8L..8L+4 of the two rows and
     // `unpackhi` channels 8L+4..8L+8; `lo` and `hi` keep that order until the end.
     let (mut lo, mut hi) = (_mm512_setzero_si512(), _mm512_setzero_si512());
-    let (pairs, odd) = rows.as_chunks::<2>();
-    let (wpairs, wodd) = weights.as_chunks::<2>();
-    for (r, w) in pairs.iter().zip(wpairs) {
+    for ([ra, rb], [wa, wb]) in pairs(rows, weights) {
         let (a, b) = (
-            row32(context, r[0] as usize + c0),
-            row32(context, r[1] as usize + c0),
+            row32(context, ra as usize + c0),
+            row32(context, rb as usize + c0),
         );
-        let wp = weight_pair(w[0], w[1]);
+        let wp = weight_pair(wa, wb);
         lo = _mm512_dpwssd_epi32(lo, _mm512_unpacklo_epi16(a, b), wp);
         hi = _mm512_dpwssd_epi32(hi, _mm512_unpackhi_epi16(a, b), wp);
-    }
-    if let (Some(&r), Some(&w)) = (odd.first(), wodd.first()) {
-        let a = row32(context, r as usize + c0);
-        let wp = weight_pair(w, 0);
-        lo = _mm512_dpwssd_epi32(lo, _mm512_unpacklo_epi16(a, a), wp);
-        hi = _mm512_dpwssd_epi32(hi, _mm512_unpackhi_epi16(a, a), wp);
     }
     let (lo, hi): ([i32; 16], [i32; 16]) = (bytemuck::cast(lo), bytemuck::cast(hi));
     let mut out = [0i32; 32];
@@ -99,18 +107,12 @@ fn sums16_avx512(context: &[i8], rows: &[u32], weights: &[i16], c0: usize) -> [i
         19, 3, 18, 2, 17, 1, 16, 0,
     );
     let mut acc = _mm512_setzero_si512();
-    let (pairs, odd) = rows.as_chunks::<2>();
-    let (wpairs, wodd) = weights.as_chunks::<2>();
-    for (r, w) in pairs.iter().zip(wpairs) {
+    for ([ra, rb], [wa, wb]) in pairs(rows, weights) {
         let (a, b) = (
-            row16(context, r[0] as usize + c0),
-            row16(context, r[1] as usize + c0),
+            row16(context, ra as usize + c0),
+            row16(context, rb as usize + c0),
         );
-        acc = pair16(interleave, a, b, weight_pair(w[0], w[1]), acc);
-    }
-    if let (Some(&r), Some(&w)) = (odd.first(), wodd.first()) {
-        let a = row16(context, r as usize + c0);
-        acc = pair16(interleave, a, _mm_setzero_si128(), weight_pair(w, 0), acc);
+        acc = pair16(interleave, a, b, weight_pair(wa, wb), acc);
     }
     bytemuck::cast(acc)
 }
