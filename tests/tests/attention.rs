@@ -140,6 +140,70 @@ fn simd_equals_reference_and_f64_within_2_lsb() {
         .unwrap();
 }
 
+/// Coarse scales make the softmax's exponential table short enough to pay (the plan takes it),
+/// and Q and K within ±12 of their zero points keep the rows soft (score differences of a few
+/// units, so every look-up matters): the blocked path with the table, without it (its bytes
+/// left out), and the row path all equal the reference, at zero points −128 and 127 among
+/// random ones.
+#[test]
+fn blocked_with_exp_table_equals_reference() {
+    let near = |len: usize| prop::collection::vec(-12i32..=12, len);
+    let strat = (
+        56usize..=100,
+        1usize..=3,
+        1usize..=19,
+        (
+            any::<i8>(),
+            prop_oneof![Just(-128i8), Just(127), any::<i8>()],
+            any::<i8>(),
+        )
+            .prop_map(|(a, b, c)| [a, b, c]),
+        [0.3f32..0.9, 0.3f32..0.9, 0.01f32..0.1],
+    )
+        .prop_flat_map(move |(n, heads, dh, zp, scale)| {
+            let len = n * heads * dh;
+            let v = prop::collection::vec(any::<i8>(), len);
+            (Just((n, heads, dh, zp, scale)), near(len), near(len), v)
+        })
+        .prop_map(|((n, heads, dh, zp, scale), q, k, v)| {
+            let around = |x: Vec<i32>, z: i8| -> Vec<i8> {
+                x.iter()
+                    .map(|&d| (z as i32 + d).clamp(-128, 127) as i8)
+                    .collect()
+            };
+            Case {
+                n,
+                heads,
+                dh,
+                zp: zp.map(|z| z as i32),
+                scale,
+                q: around(q, zp[0]),
+                k: around(k, zp[1]),
+                v,
+            }
+        });
+    runner(40)
+        .run(&strat, |c| {
+            let pv = pv_multiplier(c.scale[2], c.scale[2] * 1.1).unwrap();
+            let (m, s) = ([pv.multiplier], [pv.shift]);
+            let plan = plan_for(&c, &m, &s, c.zp[0]);
+            prop_assert!(plan.exp_table > 0, "table not taken: {}", plan.exp_table);
+            prop_assert_eq!(plan.exp_table, plan.softmax.exp_table_len());
+            let mut scratch = vec![0xA5u8; plan.scratch_bytes];
+            let (mut a, mut b) = (vec![0i8; plan.len()], vec![1i8; plan.len()]);
+            attention::reference::eval(&plan, &c.q, &c.k, &c.v, &mut a, &mut scratch).unwrap();
+            let no_table = plan.scratch_bytes - (4 * plan.exp_table + 3);
+            for bytes in [plan.scratch_bytes, no_table, plan.min_scratch_bytes] {
+                b.fill(1);
+                let sc = &mut scratch[..bytes];
+                attention::simd::eval(&plan, &c.q, &c.k, &c.v, &mut b, sc).unwrap();
+                prop_assert_eq!(&a, &b, "scratch {}", bytes);
+            }
+            Ok(())
+        })
+        .unwrap();
+}
+
 #[test]
 fn scratch_is_linear_in_tokens_and_exactly_sufficient() {
     let q = QuantParams::new(0.05, 0).unwrap();
@@ -166,7 +230,11 @@ fn scratch_is_linear_in_tokens_and_exactly_sufficient() {
     // 16 query pairs, each with its alignment slack.
     let blocked = 512 * 16 * 32 + 1 + 2 * 2048 * 2 * 32 + 1 + 32 * 4 + 3;
     let blocked = blocked + 4 * 512 * 32 + 3 + 4 * 2048 * 4 + 3 + 4 * 16 * 4 + 3;
-    assert_eq!(paper.scratch_bytes, blocked);
+    // Plus the exponential table: 134 M scores against one entry per difference down to
+    // −31/(β·sq·sk) = −70 144 (0.05² / √32 in f32 → f64), as i32 with its alignment slack.
+    assert_eq!(paper.exp_table, 70_145);
+    assert_eq!(paper.exp_table, paper.softmax.exp_table_len());
+    assert_eq!(paper.scratch_bytes, blocked + 4 * 70_145 + 3);
     assert!(paper.scratch_bytes * 100 < 2 * n_by_n, "O(N·dh), not N×N");
     // Exactly the stated scratch suffices, one byte less does not (at 1024 tokens to keep the
     // test fast; the bound is the same formula).
@@ -176,6 +244,13 @@ fn scratch_is_linear_in_tokens_and_exactly_sufficient() {
     let mut scratch = vec![0u8; plan.scratch_bytes];
     attention::eval(&plan, &x, &x, &x, &mut out, &mut scratch).unwrap();
     let blocked = out.clone();
+    // The plan's table pays here (524 288 scores, 62 000 entries); without its bytes the
+    // blocked path computes every exponential, with the same bytes out.
+    assert_eq!(plan.exp_table, 62_000);
+    out.fill(0);
+    let no_table = plan.scratch_bytes - (4 * plan.exp_table + 3);
+    attention::eval(&plan, &x, &x, &x, &mut out, &mut scratch[..no_table]).unwrap();
+    assert_eq!(out, blocked);
     // The minimum runs too (the row path), with the same bytes out.
     out.fill(0);
     let min = plan.min_scratch_bytes;

@@ -9,6 +9,19 @@ use proptest::test_runner::{Config, RngAlgorithm, TestRng, TestRunner};
 use xalign_core::kernels::softmax::{self, SoftmaxPlan, MAX_DEPTH_INT8};
 use xalign_core::Error;
 
+/// The table variant of the in-place score softmax, where the plan's table is small enough to
+/// build (true if it ran).
+fn eval_with_table(plan: &SoftmaxPlan, s: &[i32], out: &mut [u16]) -> bool {
+    if plan.exp_table_len() > softmax::MAX_EXP_TABLE {
+        return false;
+    }
+    let mut table = vec![0x5A5A_5A5Ai32; plan.exp_table_len()];
+    softmax::simd::fill_exp_table(plan, &mut table).unwrap();
+    let mut s2 = s.to_vec();
+    softmax::simd::eval_scores_in_place_with_table(plan, &table, &mut s2, out).unwrap();
+    true
+}
+
 fn runner(cases: u32) -> TestRunner {
     TestRunner::new_with_rng(
         Config {
@@ -66,6 +79,10 @@ fn scores_simd_equals_reference_and_f64_within_1_lsb() {
             b.fill(1);
             softmax::simd::eval_scores_in_place(&plan, &mut s2, &mut b).unwrap();
             prop_assert_eq!(&a, &b);
+            b.fill(1);
+            if eval_with_table(&plan, &s, &mut b) {
+                prop_assert_eq!(&a, &b);
+            }
             for (row_s, row_q) in s.chunks(d).zip(a.chunks(d)) {
                 let max = *row_s.iter().max().unwrap() as f64;
                 let e: Vec<f64> = row_s
@@ -97,6 +114,10 @@ fn scores_fast_paths_equal_reference_at_the_extremes() {
         softmax::simd::eval_scores_in_place(plan, &mut s2, &mut c).unwrap();
         assert_eq!(a, b);
         assert_eq!(a, c);
+        c.fill(3);
+        if eval_with_table(plan, s, &mut c) {
+            assert_eq!(a, c);
+        }
         a
     };
     let mut seed = 7u64;
@@ -105,7 +126,7 @@ fn scores_fast_paths_equal_reference_at_the_extremes() {
         (seed >> 32) as i32
     };
     // 31/2^31 is the smallest unit a plan takes (its radius must fit i32); 0.5 a sharp one.
-    for unit in [31.0 / 2147483647.0 * 1.0001, 1e-6, 1e-3, 0.5] {
+    for unit in [31.0 / 2147483647.0 * 1.0001, 1e-6, 2e-4, 1e-3, 0.5] {
         for n in 1..=40 {
             let plan = SoftmaxPlan::new_scores(1, n, unit, 1.0).unwrap();
             let edges = [i32::MIN, i32::MAX, 0, -1, i32::MIN + 1, i32::MAX - 1];
@@ -133,6 +154,63 @@ fn scores_fast_paths_equal_reference_at_the_extremes() {
         p.iter().all(|&v| v == 1),
         "65536/65535 rounds to 1: {:?}",
         &p[..4]
+    );
+}
+
+/// The exponential table is the reference's exponential of every difference it covers, and a
+/// row whose differences sit on either side of `diff_min`, or run far below it, or whose
+/// threshold clamps at i32::MIN, gives the reference's probabilities through the table. A
+/// table of the wrong length, or for an int8 plan, is refused.
+#[test]
+fn exp_table_is_the_reference_exponential() {
+    use xalign_core::fixed_math::exp_on_negative_values;
+    for unit in [31.0 / 262_143.0, 1e-3, 0.037, 0.5, 8.0] {
+        let plan = SoftmaxPlan::new_scores(1, 37, unit, 1.0).unwrap();
+        let len = plan.exp_table_len();
+        assert!(len <= softmax::MAX_EXP_TABLE, "{unit}: {len}");
+        assert_eq!(len as i64, 1 - plan.diff_min);
+        let mut table = vec![-7; len];
+        softmax::simd::fill_exp_table(&plan, &mut table).unwrap();
+        for (i, &e) in table.iter().enumerate() {
+            let want = exp_on_negative_values(plan.scaled_score_diff(-(i as i64)), 5);
+            assert_eq!(e, want, "unit {unit}, difference −{i}");
+        }
+        assert_eq!(table[0], i32::MAX);
+        // Differences at diff_min (kept: the table's last entry), one below (dropped), far
+        // below, and maxima at both ends of i32 (the threshold clamps at i32::MIN).
+        let dm = plan.diff_min as i32;
+        for max in [0, 1000, i32::MAX, i32::MIN + 5, i32::MIN - dm] {
+            let row: Vec<i32> = (0..37)
+                .map(|c| match c % 5 {
+                    0 => max,
+                    1 => max.saturating_add(dm),
+                    2 => max.saturating_add(dm).saturating_sub(1),
+                    3 => i32::MIN,
+                    _ => max.saturating_sub(c * 3),
+                })
+                .collect();
+            let (mut a, mut b) = (vec![0u16; 37], vec![1u16; 37]);
+            softmax::reference::eval_scores(&plan, &row, &mut a).unwrap();
+            let mut s2 = row.clone();
+            softmax::simd::eval_scores_in_place_with_table(&plan, &table, &mut s2, &mut b).unwrap();
+            assert_eq!(a, b, "unit {unit}, max {max}");
+        }
+        let mut short = vec![0; len - 1];
+        assert_eq!(
+            softmax::simd::fill_exp_table(&plan, &mut short),
+            Err(Error::ShapeMismatch)
+        );
+        let (mut s, mut out) = (vec![0i32; 37], vec![0u16; 37]);
+        assert_eq!(
+            softmax::simd::eval_scores_in_place_with_table(&plan, &short, &mut s, &mut out),
+            Err(Error::ShapeMismatch)
+        );
+    }
+    let int8 = SoftmaxPlan::new(1, 8, 0.1, 1.0).unwrap();
+    let mut table = vec![0; int8.exp_table_len()];
+    assert_eq!(
+        softmax::simd::fill_exp_table(&int8, &mut table),
+        Err(Error::ShapeMismatch)
     );
 }
 

@@ -104,7 +104,21 @@ pub fn eval(
     let (colsum, rest) = take_scratch::<i32>(rest, db * 16).ok_or_else(err)?;
     let (scores, rest) = take_scratch::<[i32; 8]>(rest, ROWS * kb).ok_or_else(err)?;
     let (probs, rest) = take_scratch::<u32>(rest, ROWS * kb * 4).ok_or_else(err)?;
-    let (qw, _) = take_scratch::<u32>(rest, ROWS * dp).ok_or_else(err)?;
+    let (qw, rest) = take_scratch::<u32>(rest, ROWS * dp).ok_or_else(err)?;
+    // The exponential table, where the plan asks for one and the scratch holds it (a model
+    // compiled before the table, or a caller giving only the blocked layout, runs without).
+    let table = match plan.exp_table {
+        0 => None,
+        len if len == plan.softmax.exp_table_len() => take_scratch::<i32>(rest, len),
+        _ => None,
+    };
+    let table = match table {
+        Some((t, _)) => {
+            softmax::simd::fill_exp_table(&plan.softmax, t)?;
+            Some(&*t)
+        }
+        None => None,
+    };
     let (zq, zk, zv) = (plan.q.zero_point, plan.k.zero_point, plan.v.zero_point);
     let bias = 32_768i32;
 
@@ -126,7 +140,12 @@ pub fn eval(
             for r in 0..rows {
                 let s = part_mut(scores.as_flattened_mut(), r * kb * 8, n);
                 let p = part_mut(bytemuck::cast_slice_mut(probs), r * kb * 8, n);
-                softmax::simd::eval_scores_in_place(&plan.softmax, s, p)?;
+                match table {
+                    Some(t) => {
+                        softmax::simd::eval_scores_in_place_with_table(&plan.softmax, t, s, p)?
+                    }
+                    None => softmax::simd::eval_scores_in_place(&plan.softmax, s, p)?,
+                }
                 for w in part_mut(probs, r * kb * 4, kp) {
                     *w ^= FLIP_PAIR;
                 }

@@ -15,7 +15,9 @@
 //!   O(N + dh) (4096 tokens, 32 per head: 24 773 bytes);
 //! - **blocked** ([`AttentionPlan::scratch_bytes`], what the compiler reserves): K and V of one
 //!   head packed once as i16 pairs for `pmaddwd`, and four query rows of scores at a time
-//!   (`blocked.rs`) — O(N·dh) (4096 tokens, 32 per head: 622 990 bytes).
+//!   (`blocked.rs`) — O(N·dh) (4096 tokens, 32 per head: 622 990 bytes), plus, where it pays,
+//!   the softmax's exponential table (one i32 per possible score difference: 4 bytes / unit
+//!   of `31/(β·sq·sk)`), so the rows' exponentials are look-ups.
 //!
 //! A model whose arena was sized for the row path still loads and runs (the interpreter checks
 //! the minimum).
@@ -29,7 +31,7 @@ pub mod reference;
 pub mod simd;
 
 use super::simd_util::scratch_bytes_for;
-use super::softmax::SoftmaxPlan;
+use super::softmax::{self, SoftmaxPlan};
 use crate::error::{Error, Result};
 use crate::tensor::{check_len, QuantParams, Requant};
 
@@ -55,7 +57,13 @@ pub struct AttentionPlan<'a> {
     pub softmax: SoftmaxPlan,
     /// Requantization of `P·V` (per-tensor, `sv / (256·so)`).
     pub requant: Requant<'a>,
-    /// Scratch bytes of the blocked fast path (what callers should give `eval`).
+    /// Entries of the exponential table the blocked path fills in its scratch (the softmax's
+    /// [`SoftmaxPlan::exp_table_len`]), or 0 when the plan computes every exponential: the
+    /// table costs one exponential per possible score difference, so it is used only where a
+    /// call has at least twice as many scores and it fits [`softmax::MAX_EXP_TABLE`].
+    pub exp_table: usize,
+    /// Scratch bytes of the blocked fast path and its exponential table (what callers should
+    /// give `eval`).
     pub scratch_bytes: usize,
     /// Scratch bytes `eval` needs at least (the row path and the reference).
     pub min_scratch_bytes: usize,
@@ -94,8 +102,17 @@ impl<'a> AttentionPlan<'a> {
         let min_scratch_bytes = scratch_bytes_for::<i32>(tokens + head_dim)
             + scratch_bytes_for::<u16>(tokens)
             + scratch_bytes_for::<i16>(head_dim.div_ceil(16) * 16);
+        let table = softmax.exp_table_len();
+        let scores = heads.saturating_mul(tokens).saturating_mul(tokens); // 32-bit usize too
+        let exp_table = if table <= softmax::MAX_EXP_TABLE && scores / 2 >= table {
+            table
+        } else {
+            0
+        };
         let scratch_bytes = blocked::Layout::new(tokens, head_dim)
             .scratch_bytes()
+            .checked_add(scratch_bytes_for::<i32>(exp_table))
+            .ok_or(Error::SizeOverflow)?
             .max(min_scratch_bytes);
         Ok(AttentionPlan {
             tokens,
@@ -106,6 +123,7 @@ impl<'a> AttentionPlan<'a> {
             v,
             softmax,
             requant,
+            exp_table,
             scratch_bytes,
             min_scratch_bytes,
         })

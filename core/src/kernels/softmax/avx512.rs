@@ -123,6 +123,70 @@ pub fn probabilities(x: &[i32], out: &mut [u16], scale: i32, exponent: i32) {
     unsafe { probabilities_lanes(x, out, scale, exponent) }
 }
 
+/// [`super::simd`]'s table look-up of a row's exponentials on sixteen lanes: each score
+/// `threshold ≤ s ≤ max` replaced by `table[max − s]` (a masked `vpgatherdd`), the rest by 0,
+/// and their exact sum. `None` (nothing written) unless `max − threshold < table.len()`, which
+/// bounds every gathered index, and the table is short enough for i32 byte offsets.
+pub fn exponentials_from_table(
+    x: &mut [i32],
+    max: i32,
+    threshold: i32,
+    table: &[i32],
+) -> Option<i64> {
+    // Every kept index must be inside the table, or lanes would be dropped (not misread:
+    // `look_up16` bounds its own gathers).
+    let span = (max as i64 - threshold as i64).max(0) as u64;
+    if span >= table.len().min(i32::MAX as usize / 4) as u64 {
+        return None;
+    }
+    // SAFETY: AVX-512 F is enabled for the whole build (as in `exponentials_in_place`);
+    // `look_up16` bounds its own gathers.
+    Some(unsafe { table_lanes(x, max, threshold, table) })
+}
+
+/// Sixteen look-ups: `table[max − s]` where `threshold ≤ s ≤ max` and `live`, else 0.
+#[inline]
+#[target_feature(enable = "avx512f")]
+fn look_up16(s: Lanes, live: u16, threshold: i32, max: i32, table: &[i32]) -> Lanes {
+    let keep =
+        _mm512_mask_cmple_epi32_mask(_mm512_cmpge_epi32_mask(s, splat(threshold)), s, splat(max));
+    let at = _mm512_sub_epi32(splat(max), s);
+    // The bound is checked here too, so no lane can read outside the table whatever the caller
+    // passed (the caller's span check makes it true for every kept lane).
+    let len = table.len().min(i32::MAX as usize / 4) as i32;
+    let inside = _mm512_mask_cmplt_epu32_mask(keep & live, at, splat(len));
+    // SAFETY: only the `inside` lanes are read; each has `0 ≤ max − s < len ≤ table.len()`
+    // (`threshold ≤ s ≤ max` keeps the i32 difference exact and non-negative), and
+    // `4·len ≤ i32::MAX`, so every byte offset fits the gather's signed 32-bit offsets.
+    unsafe { _mm512_mask_i32gather_epi32::<4>(_mm512_setzero_si512(), inside, at, table.as_ptr()) }
+}
+
+#[target_feature(enable = "avx512f")]
+fn table_lanes(x: &mut [i32], max: i32, threshold: i32, table: &[i32]) -> i64 {
+    let zero = _mm512_setzero_si512();
+    let mut sums = (zero, zero);
+    let (x16, x_tail) = x.as_chunks_mut::<16>();
+    for c in x16.iter_mut() {
+        let e = look_up16(load(*c), u16::MAX, threshold, max, table);
+        sums = accumulate(sums, e);
+        *c = store(e);
+    }
+    if !x_tail.is_empty() {
+        let mut last = [0i32; 16];
+        for (d, &s) in last.iter_mut().zip(x_tail.iter()) {
+            *d = s;
+        }
+        let live = (1u16 << x_tail.len().min(15)) - 1;
+        let e = look_up16(load(last), live, threshold, max, table);
+        sums = accumulate(sums, e);
+        for (d, &e) in x_tail.iter_mut().zip(&store(e)) {
+            *d = e;
+        }
+    }
+    let lane_sum = |l: Lanes| store(l).iter().map(|&x| x as i64).sum::<i64>();
+    (lane_sum(sums.1) << 16) + lane_sum(sums.0)
+}
+
 #[target_feature(enable = "avx512f")]
 fn exponentials_lanes(x: &mut [i32], max: i32, threshold: i32, m: i32, r: i32) -> i64 {
     let (x16, x_tail) = x.as_chunks_mut::<16>();

@@ -37,6 +37,9 @@ pub const INT8_ACCUMULATION_BITS: i32 = 12;
 pub const MAX_DEPTH_INT8: usize = 4095;
 /// Longest i32-score row (Q16.15 accumulator).
 pub const MAX_DEPTH_SCORES: usize = 65_535;
+/// Most entries of a score plan's exponential table ([`SoftmaxPlan::exp_table_len`]): 1 MiB of
+/// i32, which stays in a core's L2 here (2 MiB), so a look-up is a cache hit.
+pub const MAX_EXP_TABLE: usize = 1 << 18;
 
 /// What a plan's rows hold.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -118,6 +121,16 @@ impl SoftmaxPlan {
 }
 
 impl SoftmaxPlan {
+    /// Entries of the exponential table of a score plan: one per integer difference
+    /// `0, −1, …, diff_min` (`table[i] = exp(scaled_score_diff(−i))`, filled by
+    /// [`simd::fill_exp_table`]). Every difference that counts is an integer in that range, so a
+    /// row's exponentials are look-ups — the same values the reference computes, not an
+    /// approximation of them.
+    pub fn exp_table_len(&self) -> usize {
+        // diff_min is in (−2^31, 0] by construction.
+        self.diff_min.unsigned_abs() as usize + 1
+    }
+
     /// `(scale, bits_over_unit)` of the reciprocal of a score row's exact i64 sum of Q0.31
     /// exponentials.
     #[inline]

@@ -162,17 +162,20 @@ pub fn eval_scores_in_place(
     check_io(plan, SoftmaxInput::Scores, scores.len(), output.len())?;
     let d = plan.depth.max(1);
     for (x, y) in scores.chunks_exact_mut(d).zip(output.chunks_exact_mut(d)) {
-        row_u16_in_place(plan, x, y);
+        row_u16_in_place(plan, x, y, None);
     }
     Ok(())
 }
 
-fn row_u16_in_place(plan: &SoftmaxPlan, x: &mut [i32], out: &mut [u16]) {
+fn row_u16_in_place(plan: &SoftmaxPlan, x: &mut [i32], out: &mut [u16], table: Option<&[i32]>) {
     let max = x.iter().copied().max().unwrap_or(0);
     // Lanes count where `s − max ≥ diff_min`, i.e. `s ≥ max + diff_min` (clamped: below
     // i32::MIN every score counts). On those lanes `s − max` is exact in i32 (|d| ≤ |diff_min|).
     let threshold = (max as i64 + plan.diff_min).max(i32::MIN as i64) as i32;
-    let exact = exponentials_in_place(x, max, threshold, plan.multiplier, 31 - plan.shift);
+    let looked_up = table.and_then(|t| exponentials_from_table(x, max, threshold, t));
+    let exact = looked_up.unwrap_or_else(|| {
+        exponentials_in_place(x, max, threshold, plan.multiplier, 31 - plan.shift)
+    });
     let (scale, bits) = SoftmaxPlan::score_reciprocal(exact);
     let exponent = bits + 31 - 16;
     if exponent > 31 {
@@ -181,6 +184,72 @@ fn row_u16_in_place(plan: &SoftmaxPlan, x: &mut [i32], out: &mut [u16]) {
     }
     probabilities(x, out, scale, exponent);
 }
+
+/// Fills a score plan's exponential table: `table[i] = exp(scaled_score_diff(−i))` for every
+/// `i ≤ |diff_min|` ([`SoftmaxPlan::exp_table_len`] entries), by the same lanes as the rows'
+/// exponentials (one `exp` per possible difference instead of one per score).
+pub fn fill_exp_table(plan: &SoftmaxPlan, table: &mut [i32]) -> Result<()> {
+    if plan.input != SoftmaxInput::Scores || table.len() != plan.exp_table_len() {
+        return Err(crate::error::Error::ShapeMismatch);
+    }
+    for (i, t) in table.iter_mut().enumerate() {
+        *t = -(i as i32); // i ≤ |diff_min| < 2^31
+    }
+    // Scores `−i` against a maximum of 0, every one kept (−i ≥ diff_min): the differences
+    // themselves. The sum is not needed (its lane sums may wrap for long tables: harmless).
+    let threshold = plan.diff_min as i32;
+    exponentials_in_place(table, 0, threshold, plan.multiplier, 31 - plan.shift);
+    Ok(())
+}
+
+/// [`eval_scores_in_place`] with the exponentials looked up in `table` (from
+/// [`fill_exp_table`]): bit-identical, since a kept score's difference `s − max` is an integer
+/// in `diff_min..=0` and the table holds exactly its exponential. A table of the wrong length
+/// is refused.
+pub fn eval_scores_in_place_with_table(
+    plan: &SoftmaxPlan,
+    table: &[i32],
+    scores: &mut [i32],
+    output: &mut [u16],
+) -> Result<()> {
+    check_io(plan, SoftmaxInput::Scores, scores.len(), output.len())?;
+    if table.len() != plan.exp_table_len() {
+        return Err(crate::error::Error::ShapeMismatch);
+    }
+    let d = plan.depth.max(1);
+    for (x, y) in scores.chunks_exact_mut(d).zip(output.chunks_exact_mut(d)) {
+        row_u16_in_place(plan, x, y, Some(table));
+    }
+    Ok(())
+}
+
+/// Each score `s ≥ threshold` replaced by `table[max − s]`, the rest by 0, and their exact sum;
+/// `None` (nothing written) unless every such index is inside the table, i.e.
+/// `max − threshold < table.len()`. (A score above `max`, which a row's maximum excludes, would
+/// read as 0.)
+#[cfg(not(all(target_arch = "x86_64", target_feature = "avx512f")))]
+fn exponentials_from_table(x: &mut [i32], max: i32, threshold: i32, table: &[i32]) -> Option<i64> {
+    let span = (max as i64 - threshold as i64).max(0) as u64;
+    if span >= table.len() as u64 {
+        return None;
+    }
+    let mut sum = 0i64;
+    for s in x.iter_mut() {
+        // 0 ≤ max − s ≤ span < len for a kept score: the index is in bounds (`get` all the same).
+        let e = if *s >= threshold {
+            let at = (max as i64 - *s as i64) as usize;
+            table.get(at).copied().unwrap_or(0)
+        } else {
+            0
+        };
+        sum += e as i64;
+        *s = e;
+    }
+    Some(sum)
+}
+
+#[cfg(all(target_arch = "x86_64", target_feature = "avx512f"))]
+use super::avx512::exponentials_from_table;
 
 /// Replaces each score by its exponential (0 where dropped) and returns their exact sum. The sum
 /// is kept as two i32 lane sums of the low and high 16 bits of each exponential (< 2^31): a row
