@@ -1,12 +1,16 @@
 //! The blocked fast path, bit-identical to [`super::reference`]: per head, K and V are packed
 //! once into i16 pairs so that both matrix products are `pmaddwd` over pairs with a broadcast
 //! operand, and four query rows share every load:
-//! - **scores**: `Kᵀ` as `[key block of 8][dim pair][8 keys × 2 dims]`; one `pmaddwd` of a
-//!   broadcast query dim pair `(q[2t] − zq, q[2t+1] − zq)` gives eight keys' partial sums, no
+//! - **scores**: `Kᵀ` as `[key block of 16][dim pair][16 keys × 2 dims]`; one multiply-add of a
+//!   broadcast query dim pair `(q[2t] − zq, q[2t+1] − zq)` gives sixteen keys' partial sums (two
+//!   `pmaddwd` of eight keys on the portable path, one `vpdpwssd` on AVX-512 VNNI), no
 //!   horizontal reduction;
 //! - **softmax**: the softmax kernel's fast path, in place on each score row;
-//! - **`P·V`**: V as `[16-dim block][key pair][2 × (8 dims × 2 keys)]`; one `pmaddwd` of a
-//!   broadcast probability pair gives eight dims' partial sums over two keys.
+//! - **`P·V`**: V as `[16-dim block][key pair][16 dims × 2 keys]`; one multiply-add of a
+//!   broadcast probability pair gives sixteen dims' partial sums over two keys.
+//!
+//! On AVX-512 VNNI builds both products run in `vnni.rs` (`vpdpwssd` on the same packed
+//! chunks, the broadcast folded into the instruction); the sums are the same integers.
 //!
 //! Probabilities are u16 (0..=65535), which `pmaddwd`'s i16 lanes cannot hold, so the kernel
 //! multiplies `p − 32768` (an exact i16: the u16 with its top bit flipped) and adds
@@ -23,9 +27,10 @@ use super::AttentionPlan;
 use crate::error::{Error, Result};
 use crate::kernels::simd_util::{part, part_mut, scratch_bytes_for, take_scratch};
 use crate::kernels::softmax;
+#[cfg(not(vnni512))]
 use wide::{i16x16, i32x8};
 
-/// Query rows per block (four rows × two eight-dim accumulators fit the 16 AVX2 registers).
+/// Query rows per block (four rows × two eight-lane accumulators fit the 16 AVX2 registers).
 pub const ROWS: usize = 4;
 
 /// `(p − 32768)` as an i16 lane is the u16 `p` with its top bit flipped; a pair of them in one
@@ -35,7 +40,7 @@ const FLIP_PAIR: u32 = 0x8000_8000;
 /// Sizes of the packed buffers for `tokens` keys of `head_dim` dims.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct Layout {
-    /// Blocks of eight keys (`⌈N/8⌉`).
+    /// Blocks of sixteen keys (`⌈N/16⌉`).
     pub key_blocks: usize,
     /// Dim pairs (`⌈dh/2⌉`).
     pub dim_pairs: usize,
@@ -49,7 +54,7 @@ impl Layout {
     /// The layout of a plan's shape.
     pub const fn new(tokens: usize, head_dim: usize) -> Self {
         Layout {
-            key_blocks: tokens.div_ceil(8),
+            key_blocks: tokens.div_ceil(16),
             dim_pairs: head_dim.div_ceil(2),
             key_pairs: tokens.div_ceil(2),
             dim_blocks: head_dim.div_ceil(16),
@@ -59,14 +64,17 @@ impl Layout {
     /// Scratch bytes: packed `Kᵀ` and V, V's column sums, `ROWS` score rows, `ROWS` probability
     /// rows and `ROWS` packed query rows.
     pub const fn scratch_bytes(&self) -> usize {
-        scratch_bytes_for::<[i16; 16]>(self.key_blocks * self.dim_pairs)
-            + scratch_bytes_for::<[i16; 16]>(self.dim_blocks * self.key_pairs * 2)
+        scratch_bytes_for::<Chunk>(self.key_blocks * self.dim_pairs)
+            + scratch_bytes_for::<Chunk>(self.dim_blocks * self.key_pairs)
             + scratch_bytes_for::<i32>(self.dim_blocks * 16)
-            + scratch_bytes_for::<[i32; 8]>(ROWS * self.key_blocks)
-            + scratch_bytes_for::<u32>(ROWS * self.key_blocks * 4)
+            + scratch_bytes_for::<[i32; 16]>(ROWS * self.key_blocks)
+            + scratch_bytes_for::<u32>(ROWS * self.key_blocks * 8)
             + scratch_bytes_for::<u32>(ROWS * self.dim_pairs)
     }
 }
+
+/// Sixteen pairs of i16: sixteen keys × two dims of `Kᵀ`, or sixteen dims × two keys of V.
+pub type Chunk = [i16; 32];
 
 /// One u32 word holding two i16 lanes in memory order (so a broadcast of it is a pair).
 #[inline(always)]
@@ -75,6 +83,7 @@ fn pair_word(a: i32, b: i32) -> u32 {
 }
 
 /// Sixteen i16 lanes repeating the pair `w`.
+#[cfg(not(vnni512))]
 #[inline(always)]
 fn splat_pair(w: u32) -> i16x16 {
     bytemuck::cast(i32x8::splat(w as i32))
@@ -99,11 +108,11 @@ pub fn eval(
     let width = (plan.heads * dh).max(1);
     let lay = Layout::new(n, dh);
     let (kb, dp, kp, db) = (lay.key_blocks, lay.dim_pairs, lay.key_pairs, lay.dim_blocks);
-    let (kt, rest) = take_scratch::<[i16; 16]>(scratch, kb * dp).ok_or_else(err)?;
-    let (vp, rest) = take_scratch::<[i16; 16]>(rest, db * kp * 2).ok_or_else(err)?;
+    let (kt, rest) = take_scratch::<Chunk>(scratch, kb * dp).ok_or_else(err)?;
+    let (vp, rest) = take_scratch::<Chunk>(rest, db * kp).ok_or_else(err)?;
     let (colsum, rest) = take_scratch::<i32>(rest, db * 16).ok_or_else(err)?;
-    let (scores, rest) = take_scratch::<[i32; 8]>(rest, ROWS * kb).ok_or_else(err)?;
-    let (probs, rest) = take_scratch::<u32>(rest, ROWS * kb * 4).ok_or_else(err)?;
+    let (scores, rest) = take_scratch::<[i32; 16]>(rest, ROWS * kb).ok_or_else(err)?;
+    let (probs, rest) = take_scratch::<u32>(rest, ROWS * kb * 8).ok_or_else(err)?;
     let (qw, rest) = take_scratch::<u32>(rest, ROWS * dp).ok_or_else(err)?;
     // The exponential table, where the plan asks for one and the scratch holds it (a model
     // compiled before the table, or a caller giving only the blocked layout, runs without).
@@ -138,26 +147,25 @@ pub fn eval(
             }
             block_scores(kt, qw, scores, kb, dp);
             for r in 0..rows {
-                let s = part_mut(scores.as_flattened_mut(), r * kb * 8, n);
-                let p = part_mut(bytemuck::cast_slice_mut(probs), r * kb * 8, n);
+                let s = part_mut(scores.as_flattened_mut(), r * kb * 16, n);
+                let p = part_mut(bytemuck::cast_slice_mut(probs), r * kb * 16, n);
                 match table {
                     Some(t) => {
                         softmax::simd::eval_scores_in_place_with_table(&plan.softmax, t, s, p)?
                     }
                     None => softmax::simd::eval_scores_in_place(&plan.softmax, s, p)?,
                 }
-                for w in part_mut(probs, r * kb * 4, kp) {
+                for w in part_mut(probs, r * kb * 8, kp) {
                     *w ^= FLIP_PAIR;
                 }
             }
             for b in 0..db {
-                let acc = block_pv(part(vp, b * kp * 2, kp * 2), probs, kb * 4, kp);
+                let acc = block_pv(part(vp, b * kp, kp), probs, kb * 8, kp);
                 let sums = part(colsum, b * 16, 16);
-                for (r, acc) in acc.iter().enumerate().take(rows) {
-                    let lanes: [i32; 16] = bytemuck::cast(acc.map(|a| a.to_array()));
+                for (r, lanes) in acc.iter().enumerate().take(rows) {
                     let dims = (dh - (b * 16).min(dh)).min(16);
                     let dst = part_mut(out, (i0 + r) * width + h * dh + b * 16, dims);
-                    for ((o, &a), &c) in dst.iter_mut().zip(&lanes).zip(sums) {
+                    for ((o, &a), &c) in dst.iter_mut().zip(lanes).zip(sums) {
                         *o = plan.requant.apply(a.wrapping_add(c.wrapping_mul(bias)), 0);
                     }
                 }
@@ -173,18 +181,12 @@ fn head_row(rows: &[i8], width: usize, at: usize, dh: usize, j: usize) -> &[i8] 
     part(rows, j * width + at, dh)
 }
 
-/// `Kᵀ` of one head: chunk `block·dp + t` holds keys `8·block ..+8`, dims `2t, 2t + 1` as
+/// `Kᵀ` of one head: chunk `block·dp + t` holds keys `16·block ..+16`, dims `2t, 2t + 1` as
 /// interleaved pairs, minus zk; zero past `N` and past `dh`.
-fn pack_keys<'k>(
-    kt: &mut [[i16; 16]],
-    dp: usize,
-    n: usize,
-    key: impl Fn(usize) -> &'k [i8],
-    zk: i32,
-) {
-    kt.fill([0; 16]);
+fn pack_keys<'k>(kt: &mut [Chunk], dp: usize, n: usize, key: impl Fn(usize) -> &'k [i8], zk: i32) {
+    kt.fill([0; 32]);
     for j in 0..n {
-        let (block, lane) = (j / 8, j % 8);
+        let (block, lane) = (j / 16, j % 16);
         let row = key(j);
         for (t, c) in part_mut(kt, block * dp, dp).iter_mut().enumerate() {
             for (half, d) in [2 * t, 2 * t + 1].into_iter().enumerate() {
@@ -196,25 +198,24 @@ fn pack_keys<'k>(
     }
 }
 
-/// V of one head: chunk `(b·kp + j2)·2 + c` holds dims `16b + 8c ..+8` of keys `2·j2, 2·j2 + 1`
-/// as interleaved pairs, minus zv; zero past `N` and past `dh`. `colsum[d] = Σ_j (v[j,d] − zv)`.
+/// V of one head: chunk `b·kp + j2` holds dims `16b ..+16` of keys `2·j2, 2·j2 + 1` as
+/// interleaved pairs, minus zv; zero past `N` and past `dh`. `colsum[d] = Σ_j (v[j,d] − zv)`.
 fn pack_values<'v>(
-    vp: &mut [[i16; 16]],
+    vp: &mut [Chunk],
     colsum: &mut [i32],
     kp: usize,
     n: usize,
     value: impl Fn(usize) -> &'v [i8],
     zv: i32,
 ) {
-    vp.fill([0; 16]);
+    vp.fill([0; 32]);
     colsum.fill(0);
     for j in 0..n {
         let (j2, half) = (j / 2, j % 2);
         for (d, &x) in value(j).iter().enumerate() {
             let x = x as i32 - zv;
-            let (b, c, lane) = (d / 16, (d / 8) % 2, d % 8);
-            if let Some(chunk) = vp.get_mut((b * kp + j2) * 2 + c) {
-                if let Some(dst) = chunk.get_mut(2 * lane + half) {
+            if let Some(chunk) = vp.get_mut((d / 16) * kp + j2) {
+                if let Some(dst) = chunk.get_mut(2 * (d % 16) + half) {
                     *dst = x as i16;
                 }
             }
@@ -225,10 +226,11 @@ fn pack_values<'v>(
     }
 }
 
-/// Scores of the block's `ROWS` query rows against every key: row `r`, keys `8·block ..+8` go
+/// Scores of the block's `ROWS` query rows against every key: row `r`, keys `16·block ..+16` go
 /// to `scores[r·kb + block]`.
+#[cfg(not(vnni512))]
 #[inline(never)]
-fn block_scores(kt: &[[i16; 16]], qw: &[u32], scores: &mut [[i32; 8]], kb: usize, dp: usize) {
+fn block_scores(kt: &[Chunk], qw: &[u32], scores: &mut [[i32; 16]], kb: usize, dp: usize) {
     let (q0, q1, q2, q3) = (
         part(qw, 0, dp),
         part(qw, dp, dp),
@@ -236,7 +238,8 @@ fn block_scores(kt: &[[i16; 16]], qw: &[u32], scores: &mut [[i32; 8]], kb: usize
         part(qw, 3 * dp, dp),
     );
     for block in 0..kb {
-        let mut s = [i32x8::ZERO; ROWS];
+        // Keys 0..8 and 8..16 of the block: one i16x16 half of each chunk.
+        let mut s = [[i32x8::ZERO; 2]; ROWS];
         let lanes = part(kt, block * dp, dp)
             .iter()
             .zip(q0)
@@ -244,24 +247,26 @@ fn block_scores(kt: &[[i16; 16]], qw: &[u32], scores: &mut [[i32; 8]], kb: usize
             .zip(q2)
             .zip(q3);
         for ((((kv, &w0), &w1), &w2), &w3) in lanes {
-            let kv = i16x16::from(*kv);
-            s[0] += splat_pair(w0).dot(kv);
-            s[1] += splat_pair(w1).dot(kv);
-            s[2] += splat_pair(w2).dot(kv);
-            s[3] += splat_pair(w3).dot(kv);
+            let [k0, k1]: [i16x16; 2] = bytemuck::cast(*kv);
+            for (a, w) in s.iter_mut().zip([w0, w1, w2, w3]) {
+                let q = splat_pair(w);
+                a[0] += q.dot(k0);
+                a[1] += q.dot(k1);
+            }
         }
         for (r, s) in s.iter().enumerate() {
             if let Some(dst) = scores.get_mut(r * kb + block) {
-                *dst = s.to_array();
+                *dst = bytemuck::cast(s.map(|v| v.to_array()));
             }
         }
     }
 }
 
-/// `Σ_j (p[j] − 32768)·(v[j,d] − zv)` (wrapping) for one 16-dim block of V (`vb`: two chunks
+/// `Σ_j (p[j] − 32768)·(v[j,d] − zv)` (wrapping) for one 16-dim block of V (`vb`: one chunk
 /// per key pair) and the block's `ROWS` probability rows (`stride` words apart, `kp` pairs each).
+#[cfg(not(vnni512))]
 #[inline(never)]
-fn block_pv(vb: &[[i16; 16]], probs: &[u32], stride: usize, kp: usize) -> [[i32x8; 2]; ROWS] {
+fn block_pv(vb: &[Chunk], probs: &[u32], stride: usize, kp: usize) -> [[i32; 16]; ROWS] {
     let (p0, p1, p2, p3) = (
         part(probs, 0, kp),
         part(probs, stride, kp),
@@ -269,15 +274,17 @@ fn block_pv(vb: &[[i16; 16]], probs: &[u32], stride: usize, kp: usize) -> [[i32x
         part(probs, 3 * stride, kp),
     );
     let mut acc = [[i32x8::ZERO; 2]; ROWS];
-    let (pairs, _) = vb.as_chunks::<2>();
-    let lanes = pairs.iter().zip(p0).zip(p1).zip(p2).zip(p3);
-    for (((([v0, v1], &w0), &w1), &w2), &w3) in lanes {
-        let (v0, v1) = (i16x16::from(*v0), i16x16::from(*v1));
+    let lanes = vb.iter().zip(p0).zip(p1).zip(p2).zip(p3);
+    for ((((v, &w0), &w1), &w2), &w3) in lanes {
+        let [v0, v1]: [i16x16; 2] = bytemuck::cast(*v);
         for (a, w) in acc.iter_mut().zip([w0, w1, w2, w3]) {
             let p = splat_pair(w);
             a[0] += p.dot(v0);
             a[1] += p.dot(v1);
         }
     }
-    acc
+    acc.map(|a| bytemuck::cast(a.map(|v| v.to_array())))
 }
+
+#[cfg(vnni512)]
+use super::vnni::{block_pv, block_scores};

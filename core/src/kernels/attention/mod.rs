@@ -29,6 +29,9 @@
 pub mod blocked;
 pub mod reference;
 pub mod simd;
+#[cfg(vnni512)]
+#[allow(unsafe_code)]
+mod vnni;
 
 use super::simd_util::scratch_bytes_for;
 use super::softmax::{self, SoftmaxPlan};
