@@ -6,19 +6,20 @@
 
 use proptest::prelude::*;
 use proptest::test_runner::{Config, RngAlgorithm, TestRng, TestRunner};
+use xalign_core::kernels::softmax::simd::ExpTable;
 use xalign_core::kernels::softmax::{self, SoftmaxPlan, MAX_DEPTH_INT8};
 use xalign_core::Error;
 
-/// The table variant of the in-place score softmax, where the plan's table is small enough to
-/// build (true if it ran).
+/// The table variant of the in-place score softmax (its table filled as the rows reach, from
+/// garbage), where the plan's table is small enough to build (true if it ran).
 fn eval_with_table(plan: &SoftmaxPlan, s: &[i32], out: &mut [u16]) -> bool {
     if plan.exp_table_len() > softmax::MAX_EXP_TABLE {
         return false;
     }
-    let mut table = vec![0x5A5A_5A5Ai32; plan.exp_table_len()];
-    softmax::simd::fill_exp_table(plan, &mut table).unwrap();
+    let mut entries = vec![0x5A5A_5A5Ai32; plan.exp_table_len()];
+    let mut table = ExpTable::new(plan, &mut entries).unwrap();
     let mut s2 = s.to_vec();
-    softmax::simd::eval_scores_in_place_with_table(plan, &table, &mut s2, out).unwrap();
+    softmax::simd::eval_scores_in_place_with_table(plan, &mut table, &mut s2, out).unwrap();
     true
 }
 
@@ -176,8 +177,16 @@ fn exp_table_is_the_reference_exponential() {
             assert_eq!(e, want, "unit {unit}, difference −{i}");
         }
         assert_eq!(table[0], i32::MAX);
+        // A row of equal scores needs one entry: the table fills only its first 256.
+        let mut entries = vec![-9; len];
+        let mut lazy = ExpTable::new(&plan, &mut entries).unwrap();
+        let (mut flat, mut out) = (vec![77i32; 37], vec![0u16; 37]);
+        softmax::simd::eval_scores_in_place_with_table(&plan, &mut lazy, &mut flat, &mut out)
+            .unwrap();
+        assert_eq!(lazy.filled(), len.min(256));
         // Differences at diff_min (kept: the table's last entry), one below (dropped), far
-        // below, and maxima at both ends of i32 (the threshold clamps at i32::MIN).
+        // below, and maxima at both ends of i32 (the threshold clamps at i32::MIN); one table
+        // extended row by row, and a whole one.
         let dm = plan.diff_min as i32;
         for max in [0, 1000, i32::MAX, i32::MIN + 5, i32::MIN - dm] {
             let row: Vec<i32> = (0..37)
@@ -192,19 +201,28 @@ fn exp_table_is_the_reference_exponential() {
             let (mut a, mut b) = (vec![0u16; 37], vec![1u16; 37]);
             softmax::reference::eval_scores(&plan, &row, &mut a).unwrap();
             let mut s2 = row.clone();
-            softmax::simd::eval_scores_in_place_with_table(&plan, &table, &mut s2, &mut b).unwrap();
+            softmax::simd::eval_scores_in_place_with_table(&plan, &mut lazy, &mut s2, &mut b)
+                .unwrap();
             assert_eq!(a, b, "unit {unit}, max {max}");
+            assert!(lazy.filled() <= len);
+            let mut whole = table.clone();
+            let mut whole = ExpTable::new(&plan, &mut whole).unwrap();
+            assert_eq!(whole.reach(&plan, len), &table[..]);
+            b.fill(1);
+            let mut s2 = row.clone();
+            softmax::simd::eval_scores_in_place_with_table(&plan, &mut whole, &mut s2, &mut b)
+                .unwrap();
+            assert_eq!(a, b, "unit {unit}, max {max}, whole table");
         }
+        // The rows reached diff_min: the lazy table is now the whole one.
+        assert_eq!(lazy.filled(), len);
+        assert_eq!(lazy.reach(&plan, 1), &table[..]);
         let mut short = vec![0; len - 1];
         assert_eq!(
             softmax::simd::fill_exp_table(&plan, &mut short),
             Err(Error::ShapeMismatch)
         );
-        let (mut s, mut out) = (vec![0i32; 37], vec![0u16; 37]);
-        assert_eq!(
-            softmax::simd::eval_scores_in_place_with_table(&plan, &short, &mut s, &mut out),
-            Err(Error::ShapeMismatch)
-        );
+        assert!(ExpTable::new(&plan, &mut short).is_err());
     }
     let int8 = SoftmaxPlan::new(1, 8, 0.1, 1.0).unwrap();
     let mut table = vec![0; int8.exp_table_len()];
@@ -212,6 +230,7 @@ fn exp_table_is_the_reference_exponential() {
         softmax::simd::fill_exp_table(&int8, &mut table),
         Err(Error::ShapeMismatch)
     );
+    assert!(ExpTable::new(&int8, &mut table).is_err());
 }
 
 #[test]

@@ -121,11 +121,9 @@ pub fn eval(
         len if len == plan.softmax.exp_table_len() => take_scratch::<i32>(rest, len),
         _ => None,
     };
-    let table = match table {
-        Some((t, _)) => {
-            softmax::simd::fill_exp_table(&plan.softmax, t)?;
-            Some(&*t)
-        }
+    // Filled as the rows need it, once for all heads.
+    let mut table = match table {
+        Some((t, _)) => Some(softmax::simd::ExpTable::new(&plan.softmax, t)?),
         None => None,
     };
     let (zq, zk, zv) = (plan.q.zero_point, plan.k.zero_point, plan.v.zero_point);
@@ -149,7 +147,7 @@ pub fn eval(
             for r in 0..rows {
                 let s = part_mut(scores.as_flattened_mut(), r * kb * 16, n);
                 let p = part_mut(bytemuck::cast_slice_mut(probs), r * kb * 16, n);
-                match table {
+                match table.as_mut() {
                     Some(t) => {
                         softmax::simd::eval_scores_in_place_with_table(&plan.softmax, t, s, p)?
                     }

@@ -61,9 +61,10 @@ pub struct AttentionPlan<'a> {
     /// Requantization of `P·V` (per-tensor, `sv / (256·so)`).
     pub requant: Requant<'a>,
     /// Entries of the exponential table the blocked path fills in its scratch (the softmax's
-    /// [`SoftmaxPlan::exp_table_len`]), or 0 when the plan computes every exponential: the
-    /// table costs one exponential per possible score difference, so it is used only where a
-    /// call has at least twice as many scores and it fits [`softmax::MAX_EXP_TABLE`].
+    /// [`SoftmaxPlan::exp_table_len`]), or 0 when the plan computes every exponential. The
+    /// table is filled as far as the rows reach (`softmax::simd::ExpTable`), at most one
+    /// exponential per possible score difference, so it is used where a call has at least as
+    /// many scores as entries and it fits [`softmax::MAX_EXP_TABLE`].
     pub exp_table: usize,
     /// Scratch bytes of the blocked fast path and its exponential table (what callers should
     /// give `eval`).
@@ -107,7 +108,7 @@ impl<'a> AttentionPlan<'a> {
             + scratch_bytes_for::<i16>(head_dim.div_ceil(16) * 16);
         let table = softmax.exp_table_len();
         let scores = heads.saturating_mul(tokens).saturating_mul(tokens); // 32-bit usize too
-        let exp_table = if table <= softmax::MAX_EXP_TABLE && scores / 2 >= table {
+        let exp_table = if table <= softmax::MAX_EXP_TABLE && scores >= table {
             table
         } else {
             0

@@ -167,12 +167,23 @@ pub fn eval_scores_in_place(
     Ok(())
 }
 
-fn row_u16_in_place(plan: &SoftmaxPlan, x: &mut [i32], out: &mut [u16], table: Option<&[i32]>) {
+fn row_u16_in_place(
+    plan: &SoftmaxPlan,
+    x: &mut [i32],
+    out: &mut [u16],
+    table: Option<&mut ExpTable<'_>>,
+) {
     let max = x.iter().copied().max().unwrap_or(0);
     // Lanes count where `s − max ≥ diff_min`, i.e. `s ≥ max + diff_min` (clamped: below
     // i32::MIN every score counts). On those lanes `s − max` is exact in i32 (|d| ≤ |diff_min|).
     let threshold = (max as i64 + plan.diff_min).max(i32::MIN as i64) as i32;
-    let looked_up = table.and_then(|t| exponentials_from_table(x, max, threshold, t));
+    let looked_up = table.and_then(|t| {
+        // Every score is ≥ the row's minimum, so keeping `s ≥ max(min, threshold)` keeps the
+        // same scores, and the table needs only `max − that + 1` entries.
+        let lowest = x.iter().copied().min().unwrap_or(max).max(threshold);
+        let entries = t.reach(plan, (max as i64 - lowest as i64) as usize + 1);
+        exponentials_from_table(x, max, lowest, entries)
+    });
     let exact = looked_up.unwrap_or_else(|| {
         exponentials_in_place(x, max, threshold, plan.multiplier, 31 - plan.shift)
     });
@@ -185,40 +196,80 @@ fn row_u16_in_place(plan: &SoftmaxPlan, x: &mut [i32], out: &mut [u16], table: O
     probabilities(x, out, scale, exponent);
 }
 
-/// Fills a score plan's exponential table: `table[i] = exp(scaled_score_diff(−i))` for every
-/// `i ≤ |diff_min|` ([`SoftmaxPlan::exp_table_len`] entries), by the same lanes as the rows'
-/// exponentials (one `exp` per possible difference instead of one per score).
+/// A score plan's exponential table, filled as far as the rows need:
+/// `entries[i] = exp(scaled_score_diff(−i))` for `i < filled`, at most
+/// [`SoftmaxPlan::exp_table_len`] entries (every difference that counts). A row whose kept
+/// differences reach past `filled` extends it first, so a call pays one exponential per
+/// difference it meets (at most the table's length) and then one look-up per score.
+#[derive(Debug)]
+pub struct ExpTable<'t> {
+    entries: &'t mut [i32],
+    filled: usize,
+}
+
+impl<'t> ExpTable<'t> {
+    /// An empty table over `entries`, which must be exactly the plan's
+    /// [`SoftmaxPlan::exp_table_len`] (any contents: nothing is read before it is written).
+    pub fn new(plan: &SoftmaxPlan, entries: &'t mut [i32]) -> Result<Self> {
+        if plan.input != SoftmaxInput::Scores || entries.len() != plan.exp_table_len() {
+            return Err(crate::error::Error::ShapeMismatch);
+        }
+        Ok(ExpTable { entries, filled: 0 })
+    }
+
+    /// Entries filled so far.
+    pub fn filled(&self) -> usize {
+        self.filled
+    }
+
+    /// The filled entries, extended first to at least `needed` (capped at the table's length;
+    /// rounded up to a multiple of 256 so that rows do not extend it a few entries at a time).
+    pub fn reach(&mut self, plan: &SoftmaxPlan, needed: usize) -> &[i32] {
+        let len = self.entries.len();
+        if needed > self.filled {
+            let to = needed.next_multiple_of(256).min(len);
+            let from = self.filled;
+            if let Some(new) = self.entries.get_mut(from..to) {
+                for (i, t) in new.iter_mut().enumerate() {
+                    *t = -((from + i) as i32); // from + i < len ≤ |diff_min| + 1 ≤ 2^31
+                }
+                // Scores `−i` against a maximum of 0, every one kept (−i ≥ diff_min): their
+                // differences are `−i`. The sum is not needed (its lane sums may wrap for
+                // long runs: harmless).
+                let threshold = plan.diff_min as i32;
+                exponentials_in_place(new, 0, threshold, plan.multiplier, 31 - plan.shift);
+                self.filled = to;
+            }
+        }
+        &self.entries[..self.filled.min(len)]
+    }
+}
+
+/// Fills all of a score plan's exponential table: `table[i] = exp(scaled_score_diff(−i))` for
+/// every `i ≤ |diff_min|` ([`SoftmaxPlan::exp_table_len`] entries), by the same lanes as the
+/// rows' exponentials.
 pub fn fill_exp_table(plan: &SoftmaxPlan, table: &mut [i32]) -> Result<()> {
-    if plan.input != SoftmaxInput::Scores || table.len() != plan.exp_table_len() {
-        return Err(crate::error::Error::ShapeMismatch);
-    }
-    for (i, t) in table.iter_mut().enumerate() {
-        *t = -(i as i32); // i ≤ |diff_min| < 2^31
-    }
-    // Scores `−i` against a maximum of 0, every one kept (−i ≥ diff_min): the differences
-    // themselves. The sum is not needed (its lane sums may wrap for long tables: harmless).
-    let threshold = plan.diff_min as i32;
-    exponentials_in_place(table, 0, threshold, plan.multiplier, 31 - plan.shift);
+    let len = table.len();
+    ExpTable::new(plan, table)?.reach(plan, len);
     Ok(())
 }
 
-/// [`eval_scores_in_place`] with the exponentials looked up in `table` (from
-/// [`fill_exp_table`]): bit-identical, since a kept score's difference `s − max` is an integer
-/// in `diff_min..=0` and the table holds exactly its exponential. A table of the wrong length
-/// is refused.
+/// [`eval_scores_in_place`] with the exponentials looked up in `table` (extended as the rows
+/// need): bit-identical, since a kept score's difference `s − max` is an integer in
+/// `diff_min..=0` and the table holds exactly its exponential.
 pub fn eval_scores_in_place_with_table(
     plan: &SoftmaxPlan,
-    table: &[i32],
+    table: &mut ExpTable<'_>,
     scores: &mut [i32],
     output: &mut [u16],
 ) -> Result<()> {
     check_io(plan, SoftmaxInput::Scores, scores.len(), output.len())?;
-    if table.len() != plan.exp_table_len() {
+    if table.entries.len() != plan.exp_table_len() {
         return Err(crate::error::Error::ShapeMismatch);
     }
     let d = plan.depth.max(1);
     for (x, y) in scores.chunks_exact_mut(d).zip(output.chunks_exact_mut(d)) {
-        row_u16_in_place(plan, x, y, Some(table));
+        row_u16_in_place(plan, x, y, Some(&mut *table));
     }
     Ok(())
 }
