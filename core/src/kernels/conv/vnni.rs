@@ -339,7 +339,7 @@ fn tile<const R: usize>(patch: [&[u8]; PIXELS], rows: [&[i8]; R], k: usize) -> [
 #[cfg(vnni512)]
 #[cfg_attr(feature = "single-rounding", allow(dead_code))] // see `Epilogue::packed`
 mod packed {
-    use super::{lanes, Epilogue, PIXELS};
+    use super::{Epilogue, PIXELS};
     use crate::kernels::avx512_util::requantize;
     use crate::kernels::conv::{Conv2dPlan, ConvOut};
     use crate::kernels::simd_util::chunk_at;
@@ -419,14 +419,30 @@ mod packed {
         b0: usize,
     ) -> [[__m512i; B]; PIXELS] {
         let mut acc = [[_mm512_setzero_si512(); B]; PIXELS];
-        // Each pixel's patch as dwords, read straight from memory so that the broadcast is a
-        // `vpbroadcastd` load (a dword through a general register costs two shuffle µops).
+        let k4 = w.k4;
+        // Each pixel's patch as dwords and each block's weight rows as 64-byte chunks, all cut
+        // to one length `n` up front: the loop below then has no bounds checks or branches, and
+        // the broadcasts stay `vpbroadcastd` loads (with a branch between the patch load and
+        // its use, LLVM split them into `vmovd` + a shuffle-port `vpbroadcastd`, which
+        // competes with `vpdpbusd` for port 5).
         let [p0, p1, p2, p3] = patches.map(|p| p.as_chunks::<4>().0);
-        let dwords = p0.iter().zip(p1).zip(p2).zip(p3).take(w.k4);
-        for (kd, (((d0, d1), d2), d3)) in dwords.enumerate() {
-            let x = [d0, d1, d2, d3].map(|d| _mm512_set1_epi32(i32::from_ne_bytes(*d)));
-            for b in 0..B {
-                let wv = lanes::load(&w.bytes, ((b0 + b) * w.k4 + kd) * 64, 64);
+        let (chunks, _) = w.bytes.as_chunks::<64>();
+        let rows: [&[[u8; 64]]; B] = core::array::from_fn(|b| {
+            let at = (b0 + b) * k4;
+            chunks.get(at..at + k4).unwrap_or(&[])
+        });
+        let n = [p0.len(), p1.len(), p2.len(), p3.len()]
+            .into_iter()
+            .chain(rows.iter().map(|r| r.len()))
+            .fold(k4, usize::min);
+        // n ≤ every length: these cuts cannot fail (and let LLVM drop the indexing checks).
+        let (p0, p1, p2, p3) = (&p0[..n], &p1[..n], &p2[..n], &p3[..n]);
+        let rows = rows.map(|r| &r[..n]);
+        for kd in 0..n {
+            let x =
+                [p0[kd], p1[kd], p2[kd], p3[kd]].map(|d| _mm512_set1_epi32(i32::from_ne_bytes(d)));
+            for (b, row) in rows.iter().enumerate() {
+                let wv: __m512i = bytemuck::cast(row[kd]);
                 for (a, &x) in acc.iter_mut().zip(&x) {
                     a[b] = _mm512_dpbusd_epi32(a[b], x, wv);
                 }
