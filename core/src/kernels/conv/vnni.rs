@@ -17,9 +17,9 @@
 //! wrapping arithmetic is exact.
 //!
 //! Two micro-kernels, both four output pixels wide:
-//! - the **broadcast tile** (AVX-512, one group, int8 out, whole 16-channel blocks or
-//!   `k ≤ 64`; [`packed`]): weights packed once per call, one `vpdpbusd` of a pixel's
-//!   broadcast patch dword advances sixteen channels, no horizontal reduction;
+//! - the **broadcast tile** (AVX-512, one group, int8 out, packed weights within 64 KiB;
+//!   [`packed`]): weights packed once per call, one `vpdpbusd` of a pixel's broadcast patch
+//!   dword advances sixteen channels, no horizontal reduction;
 //! - the **four-channel tile** otherwise: 16 accumulators (4 pixels × 4 channels), four patch
 //!   and four weight loads per vector of the row, the last `k mod 64` bytes by masked loads
 //!   (nothing past the row is read), the sixteen sums reduced in one vector (a 4 × 4 block
@@ -368,11 +368,10 @@ mod packed {
                 blocks,
                 ready: false,
             };
-            // A partial last block leaves lanes idle: with 24 channels (one block and a half)
-            // the four-channel tile measured faster (0.37 vs 0.41 ms on 3×3 24→24, 48×88), with
-            // a single dword row or whole blocks the broadcast tile (48→48: 1.75 vs 1.90 ms).
-            let whole_blocks = plan.filter.n.is_multiple_of(16) || k <= 64;
-            if plan.params.groups != 1 || k4 * 64 * blocks > BYTES || k == 0 || !whole_blocks {
+            // A partial last block leaves lanes idle, but since the tile's loop lost its bounds
+            // checks the broadcast tile is faster even so: 3×3 24→24 at 48×88 (one block and
+            // a half) 0.31 ms against the four-channel tile's 0.35 (it was 0.41 vs 0.37).
+            if plan.params.groups != 1 || k4 * 64 * blocks > BYTES || k == 0 {
                 return w;
             }
             for (co, row) in plan.weights.chunks_exact(k).enumerate() {
