@@ -665,6 +665,80 @@ fn conv_fast_path_edges_equal_reference() {
     assert_eq!(cases, 40);
 }
 
+/// The AVX-512 broadcast tile reading patches in place from row windows (one group, no
+/// horizontal dilation, kernel rows of whole dwords or a single kernel row, not 1×1): rows of
+/// several 32-pixel window segments with a partial last one and a pixel tail, stride 2,
+/// vertical dilation, a single kernel row of 9 bytes (no whole dwords), 5×5, and padding so
+/// wide that whole segments lie outside the input, at the extreme zero points; with the
+/// windows' optional scratch and at the plan's minimum. Every build runs it (the windows are
+/// AVX-512 only; elsewhere the same cases test the gather).
+#[test]
+fn conv_row_windows_equal_reference() {
+    let mut cases = 0;
+    // (w, cin, cout, kh, kw, stride, dilation_h, [top, bottom, left, right])
+    for (w, cin, cout, kh, kw, stride, dil, pad) in [
+        (77, 8, 20, 3, 3, 1, 1, [1, 1, 1, 1]),
+        (70, 24, 24, 3, 3, 2, 1, [1, 1, 1, 1]),
+        (40, 3, 16, 1, 3, 1, 1, [0, 0, 1, 1]),
+        (9, 4, 17, 3, 3, 1, 2, [2, 2, 0, 0]),
+        (3, 4, 16, 3, 3, 1, 1, [1, 1, 1, 70]),
+        (50, 12, 33, 5, 5, 1, 1, [2, 2, 2, 2]),
+        (36, 4, 8, 3, 4, 1, 1, [1, 1, 40, 0]),
+    ] {
+        for zp in [-128, 0, 127] {
+            let input = Shape4::new(2, 7, w, cin);
+            let filter = Shape4::new(cout, kh, kw, cin);
+            let params = conv::Conv2dParams {
+                stride_h: stride,
+                stride_w: stride,
+                dilation_h: dil,
+                padding: Padding {
+                    top: pad[0],
+                    bottom: pad[1],
+                    left: pad[2],
+                    right: pad[3],
+                },
+                ..conv::Conv2dParams::default()
+            };
+            let seed = (w * 1000 + cin * 10 + cout) as u64 * 256 + (zp + 128) as u64;
+            let x = noise(input.n * input.h * input.w * input.c, seed);
+            let wts = noise(filter.n * filter.h * filter.w * filter.c, seed + 1);
+            let bias: Vec<i32> = (0..cout as i32).map(|c| c * 997 - 20_000).collect();
+            let mult: Vec<i32> = (0..cout as i32).map(|c| (1 << 30) + c * 12_345).collect();
+            let shift: Vec<i32> = (0..cout as i32).map(|c| -8 - c % 5).collect();
+            let rq = Requant {
+                multipliers: &mult,
+                shifts: &shift,
+                output_zero_point: -5,
+                act_min: -128,
+                act_max: 127,
+            };
+            let plan =
+                conv::Conv2dPlan::new(params, input, zp, filter, &wts, Some(&bias), rq).unwrap();
+            let o = plan.output;
+            let n = o.n * o.h * o.w * o.c;
+            let (mut a, mut b) = (vec![0i8; n], vec![1i8; n]);
+            // The windows take scratch past the plan's minimum (which still runs: the gather).
+            assert!(plan.window_bytes > 0);
+            // Garbage in the scratch: the windows must not depend on it.
+            let mut scratch = vec![0x5Au8; plan.scratch_bytes + plan.window_bytes];
+            conv::reference::eval(&plan, &x, &mut a).unwrap();
+            conv::simd::eval(&plan, &x, &mut b, &mut scratch).unwrap();
+            assert_eq!(
+                a, b,
+                "w {w}, cin {cin}, cout {cout}, {kh}x{kw}, s {stride}, zp {zp}"
+            );
+            b.fill(1);
+            let min = &mut scratch[..plan.scratch_bytes];
+            conv::simd::eval(&plan, &x, &mut b, min).unwrap();
+            assert_eq!(a, b, "minimum scratch");
+            assert!(a.iter().any(|&v| v != -128 && v != 127));
+            cases += 1;
+        }
+    }
+    assert_eq!(cases, 21);
+}
+
 /// The fully connected entry (`fully_connected::eval`), which VNNI builds route through the 1×1
 /// convolution tile for four rows or more: every row count around the pixel quad and the
 /// shipped model's 625 tokens, depths and unit counts off and on the 16-lane blocks, extreme

@@ -100,6 +100,11 @@ pub struct Conv2dPlan<'a> {
     pub requant: Requant<'a>,
     /// Scratch bytes `eval` needs.
     pub scratch_bytes: usize,
+    /// Scratch bytes past `scratch_bytes` that let AVX-512 builds read patches in place from
+    /// row windows ([`RowWindows`]) instead of gathering them: optional (with only
+    /// `scratch_bytes` the same results come from the gather), so a model's arena does not grow
+    /// for targets that cannot use them; 0 where the geometry does not allow windows.
+    pub window_bytes: usize,
     /// What `eval` writes: int8 ([`eval`]) or i16 ([`eval_i16`]).
     pub output_type: ConvOutput,
 }
@@ -187,6 +192,10 @@ impl<'a> Conv2dPlan<'a> {
         let scratch_bytes = simd::scratch_elems(input, filter, groups).map_or(0, |(i16s, i32s)| {
             scratch_bytes_for::<i16>(i16s) + scratch_bytes_for::<i32>(i32s)
         });
+        let window_bytes = match row_windows(input, filter, &params) {
+            Some(w) => w.stride.checked_mul(filter.h).ok_or(Error::SizeOverflow)?,
+            None => 0,
+        };
         Ok(Conv2dPlan {
             input,
             filter,
@@ -197,6 +206,7 @@ impl<'a> Conv2dPlan<'a> {
             bias,
             requant,
             scratch_bytes,
+            window_bytes,
             output_type,
         })
     }
@@ -326,3 +336,49 @@ pub fn eval(
         simd::eval(plan, input, output, scratch)
     }
 }
+
+/// The input rows one output row of a conv reads (in segments of [`WINDOW_PIXELS`] output
+/// pixels), as `x + 128` bytes with the horizontal
+/// padding written out (`zp + 128`) and 64 bytes of slack: [`RowWindows::stride`] bytes per
+/// kernel row. From them the AVX-512 broadcast tile reads every pixel's patch dwords in place
+/// (pixel `ox`, kernel row `ky`: `kw·cin` contiguous bytes from `ox·stride_w·cin`), instead of
+/// gathering a patch per pixel. That needs one group, no horizontal dilation, and kernel rows
+/// of whole dwords (`kw·cin` a multiple of 4) unless there is one kernel row, so that no
+/// weight dword spans two rows; and it pays only where neighbouring pixels' patches overlap
+/// (not 1×1); `None` otherwise.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(crate) struct RowWindows {
+    /// Bytes per kernel row's window: the columns one segment of [`WINDOW_PIXELS`] output
+    /// pixels reads (at most `w + left + right`), times `cin`, plus 64.
+    pub stride: usize,
+}
+
+pub(crate) fn row_windows(
+    input: Shape4,
+    filter: Shape4,
+    params: &Conv2dParams,
+) -> Option<RowWindows> {
+    let single_row = filter.h == 1;
+    let whole_dwords = (filter.w * filter.c).is_multiple_of(4);
+    // A 1×1 conv's patches do not overlap: the window is the same bytes as its patches, in a
+    // larger working set (1×1 256→256 at 128×128 measured 7.9 ms with windows, 6.3 without).
+    let overlap = filter.h * filter.w > 1;
+    if params.groups != 1 || params.dilation_w != 1 || !(single_row || whole_dwords) || !overlap {
+        return None;
+    }
+    let padded = input
+        .w
+        .checked_add(params.padding.left)?
+        .checked_add(params.padding.right)?;
+    // One segment of `WINDOW_PIXELS` output pixels reads `(S − 1)·stride_w + kw` columns.
+    let span = (WINDOW_PIXELS - 1)
+        .checked_mul(params.stride_w)?
+        .checked_add(filter.w)?;
+    let stride = padded.min(span).checked_mul(input.c)?.checked_add(64)?;
+    Some(RowWindows { stride })
+}
+
+/// Output pixels per row-window segment: the windows cover this many pixels at a time, so
+/// that with the packed weights they stay in L1 on wide rows (3×3 64→64 at 176 wide: whole-row
+/// windows took 34 KiB next to 36 KiB of weights and gained nothing).
+pub(crate) const WINDOW_PIXELS: usize = 32;

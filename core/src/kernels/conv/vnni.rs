@@ -99,14 +99,38 @@ pub(super) fn row<T: ConvOut>(
     epilogue: &Option<Epilogue>,
 ) -> usize {
     let Some(ep) = epilogue else { return 0 };
+    // The plan's scratch holds the portable path's two i16 patches (the u8 patches reuse
+    // them); the row windows, where the caller gave `window_bytes` more, come after it.
+    let head = plan.scratch_bytes.min(scratch.len());
+    let Some((scratch, tail)) = scratch.split_at_mut_checked(head) else {
+        return 0;
+    };
     let span = PIXELS * plan.params.groups * k_pad;
     let Some((patches, _)) = take_scratch::<u8>(scratch, span) else {
         return 0;
     };
+    let windows = windows_for::<T>(plan, ep, tail);
     // SAFETY: this module is compiled only under `cfg(vnni_conv)`, which core/build.rs sets only
     // when the whole build enables the features of the selected tile (avx512f, avx512bw and
     // avx512vnni for `vnni512`; avx2 and avxvnni for `vnni256`): the target CPU has them.
-    unsafe { row_quads(plan, input, b, oy, out_row, patches, k_pad, ep) }
+    unsafe { row_quads(plan, input, b, oy, out_row, patches, k_pad, ep, windows) }
+}
+
+/// The scratch for the broadcast tile's row windows and their stride, where the tile runs and
+/// the plan's geometry allows them (`super::row_windows`).
+#[allow(unused_variables)]
+fn windows_for<'s, T: ConvOut>(
+    plan: &Conv2dPlan<'_>,
+    ep: &Epilogue,
+    tail: &'s mut [u8],
+) -> Option<(&'s mut [u8], usize)> {
+    #[cfg(all(vnni512, not(feature = "single-rounding")))]
+    if ep.packed.ready && T::TYPE == super::ConvOutput::I8 && plan.output.w >= PIXELS {
+        let w = super::row_windows(plan.input, plan.filter, &plan.params)?;
+        let bytes = w.stride.checked_mul(plan.filter.h)?;
+        return tail.get_mut(..bytes).map(|t| (t, w.stride));
+    }
+    None
 }
 
 /// Runs the first `PIXELS · ⌊w / PIXELS⌋` pixels of output row (b, oy) through the VNNI tile
@@ -124,12 +148,41 @@ pub(super) fn row_quads<T: ConvOut>(
     patches: &mut [u8],
     k_pad: usize,
     ep: &Epilogue,
+    windows: Option<(&mut [u8], usize)>,
 ) -> usize {
     let (fs, os, p) = (plan.filter, plan.output, plan.params);
     let k = fs.h * fs.w * fs.c;
     let span = p.groups * k_pad;
     let per_group = (fs.n / p.groups.max(1)).max(1);
     let tiles = os.w / PIXELS;
+    #[cfg(all(vnni512, not(feature = "single-rounding")))]
+    if let Some((win, stride)) = windows {
+        // The broadcast tile reading each pixel's patch in place from the row windows.
+        // Segments of `WINDOW_PIXELS` output pixels (whole tiles): each builds the windows of
+        // the input columns it reads, then runs its tiles, whose pixels are at `ox − first`.
+        let per_segment = super::WINDOW_PIXELS / PIXELS;
+        for first_tile in (0..tiles).step_by(per_segment.max(1)) {
+            let count = per_segment.min(tiles - first_tile);
+            let first = PIXELS * first_tile;
+            let cols = (PIXELS * count - 1) * p.stride_w + fs.w;
+            build_windows(plan, input, b, oy, first * p.stride_w, cols, win, stride);
+            for t in first_tile..first_tile + count {
+                let out = part_mut(out_row, PIXELS * t * os.c, PIXELS * os.c);
+                let mut px = out.chunks_exact_mut(os.c.max(1));
+                let (Some(o0), Some(o1), Some(o2), Some(o3)) =
+                    (px.next(), px.next(), px.next(), px.next())
+                else {
+                    return PIXELS * t;
+                };
+                let mut outs = [o0, o1, o2, o3];
+                let ox = PIXELS * t - first;
+                packed::pixels_windows(plan, &ep.packed, win, stride, ox, &mut outs, ep);
+            }
+        }
+        return PIXELS * tiles;
+    }
+    #[cfg(not(all(vnni512, not(feature = "single-rounding"))))]
+    let _ = windows;
     for t in 0..tiles {
         for j in 0..PIXELS {
             gather_u8(
@@ -278,6 +331,49 @@ fn gather_u8(
     super::simd::gather_into(plan, input, b, oy, ox, patch, outside, flip_sign);
 }
 
+/// The row windows of output row (b, oy), padded input columns `x0 .. x0 + cols` (see
+/// `super::RowWindows`): kernel row `ky`'s input row as `x + 128` bytes from `ky·stride`, the
+/// columns in the padding and rows outside the input as `zp + 128`. (The slack past
+/// `cols·cin` is never multiplied by a non-zero weight, so it is left as it is.)
+#[cfg(all(vnni512, not(feature = "single-rounding")))]
+#[allow(clippy::too_many_arguments)]
+#[inline]
+fn build_windows(
+    plan: &Conv2dPlan<'_>,
+    input: &[i8],
+    b: usize,
+    oy: usize,
+    x0: usize,
+    cols: usize,
+    win: &mut [u8],
+    stride: usize,
+) {
+    let (is, fs, p) = (plan.input, plan.filter, plan.params);
+    let outside = (plan.input_zero_point + 128) as u8;
+    let c = is.c;
+    // The columns of the input proper: padded columns `left .. left + w`.
+    let (left, end) = (p.padding.left, p.padding.left + is.w);
+    // The window's columns inside the input: `lo .. hi`, with `x0 ≤ lo ≤ hi ≤ x0 + cols`
+    // (empty where the window lies in the padding; then `lo` may be below `left`, and the
+    // source offset saturates: nothing is read).
+    let lo = x0.max(left).min(x0 + cols);
+    let hi = (x0 + cols).min(end).max(lo);
+    for ky in 0..fs.h {
+        let buf = part_mut(win, ky * stride, cols * c);
+        let iy = (oy * p.stride_h + ky * p.dilation_h) as isize - p.padding.top as isize;
+        if iy < 0 || iy >= is.h as isize {
+            buf.fill(outside);
+            continue;
+        }
+        let (pad_left, rest) = buf.split_at_mut(((lo - x0) * c).min(buf.len()));
+        pad_left.fill(outside);
+        let (mid, pad_right) = rest.split_at_mut(((hi - lo) * c).min(rest.len()));
+        let src = is.offset(b, iy as usize, lo.saturating_sub(left), 0);
+        flip_sign(mid, part(input, src, (hi - lo) * c));
+        pad_right.fill(outside);
+    }
+}
+
 /// `dst[i] = src[i] + 128` as u8 (`x ^ 0x80`): 32 bytes per vector op (`wide`, AVX2 here), then
 /// 8 per u64 word, then bytes (kernel rows are `kw·cin` bytes: 144, 72, 9 on the shipped model,
 /// so most of a tail is words, not bytes).
@@ -409,6 +505,85 @@ mod packed {
         }
     }
 
+    /// All output channels of the four pixels from `ox0` of an output row, their patches read
+    /// in place from the row windows `win` (`stride` bytes per kernel row, see
+    /// `conv::RowWindows`): per block pass, kernel row `ky` of pixel `j` is the run of
+    /// `⌈kw·cin/4⌉` dwords at `ky·stride + (ox0 + j)·stride_w·cin`, against weight dwords from
+    /// `ky·⌈kw·cin/4⌉` — the im2col patch's dwords exactly, because kernel rows are whole
+    /// dwords (or there is one); a last partial dword's extra bytes meet zero weights.
+    #[inline]
+    #[target_feature(enable = "avx512f,avx512bw,avx512vnni")]
+    pub fn pixels_windows<T: ConvOut>(
+        plan: &Conv2dPlan<'_>,
+        w: &Weights,
+        win: &[u8],
+        stride: usize,
+        ox0: usize,
+        outs: &mut [&mut [T]; PIXELS],
+        ep: &Epilogue,
+    ) {
+        let mut b0 = 0;
+        while b0 < w.blocks {
+            match w.blocks - b0 {
+                1 => finish(
+                    plan,
+                    outs,
+                    b0,
+                    &window_pass::<1>(plan, w, win, stride, ox0, b0),
+                    ep,
+                ),
+                2 => finish(
+                    plan,
+                    outs,
+                    b0,
+                    &window_pass::<2>(plan, w, win, stride, ox0, b0),
+                    ep,
+                ),
+                3 => finish(
+                    plan,
+                    outs,
+                    b0,
+                    &window_pass::<3>(plan, w, win, stride, ox0, b0),
+                    ep,
+                ),
+                _ => finish(
+                    plan,
+                    outs,
+                    b0,
+                    &window_pass::<4>(plan, w, win, stride, ox0, b0),
+                    ep,
+                ),
+            }
+            b0 += 4;
+        }
+    }
+
+    /// Blocks `b0 .. b0 + B` of the four pixels from `ox0`, over every kernel row's window
+    /// (accumulators passed by value, so they stay in registers).
+    #[inline]
+    #[target_feature(enable = "avx512f,avx512bw,avx512vnni")]
+    fn window_pass<const B: usize>(
+        plan: &Conv2dPlan<'_>,
+        w: &Weights,
+        win: &[u8],
+        stride: usize,
+        ox0: usize,
+        b0: usize,
+    ) -> [[__m512i; B]; PIXELS] {
+        let (fs, p) = (plan.filter, plan.params);
+        let r4 = (fs.w * fs.c).div_ceil(4);
+        let step = p.stride_w * fs.c;
+        let mut acc = [[_mm512_setzero_si512(); B]; PIXELS];
+        for ky in 0..fs.h {
+            let src: [&[u8]; PIXELS] = core::array::from_fn(|j| {
+                let at = ky * stride + (ox0 + j) * step;
+                win.get(at..at + 4 * r4).unwrap_or(&[])
+            });
+            acc = kernel_into::<B>(acc, w, src, b0, ky * r4, r4);
+        }
+        acc
+    }
+
     /// `acc[p][b]`: blocks `b0 .. b0 + B` of pixel `p`, sixteen channels each.
     #[inline]
     #[target_feature(enable = "avx512f,avx512bw,avx512vnni")]
@@ -417,7 +592,28 @@ mod packed {
         patches: [&[u8]; PIXELS],
         b0: usize,
     ) -> [[__m512i; B]; PIXELS] {
-        let mut acc = [[_mm512_setzero_si512(); B]; PIXELS];
+        kernel_into::<B>(
+            [[_mm512_setzero_si512(); B]; PIXELS],
+            w,
+            patches,
+            b0,
+            0,
+            w.k4,
+        )
+    }
+
+    /// `acc[p][b]` plus the products of pixel `p`'s patch dwords (`patches[p]`,
+    /// up to `n`) with weight dwords `kd0 .. kd0 + n` of blocks `b0 .. b0 + B`.
+    #[inline]
+    #[target_feature(enable = "avx512f,avx512bw,avx512vnni")]
+    fn kernel_into<const B: usize>(
+        mut acc: [[__m512i; B]; PIXELS],
+        w: &Weights,
+        patches: [&[u8]; PIXELS],
+        b0: usize,
+        kd0: usize,
+        n: usize,
+    ) -> [[__m512i; B]; PIXELS] {
         let k4 = w.k4;
         // Each pixel's patch as dwords and each block's weight rows as 64-byte chunks, all cut
         // to one length `n` up front: the loop below then has no bounds checks or branches, and
@@ -426,14 +622,15 @@ mod packed {
         // competes with `vpdpbusd` for port 5).
         let [p0, p1, p2, p3] = patches.map(|p| p.as_chunks::<4>().0);
         let (chunks, _) = w.bytes.as_chunks::<64>();
+        let n = n.min(k4.saturating_sub(kd0));
         let rows: [&[[u8; 64]]; B] = core::array::from_fn(|b| {
-            let at = (b0 + b) * k4;
-            chunks.get(at..at + k4).unwrap_or(&[])
+            let at = (b0 + b) * k4 + kd0;
+            chunks.get(at..at + n).unwrap_or(&[])
         });
         let n = [p0.len(), p1.len(), p2.len(), p3.len()]
             .into_iter()
             .chain(rows.iter().map(|r| r.len()))
-            .fold(k4, usize::min);
+            .fold(n, usize::min);
         // n ≤ every length: these cuts cannot fail (and let LLVM drop the indexing checks).
         let (p0, p1, p2, p3) = (&p0[..n], &p1[..n], &p2[..n], &p3[..n]);
         let rows = rows.map(|r| &r[..n]);
