@@ -17,6 +17,10 @@
 //! is truncated to its top 31 bits (relative error < 2^−30) for `GetReciprocal` — a Q16.15 sum
 //! like the int8 path's would lose up to 2^−16 per element — and each output is
 //! `RoundingDivideByPOT(SRDHM(1/sum, e), bits_over_unit + 15)`, clamped to 0..=65535.
+//!
+//! Score rows' differences are integers in `diff_min..=0`, so a caller with the scratch may look
+//! their exponentials up instead (`simd::ExpTable`: entry `i` is exactly the reference's
+//! `exp(scaled_score_diff(−i))`, filled as far as the rows reach); same numbers, no new rule.
 
 #[cfg(all(target_arch = "x86_64", target_feature = "avx512f"))]
 #[allow(unsafe_code)]
