@@ -109,7 +109,7 @@ pub(super) fn row<T: ConvOut>(
     let Some((patches, _)) = take_scratch::<u8>(scratch, span) else {
         return 0;
     };
-    let windows = windows_for::<T>(plan, ep, tail);
+    let windows = windows_for(plan, ep, tail, T::TYPE == super::ConvOutput::I8);
     // SAFETY: this module is compiled only under `cfg(vnni_conv)`, which core/build.rs sets only
     // when the whole build enables the features of the selected tile (avx512f, avx512bw and
     // avx512vnni for `vnni512`; avx2 and avxvnni for `vnni256`): the target CPU has them.
@@ -119,13 +119,14 @@ pub(super) fn row<T: ConvOut>(
 /// The scratch for the broadcast tile's row windows and their stride, where the tile runs and
 /// the plan's geometry allows them (`super::row_windows`).
 #[allow(unused_variables)]
-fn windows_for<'s, T: ConvOut>(
+fn windows_for<'s>(
     plan: &Conv2dPlan<'_>,
     ep: &Epilogue,
     tail: &'s mut [u8],
+    int8_out: bool,
 ) -> Option<(&'s mut [u8], usize)> {
     #[cfg(all(vnni512, not(feature = "single-rounding")))]
-    if ep.packed.ready && T::TYPE == super::ConvOutput::I8 && plan.output.w >= PIXELS {
+    if ep.packed.ready && int8_out && plan.output.w >= PIXELS {
         let w = super::row_windows(plan.input, plan.filter, &plan.params)?;
         let bytes = w.stride.checked_mul(plan.filter.h)?;
         return tail.get_mut(..bytes).map(|t| (t, w.stride));
