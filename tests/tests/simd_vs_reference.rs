@@ -610,14 +610,14 @@ fn conv_fast_path_edges_equal_reference() {
         (12, 96, 16, 2, 3),
         (5, 130, 9, 1, 1),
         (4, 1, 3, 1, 5),
-        // The AVX-512 broadcast tile (one group, packed weights within 64 KiB; the rows above
+        // The AVX-512 broadcast tile (one group, packed weights within 128 KiB; the rows above
         // give it partial last blocks of 6, 1 and 5 channels): k a multiple of 4 and not, one
-        // and several passes of four blocks, and packed weights at the 64 KiB limit (k = 252,
-        // 256 channels: 64 512 bytes) and just past it (k = 261: the four-channel tile).
+        // and several passes of four blocks, and packed weights at the 128 KiB limit (k = 504,
+        // 256 channels: 129 024 bytes) and just past it (k = 513: the four-channel tile).
         (9, 40, 32, 1, 3),
         (6, 13, 48, 1, 3),
-        (5, 28, 256, 1, 3),
-        (5, 29, 256, 1, 3),
+        (5, 56, 256, 1, 3),
+        (5, 57, 256, 1, 3),
     ] {
         for zp in [-128, -1, 0, 127] {
             let input = Shape4::new(2, 3, w, cin);

@@ -17,7 +17,7 @@
 //! wrapping arithmetic is exact.
 //!
 //! Two micro-kernels, both four output pixels wide:
-//! - the **broadcast tile** (AVX-512, one group, int8 out, packed weights within 64 KiB;
+//! - the **broadcast tile** (AVX-512, one group, int8 out, packed weights within 128 KiB;
 //!   [`packed`]): weights packed once per call, one `vpdpbusd` of a pixel's broadcast patch
 //!   dword advances sixteen channels, no horizontal reduction;
 //! - the **four-channel tile** otherwise: 16 accumulators (4 pixels × 4 channels), four patch
@@ -34,7 +34,8 @@ use super::{Conv2dPlan, ConvOut};
 use crate::kernels::simd_util::{chunk_at, part, part_mut, take_scratch};
 
 /// Largest output channel count this path takes: the epilogue tables live on the stack (12 KiB,
-/// plus 64 KiB of packed weights on AVX-512 builds).
+/// plus 128 KiB of packed weights on AVX-512 builds: the 3×3 96→96 camera convs' 83 KiB fit, which
+/// took the shipped model's node 11 from 1.31 to 1.05 ms).
 pub(super) const MAX_CHANNELS: usize = 1024;
 
 /// Pixels per micro-kernel tile.
@@ -443,7 +444,7 @@ mod packed {
     use core::arch::x86_64::*;
 
     /// Bytes of packed weights a call may hold (on the stack, inside the epilogue tables).
-    pub const BYTES: usize = 64 * 1024;
+    pub const BYTES: usize = 128 * 1024;
 
     /// Packed weights of one call.
     pub struct Weights {
