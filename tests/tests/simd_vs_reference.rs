@@ -666,12 +666,12 @@ fn conv_fast_path_edges_equal_reference() {
 }
 
 /// The AVX-512 broadcast tile reading patches in place from row windows (one group, no
-/// horizontal dilation, kernel rows of whole dwords or a single kernel row, not 1×1): rows of
-/// several 32-pixel window segments with a partial last one and a pixel tail, stride 2,
-/// vertical dilation, a single kernel row of 9 bytes (no whole dwords), 5×5, and padding so
-/// wide that whole segments lie outside the input, at the extreme zero points; with the
-/// windows' optional scratch and at the plan's minimum. Every build runs it (the windows are
-/// AVX-512 only; elsewhere the same cases test the gather).
+/// horizontal dilation, not 1×1): rows of several 32-pixel window segments with a partial last
+/// one and a pixel tail, stride 2, vertical dilation, a single kernel row of 9 bytes (no whole
+/// dwords), several rows of 9 and 15 bytes (padded to whole dwords in the packed weights), 5×5,
+/// and padding so wide that whole segments lie outside the input, at the extreme zero points;
+/// with the windows' optional scratch and at the plan's minimum. Every build runs it (the
+/// windows are AVX-512 only; elsewhere the same cases test the gather).
 #[test]
 fn conv_row_windows_equal_reference() {
     let mut cases = 0;
@@ -684,6 +684,10 @@ fn conv_row_windows_equal_reference() {
         (3, 4, 16, 3, 3, 1, 1, [1, 1, 1, 70]),
         (50, 12, 33, 5, 5, 1, 1, [2, 2, 2, 2]),
         (36, 4, 8, 3, 4, 1, 1, [1, 1, 40, 0]),
+        // Kernel rows that are not whole dwords (padded in the packed weights): the shipped
+        // model's first conv (3 channels, 3×3, stride 2) and 15-byte rows.
+        (96, 3, 24, 3, 3, 2, 1, [1, 1, 1, 1]),
+        (30, 5, 16, 3, 3, 1, 1, [1, 1, 1, 1]),
     ] {
         for zp in [-128, 0, 127] {
             let input = Shape4::new(2, 7, w, cin);
@@ -736,7 +740,7 @@ fn conv_row_windows_equal_reference() {
             cases += 1;
         }
     }
-    assert_eq!(cases, 21);
+    assert_eq!(cases, 27);
 }
 
 /// The fully connected entry (`fully_connected::eval`), which VNNI builds route through the 1×1

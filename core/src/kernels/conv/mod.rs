@@ -342,10 +342,10 @@ pub fn eval(
 /// padding written out (`zp + 128`) and 64 bytes of slack: [`RowWindows::stride`] bytes per
 /// kernel row. From them the AVX-512 broadcast tile reads every pixel's patch dwords in place
 /// (pixel `ox`, kernel row `ky`: `kw·cin` contiguous bytes from `ox·stride_w·cin`), instead of
-/// gathering a patch per pixel. That needs one group, no horizontal dilation, and kernel rows
-/// of whole dwords (`kw·cin` a multiple of 4) unless there is one kernel row, so that no
-/// weight dword spans two rows; and it pays only where neighbouring pixels' patches overlap
-/// (not 1×1); `None` otherwise.
+/// gathering a patch per pixel. That needs one group and no horizontal dilation, and pays only
+/// where neighbouring pixels' patches overlap (not 1×1); `None` otherwise. Kernel rows that are
+/// not whole dwords (`kw·cin` not a multiple of 4) are padded to them in the packed weights, so
+/// that no weight dword spans two rows.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub(crate) struct RowWindows {
     /// Bytes per kernel row's window: the columns one segment of [`WINDOW_PIXELS`] output
@@ -358,12 +358,10 @@ pub(crate) fn row_windows(
     filter: Shape4,
     params: &Conv2dParams,
 ) -> Option<RowWindows> {
-    let single_row = filter.h == 1;
-    let whole_dwords = (filter.w * filter.c).is_multiple_of(4);
     // A 1×1 conv's patches do not overlap: the window is the same bytes as its patches, in a
     // larger working set (1×1 256→256 at 128×128 measured 7.9 ms with windows, 6.3 without).
     let overlap = filter.h * filter.w > 1;
-    if params.groups != 1 || params.dilation_w != 1 || !(single_row || whole_dwords) || !overlap {
+    if params.groups != 1 || params.dilation_w != 1 || !overlap {
         return None;
     }
     let padded = input

@@ -104,7 +104,16 @@ fn grouped<T: ConvOut>(
     let span = p.groups * k_pad;
     // The VNNI tile's epilogue tables (builds with `cfg(vnni_conv)` only), once per call.
     #[cfg(vnni_conv)]
-    let epilogue = super::vnni::prepare(plan, k);
+    let epilogue = {
+        // Whether the broadcast tile may read its patches from row windows: the caller gave
+        // the windows' optional scratch, and the output is int8 rows of whole tiles.
+        let windows = plan.window_bytes > 0
+            && have >= plan.scratch_bytes.saturating_add(plan.window_bytes)
+            && T::TYPE == super::ConvOutput::I8
+            && os.w >= super::vnni::PIXELS
+            && !cfg!(feature = "single-rounding");
+        super::vnni::prepare(plan, k, windows)
+    };
     // One output row of pixels at a time: the VNNI tile (when built) takes pixel quads, then
     // pixel pairs, then the odd last pixel. Patch positions past `k` are never read, so the
     // scratch needs no clearing and the two paths can share it.

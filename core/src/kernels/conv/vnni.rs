@@ -59,7 +59,10 @@ pub(super) struct Epilogue {
 
 /// The epilogue tables of a call (`k` weights per row); `None` (the tile does not run) past
 /// [`MAX_CHANNELS`] output channels.
-pub(super) fn prepare(plan: &Conv2dPlan<'_>, k: usize) -> Option<Epilogue> {
+/// `windows`: the call may read the broadcast tile's patches from row windows (the caller has
+/// their scratch; see `simd::grouped`).
+#[cfg_attr(not(vnni512), allow(unused_variables))]
+pub(super) fn prepare(plan: &Conv2dPlan<'_>, k: usize, windows: bool) -> Option<Epilogue> {
     if plan.filter.n > MAX_CHANNELS {
         return None;
     }
@@ -69,7 +72,7 @@ pub(super) fn prepare(plan: &Conv2dPlan<'_>, k: usize) -> Option<Epilogue> {
         mult: [0; MAX_CHANNELS],
         shift: [0; MAX_CHANNELS],
         #[cfg(vnni512)]
-        packed: packed::Weights::new(plan, k),
+        packed: packed::Weights::new(plan, k, windows),
     };
     let rows = plan.weights.chunks_exact(k.max(1)).take(plan.filter.n);
     for (c, row) in rows.enumerate() {
@@ -127,7 +130,7 @@ fn windows_for<'s>(
     int8_out: bool,
 ) -> Option<(&'s mut [u8], usize)> {
     #[cfg(all(vnni512, not(feature = "single-rounding")))]
-    if ep.packed.ready && int8_out && plan.output.w >= PIXELS {
+    if ep.packed.windows && int8_out && plan.output.w >= PIXELS {
         let w = super::row_windows(plan.input, plan.filter, &plan.params)?;
         let bytes = w.stride.checked_mul(plan.filter.h)?;
         return tail.get_mut(..bytes).map(|t| (t, w.stride));
@@ -204,7 +207,8 @@ pub(super) fn row_quads<T: ConvOut>(
         };
         let mut outs = [o0, o1, o2, o3];
         #[cfg(all(vnni512, not(feature = "single-rounding")))]
-        if ep.packed.ready && T::TYPE == super::ConvOutput::I8 {
+        // (Weights packed with padded kernel rows are for the windows only.)
+        if ep.packed.ready && !ep.packed.rows_padded && T::TYPE == super::ConvOutput::I8 {
             let pg: [&[u8]; PIXELS] = core::array::from_fn(|j| part(patches, j * span, k_pad));
             packed::pixels(plan, &ep.packed, pg, &mut outs, ep);
             continue;
@@ -455,16 +459,35 @@ mod packed {
         blocks: usize,
         /// Packed (the layout fits and the plan has one group).
         pub ready: bool,
+        /// The call reads its patches from row windows (`conv::RowWindows`).
+        pub windows: bool,
+        /// Each kernel row padded to whole dwords (`⌈kw·cin/4⌉`, zero weights in the padding),
+        /// for the windows, where `kw·cin` is not a multiple of 4 and there are several rows:
+        /// a row window's dwords then line up with the weights' (k = 27 first conv: 9-byte rows
+        /// as 12). The im2col patches do not fit this layout.
+        pub rows_padded: bool,
     }
 
     impl Weights {
-        pub fn new(plan: &Conv2dPlan<'_>, k: usize) -> Self {
-            let (k4, blocks) = (k.div_ceil(4), plan.filter.n.div_ceil(16));
+        pub fn new(plan: &Conv2dPlan<'_>, k: usize, windows: bool) -> Self {
+            let fs = plan.filter;
+            let row = fs.w * fs.c;
+            let windows =
+                windows && super::super::row_windows(plan.input, fs, &plan.params).is_some();
+            let rows_padded = windows && fs.h > 1 && !row.is_multiple_of(4);
+            let k4 = if rows_padded {
+                fs.h * row.div_ceil(4)
+            } else {
+                k.div_ceil(4)
+            };
+            let blocks = fs.n.div_ceil(16);
             let mut w = Weights {
                 bytes: [0; BYTES],
                 k4,
                 blocks,
                 ready: false,
+                windows: false,
+                rows_padded,
             };
             // A partial last block leaves lanes idle, but since the tile's loop lost its bounds
             // checks the broadcast tile is faster even so: 3×3 24→24 at 48×88 (one block and
@@ -472,15 +495,24 @@ mod packed {
             if plan.params.groups != 1 || k4 * 64 * blocks > BYTES || k == 0 {
                 return w;
             }
-            for (co, row) in plan.weights.chunks_exact(k).enumerate() {
-                for (i, &x) in row.iter().enumerate() {
-                    let at = ((co / 16) * k4 + i / 4) * 64 + (co % 16) * 4 + i % 4;
+            let row_bytes = 4 * row.div_ceil(4);
+            for (co, weights) in plan.weights.chunks_exact(k).enumerate() {
+                for (i, &x) in weights.iter().enumerate() {
+                    // Byte `i` of the weight row, at `ky·row_bytes + (i mod row)` when rows are
+                    // padded.
+                    let pos = if rows_padded {
+                        (i / row.max(1)) * row_bytes + i % row.max(1)
+                    } else {
+                        i
+                    };
+                    let at = ((co / 16) * k4 + pos / 4) * 64 + (co % 16) * 4 + pos % 4;
                     if let Some(d) = w.bytes.get_mut(at) {
                         *d = x as u8;
                     }
                 }
             }
             w.ready = true;
+            w.windows = windows;
             w
         }
     }
