@@ -89,22 +89,57 @@ fn reciprocal<T: Copy + Into<i64>>(plan: &SoftmaxPlan, x: &[T], max: i64) -> (i3
     }
 }
 
-fn row_i8(plan: &SoftmaxPlan, x: &[i8], out: &mut [i8]) {
-    let max = *x.iter().max().unwrap_or(&0) as i64;
-    let (scale, bits) = reciprocal(plan, x, max);
+/// An int8 plan's exponentials of every difference `x − max ∈ −255..=0`: TFLite's int8 rows
+/// take at most 256 distinct differences, so each is computed once per call (by the same
+/// lanes) and the rows look them up. Entry `i` is the reference's `exp(scaled_diff(−i))`, 0
+/// where `−i < diff_min` (a dropped element then adds 0 to the sum and outputs −128, exactly
+/// as the reference's skip does: `RDBP(SRDHM(scale, 0), ·) − 128 = −128`), and `acc[i]` its
+/// Q12.19 summand `Rescale<12>`.
+struct Int8Exps {
+    exp: [i32; 256],
+    acc: [i32; 256],
+}
+
+impl Int8Exps {
+    fn new(plan: &SoftmaxPlan) -> Self {
+        let mut t = Int8Exps {
+            exp: [0; 256],
+            acc: [0; 256],
+        };
+        let (e8, _) = t.exp.as_chunks_mut::<8>();
+        let (a8, _) = t.acc.as_chunks_mut::<8>();
+        for (j, (e, a)) in e8.iter_mut().zip(a8).enumerate() {
+            let d: [i64; 8] = core::array::from_fn(|l| -((8 * j + l) as i64));
+            let (s, keep) = scaled(plan, d);
+            let v = exp_x8(s) & keep;
+            *e = v.to_array();
+            *a = rdbp(v, INT8_ACCUMULATION_BITS).to_array();
+        }
+        t
+    }
+}
+
+fn row_i8(exps: &Int8Exps, x: &[i8], out: &mut [i8]) {
+    let max = *x.iter().max().unwrap_or(&0) as i32;
+    // `max − v ∈ 0..=255` for every element of the row (the mask only restates it). The Q12.19
+    // sum wraps as the reference's does; wrapping sums do not depend on their order.
+    let at = |v: i8| ((max - v as i32) & 255) as usize;
+    let sum = x.iter().fold(0i32, |s, &v| s.wrapping_add(exps.acc[at(v)]));
+    let (scale, bits) = get_reciprocal(sum, INT8_ACCUMULATION_BITS);
     let exponent = bits + 31 - 8;
     if exponent > 31 {
         // See `SoftmaxPlan::output`: every probability is below 1/512.
         out.fill(-128);
         return;
     }
-    for (j, o) in out.chunks_mut(8).enumerate() {
-        let (s, keep) = scaled(plan, diffs(x, 8 * j, max));
-        let p = rdbp(srdhm(i32x8::splat(scale), exp_x8(s)), exponent) - i32x8::splat(128);
-        let p = keep
-            .blend(p, i32x8::splat(-128))
-            .max(i32x8::splat(-128))
-            .min(i32x8::splat(127));
+    let scale = i32x8::splat(scale);
+    for (o, c) in out.chunks_mut(8).zip(x.chunks(8)) {
+        let mut e = [0i32; 8];
+        for (e, &v) in e.iter_mut().zip(c) {
+            *e = exps.exp[at(v)];
+        }
+        let p = rdbp(srdhm(scale, i32x8::from(e)), exponent) - i32x8::splat(128);
+        let p = p.max(i32x8::splat(-128)).min(i32x8::splat(127));
         for (d, &v) in o.iter_mut().zip(&p.to_array()) {
             *d = v as i8;
         }
@@ -134,8 +169,9 @@ pub fn eval(plan: &SoftmaxPlan, input: &[i8], output: &mut [i8]) -> Result<()> {
     check_io(plan, SoftmaxInput::Int8, input.len(), output.len())?;
     // `max(1)`: the plan has depth ≥ 1; a chunk size the optimizer sees is non-zero.
     let d = plan.depth.max(1);
+    let exps = Int8Exps::new(plan);
     for (x, y) in input.chunks_exact(d).zip(output.chunks_exact_mut(d)) {
-        row_i8(plan, x, y);
+        row_i8(&exps, x, y);
     }
     Ok(())
 }
