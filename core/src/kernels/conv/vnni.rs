@@ -705,8 +705,19 @@ mod packed {
                 let y = requantize(_mm512_add_epi32(a[b], bias), m, s, zp, lo, hi);
                 let bytes: [i8; 16] = bytemuck::cast(_mm512_cvtepi32_epi8(y));
                 let o: &mut [i8] = bytemuck::try_cast_slice_mut(o).unwrap_or(&mut []);
-                if let (Some(d), Some(v)) = (o.get_mut(co..co + n), bytes.get(..n)) {
-                    d.copy_from_slice(v);
+                // A whole block is one 16-byte store; a partial one byte by byte (a
+                // variable-length `copy_from_slice` was a `memmove` call, 7 % of the 3×3
+                // 24→24 samples).
+                match o
+                    .get_mut(co..co + 16)
+                    .and_then(|d| <&mut [i8; 16]>::try_from(d).ok())
+                {
+                    Some(d) if n == 16 => *d = bytes,
+                    _ => {
+                        for (d, &v) in o.iter_mut().skip(co).zip(&bytes).take(n) {
+                            *d = v;
+                        }
+                    }
                 }
             }
         }
