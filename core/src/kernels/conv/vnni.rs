@@ -138,8 +138,9 @@ fn windows_for<'s>(
     None
 }
 
-/// Runs the first `PIXELS · ⌊w / PIXELS⌋` pixels of output row (b, oy) through the VNNI tile
-/// and returns how many pixels it wrote. `patches` holds `PIXELS` u8 patches of `span` bytes
+/// Runs output row (b, oy) through the VNNI tile, the last tile overlapping where the width is
+/// not a multiple of `PIXELS`, and returns how many pixels it wrote (the whole row, or 0 when
+/// it is narrower than a tile). `patches` holds `PIXELS` u8 patches of `span` bytes
 /// (every group's taps, each group padded to `k_pad`).
 #[allow(clippy::too_many_arguments)]
 #[cfg_attr(vnni512, target_feature(enable = "avx512f,avx512bw,avx512vnni"))]
@@ -160,50 +161,59 @@ pub(super) fn row_quads<T: ConvOut>(
     let span = p.groups * k_pad;
     let per_group = (fs.n / p.groups.max(1)).max(1);
     let tiles = os.w / PIXELS;
+    // A row whose width is not a multiple of four ends with one more tile over its last four
+    // pixels, overlapping the previous tile: those pixels are computed twice, to the same
+    // bytes, instead of a slower path for the tail (a 22-wide row had 2 of its 22 pixels on the
+    // portable i16 path, an 11-wide one 3 of 11).
+    let tail = (os.w % PIXELS != 0 && os.w >= PIXELS).then(|| os.w - PIXELS);
+    let done = if tiles == 0 { 0 } else { os.w };
     #[cfg(all(vnni512, not(feature = "single-rounding")))]
     if let Some((win, stride)) = windows {
         // The broadcast tile reading each pixel's patch in place from the row windows.
-        // Segments of `WINDOW_PIXELS` output pixels (whole tiles): each builds the windows of
-        // the input columns it reads, then runs its tiles, whose pixels are at `ox − first`.
-        let per_segment = super::WINDOW_PIXELS / PIXELS;
-        for first_tile in (0..tiles).step_by(per_segment.max(1)) {
-            let count = per_segment.min(tiles - first_tile);
-            let first = PIXELS * first_tile;
+        // Segments of up to `WINDOW_PIXELS` output pixels (whole tiles, and the overlapping
+        // last tile as its own): each builds the windows of the input columns it reads, then
+        // runs its tiles, whose pixels are at `ox − first`.
+        let per_segment = (super::WINDOW_PIXELS / PIXELS).max(1);
+        let segments = (0..tiles)
+            .step_by(per_segment)
+            .map(|t| (PIXELS * t, per_segment.min(tiles - t)))
+            .chain(tail.map(|first| (first, 1)));
+        for (first, count) in segments {
             let cols = (PIXELS * count - 1) * p.stride_w + fs.w;
             build_windows(plan, input, b, oy, first * p.stride_w, cols, win, stride);
-            for t in first_tile..first_tile + count {
-                let out = part_mut(out_row, PIXELS * t * os.c, PIXELS * os.c);
+            for i in 0..count {
+                let out = part_mut(out_row, (first + PIXELS * i) * os.c, PIXELS * os.c);
                 let mut px = out.chunks_exact_mut(os.c.max(1));
                 let (Some(o0), Some(o1), Some(o2), Some(o3)) =
                     (px.next(), px.next(), px.next(), px.next())
                 else {
-                    return PIXELS * t;
+                    return first + PIXELS * i;
                 };
                 let mut outs = [o0, o1, o2, o3];
-                let ox = PIXELS * t - first;
+                let ox = PIXELS * i;
                 packed::pixels_windows(plan, &ep.packed, win, stride, ox, &mut outs, ep);
             }
         }
-        return PIXELS * tiles;
+        return done;
     }
     #[cfg(not(all(vnni512, not(feature = "single-rounding"))))]
     let _ = windows;
-    for t in 0..tiles {
+    for first in (0..tiles).map(|t| PIXELS * t).chain(tail) {
         for j in 0..PIXELS {
             gather_u8(
                 plan,
                 input,
                 b,
                 oy,
-                PIXELS * t + j,
+                first + j,
                 part_mut(patches, j * span, span),
             );
         }
-        let out = part_mut(out_row, PIXELS * t * os.c, PIXELS * os.c);
+        let out = part_mut(out_row, first * os.c, PIXELS * os.c);
         let mut px = out.chunks_exact_mut(os.c.max(1));
         let (Some(o0), Some(o1), Some(o2), Some(o3)) = (px.next(), px.next(), px.next(), px.next())
         else {
-            return PIXELS * t;
+            return first;
         };
         let mut outs = [o0, o1, o2, o3];
         #[cfg(all(vnni512, not(feature = "single-rounding")))]
@@ -237,7 +247,7 @@ pub(super) fn row_quads<T: ConvOut>(
             }
         }
     }
-    PIXELS * tiles
+    done
 }
 
 /// Corrects, biases and requantizes `acc[pixel][r]` into channel `co + r` of each pixel from
