@@ -594,6 +594,46 @@ fn noise(n: usize, seed: u64) -> Vec<i8> {
         .collect()
 }
 
+/// One conv case of the edge tests below: seeded noise input and weights, a bias and a
+/// per-channel requantization that leave most outputs unclamped, the reference against the
+/// fast path at each of `scratch` (garbage-filled scratch sizes, from the plan).
+fn check_conv_case(
+    params: conv::Conv2dParams,
+    input: Shape4,
+    filter: Shape4,
+    zp: i32,
+    scratch: impl Fn(&conv::Conv2dPlan<'_>) -> Vec<usize>,
+    what: &str,
+) {
+    let cout = filter.n;
+    let seed = (input.w * 1000 + input.c * 10 + cout) as u64 * 256 + (zp + 128) as u64;
+    let x = noise(input.n * input.h * input.w * input.c, seed);
+    let wts = noise(filter.n * filter.h * filter.w * filter.c, seed + 1);
+    let bias: Vec<i32> = (0..cout as i32).map(|c| c * 997 - 20_000).collect();
+    let mult: Vec<i32> = (0..cout as i32).map(|c| (1 << 30) + c * 12_345).collect();
+    let shift: Vec<i32> = (0..cout as i32).map(|c| -8 - c % 5).collect();
+    let rq = Requant {
+        multipliers: &mult,
+        shifts: &shift,
+        output_zero_point: -5,
+        act_min: -128,
+        act_max: 127,
+    };
+    let plan = conv::Conv2dPlan::new(params, input, zp, filter, &wts, Some(&bias), rq).unwrap();
+    let o = plan.output;
+    let n = o.n * o.h * o.w * o.c;
+    let mut a = vec![0i8; n];
+    conv::reference::eval(&plan, &x, &mut a).unwrap();
+    for bytes in scratch(&plan) {
+        // Garbage in the scratch: no path may depend on its contents.
+        let (mut b, mut sc) = (vec![1i8; n], vec![0x5Au8; bytes]);
+        conv::simd::eval(&plan, &x, &mut b, &mut sc).unwrap();
+        assert_eq!(a, b, "{what}, zp {zp}, scratch {bytes}");
+    }
+    // The outputs are not all clamped: the case exercises the arithmetic.
+    assert!(a.iter().any(|&v| v != -128 && v != 127), "{what}");
+}
+
 /// The shapes the random cases rarely reach, on whatever fast path the build has (the portable
 /// `wide` path, or the AVX-512 VNNI tile under `-C target-cpu=native`): output rows of 4k, 4k + 1,
 /// 4k + 2 and 4k + 3 pixels (quads plus the pair / single remainder), rows of k = 64·m and
@@ -620,8 +660,6 @@ fn conv_fast_path_edges_equal_reference() {
         (5, 57, 256, 1, 3),
     ] {
         for zp in [-128, -1, 0, 127] {
-            let input = Shape4::new(2, 3, w, cin);
-            let filter = Shape4::new(cout, k, k, cin / groups);
             let params = conv::Conv2dParams {
                 padding: Padding {
                     top: k / 2,
@@ -632,33 +670,14 @@ fn conv_fast_path_edges_equal_reference() {
                 groups,
                 ..conv::Conv2dParams::default()
             };
-            let seed = (w * 1000 + cin * 10 + cout) as u64 * 256 + (zp + 128) as u64;
-            let x = noise(input.n * input.h * input.w * input.c, seed);
-            let wts = noise(filter.n * filter.h * filter.w * filter.c, seed + 1);
-            let bias: Vec<i32> = (0..cout as i32).map(|c| c * 997 - 20_000).collect();
-            let mult: Vec<i32> = (0..cout as i32).map(|c| (1 << 30) + c * 12_345).collect();
-            let shift: Vec<i32> = (0..cout as i32).map(|c| -8 - c % 5).collect();
-            let rq = Requant {
-                multipliers: &mult,
-                shifts: &shift,
-                output_zero_point: -5,
-                act_min: -128,
-                act_max: 127,
-            };
-            let plan =
-                conv::Conv2dPlan::new(params, input, zp, filter, &wts, Some(&bias), rq).unwrap();
-            let o = plan.output;
-            let n = o.n * o.h * o.w * o.c;
-            let (mut a, mut b) = (vec![0i8; n], vec![1i8; n]);
-            let mut scratch = vec![0u8; plan.scratch_bytes];
-            conv::reference::eval(&plan, &x, &mut a).unwrap();
-            conv::simd::eval(&plan, &x, &mut b, &mut scratch).unwrap();
-            assert_eq!(
-                a, b,
-                "w {w}, cin {cin}, cout {cout}, groups {groups}, k {k}, zp {zp}"
+            check_conv_case(
+                params,
+                Shape4::new(2, 3, w, cin),
+                Shape4::new(cout, k, k, cin / groups),
+                zp,
+                |plan| vec![plan.scratch_bytes],
+                &format!("w {w}, cin {cin}, cout {cout}, groups {groups}, k {k}"),
             );
-            // The outputs are not all clamped: the case exercises the arithmetic.
-            assert!(a.iter().any(|&v| v != -128 && v != 127));
             cases += 1;
         }
     }
@@ -690,8 +709,6 @@ fn conv_row_windows_equal_reference() {
         (30, 5, 16, 3, 3, 1, 1, [1, 1, 1, 1]),
     ] {
         for zp in [-128, 0, 127] {
-            let input = Shape4::new(2, 7, w, cin);
-            let filter = Shape4::new(cout, kh, kw, cin);
             let params = conv::Conv2dParams {
                 stride_h: stride,
                 stride_w: stride,
@@ -704,39 +721,19 @@ fn conv_row_windows_equal_reference() {
                 },
                 ..conv::Conv2dParams::default()
             };
-            let seed = (w * 1000 + cin * 10 + cout) as u64 * 256 + (zp + 128) as u64;
-            let x = noise(input.n * input.h * input.w * input.c, seed);
-            let wts = noise(filter.n * filter.h * filter.w * filter.c, seed + 1);
-            let bias: Vec<i32> = (0..cout as i32).map(|c| c * 997 - 20_000).collect();
-            let mult: Vec<i32> = (0..cout as i32).map(|c| (1 << 30) + c * 12_345).collect();
-            let shift: Vec<i32> = (0..cout as i32).map(|c| -8 - c % 5).collect();
-            let rq = Requant {
-                multipliers: &mult,
-                shifts: &shift,
-                output_zero_point: -5,
-                act_min: -128,
-                act_max: 127,
-            };
-            let plan =
-                conv::Conv2dPlan::new(params, input, zp, filter, &wts, Some(&bias), rq).unwrap();
-            let o = plan.output;
-            let n = o.n * o.h * o.w * o.c;
-            let (mut a, mut b) = (vec![0i8; n], vec![1i8; n]);
             // The windows take scratch past the plan's minimum (which still runs: the gather).
-            assert!(plan.window_bytes > 0);
-            // Garbage in the scratch: the windows must not depend on it.
-            let mut scratch = vec![0x5Au8; plan.scratch_bytes + plan.window_bytes];
-            conv::reference::eval(&plan, &x, &mut a).unwrap();
-            conv::simd::eval(&plan, &x, &mut b, &mut scratch).unwrap();
-            assert_eq!(
-                a, b,
-                "w {w}, cin {cin}, cout {cout}, {kh}x{kw}, s {stride}, zp {zp}"
+            let sizes = |plan: &conv::Conv2dPlan<'_>| {
+                assert!(plan.window_bytes > 0);
+                vec![plan.scratch_bytes + plan.window_bytes, plan.scratch_bytes]
+            };
+            check_conv_case(
+                params,
+                Shape4::new(2, 7, w, cin),
+                Shape4::new(cout, kh, kw, cin),
+                zp,
+                sizes,
+                &format!("w {w}, cin {cin}, cout {cout}, {kh}x{kw}, s {stride}"),
             );
-            b.fill(1);
-            let min = &mut scratch[..plan.scratch_bytes];
-            conv::simd::eval(&plan, &x, &mut b, min).unwrap();
-            assert_eq!(a, b, "minimum scratch");
-            assert!(a.iter().any(|&v| v != -128 && v != 127));
             cases += 1;
         }
     }
