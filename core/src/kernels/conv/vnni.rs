@@ -19,7 +19,9 @@
 //! Two micro-kernels, both four output pixels wide:
 //! - the **broadcast tile** (AVX-512, one group, int8 out, packed weights within 128 KiB;
 //!   [`packed`]): weights packed once per call, one `vpdpbusd` of a pixel's broadcast patch
-//!   dword advances sixteen channels, no horizontal reduction;
+//!   dword advances sixteen channels, no horizontal reduction; where the caller gave the plan's
+//!   `window_bytes`, the patches are read in place from row windows (`build_windows`, see
+//!   `conv::RowWindows`) instead of gathered per pixel;
 //! - the **four-channel tile** otherwise: 16 accumulators (4 pixels × 4 channels), four patch
 //!   and four weight loads per vector of the row, the last `k mod 64` bytes by masked loads
 //!   (nothing past the row is read), the sixteen sums reduced in one vector (a 4 × 4 block
@@ -28,7 +30,8 @@
 //! Both end in the same epilogue: per-call contiguous tables ([`Epilogue`]: the bias with the
 //! correction `−(zp + 128)·Σw` folded in, the multipliers and shifts) and, on AVX-512, sixteen
 //! lanes of requantization at once (`kernels/avx512_util.rs`). Output rows whose width is not a
-//! multiple of four finish on the portable path.
+//! multiple of four end with one more tile over their last four pixels (overlapping the one
+//! before, the same bytes written twice); rows narrower than four run on the portable path.
 
 use super::{Conv2dPlan, ConvOut};
 use crate::kernels::simd_util::{chunk_at, part, part_mut, take_scratch};
@@ -90,7 +93,8 @@ pub(super) fn prepare(plan: &Conv2dPlan<'_>, k: usize, windows: bool) -> Option<
 
 /// Pixels of output row (b, oy) the tile wrote ([`row_quads`], from code built without
 /// `#[target_feature]`): 0 without row sums or scratch. Its u8 patches reuse the conv's i16
-/// scratch (`PIXELS · span` bytes, the same as two i16 patches).
+/// scratch (`PIXELS · span` bytes, the same as two i16 patches); the row windows, when used,
+/// lie past the plan's `scratch_bytes`.
 #[allow(clippy::too_many_arguments)]
 pub(super) fn row<T: ConvOut>(
     plan: &Conv2dPlan<'_>,
