@@ -117,27 +117,27 @@ pub(super) fn row<T: ConvOut>(
     let Some((patches, _)) = take_scratch::<u8>(scratch, span) else {
         return 0;
     };
-    let windows = windows_for(plan, ep, tail, T::TYPE == super::ConvOutput::I8);
+    let windows = windows_for(plan, ep, tail);
     // SAFETY: this module is compiled only under `cfg(vnni_conv)`, which core/build.rs sets only
     // when the whole build enables the features of the selected tile (avx512f, avx512bw and
     // avx512vnni for `vnni512`; avx2 and avxvnni for `vnni256`): the target CPU has them.
     unsafe { row_quads(plan, input, b, oy, out_row, patches, k_pad, ep, windows) }
 }
 
-/// The scratch for the broadcast tile's row windows and their stride, where the tile runs and
-/// the plan's geometry allows them (`super::row_windows`).
+/// The scratch for the broadcast tile's row windows and their stride, where `prepare` chose
+/// them for this call (`Weights::windows`: int8 rows of whole tiles, the plan's geometry, and
+/// the caller's `window_bytes` past `scratch_bytes`).
 #[allow(unused_variables)]
 fn windows_for<'s>(
     plan: &Conv2dPlan<'_>,
     ep: &Epilogue,
     tail: &'s mut [u8],
-    int8_out: bool,
 ) -> Option<(&'s mut [u8], usize)> {
     #[cfg(all(vnni512, not(feature = "single-rounding")))]
-    if ep.packed.windows && int8_out && plan.output.w >= PIXELS {
-        let w = super::row_windows(plan.input, plan.filter, &plan.params)?;
-        let bytes = w.stride.checked_mul(plan.filter.h)?;
-        return tail.get_mut(..bytes).map(|t| (t, w.stride));
+    if ep.packed.windows {
+        // `window_bytes` is the stride times the kernel rows (`Conv2dPlan::build`).
+        let stride = plan.window_bytes / plan.filter.h.max(1);
+        return tail.get_mut(..plan.window_bytes).map(|t| (t, stride));
     }
     None
 }
@@ -483,11 +483,11 @@ mod packed {
     }
 
     impl Weights {
+        /// `windows`: the caller's decision (`simd::grouped`: the plan has `window_bytes`,
+        /// the scratch holds them, int8 rows of whole tiles).
         pub fn new(plan: &Conv2dPlan<'_>, k: usize, windows: bool) -> Self {
             let fs = plan.filter;
             let row = fs.w * fs.c;
-            let windows =
-                windows && super::super::row_windows(plan.input, fs, &plan.params).is_some();
             let rows_padded = windows && fs.h > 1 && !row.is_multiple_of(4);
             let k4 = if rows_padded {
                 fs.h * row.div_ceil(4)
