@@ -867,3 +867,71 @@ fn transpose_conv_phases_equal_reference() {
     }
     assert_eq!(cases, 12);
 }
+
+/// Bilinear resize at the fast path's strip edges: a pixel's channels past one 1024-value
+/// segment (1030, 2100: several channel blocks per pixel), rows wider than one strip (c = 1, 3,
+/// 6 over 600 columns), downscales (rows used once) and upscales (rows reused), every mode, and
+/// inputs of only −128, −1, 0, 1, 127 (exact halves of the rounding occur).
+#[test]
+fn resize_strips_equal_reference() {
+    let cases: &[(usize, usize, usize, usize, usize)] = &[
+        // (h, w, c, out_h, out_w)
+        (2, 3, 1030, 3, 5),
+        (3, 2, 2100, 2, 3),
+        (3, 150, 1, 7, 600),
+        (4, 300, 3, 9, 600),
+        (5, 90, 6, 11, 600),
+        (9, 600, 6, 4, 171),
+        (50, 50, 64, 100, 100),
+    ];
+    let edges = [-128i8, -1, 0, 1, 127];
+    for (k, &(h, w, c, oh, ow)) in cases.iter().enumerate() {
+        let is = Shape4::new(1, h, w, c);
+        let random = noise(h * w * c, k as u64);
+        let extremes: Vec<i8> = random
+            .iter()
+            .map(|&v| edges[v as u8 as usize % 5])
+            .collect();
+        for mode in 0..3 {
+            let plan =
+                ResizePlan::new(is, oh, ow, ResizeMethod::Bilinear, mode == 1, mode == 2).unwrap();
+            for x in [&random, &extremes] {
+                let n = oh * ow * c;
+                let (mut a, mut b) = (vec![0i8; n], vec![1i8; n]);
+                resize::reference::eval(&plan, x, &mut a).unwrap();
+                resize::simd::eval(&plan, x, &mut b).unwrap();
+                assert_eq!(a, b, "case {k} mode {mode}");
+            }
+        }
+    }
+}
+
+/// A hostile upscale whose scale rounds to 1/1024: 64 → 131071 columns. Unpinned, the fraction
+/// at the clamped right edge is 66558 and one product 8.7·10⁹, past i32 (a debug build panics);
+/// with the corners pinned (resize module docs) the edge columns are exactly the last input
+/// column, TFLite's i64 value.
+#[test]
+fn resize_hostile_scale_stays_exact() {
+    let (w, ow) = (64, 131_071);
+    let is = Shape4::new(1, 2, w, 1);
+    let x: Vec<i8> = (0..2 * w)
+        .map(|i| if i % w == w - 1 { -128 } else { 127 })
+        .collect();
+    for mode in [0, 2] {
+        let plan = ResizePlan::new(is, 2, ow, ResizeMethod::Bilinear, false, mode == 2).unwrap();
+        let (mut a, mut b) = (vec![0i8; 2 * ow], vec![1i8; 2 * ow]);
+        resize::reference::eval(&plan, &x, &mut a).unwrap();
+        resize::simd::eval(&plan, &x, &mut b).unwrap();
+        assert_eq!(a, b, "mode {mode}");
+        // From source position 63 · 1024 on (column x at x − 512 with half-pixel centres, the
+        // scale being 1) every column reads only the last input column.
+        let first_clamped = 63 * 1024 + if mode == 2 { 512 } else { 0 };
+        for row in a.chunks(ow) {
+            assert!(
+                row[first_clamped..].iter().all(|&v| v == -128),
+                "mode {mode}"
+            );
+            assert_eq!(row[0], 127);
+        }
+    }
+}

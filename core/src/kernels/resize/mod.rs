@@ -6,7 +6,16 @@
 //! source coordinate `y·scale` (plus `scale/2 − 2^9` with half-pixel centers) in 1/1024 pixel,
 //! corners `y0 = max(⌊src / 1024⌋, 0)` (C truncation), `y1 = min(⌈src / 1024⌉, in − 1)`; the four
 //! products in 1/2^20 are summed and rounded half away from zero (half up with
-//! `single-rounding`). Worst-case sum `4 · 128 · 1536²` < 2^31: i32 is enough.
+//! `single-rounding`).
+//!
+//! TFLite sums the four products in i64. We keep i32 by one change that leaves every sum the
+//! same integer: where both corners of an axis are one pixel (`y0 = y1`: the borders, and the
+//! edge clamped to `in − 1`) the source coordinate is pinned to that pixel, so its fraction is
+//! 0; the split of a weight between two equal values does not change the sum. Without the pin
+//! the fraction at a clamped edge is unbounded for hostile scales (64 → 131071 columns: the
+//! scale rounds to 1/1024, the fraction reaches 66558 and one product 8.7·10⁹). With it every
+//! fraction is in [0, 1024), every weight in [0, 1024] and `|sum| ≤ 128 · 2^20 = 2^27`.
+//!
 //! Nearest: TFLite's `GetNearestNeighbor`, evaluated in f32 exactly as TFLite does (index
 //! arithmetic only; no value passes through float).
 //!
@@ -103,11 +112,13 @@ impl ResizePlan {
         } else {
             v
         };
-        let lo = (pos / 1024).max(0); // truncating, like C
-        let hi = ((pos + 1023) / 1024).min(size as i64 - 1).max(0);
+        let lo = ((pos / 1024).max(0) as usize).min(size - 1); // truncating, like C
+        let hi = ((pos + 1023) / 1024).min(size as i64 - 1).max(0) as usize;
+        // Equal corners: the fraction is pinned to 0 (module docs: exact, and no i32 overflow).
+        let pos = if lo == hi { 1024 * lo as i64 } else { pos };
         Lerp {
-            lo: (lo as usize).min(size - 1),
-            hi: hi as usize,
+            lo,
+            hi,
             pos: pos as i32,
         }
     }
