@@ -9,12 +9,15 @@
 //! the reference. The `force-scalar` feature routes every public `eval` to the reference. Builds
 //! with AVX-512 VNNI or AVX-VNNI enabled add `kernels/conv/vnni.rs`, with AVX-512 VNNI also
 //! `kernels/deform/vnni.rs`, `kernels/voxel_pool/vnni.rs` and `kernels/attention/vnni.rs`,
-//! with AVX-512 F `kernels/softmax/avx512.rs`, bit-identical as well.
+//! with AVX-512 F `kernels/softmax/avx512.rs` and `kernels/elementwise/avx512.rs`, with AVX-512
+//! VBMI `kernels/concat/avx512.rs`, bit-identical as well.
 #![cfg_attr(not(test), no_std)]
 // `unsafe` is denied everywhere except the `vnni.rs` files of `kernels/conv`, `kernels/deform`,
 // `kernels/voxel_pool` and `kernels/attention` (x86 vector loads, stores and gathers, and the
-// calls into `#[target_feature]` code) and `kernels/softmax/avx512.rs` (the calls into
-// `#[target_feature]` code and the exponential table's bounded gather), each block with a
+// calls into `#[target_feature]` code), `kernels/softmax/avx512.rs` (the calls into
+// `#[target_feature]` code and the exponential table's bounded gather) and
+// `kernels/elementwise/avx512.rs` and `kernels/concat/avx512.rs` (the calls into
+// `#[target_feature]` code), each block with a
 // `// SAFETY:` comment; the portable build has none.
 #![deny(unsafe_code)]
 #![warn(missing_docs)]

@@ -349,6 +349,95 @@ simd_matches_reference!(
 );
 
 simd_matches_reference!(
+    add_mul_full_shapes_equal_reference,
+    256,
+    (
+        [1usize..=2, 1usize..=3, 1usize..=5, 1usize..=70],
+        any::<bool>(),
+        [1e-4f32..4.0, 1e-4f32..4.0, 1e-4f32..4.0],
+        [any::<i8>(), any::<i8>(), any::<i8>()],
+        prop::sample::select(vec![-128i32, 0]),
+        prop::sample::select(vec![0i32, 127]),
+    )
+        .prop_flat_map(|(d, add, s, z, lo, hi)| {
+            let shape = Shape4::new(d[0], d[1], d[2], d[3]);
+            let n = shape.n * shape.h * shape.w * shape.c;
+            (Just((shape, add, s, z, lo, hi)), bytes(n), bytes(n))
+        }),
+    |((shape, add, s, z, lo, hi), a, b)| {
+        // No side broadcasts: the whole tensor is one run (16-lane chunks and a scalar tail).
+        check_binary(
+            shape,
+            add,
+            s,
+            [z[0] as i32, z[1] as i32, z[2] as i32],
+            (lo, hi),
+            &a,
+            &b,
+        )
+        .map_err(TestCaseError::fail)
+    }
+);
+
+/// Reference against fast path for one add or mul over equal shapes (`Err` names the case).
+fn check_binary(
+    shape: Shape4,
+    add: bool,
+    s: [f32; 3],
+    z: [i32; 3],
+    (lo, hi): (i32, i32),
+    a: &[i8],
+    b: &[i8],
+) -> Result<(), String> {
+    let op = if add {
+        AddParams::from_scales(s[0], z[0], s[1], z[1], s[2], z[2]).map(BinaryOp::Add)
+    } else {
+        MulParams::from_scales(s[0], z[0], s[1], z[1], s[2], z[2]).map(BinaryOp::Mul)
+    };
+    let plan = BinaryPlan::new(op.map_err(|e| e.to_string())?, shape, shape, lo, hi).unwrap();
+    let (mut x, mut y) = (vec![0i8; a.len()], vec![1i8; a.len()]);
+    elementwise::reference::eval(&plan, a, b, &mut x).unwrap();
+    elementwise::simd::eval(&plan, a, b, &mut y).unwrap();
+    if x == y {
+        Ok(())
+    } else {
+        Err(format!(
+            "{shape:?} add={add} scales {s:?} zero points {z:?}"
+        ))
+    }
+}
+
+/// Every pair of int8 inputs (65 536 values, one run) through add and mul at the extreme zero
+/// points and at scale ratios from 1/1000 to 1000, so each `MBQM` of the lane pipeline meets
+/// its whole input range and the clamp both ends.
+#[test]
+fn add_mul_every_input_pair_equals_reference() {
+    let a: Vec<i8> = (0..65_536).map(|i| (i >> 8) as u8 as i8).collect();
+    let b: Vec<i8> = (0..65_536).map(|i| i as u8 as i8).collect();
+    let shape = Shape4::new(1, 256, 256, 1);
+    let scales = [
+        [0.02, 0.02, 0.04],
+        [0.001, 1.0, 0.5],
+        [1.0, 0.001, 0.003],
+        [0.5, 0.25, 1e-3],
+    ];
+    for add in [true, false] {
+        for s in scales {
+            for z in [
+                [-128, -128, -128],
+                [127, 127, 127],
+                [-128, 127, 0],
+                [0, 0, 127],
+            ] {
+                for act in [(-128, 127), (-20, 35)] {
+                    check_binary(shape, add, s, z, act, &a, &b).unwrap();
+                }
+            }
+        }
+    }
+}
+
+simd_matches_reference!(
     pool_simd_equals_reference,
     160,
     (
@@ -932,6 +1021,45 @@ fn resize_hostile_scale_stays_exact() {
                 "mode {mode}"
             );
             assert_eq!(row[0], 127);
+        }
+    }
+}
+
+/// Concat along channels of requantized inputs whose runs straddle the 64- and 16-byte look-up
+/// widths (1, 15–17, 48, 63–65, 80, 130 bytes per pixel), next to a copied input, over every
+/// byte value, and along the batch axis (one long run per input).
+#[test]
+fn concat_table_runs_equal_reference() {
+    let q = |scale: f32, zero_point: i32| QuantParams { scale, zero_point };
+    let out_q = q(0.5, 3);
+    let widths = [1usize, 15, 16, 17, 48, 63, 64, 65, 80, 130];
+    for (k, &w) in widths.iter().enumerate() {
+        let pixels = 37;
+        for axis in [Axis::C, Axis::N] {
+            let shape = |c: usize| match axis {
+                Axis::C => Shape4::new(1, 1, pixels, c),
+                _ => Shape4::new(1, 1, pixels, w),
+            };
+            let ins = [
+                (shape(w), q(0.37, -128)),
+                (shape(w), out_q),
+                (shape(w + 3), q(1.9, 127)),
+            ];
+            let data: Vec<Vec<i8>> = ins
+                .iter()
+                .enumerate()
+                .map(|(i, (s, _))| {
+                    let n = s.n * s.h * s.w * s.c;
+                    (0..n).map(|j| (j * 7 + i * 13 + k) as u8 as i8).collect()
+                })
+                .collect();
+            let plan = ConcatPlan::new(axis, &ins, out_q).unwrap();
+            let refs: Vec<&[i8]> = data.iter().map(|d| d.as_slice()).collect();
+            let n = plan.output.n * plan.output.h * plan.output.w * plan.output.c;
+            let (mut a, mut b) = (vec![0i8; n], vec![1i8; n]);
+            concat::reference::eval(&plan, &refs, &mut a).unwrap();
+            concat::simd::eval(&plan, &refs, &mut b).unwrap();
+            assert_eq!(a, b, "width {w} axis {axis:?}");
         }
     }
 }

@@ -1,7 +1,7 @@
 //! Sixteen-lane AVX-512 F forms of the gemmlowp fixed-point helpers (`simd_util`'s eight-lane
 //! ones), bit-identical to the scalar `crate::fixed` functions; compiled only when the whole
-//! build enables `avx512f`. Used by the score-row softmax (`softmax/avx512.rs`) and the VNNI
-//! conv tile's epilogue (`conv/vnni.rs`).
+//! build enables `avx512f`. Used by the score-row softmax (`softmax/avx512.rs`), the VNNI
+//! conv tile's epilogue (`conv/vnni.rs`) and the int8 add and mul (`elementwise/avx512.rs`).
 //!
 //! Every function is `#[target_feature(enable = "avx512f")]` and computes on values only (no
 //! pointer is read), so callers with the feature call them without `unsafe`.
@@ -61,17 +61,24 @@ pub(crate) fn rdbp_lanes(x: Lanes, e: Lanes) -> Lanes {
     _mm512_mask_add_epi32(shifted, up, shifted, one)
 }
 
-/// `crate::fixed::requantize` per lane (bias already added): `MultiplyByQuantizedMultiplier`
-/// with lane `l`'s multiplier `m[l]` and shift `s[l]` (double rounding: `x << max(s, 0)`,
-/// SRDHM, rounding divide by `2^min(max(−s, 0), 31)`), plus the zero point, clamped.
+/// `crate::fixed::double_rounding` (`MultiplyByQuantizedMultiplier`) per lane with lane `l`'s
+/// multiplier `m[l]` and shift `s[l]` (each in `-31..=30`): `x << max(s, 0)` (wrapping, as the
+/// scalar `wrapping_mul`), SRDHM, rounding divide by `2^min(max(−s, 0), 31)`.
+#[inline]
+#[target_feature(enable = "avx512f")]
+pub(crate) fn mbqm(x: Lanes, m: Lanes, s: Lanes) -> Lanes {
+    let zero = _mm512_setzero_si512();
+    let left = _mm512_max_epi32(s, zero);
+    let right = _mm512_min_epi32(_mm512_max_epi32(_mm512_sub_epi32(zero, s), zero), splat(31));
+    rdbp_lanes(srdhm(_mm512_sllv_epi32(x, left), m), right)
+}
+
+/// `crate::fixed::requantize` per lane (bias already added): [`mbqm`] with lane `l`'s
+/// multiplier `m[l]` and shift `s[l]`, plus the zero point, clamped.
 #[cfg_attr(any(not(vnni512), feature = "single-rounding"), allow(dead_code))] // the VNNI tiles' epilogues
 #[inline]
 #[target_feature(enable = "avx512f")]
 pub(crate) fn requantize(x: Lanes, m: Lanes, s: Lanes, zp: i32, lo: i32, hi: i32) -> Lanes {
-    let zero = _mm512_setzero_si512();
-    let left = _mm512_max_epi32(s, zero);
-    let right = _mm512_min_epi32(_mm512_max_epi32(_mm512_sub_epi32(zero, s), zero), splat(31));
-    let h = srdhm(_mm512_sllv_epi32(x, left), m);
-    let v = _mm512_add_epi32(rdbp_lanes(h, right), splat(zp));
+    let v = _mm512_add_epi32(mbqm(x, m, s), splat(zp));
     _mm512_min_epi32(_mm512_max_epi32(v, splat(lo)), splat(hi))
 }

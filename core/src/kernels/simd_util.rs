@@ -1,7 +1,7 @@
 //! Small `wide` helpers shared by the fast paths. Loads take fixed-size arrays (from `as_chunks`,
 //! `first_chunk` or [`chunk8`]), so no bounds check is left to fail and nothing can panic.
 
-use wide::{i16x16, i32x8, i8x16};
+use wide::{i16x16, i16x8, i32x8, i8x16};
 
 /// Sign-extends 16 int8 values to i16 lanes.
 #[inline(always)]
@@ -21,10 +21,44 @@ pub fn load_i32x8(chunk: &[i32; 8]) -> i32x8 {
     i32x8::from(*chunk)
 }
 
+/// Sign-extends 16 int8 values to two i32x8 (lanes 0–7, 8–15) through one i8 → i16 widening;
+/// the eight-byte [`widen_i8x8_to_i32`] compiles to a chain of shifts and inserts instead.
+#[inline(always)]
+pub fn widen_i8x16_to_i32(chunk: &[i8; 16]) -> [i32x8; 2] {
+    let w = widen_i8x16(chunk).to_array();
+    let half = |h: usize| {
+        i32x8::from_i16x8(i16x8::from(core::array::from_fn::<i16, 8, _>(|i| {
+            w[8 * h + i]
+        })))
+    };
+    [half(0), half(1)]
+}
+
 /// Sign-extends 8 int8 values to i32 lanes.
 #[inline(always)]
 pub fn widen_i8x8_to_i32(chunk: &[i8; 8]) -> i32x8 {
     i32x8::from(chunk.map(i32::from))
+}
+
+/// Sixteen i32 lanes to int8 by saturating packs (i32 → i16 → i8): for lanes already in
+/// [−128, 127] (every caller clamps first, or means saturation as its clamp) this is `v as i8`
+/// lane by lane. LLVM lowers that lane-by-lane form to a chain of shifts and ORs across the
+/// register; it was 60 % of the resize blend's samples.
+#[inline(always)]
+pub fn narrow_i8x16(a: i32x8, b: i32x8) -> [i8; 16] {
+    let (a, b) = (
+        i16x8::from_i32x8_saturate(a).to_array(),
+        i16x8::from_i32x8_saturate(b).to_array(),
+    );
+    let both: [i16; 16] = core::array::from_fn(|i| if i < 8 { a[i] } else { b[i - 8] });
+    i8x16::from_i16x16_saturate(i16x16::new(both)).to_array()
+}
+
+/// [`narrow_i8x16`] of eight lanes.
+#[inline(always)]
+pub fn narrow_i8x8(v: i32x8) -> [i8; 8] {
+    let bytes = narrow_i8x16(v, v);
+    core::array::from_fn(|i| bytes[i])
 }
 
 /// The `N` values of `s` at `at..at + N`, or `None` past the end (every caller's plan has
@@ -376,10 +410,10 @@ pub fn requant_vec(
     s: [i32; 8],
 ) -> [i8; 8] {
     let v = mbqm_x8_lanes(acc, m, s) + i32x8::splat(rq.output_zero_point);
-    v.max(i32x8::splat(rq.act_min))
-        .min(i32x8::splat(rq.act_max))
-        .to_array()
-        .map(|v| v as i8)
+    narrow_i8x8(
+        v.max(i32x8::splat(rq.act_min))
+            .min(i32x8::splat(rq.act_max)),
+    )
 }
 
 /// Requantizes eight accumulators, lane `l` of channel `channels[l]` (bias already added), to
@@ -389,10 +423,10 @@ pub fn requant_lanes(rq: &crate::tensor::Requant<'_>, acc: i32x8, channels: [usi
     let m = channels.map(|c| rq.channel(c).0);
     let s = channels.map(|c| rq.channel(c).1);
     let v = mbqm_x8_lanes(acc, m, s) + i32x8::splat(rq.output_zero_point);
-    v.max(i32x8::splat(rq.act_min))
-        .min(i32x8::splat(rq.act_max))
-        .to_array()
-        .map(|v| v as i8)
+    narrow_i8x8(
+        v.max(i32x8::splat(rq.act_min))
+            .min(i32x8::splat(rq.act_max)),
+    )
 }
 
 #[cfg(test)]

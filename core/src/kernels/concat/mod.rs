@@ -11,6 +11,15 @@
 pub mod reference;
 pub mod simd;
 
+/// 64-byte table look-ups (module docs there).
+#[cfg(all(
+    target_arch = "x86_64",
+    target_feature = "avx512bw",
+    target_feature = "avx512vbmi"
+))]
+#[allow(unsafe_code)]
+mod avx512;
+
 use crate::error::{Error, Result};
 use crate::fixed::round_half_away;
 use crate::tensor::{check_len, QuantParams, Shape4};

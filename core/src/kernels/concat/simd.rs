@@ -1,6 +1,8 @@
-//! Fast path: contiguous block copies (element loops the compiler turns into vector moves) or one table lookup per byte. A `wide` version of a 256-entry lookup needs 16
-//! byte shuffles and 16 blends per 16 bytes, slower than the scalar lookup it would replace, so
-//! this path stays plain. Bit-identical to the reference.
+//! Fast path: contiguous block copies (element loops the compiler turns into vector moves) or
+//! table look-ups. A `wide` version of a 256-entry look-up needs 16 byte shuffles and 16 blends
+//! per 16 bytes, slower than the scalar look-up it would replace, so the portable path looks up
+//! one byte at a time; with AVX-512 VBMI, `avx512.rs` looks up 64 at once. Bit-identical to the
+//! reference.
 
 use super::ConcatPlan;
 use crate::error::Result;
@@ -19,11 +21,7 @@ pub fn eval(plan: &ConcatPlan, inputs: &[&[i8]], output: &mut [i8]) -> Result<()
             let dst = part_mut(output, o * row + col, inner);
             let src = part(x, o * inner, inner);
             match plan.tables.get(i) {
-                Some(Some(t)) => {
-                    for (d, &s) in dst.iter_mut().zip(src) {
-                        *d = t[s as u8 as usize];
-                    }
-                }
+                Some(Some(t)) => translate(t, src, dst),
                 _ => {
                     for (d, &s) in dst.iter_mut().zip(src) {
                         *d = s;
@@ -34,4 +32,24 @@ pub fn eval(plan: &ConcatPlan, inputs: &[&[i8]], output: &mut [i8]) -> Result<()
         col += inner;
     }
     Ok(())
+}
+
+/// `dst[i] = table[src[i] as u8]`: 64 bytes at a time with AVX-512 VBMI.
+#[cfg(all(
+    target_arch = "x86_64",
+    target_feature = "avx512bw",
+    target_feature = "avx512vbmi"
+))]
+use super::avx512::translate;
+
+/// `dst[i] = table[src[i] as u8]`, one byte at a time.
+#[cfg(not(all(
+    target_arch = "x86_64",
+    target_feature = "avx512bw",
+    target_feature = "avx512vbmi"
+)))]
+fn translate(table: &[i8; 256], src: &[i8], dst: &mut [i8]) {
+    for (d, &s) in dst.iter_mut().zip(src) {
+        *d = table[usize::from(s as u8)];
+    }
 }

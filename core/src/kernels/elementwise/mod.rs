@@ -11,6 +11,15 @@
 pub mod reference;
 pub mod simd;
 
+/// Sixteen-lane add and mul (module docs there); double rounding only, as `avx512_util`'s `mbqm`.
+#[cfg(all(
+    target_arch = "x86_64",
+    target_feature = "avx512f",
+    not(feature = "single-rounding")
+))]
+#[allow(unsafe_code)]
+mod avx512;
+
 use crate::error::{Error, Result};
 use crate::fixed::{
     quantize_multiplier, quantize_multiplier_smaller_than_one, validate_multiplier,

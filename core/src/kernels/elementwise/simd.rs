@@ -1,6 +1,7 @@
-//! `wide` fast path: the output is walked in channel rows; where both inputs are contiguous
-//! along the row (same channel count) eight lanes run the fixed-point pipeline at once with
-//! [`mbqm_x8`]; a side broadcast along channels is splatted; the row tail runs the scalar element.
+//! `wide` fast path: the output is walked in runs (the whole tensor where nothing broadcasts,
+//! else channel rows); where both inputs are contiguous along the run eight lanes run the
+//! fixed-point pipeline at once with [`mbqm_x8`]; a side broadcast along channels is splatted;
+//! the run's tail runs the scalar element.
 //!
 //! Add: each input's rescaled addend `MBQM((x − zp)·2^20, M_i)` depends on one int8 value, so
 //! the 256 of each side are computed once per call by the scalar element's own functions and
@@ -8,7 +9,9 @@
 
 use super::{AddParams, BinaryOp, BinaryPlan};
 use crate::error::Result;
-use crate::kernels::simd_util::{mbqm_x8, part, part_mut, widen_i8x8_at};
+use crate::kernels::simd_util::{
+    mbqm_x8, narrow_i8x16, narrow_i8x8, part, part_mut, widen_i8x16_to_i32, widen_i8x8_at,
+};
 use wide::i32x8;
 
 /// An add's rescaled addends of every int8 value, per input (index `x + 128`).
@@ -68,47 +71,140 @@ pub fn eval(plan: &BinaryPlan, a: &[i8], b: &[i8], output: &mut [i8]) -> Result<
         BinaryOp::Mul(_) => None,
     };
     let (sa, sb, so) = (plan.a, plan.b, plan.output);
+    if sa == so && sb == so {
+        // Nothing broadcast: each tensor is one run.
+        run(plan, addends.as_ref(), a, b, output);
+        return Ok(());
+    }
     let pick = |d: usize, i: usize| if d == 1 { 0 } else { i };
-    let c = so.c;
-    let full = c / 8;
     for n in 0..so.n {
         for y in 0..so.h {
             for x in 0..so.w {
                 let ia = sa.offset(pick(sa.n, n), pick(sa.h, y), pick(sa.w, x), 0);
                 let ib = sb.offset(pick(sb.n, n), pick(sb.h, y), pick(sb.w, x), 0);
-                let ob = so.offset(n, y, x, 0);
-                let ra = part(a, ia, sa.c);
-                let rb = part(b, ib, sb.c);
-                let lanes = |r: &[i8], j: usize| -> i32x8 {
-                    match r {
-                        [x] => i32x8::splat(*x as i32),
-                        _ => widen_i8x8_at(r, j * 8),
-                    }
-                };
-                let (o8, o_tail) = part_mut(output, ob, c).as_chunks_mut::<8>();
-                for (j, o) in o8.iter_mut().enumerate() {
-                    let v = match (&addends, plan.op) {
-                        (Some(t), BinaryOp::Add(p)) => {
-                            let sum = addend_lanes(&t.a, ra, j) + addend_lanes(&t.b, rb, j);
-                            let raw = mbqm_x8(sum, p.output_multiplier, p.output_shift)
-                                + i32x8::splat(p.output_offset);
-                            raw.max(i32x8::splat(plan.act_min))
-                                .min(i32x8::splat(plan.act_max))
-                        }
-                        _ => lanes_op(plan, lanes(ra, j), lanes(rb, j)),
-                    };
-                    *o = v.to_array().map(|s| s as i8);
-                }
-                // A side of length 1 is broadcast along the row; `get` keeps the tail in bounds.
-                let at = |r: &[i8], k: usize| r.get(pick(r.len(), k)).copied().unwrap_or(0);
-                for (i, o) in o_tail.iter_mut().enumerate() {
-                    let k = full * 8 + i;
-                    *o = plan.element(at(ra, k), at(rb, k));
-                }
+                let out = part_mut(output, so.offset(n, y, x, 0), so.c);
+                run(
+                    plan,
+                    addends.as_ref(),
+                    part(a, ia, sa.c),
+                    part(b, ib, sb.c),
+                    out,
+                );
             }
         }
     }
     Ok(())
+}
+
+/// One contiguous run of the output; each input is as long as it, or one value broadcast
+/// along it.
+#[inline(always)]
+fn run(plan: &BinaryPlan, addends: Option<&Addends>, ra: &[i8], rb: &[i8], out: &mut [i8]) {
+    if ra.len() == out.len() && rb.len() == out.len() {
+        #[cfg(all(
+            target_arch = "x86_64",
+            target_feature = "avx512f",
+            not(feature = "single-rounding")
+        ))]
+        {
+            let _ = addends;
+            return super::avx512::run_full(plan, ra, rb, out);
+        }
+        #[allow(unreachable_code)]
+        match (addends, plan.op) {
+            (Some(table), BinaryOp::Add(p)) => {
+                run_full(plan, ra, rb, out, LookedUpAdd { table, p })
+            }
+            _ => run_full(plan, ra, rb, out, ScalarOpLanes(plan)),
+        }
+        return;
+    }
+    let lanes = |r: &[i8], j: usize| -> i32x8 {
+        match r {
+            [x] => i32x8::splat(*x as i32),
+            _ => widen_i8x8_at(r, j * 8),
+        }
+    };
+    let (o8, o_tail) = out.as_chunks_mut::<8>();
+    let full = o8.len();
+    for (j, o) in o8.iter_mut().enumerate() {
+        let v = match (addends, plan.op) {
+            (Some(t), BinaryOp::Add(p)) => {
+                let sum = addend_lanes(&t.a, ra, j) + addend_lanes(&t.b, rb, j);
+                let raw = mbqm_x8(sum, p.output_multiplier, p.output_shift)
+                    + i32x8::splat(p.output_offset);
+                raw.max(i32x8::splat(plan.act_min))
+                    .min(i32x8::splat(plan.act_max))
+            }
+            _ => lanes_op(plan, lanes(ra, j), lanes(rb, j)),
+        };
+        *o = narrow_i8x8(v);
+    }
+    // A side of length 1 is broadcast along the run; `get` keeps the tail in bounds.
+    let pick = |d: usize, i: usize| if d == 1 { 0 } else { i };
+    let at = |r: &[i8], k: usize| r.get(pick(r.len(), k)).copied().unwrap_or(0);
+    for (i, o) in o_tail.iter_mut().enumerate() {
+        let k = full * 8 + i;
+        *o = plan.element(at(ra, k), at(rb, k));
+    }
+}
+
+/// Sixteen unclamped results of a binary op from sixteen values of each input. A trait rather
+/// than a closure: closures cannot be marked `#[inline(always)]`, and LLVM left the closure a
+/// call per chunk (86 % of the samples).
+trait ChunkOp {
+    fn lanes(&self, a: &[i8; 16], b: &[i8; 16]) -> [i32x8; 2];
+}
+
+/// Add with the per-input addend tables: one `MBQM` per value.
+struct LookedUpAdd<'t> {
+    table: &'t Addends,
+    p: AddParams,
+}
+
+impl ChunkOp for LookedUpAdd<'_> {
+    #[inline(always)]
+    fn lanes(&self, a: &[i8; 16], b: &[i8; 16]) -> [i32x8; 2] {
+        let look_up = |table: &[i32; 256], v: [i8; 8]| {
+            i32x8::from(v.map(|x| table[usize::from(x as u8 ^ 0x80)]))
+        };
+        let (p, t) = (&self.p, self.table);
+        let (a, b): ([[i8; 8]; 2], [[i8; 8]; 2]) = (bytemuck::cast(*a), bytemuck::cast(*b));
+        [0, 1].map(|h| {
+            let sum = look_up(&t.a, a[h & 1]) + look_up(&t.b, b[h & 1]);
+            mbqm_x8(sum, p.output_multiplier, p.output_shift) + i32x8::splat(p.output_offset)
+        })
+    }
+}
+
+/// Any op through [`lanes_op`] (mul, and add without tables).
+struct ScalarOpLanes<'p>(&'p BinaryPlan);
+
+impl ChunkOp for ScalarOpLanes<'_> {
+    #[inline(always)]
+    fn lanes(&self, a: &[i8; 16], b: &[i8; 16]) -> [i32x8; 2] {
+        let ([a0, a1], [b0, b1]) = (widen_i8x16_to_i32(a), widen_i8x16_to_i32(b));
+        [lanes_op(self.0, a0, b0), lanes_op(self.0, a1, b1)]
+    }
+}
+
+/// A run where both inputs are as long as the output: fixed-size chunks of all three, sixteen
+/// values at a time, clamped here; the tail runs the scalar element.
+#[inline(always)]
+fn run_full(plan: &BinaryPlan, a: &[i8], b: &[i8], out: &mut [i8], op: impl ChunkOp) {
+    let (lo, hi) = (i32x8::splat(plan.act_min), i32x8::splat(plan.act_max));
+    let (a16, _) = a.as_chunks::<16>();
+    let (b16, _) = b.as_chunks::<16>();
+    let (o16, o_tail) = out.as_chunks_mut::<16>();
+    for ((o, x), y) in o16.iter_mut().zip(a16).zip(b16) {
+        let [v0, v1] = op.lanes(x, y);
+        *o = narrow_i8x16(v0.max(lo).min(hi), v1.max(lo).min(hi));
+    }
+    let done = 16 * o16.len();
+    let (ta, tb) = (a.get(done..).unwrap_or(&[]), b.get(done..).unwrap_or(&[]));
+    for ((o, &x), &y) in o_tail.iter_mut().zip(ta).zip(tb) {
+        *o = plan.element(x, y);
+    }
 }
 
 #[inline(always)]

@@ -11,9 +11,9 @@
 
 use super::{round_20, ResizeMethod, ResizePlan};
 use crate::error::Result;
-use crate::kernels::simd_util::{load_i32x8, part, part_mut};
+use crate::kernels::simd_util::{load_i32x8, narrow_i8x16, part, part_mut};
 use crate::tensor::Shape4;
-use wide::{i16x16, i16x8, i32x8, i8x16, CmpLt};
+use wide::{i32x8, CmpLt};
 
 /// i32 values of one horizontally interpolated row segment (4 KiB; two live on the stack).
 const SEGMENT: usize = 1024;
@@ -215,7 +215,7 @@ fn blend_rows(h_lo: &[i32], h_hi: &[i32], dy: i32, out: &mut [i8]) {
     let (out16, out_tail) = out.as_chunks_mut::<16>();
     let lanes = |l: &[i32; 8], h: &[i32; 8]| round_20_x8(load_i32x8(l) * wl + load_i32x8(h) * wh);
     for ((o, [l0, l1]), [h0, h1]) in out16.iter_mut().zip(lo16).zip(hi16) {
-        *o = narrow_x16(lanes(l0, h0), lanes(l1, h1));
+        *o = narrow_i8x16(lanes(l0, h0), lanes(l1, h1));
     }
     let done = 16 * out16.len();
     let (wl, wh) = ((1 << 10) - dy, dy);
@@ -229,8 +229,9 @@ fn blend_rows(h_lo: &[i32], h_hi: &[i32], dy: i32, out: &mut [i8]) {
     }
 }
 
-/// [`round_20`] on eight lanes, before the clamp. Half away from zero is the magnitude rounded
-/// half up with the sign put back (`|sum| ≤ 2^27`, so the magnitude cannot overflow).
+/// [`round_20`] on eight lanes before its clamp (the saturating pack of [`narrow_i8x16`] is that
+/// clamp). Half away from zero is the magnitude rounded half up with the sign put back
+/// (`|sum| ≤ 2^27`, so the magnitude cannot overflow).
 #[inline(always)]
 fn round_20_x8(sum: i32x8) -> i32x8 {
     if cfg!(feature = "single-rounding") {
@@ -240,16 +241,4 @@ fn round_20_x8(sum: i32x8) -> i32x8 {
         let magnitude = (sum.abs() + i32x8::splat(1 << 19)) >> 20;
         (magnitude ^ negative) - negative
     }
-}
-
-/// Sixteen i32 lanes to int8, saturating (i32 → i16 → i8 saturation is [`round_20`]'s clamp
-/// to [−128, 127]): two packs instead of a lane-by-lane narrowing.
-#[inline(always)]
-fn narrow_x16(a: i32x8, b: i32x8) -> [i8; 16] {
-    let (a, b) = (
-        i16x8::from_i32x8_saturate(a).to_array(),
-        i16x8::from_i32x8_saturate(b).to_array(),
-    );
-    let both: [i16; 16] = core::array::from_fn(|i| if i < 8 { a[i] } else { b[i - 8] });
-    i8x16::from_i16x16_saturate(i16x16::new(both)).to_array()
 }

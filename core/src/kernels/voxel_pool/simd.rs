@@ -8,7 +8,9 @@
 
 use super::{VoxelPoolPlan, MAX_I32_INTERVAL};
 use crate::error::{Error, Result};
-use crate::kernels::simd_util::{mbqm_x8, part, part_mut, take_scratch, widen_i8x8_at};
+use crate::kernels::simd_util::{
+    mbqm_x8, narrow_i8x8, part, part_mut, take_scratch, widen_i8x8_at,
+};
 use crate::kernels::voxel_pool::geometry::GeometryTable;
 use crate::tensor::check_scratch;
 use wide::i32x8;
@@ -81,12 +83,9 @@ fn finish<const N: usize>(
 #[inline(always)]
 fn requant8(plan: &VoxelPoolPlan, acc: i32x8, correction: i32) -> [i8; 8] {
     let q = plan.multiplier;
-    (mbqm_x8(acc - i32x8::splat(correction), q.multiplier, q.shift)
-        + i32x8::splat(plan.params.output.zero_point))
-    .max(i32x8::splat(-128))
-    .min(i32x8::splat(127))
-    .to_array()
-    .map(|s| s as i8)
+    let v = mbqm_x8(acc - i32x8::splat(correction), q.multiplier, q.shift)
+        + i32x8::splat(plan.params.output.zero_point);
+    narrow_i8x8(v.max(i32x8::splat(-128)).min(i32x8::splat(127)))
 }
 
 /// A cell of at most [`MAX_I32_INTERVAL`] points. First the points with a non-zero depth weight
