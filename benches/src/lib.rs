@@ -85,6 +85,26 @@ pub fn conv_shapes() -> Vec<ConvShape> {
             groups: 1,
             stride: 1,
         },
+        // The shipped model's BEV decoder 1×1s: the fused 112 → 48 after the skip concat and
+        // the 48 → 6 class head (fewer output channels than one 16-channel block).
+        ConvShape {
+            id: "1x1_112to48_100x100",
+            hw: (100, 100),
+            cin: 112,
+            cout: 48,
+            k: 1,
+            groups: 1,
+            stride: 1,
+        },
+        ConvShape {
+            id: "1x1_48to6_100x100",
+            hw: (100, 100),
+            cin: 48,
+            cout: 6,
+            k: 1,
+            groups: 1,
+            stride: 1,
+        },
         ConvShape {
             id: "dw3x3_256_128x128",
             hw: (128, 128),

@@ -796,6 +796,12 @@ fn conv_row_windows_equal_reference() {
         // model's first conv (3 channels, 3×3, stride 2) and 15-byte rows.
         (96, 3, 24, 3, 3, 2, 1, [1, 1, 1, 1]),
         (30, 5, 16, 3, 3, 1, 1, [1, 1, 1, 1]),
+        // 1×1 with few output channels (`conv::WINDOW_1X1_MAX_COUT`): the shipped model's 48 → 6
+        // head and 112 → 48, stride 2 over 3-byte rows, and a padded 1×1 at exactly 64.
+        (100, 48, 6, 1, 1, 1, 1, [0, 0, 0, 0]),
+        (37, 112, 48, 1, 1, 1, 1, [0, 0, 0, 0]),
+        (33, 3, 16, 1, 1, 2, 1, [0, 0, 0, 0]),
+        (20, 7, 64, 1, 1, 1, 1, [1, 1, 2, 1]),
     ] {
         for zp in [-128, 0, 127] {
             let params = conv::Conv2dParams {
@@ -826,7 +832,7 @@ fn conv_row_windows_equal_reference() {
             cases += 1;
         }
     }
-    assert_eq!(cases, 27);
+    assert_eq!(cases, 39);
 }
 
 /// The fully connected entry (`fully_connected::eval`), which VNNI builds route through the 1×1

@@ -342,10 +342,10 @@ pub fn eval(
 /// padding written out (`zp + 128`) and 64 bytes of slack: [`RowWindows::stride`] bytes per
 /// kernel row. From them the AVX-512 broadcast tile reads every pixel's patch dwords in place
 /// (pixel `ox`, kernel row `ky`: `kw·cin` contiguous bytes from `ox·stride_w·cin`), instead of
-/// gathering a patch per pixel. That needs one group and no horizontal dilation, and pays only
-/// where neighbouring pixels' patches overlap (not 1×1); `None` otherwise. Kernel rows that are
-/// not whole dwords (`kw·cin` not a multiple of 4) are padded to them in the packed weights, so
-/// that no weight dword spans two rows.
+/// gathering a patch per pixel. That needs one group and no horizontal dilation, and pays
+/// where neighbouring pixels' patches overlap or, for 1×1, where output channels are few;
+/// `None` otherwise. Kernel rows that are not whole dwords (`kw·cin` not a multiple of 4) are
+/// padded to them in the packed weights, so that no weight dword spans two rows.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub(crate) struct RowWindows {
     /// Bytes per kernel row's window: the columns one segment of [`WINDOW_PIXELS`] output
@@ -358,10 +358,13 @@ pub(crate) fn row_windows(
     filter: Shape4,
     params: &Conv2dParams,
 ) -> Option<RowWindows> {
-    // A 1×1 conv's patches do not overlap: the window is the same bytes as its patches, in a
-    // larger working set (1×1 256→256 at 128×128 measured 7.9 ms with windows, 6.3 without).
-    let overlap = filter.h * filter.w > 1;
-    if params.groups != 1 || params.dilation_w != 1 || !overlap {
+    // A 1×1 conv's patches do not overlap: its windows are the same bytes as its patches, and
+    // they pay only by sparing the per-pixel gather, whose cost is per input channel while the
+    // multiplies' are per input × output channel. So 1×1s take them only for at most
+    // `WINDOW_1X1_MAX_COUT` output channels (the shipped model's 48 → 6 head: 283 → 174 µs;
+    // 1×1 256 → 256 at 128×128 measured 7.9 ms with windows, 6.3 without).
+    let pays = filter.h * filter.w > 1 || filter.n <= WINDOW_1X1_MAX_COUT;
+    if params.groups != 1 || params.dilation_w != 1 || !pays {
         return None;
     }
     let padded = input
@@ -375,6 +378,10 @@ pub(crate) fn row_windows(
     let stride = padded.min(span).checked_mul(input.c)?.checked_add(64)?;
     Some(RowWindows { stride })
 }
+
+/// Most output channels for which a 1×1 conv reads its patches from row windows (see
+/// [`row_windows`]).
+pub(crate) const WINDOW_1X1_MAX_COUT: usize = 64;
 
 /// Output pixels per row-window segment: the windows cover this many pixels at a time, so
 /// that with the packed weights they stay in L1 on wide rows (3×3 64→64 at 176 wide: whole-row
