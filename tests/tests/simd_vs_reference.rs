@@ -947,7 +947,13 @@ fn transpose_conv_phases_equal_reference() {
             let len = o.n * o.h * o.w * o.c;
             let (mut a, mut got) = (vec![0i8; len], vec![1i8; len]);
             transpose_conv::reference::eval(&plan, &x, &mut a).unwrap();
-            for scratch_len in [plan.scratch_bytes + 4096, plan.scratch_bytes] {
+            // 1 MiB more, as the interpreter's shared scratch: the phases' 1×1 convs then read
+            // row windows (at most 64 outputs); 4 KiB more: the phases without windows.
+            for scratch_len in [
+                plan.scratch_bytes + (1 << 20),
+                plan.scratch_bytes + 4096,
+                plan.scratch_bytes,
+            ] {
                 got.fill(1);
                 let mut scratch = vec![0u8; scratch_len];
                 transpose_conv::simd::eval(&plan, &x, &mut got, &mut scratch).unwrap();

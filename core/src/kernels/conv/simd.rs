@@ -102,7 +102,10 @@ fn grouped<T: ConvOut>(
     }
     let k_pad = padded16(k);
     let span = p.groups * k_pad;
-    // The VNNI tile's epilogue tables (builds with `cfg(vnni_conv)` only), once per call.
+    // The VNNI tile's epilogue tables (builds with `cfg(vnni_conv)` only), once per call,
+    // filled where they lie.
+    #[cfg(vnni_conv)]
+    let mut tables = super::vnni::Epilogue::zeroed();
     #[cfg(vnni_conv)]
     let epilogue = {
         // Whether the broadcast tile may read its patches from row windows: the caller gave
@@ -112,7 +115,7 @@ fn grouped<T: ConvOut>(
             && T::TYPE == super::ConvOutput::I8
             && os.w >= super::vnni::PIXELS
             && !cfg!(feature = "single-rounding");
-        super::vnni::prepare(plan, k, windows)
+        super::vnni::prepare(&mut tables, plan, k, windows).then_some(&tables)
     };
     // One output row of pixels at a time: the VNNI tile (when built) takes pixel quads, then
     // pixel pairs, then the odd last pixel. Patch positions past `k` are never read, so the
@@ -121,7 +124,7 @@ fn grouped<T: ConvOut>(
     for (r, out_row) in pixel_rows.take(os.n * os.h).enumerate() {
         let (b, oy) = (r / os.h.max(1), r % os.h.max(1));
         #[cfg(vnni_conv)]
-        let done = super::vnni::row(plan, input, b, oy, out_row, scratch, k_pad, &epilogue);
+        let done = super::vnni::row(plan, input, b, oy, out_row, scratch, k_pad, epilogue);
         #[cfg(not(vnni_conv))]
         let done = 0;
         let (patches, _) =

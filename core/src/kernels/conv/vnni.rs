@@ -60,23 +60,34 @@ pub(super) struct Epilogue {
     packed: packed::Weights,
 }
 
-/// The epilogue tables of a call (`k` weights per row); `None` (the tile does not run) past
-/// [`MAX_CHANNELS`] output channels.
+impl Epilogue {
+    /// Zeroed tables, for [`prepare`] to fill where they lie: the caller's frame. Built and
+    /// returned by value (140 KiB with the packed weights) they were copied twice per call,
+    /// 14 % of the samples of the model's 4×4 transposed conv (sixteen small 1×1 calls).
+    #[inline(always)]
+    pub(super) fn zeroed() -> Self {
+        Epilogue {
+            bias: [0; MAX_CHANNELS],
+            mult: [0; MAX_CHANNELS],
+            shift: [0; MAX_CHANNELS],
+            #[cfg(vnni512)]
+            packed: packed::Weights::zeroed(),
+        }
+    }
+}
+
+/// Fills a call's epilogue tables in place (`k` weights per row, `e` as from
+/// [`Epilogue::zeroed`]); `false` (the tile does not run) past [`MAX_CHANNELS`] output channels.
 /// `windows`: the call may read the broadcast tile's patches from row windows (the caller has
 /// their scratch; see `simd::grouped`).
 #[cfg_attr(not(vnni512), allow(unused_variables))]
-pub(super) fn prepare(plan: &Conv2dPlan<'_>, k: usize, windows: bool) -> Option<Epilogue> {
+pub(super) fn prepare(e: &mut Epilogue, plan: &Conv2dPlan<'_>, k: usize, windows: bool) -> bool {
     if plan.filter.n > MAX_CHANNELS {
-        return None;
+        return false;
     }
     let offset = plan.input_zero_point + 128;
-    let mut e = Epilogue {
-        bias: [0; MAX_CHANNELS],
-        mult: [0; MAX_CHANNELS],
-        shift: [0; MAX_CHANNELS],
-        #[cfg(vnni512)]
-        packed: packed::Weights::new(plan, k, windows),
-    };
+    #[cfg(vnni512)]
+    e.packed.fill(plan, k, windows);
     let rows = plan.weights.chunks_exact(k.max(1)).take(plan.filter.n);
     for (c, row) in rows.enumerate() {
         let sum: i32 = row.iter().map(|&w| w as i32).sum();
@@ -88,7 +99,7 @@ pub(super) fn prepare(plan: &Conv2dPlan<'_>, k: usize, windows: bool) -> Option<
             (*b, *mm, *ss) = (bias.wrapping_sub(offset.wrapping_mul(sum)), m, s);
         }
     }
-    Some(e)
+    true
 }
 
 /// Pixels of output row (b, oy) the tile wrote ([`row_quads`], from code built without
@@ -104,7 +115,7 @@ pub(super) fn row<T: ConvOut>(
     out_row: &mut [T],
     scratch: &mut [u8],
     k_pad: usize,
-    epilogue: &Option<Epilogue>,
+    epilogue: Option<&Epilogue>,
 ) -> usize {
     let Some(ep) = epilogue else { return 0 };
     // The plan's scratch holds the portable path's two i16 patches (the u8 patches reuse
@@ -485,7 +496,22 @@ mod packed {
     impl Weights {
         /// `windows`: the caller's decision (`simd::grouped`: the plan has `window_bytes`,
         /// the scratch holds them, int8 rows of whole tiles).
-        pub fn new(plan: &Conv2dPlan<'_>, k: usize, windows: bool) -> Self {
+        /// Nothing packed yet (`ready` false).
+        #[inline(always)]
+        pub fn zeroed() -> Self {
+            Weights {
+                bytes: [0; BYTES],
+                k4: 0,
+                blocks: 0,
+                ready: false,
+                windows: false,
+                rows_padded: false,
+            }
+        }
+
+        /// Packs the plan's weights into zeroed bytes (from [`Weights::zeroed`]: every byte
+        /// not written is a zero weight).
+        pub fn fill(&mut self, plan: &Conv2dPlan<'_>, k: usize, windows: bool) {
             let fs = plan.filter;
             let row = fs.w * fs.c;
             let rows_padded = windows && fs.h > 1 && !row.is_multiple_of(4);
@@ -495,39 +521,40 @@ mod packed {
                 k.div_ceil(4)
             };
             let blocks = fs.n.div_ceil(16);
-            let mut w = Weights {
-                bytes: [0; BYTES],
-                k4,
-                blocks,
-                ready: false,
-                windows: false,
-                rows_padded,
-            };
+            (self.k4, self.blocks, self.rows_padded) = (k4, blocks, rows_padded);
+            (self.ready, self.windows) = (false, false);
             // A partial last block leaves lanes idle, but since the tile's loop lost its bounds
             // checks the broadcast tile is faster even so: 3×3 24→24 at 48×88 (one block and
             // a half) 0.31 ms against the four-channel tile's 0.35 (it was 0.41 vs 0.37).
             if plan.params.groups != 1 || k4 * 64 * blocks > BYTES || k == 0 {
-                return w;
+                return;
             }
             let row_bytes = 4 * row.div_ceil(4);
             for (co, weights) in plan.weights.chunks_exact(k).enumerate() {
-                for (i, &x) in weights.iter().enumerate() {
-                    // Byte `i` of the weight row, at `ky·row_bytes + (i mod row)` when rows are
-                    // padded.
-                    let pos = if rows_padded {
-                        (i / row.max(1)) * row_bytes + i % row.max(1)
-                    } else {
-                        i
-                    };
-                    let at = ((co / 16) * k4 + pos / 4) * 64 + (co % 16) * 4 + pos % 4;
-                    if let Some(d) = w.bytes.get_mut(at) {
-                        *d = x as u8;
+                // Channel `co`'s lane: dword `d` of its row at `((co/16)·k4 + d)·64 + (co%16)·4`.
+                let lane = (co / 16) * k4 * 64 + (co % 16) * 4;
+                let mut put = |d: usize, bytes: &[i8]| {
+                    if let Some(dst) = self.bytes.get_mut(lane + 64 * d..) {
+                        for (o, &x) in dst.iter_mut().zip(bytes) {
+                            *o = x as u8;
+                        }
+                    }
+                };
+                if rows_padded {
+                    // Each kernel row starts a dword (`row_bytes` apart; zeros in the padding).
+                    for (ky, kernel_row) in weights.chunks(row.max(1)).enumerate() {
+                        for (d, bytes) in kernel_row.chunks(4).enumerate() {
+                            put(ky * row_bytes / 4 + d, bytes);
+                        }
+                    }
+                } else {
+                    for (d, bytes) in weights.chunks(4).enumerate() {
+                        put(d, bytes);
                     }
                 }
             }
-            w.ready = true;
-            w.windows = windows;
-            w
+            self.ready = true;
+            self.windows = windows;
         }
     }
 

@@ -166,13 +166,23 @@ mod phases {
                     if let Err(e) = conv::simd::eval(&cp, src, dst, scratch) {
                         return Some(Err(e));
                     }
+                    // Input pixel (b, y, x) of `first`, then stepped along (no division per
+                    // pixel: three of them were most of this copy's time).
                     let (h, w) = (is.h.max(1), is.w.max(1));
-                    for (i, px) in dst.chunks_exact(cout.max(1)).enumerate() {
-                        let at = first + i;
-                        let (b, y, x) = (at / (h * w), (at / w) % h, at % w);
+                    let (mut b, mut y, mut x) = (first / (h * w), (first / w) % h, first % w);
+                    for px in dst.chunks_exact(cout.max(1)) {
                         let o = os.offset(b, y * fs.h + ky, x * fs.w + kx, 0);
                         for (d, &v) in part_mut(output, o, cout).iter_mut().zip(px) {
                             *d = v;
+                        }
+                        x += 1;
+                        if x == w {
+                            x = 0;
+                            y += 1;
+                            if y == h {
+                                y = 0;
+                                b += 1;
+                            }
                         }
                     }
                     first += n;
