@@ -47,7 +47,10 @@ pub(super) const PIXELS: usize = 4;
 /// Per-channel epilogue tables of one call, contiguous so that a tile's four channels are
 /// vector loads (not per-lane look-ups): the bias with the tile's correction folded in,
 /// `bias[c] − (zp + 128)·Σw[c]` (wrapping, as the reference's bias add: exact, see the module
-/// comment), and the channel's multiplier and shift.
+/// comment), and the channel's multiplier and shift. On a cache-line boundary, as the packed
+/// weights: the tables are read sixteen lanes (64 bytes) at a time, and an unaligned stack slot
+/// (its address moves with the randomised stack base) split every such load in two.
+#[repr(C, align(64))]
 pub(super) struct Epilogue {
     bias: [i32; MAX_CHANNELS],
     mult: [i32; MAX_CHANNELS],
@@ -475,9 +478,15 @@ mod packed {
     /// Bytes of packed weights a call may hold (on the stack, inside the epilogue tables).
     pub const BYTES: usize = 128 * 1024;
 
+    /// The packed bytes, on a cache-line boundary: the tile loads them 64 at a time, and
+    /// where the frame put them off a line every load split two (1×1 256→256 6.0 → 7.8 ms
+    /// when building them in the caller's frame moved them).
+    #[repr(C, align(64))]
+    struct Lines([u8; BYTES]);
+
     /// Packed weights of one call.
     pub struct Weights {
-        bytes: [u8; BYTES],
+        bytes: Lines,
         /// Dwords per weight row (`⌈k/4⌉`).
         k4: usize,
         /// Blocks of sixteen output channels.
@@ -500,7 +509,7 @@ mod packed {
         #[inline(always)]
         pub fn zeroed() -> Self {
             Weights {
-                bytes: [0; BYTES],
+                bytes: Lines([0; BYTES]),
                 k4: 0,
                 blocks: 0,
                 ready: false,
@@ -534,7 +543,7 @@ mod packed {
                 // Channel `co`'s lane: dword `d` of its row at `((co/16)·k4 + d)·64 + (co%16)·4`.
                 let lane = (co / 16) * k4 * 64 + (co % 16) * 4;
                 let mut put = |d: usize, bytes: &[i8]| {
-                    if let Some(dst) = self.bytes.get_mut(lane + 64 * d..) {
+                    if let Some(dst) = self.bytes.0.get_mut(lane + 64 * d..) {
                         for (o, &x) in dst.iter_mut().zip(bytes) {
                             *o = x as u8;
                         }
@@ -696,7 +705,7 @@ mod packed {
         // its use, LLVM split them into `vmovd` + a shuffle-port `vpbroadcastd`, which
         // competes with `vpdpbusd` for port 5).
         let [p0, p1, p2, p3] = patches.map(|p| p.as_chunks::<4>().0);
-        let (chunks, _) = w.bytes.as_chunks::<64>();
+        let (chunks, _) = w.bytes.0.as_chunks::<64>();
         let n = n.min(k4.saturating_sub(kd0));
         let rows: [&[[u8; 64]]; B] = core::array::from_fn(|b| {
             let at = (b0 + b) * k4 + kd0;
