@@ -9,9 +9,7 @@
 
 use super::{AddParams, BinaryOp, BinaryPlan};
 use crate::error::Result;
-use crate::kernels::simd_util::{
-    mbqm_x8, narrow_i8x16, narrow_i8x8, part, part_mut, widen_i8x16_to_i32, widen_i8x8_at,
-};
+use crate::kernels::simd_util::{mbqm_x8, narrow_i8x8, part, part_mut, widen_i8x8_at};
 use wide::i32x8;
 
 /// An add's rescaled addends of every int8 value, per input (index `x + 128`).
@@ -66,11 +64,14 @@ fn addend_lanes(table: &[i32; 256], r: &[i8], j: usize) -> i32x8 {
 /// Fast-path binary op.
 pub fn eval(plan: &BinaryPlan, a: &[i8], b: &[i8], output: &mut [i8]) -> Result<()> {
     plan.check_io(a, b, output)?;
-    let addends = match plan.op {
-        BinaryOp::Add(p) => Some(Addends::new(&p)),
-        BinaryOp::Mul(_) => None,
-    };
     let (sa, sb, so) = (plan.a, plan.b, plan.output);
+    // The addend tables serve the 8-lane add; sixteen AVX-512 lanes need them only for runs
+    // with a side broadcast along channels.
+    let every_run_full = sa.c == so.c && sb.c == so.c;
+    let addends = match plan.op {
+        BinaryOp::Add(p) if !(AVX512_LANES && every_run_full) => Some(Addends::new(&p)),
+        _ => None,
+    };
     if sa == so && sb == so {
         // Nothing broadcast: each tensor is one run.
         run(plan, addends.as_ref(), a, b, output);
@@ -101,23 +102,7 @@ pub fn eval(plan: &BinaryPlan, a: &[i8], b: &[i8], output: &mut [i8]) -> Result<
 #[inline(always)]
 fn run(plan: &BinaryPlan, addends: Option<&Addends>, ra: &[i8], rb: &[i8], out: &mut [i8]) {
     if ra.len() == out.len() && rb.len() == out.len() {
-        #[cfg(all(
-            target_arch = "x86_64",
-            target_feature = "avx512f",
-            not(feature = "single-rounding")
-        ))]
-        {
-            let _ = addends;
-            return super::avx512::run_full(plan, ra, rb, out);
-        }
-        #[allow(unreachable_code)]
-        match (addends, plan.op) {
-            (Some(table), BinaryOp::Add(p)) => {
-                run_full(plan, ra, rb, out, LookedUpAdd { table, p })
-            }
-            _ => run_full(plan, ra, rb, out, ScalarOpLanes(plan)),
-        }
-        return;
+        return full_run(plan, addends, ra, rb, out);
     }
     let lanes = |r: &[i8], j: usize| -> i32x8 {
         match r {
@@ -149,63 +134,117 @@ fn run(plan: &BinaryPlan, addends: Option<&Addends>, ra: &[i8], rb: &[i8], out: 
     }
 }
 
-/// Sixteen unclamped results of a binary op from sixteen values of each input. A trait rather
-/// than a closure: closures cannot be marked `#[inline(always)]`, and LLVM left the closure a
-/// call per chunk (86 % of the samples).
-trait ChunkOp {
-    fn lanes(&self, a: &[i8; 16], b: &[i8; 16]) -> [i32x8; 2];
-}
+/// Whether runs with both inputs full take [`super::avx512`]'s sixteen lanes.
+const AVX512_LANES: bool = cfg!(all(
+    target_arch = "x86_64",
+    target_feature = "avx512f",
+    not(feature = "single-rounding")
+));
 
-/// Add with the per-input addend tables: one `MBQM` per value.
-struct LookedUpAdd<'t> {
-    table: &'t Addends,
-    p: AddParams,
-}
-
-impl ChunkOp for LookedUpAdd<'_> {
-    #[inline(always)]
-    fn lanes(&self, a: &[i8; 16], b: &[i8; 16]) -> [i32x8; 2] {
-        let look_up = |table: &[i32; 256], v: [i8; 8]| {
-            i32x8::from(v.map(|x| table[usize::from(x as u8 ^ 0x80)]))
-        };
-        let (p, t) = (&self.p, self.table);
-        let (a, b): ([[i8; 8]; 2], [[i8; 8]; 2]) = (bytemuck::cast(*a), bytemuck::cast(*b));
-        [0, 1].map(|h| {
-            let sum = look_up(&t.a, a[h & 1]) + look_up(&t.b, b[h & 1]);
-            mbqm_x8(sum, p.output_multiplier, p.output_shift) + i32x8::splat(p.output_offset)
-        })
-    }
-}
-
-/// Any op through [`lanes_op`] (mul, and add without tables).
-struct ScalarOpLanes<'p>(&'p BinaryPlan);
-
-impl ChunkOp for ScalarOpLanes<'_> {
-    #[inline(always)]
-    fn lanes(&self, a: &[i8; 16], b: &[i8; 16]) -> [i32x8; 2] {
-        let ([a0, a1], [b0, b1]) = (widen_i8x16_to_i32(a), widen_i8x16_to_i32(b));
-        [lanes_op(self.0, a0, b0), lanes_op(self.0, a1, b1)]
-    }
-}
-
-/// A run where both inputs are as long as the output: fixed-size chunks of all three, sixteen
-/// values at a time, clamped here; the tail runs the scalar element.
+/// A run with both inputs as long as the output, on sixteen AVX-512 lanes (no tables).
+#[cfg(all(
+    target_arch = "x86_64",
+    target_feature = "avx512f",
+    not(feature = "single-rounding")
+))]
 #[inline(always)]
-fn run_full(plan: &BinaryPlan, a: &[i8], b: &[i8], out: &mut [i8], op: impl ChunkOp) {
-    let (lo, hi) = (i32x8::splat(plan.act_min), i32x8::splat(plan.act_max));
-    let (a16, _) = a.as_chunks::<16>();
-    let (b16, _) = b.as_chunks::<16>();
-    let (o16, o_tail) = out.as_chunks_mut::<16>();
-    for ((o, x), y) in o16.iter_mut().zip(a16).zip(b16) {
-        let [v0, v1] = op.lanes(x, y);
-        *o = narrow_i8x16(v0.max(lo).min(hi), v1.max(lo).min(hi));
+fn full_run(plan: &BinaryPlan, _: Option<&Addends>, ra: &[i8], rb: &[i8], out: &mut [i8]) {
+    super::avx512::run_full(plan, ra, rb, out)
+}
+
+/// The 8-lane `wide` runs with both inputs full (builds without [`AVX512_LANES`]).
+#[cfg(not(all(
+    target_arch = "x86_64",
+    target_feature = "avx512f",
+    not(feature = "single-rounding")
+)))]
+mod wide_full {
+    use super::{lanes_op, AddParams, Addends, BinaryOp, BinaryPlan};
+    use crate::kernels::simd_util::{mbqm_x8, narrow_i8x16, widen_i8x16_to_i32};
+    use wide::i32x8;
+
+    /// A run with both inputs as long as the output, on `wide` lanes (add from the tables).
+    #[inline(always)]
+    pub(super) fn full_run(
+        plan: &BinaryPlan,
+        addends: Option<&Addends>,
+        ra: &[i8],
+        rb: &[i8],
+        out: &mut [i8],
+    ) {
+        match (addends, plan.op) {
+            (Some(table), BinaryOp::Add(p)) => {
+                run_full(plan, ra, rb, out, LookedUpAdd { table, p })
+            }
+            _ => run_full(plan, ra, rb, out, ScalarOpLanes(plan)),
+        }
     }
-    let done = 16 * o16.len();
-    let (ta, tb) = (a.get(done..).unwrap_or(&[]), b.get(done..).unwrap_or(&[]));
-    for ((o, &x), &y) in o_tail.iter_mut().zip(ta).zip(tb) {
-        *o = plan.element(x, y);
+
+    /// Sixteen unclamped results of a binary op from sixteen values of each input. A trait rather
+    /// than a closure: closures cannot be marked `#[inline(always)]`, and LLVM left the closure a
+    /// call per chunk (86 % of the samples).
+    trait ChunkOp {
+        fn lanes(&self, a: &[i8; 16], b: &[i8; 16]) -> [i32x8; 2];
+    }
+
+    /// Add with the per-input addend tables: one `MBQM` per value.
+    struct LookedUpAdd<'t> {
+        table: &'t Addends,
+        p: AddParams,
+    }
+
+    impl ChunkOp for LookedUpAdd<'_> {
+        #[inline(always)]
+        fn lanes(&self, a: &[i8; 16], b: &[i8; 16]) -> [i32x8; 2] {
+            let look_up = |table: &[i32; 256], v: [i8; 8]| {
+                i32x8::from(v.map(|x| table[usize::from(x as u8 ^ 0x80)]))
+            };
+            let (p, t) = (&self.p, self.table);
+            let (a, b): ([[i8; 8]; 2], [[i8; 8]; 2]) = (bytemuck::cast(*a), bytemuck::cast(*b));
+            [0, 1].map(|h| {
+                let sum = look_up(&t.a, a[h & 1]) + look_up(&t.b, b[h & 1]);
+                mbqm_x8(sum, p.output_multiplier, p.output_shift) + i32x8::splat(p.output_offset)
+            })
+        }
+    }
+
+    /// Any op through [`lanes_op`] (mul, and add without tables).
+    struct ScalarOpLanes<'p>(&'p BinaryPlan);
+
+    impl ChunkOp for ScalarOpLanes<'_> {
+        #[inline(always)]
+        fn lanes(&self, a: &[i8; 16], b: &[i8; 16]) -> [i32x8; 2] {
+            let ([a0, a1], [b0, b1]) = (widen_i8x16_to_i32(a), widen_i8x16_to_i32(b));
+            [lanes_op(self.0, a0, b0), lanes_op(self.0, a1, b1)]
+        }
+    }
+
+    /// A run where both inputs are as long as the output: fixed-size chunks of all three, sixteen
+    /// values at a time, clamped here; the tail runs the scalar element.
+    #[inline(always)]
+    fn run_full(plan: &BinaryPlan, a: &[i8], b: &[i8], out: &mut [i8], op: impl ChunkOp) {
+        let (lo, hi) = (i32x8::splat(plan.act_min), i32x8::splat(plan.act_max));
+        let (a16, _) = a.as_chunks::<16>();
+        let (b16, _) = b.as_chunks::<16>();
+        let (o16, o_tail) = out.as_chunks_mut::<16>();
+        for ((o, x), y) in o16.iter_mut().zip(a16).zip(b16) {
+            let [v0, v1] = op.lanes(x, y);
+            *o = narrow_i8x16(v0.max(lo).min(hi), v1.max(lo).min(hi));
+        }
+        let done = 16 * o16.len();
+        let (ta, tb) = (a.get(done..).unwrap_or(&[]), b.get(done..).unwrap_or(&[]));
+        for ((o, &x), &y) in o_tail.iter_mut().zip(ta).zip(tb) {
+            *o = plan.element(x, y);
+        }
     }
 }
+
+#[cfg(not(all(
+    target_arch = "x86_64",
+    target_feature = "avx512f",
+    not(feature = "single-rounding")
+)))]
+use wide_full::full_run;
 
 #[inline(always)]
 fn lanes_op(plan: &BinaryPlan, x1: i32x8, x2: i32x8) -> i32x8 {
