@@ -24,11 +24,7 @@ pub fn load_i32x8(chunk: &[i32; 8]) -> i32x8 {
 /// Sign-extends 16 int8 values to two i32x8 (lanes 0–7, 8–15) through one i8 → i16 widening;
 /// the eight-byte [`widen_i8x8_to_i32`] compiles to a chain of shifts and inserts instead.
 #[cfg_attr(
-    all(
-        target_arch = "x86_64",
-        target_feature = "avx512f",
-        not(feature = "single-rounding")
-    ),
+    avx512_elementwise,
     allow(dead_code) // its one user, the 8-lane add/mul runs, is not built there
 )]
 #[inline(always)]

@@ -12,11 +12,7 @@ pub mod reference;
 pub mod simd;
 
 /// 64-byte table look-ups (module docs there).
-#[cfg(all(
-    target_arch = "x86_64",
-    target_feature = "avx512bw",
-    target_feature = "avx512vbmi"
-))]
+#[cfg(avx512_vbmi)]
 #[allow(unsafe_code)]
 mod avx512;
 

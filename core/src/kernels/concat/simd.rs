@@ -35,19 +35,11 @@ pub fn eval(plan: &ConcatPlan, inputs: &[&[i8]], output: &mut [i8]) -> Result<()
 }
 
 /// `dst[i] = table[src[i] as u8]`: 64 bytes at a time with AVX-512 VBMI.
-#[cfg(all(
-    target_arch = "x86_64",
-    target_feature = "avx512bw",
-    target_feature = "avx512vbmi"
-))]
+#[cfg(avx512_vbmi)]
 use super::avx512::translate;
 
 /// `dst[i] = table[src[i] as u8]`, one byte at a time.
-#[cfg(not(all(
-    target_arch = "x86_64",
-    target_feature = "avx512bw",
-    target_feature = "avx512vbmi"
-)))]
+#[cfg(not(avx512_vbmi))]
 fn translate(table: &[i8; 256], src: &[i8], dst: &mut [i8]) {
     for (d, &s) in dst.iter_mut().zip(src) {
         *d = table[usize::from(s as u8)];

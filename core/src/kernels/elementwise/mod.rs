@@ -12,11 +12,7 @@ pub mod reference;
 pub mod simd;
 
 /// Sixteen-lane add and mul (module docs there); double rounding only, as `avx512_util`'s `mbqm`.
-#[cfg(all(
-    target_arch = "x86_64",
-    target_feature = "avx512f",
-    not(feature = "single-rounding")
-))]
+#[cfg(avx512_elementwise)]
 #[allow(unsafe_code)]
 mod avx512;
 

@@ -135,29 +135,17 @@ fn run(plan: &BinaryPlan, addends: Option<&Addends>, ra: &[i8], rb: &[i8], out: 
 }
 
 /// Whether runs with both inputs full take [`super::avx512`]'s sixteen lanes.
-const AVX512_LANES: bool = cfg!(all(
-    target_arch = "x86_64",
-    target_feature = "avx512f",
-    not(feature = "single-rounding")
-));
+const AVX512_LANES: bool = cfg!(avx512_elementwise);
 
 /// A run with both inputs as long as the output, on sixteen AVX-512 lanes (no tables).
-#[cfg(all(
-    target_arch = "x86_64",
-    target_feature = "avx512f",
-    not(feature = "single-rounding")
-))]
+#[cfg(avx512_elementwise)]
 #[inline(always)]
 fn full_run(plan: &BinaryPlan, _: Option<&Addends>, ra: &[i8], rb: &[i8], out: &mut [i8]) {
     super::avx512::run_full(plan, ra, rb, out)
 }
 
 /// The 8-lane `wide` runs with both inputs full (builds without [`AVX512_LANES`]).
-#[cfg(not(all(
-    target_arch = "x86_64",
-    target_feature = "avx512f",
-    not(feature = "single-rounding")
-)))]
+#[cfg(not(avx512_elementwise))]
 mod wide_full {
     use super::{lanes_op, AddParams, Addends, BinaryOp, BinaryPlan};
     use crate::kernels::simd_util::{mbqm_x8, narrow_i8x16, widen_i8x16_to_i32};
@@ -239,11 +227,7 @@ mod wide_full {
     }
 }
 
-#[cfg(not(all(
-    target_arch = "x86_64",
-    target_feature = "avx512f",
-    not(feature = "single-rounding")
-)))]
+#[cfg(not(avx512_elementwise))]
 use wide_full::full_run;
 
 #[inline(always)]
