@@ -361,8 +361,10 @@ pub(crate) fn row_windows(
     // A 1×1 conv's patches do not overlap: its windows are the same bytes as its patches, and
     // they pay only by sparing the per-pixel gather, whose cost is per input channel while the
     // multiplies' are per input × output channel. So 1×1s take them only for at most
-    // `WINDOW_1X1_MAX_COUT` output channels (the shipped model's 48 → 6 head: 283 → 174 µs;
-    // 1×1 256 → 256 at 128×128 measured 7.9 ms with windows, 6.3 without).
+    // `WINDOW_1X1_MAX_COUT` output channels (the shipped model's 48 → 6 head: 283 → 174 µs).
+    // For 1×1 256 → 256 at 128×128 they make no difference now: 5.8–6.2 ms with windows,
+    // 5.7–6.3 ms without (five runs each, tables cache-line aligned; the 7.9 vs 6.3 ms measured
+    // before predates that alignment, when runs were bimodal).
     let pays = filter.h * filter.w > 1 || filter.n <= WINDOW_1X1_MAX_COUT;
     if params.groups != 1 || params.dilation_w != 1 || !pays {
         return None;
