@@ -694,21 +694,47 @@ fn check_conv_case(
     scratch: impl Fn(&conv::Conv2dPlan<'_>) -> Vec<usize>,
     what: &str,
 ) {
+    let cout = filter.n as i32;
+    let epilogue = ConvEpilogue {
+        bias: (0..cout).map(|c| c * 997 - 20_000).collect(),
+        mult: (0..cout).map(|c| (1 << 30) + c * 12_345).collect(),
+        shift: (0..cout).map(|c| -8 - c % 5).collect(),
+        output_zero_point: -5,
+    };
+    check_conv_epilogue(params, input, filter, zp, &epilogue, scratch, what);
+}
+
+/// Bias and requantization of a [`check_conv_epilogue`] case.
+struct ConvEpilogue {
+    bias: Vec<i32>,
+    mult: Vec<i32>,
+    shift: Vec<i32>,
+    output_zero_point: i32,
+}
+
+/// [`check_conv_case`] with the given bias and requantization.
+fn check_conv_epilogue(
+    params: conv::Conv2dParams,
+    input: Shape4,
+    filter: Shape4,
+    zp: i32,
+    ep: &ConvEpilogue,
+    scratch: impl Fn(&conv::Conv2dPlan<'_>) -> Vec<usize>,
+    what: &str,
+) {
     let cout = filter.n;
     let seed = (input.w * 1000 + input.c * 10 + cout) as u64 * 256 + (zp + 128) as u64;
     let x = noise(input.n * input.h * input.w * input.c, seed);
     let wts = noise(filter.n * filter.h * filter.w * filter.c, seed + 1);
-    let bias: Vec<i32> = (0..cout as i32).map(|c| c * 997 - 20_000).collect();
-    let mult: Vec<i32> = (0..cout as i32).map(|c| (1 << 30) + c * 12_345).collect();
-    let shift: Vec<i32> = (0..cout as i32).map(|c| -8 - c % 5).collect();
+    let bias = &ep.bias;
     let rq = Requant {
-        multipliers: &mult,
-        shifts: &shift,
-        output_zero_point: -5,
+        multipliers: &ep.mult,
+        shifts: &ep.shift,
+        output_zero_point: ep.output_zero_point,
         act_min: -128,
         act_max: 127,
     };
-    let plan = conv::Conv2dPlan::new(params, input, zp, filter, &wts, Some(&bias), rq).unwrap();
+    let plan = conv::Conv2dPlan::new(params, input, zp, filter, &wts, Some(bias), rq).unwrap();
     let o = plan.output;
     let n = o.n * o.h * o.w * o.c;
     let mut a = vec![0i8; n];
@@ -771,6 +797,78 @@ fn conv_fast_path_edges_equal_reference() {
         }
     }
     assert_eq!(cases, 40);
+}
+
+/// The epilogue at the edges of what a plan accepts, on every tile (the AVX-512 broadcast tile
+/// with full and partial 16-channel blocks, from patches and from row windows, and the
+/// four-channel tile of a grouped conv): per-channel multipliers 0, 1, 2^30, i32::MAX and
+/// between, shifts from −31 (right shifts of 31, the mask wrapping to i32::MAX) through 0 to
+/// +30 (left shifts that wrap), biases near both ends of i32 (the bias add wraps), and output
+/// zero points −128 and 127. The sixteen-lane epilogue reads per-channel shift parts and the
+/// odd lanes' multipliers from tables (`avx512_util::requantize_prepared`); a table entry off
+/// by one channel shows here.
+#[test]
+fn conv_epilogue_extremes_equal_reference() {
+    const MULTS: [i32; 8] = [
+        0,
+        1,
+        1 << 30,
+        i32::MAX,
+        1_518_500_250,
+        1 << 29,
+        77,
+        i32::MAX - 1,
+    ];
+    const SHIFTS: [i32; 11] = [-31, -30, -17, -9, -1, 0, 1, 7, 13, 30, -5];
+    let mut cases = 0;
+    // (cin, cout, groups, kernel, window scratch)
+    for (cin, cout, groups, k, windows) in [
+        (24, 40, 1, 3, false),
+        (24, 40, 1, 3, true),
+        (16, 27, 1, 1, false),
+        (12, 22, 2, 3, false),
+    ] {
+        for out_zp in [-128, 127] {
+            let c = cout as i32;
+            let ep = ConvEpilogue {
+                bias: (0..c)
+                    .map(|c| match c % 4 {
+                        0 => i32::MAX - c * 1_000,
+                        1 => i32::MIN + c * 1_000,
+                        _ => (c - 20) * 5_003,
+                    })
+                    .collect(),
+                mult: (0..cout).map(|c| MULTS[c % MULTS.len()]).collect(),
+                shift: (0..cout).map(|c| SHIFTS[c % SHIFTS.len()]).collect(),
+                output_zero_point: out_zp,
+            };
+            let params = conv::Conv2dParams {
+                padding: Padding {
+                    top: k / 2,
+                    bottom: k / 2,
+                    left: k / 2,
+                    right: k / 2,
+                },
+                groups,
+                ..conv::Conv2dParams::default()
+            };
+            let sizes = |plan: &conv::Conv2dPlan<'_>| {
+                let extra = if windows { plan.window_bytes } else { 0 };
+                vec![plan.scratch_bytes + extra]
+            };
+            check_conv_epilogue(
+                params,
+                Shape4::new(1, 4, 13, cin),
+                Shape4::new(cout, k, k, cin / groups),
+                -3,
+                &ep,
+                sizes,
+                &format!("cin {cin}, cout {cout}, groups {groups}, k {k}, out zp {out_zp}"),
+            );
+            cases += 1;
+        }
+    }
+    assert_eq!(cases, 8);
 }
 
 /// The AVX-512 broadcast tile reading patches in place from row windows (one group, no

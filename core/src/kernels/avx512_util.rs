@@ -82,3 +82,77 @@ pub(crate) fn requantize(x: Lanes, m: Lanes, s: Lanes, zp: i32, lo: i32, hi: i32
     let v = _mm512_add_epi32(mbqm(x, m, s), splat(zp));
     _mm512_min_epi32(_mm512_max_epi32(v, splat(lo)), splat(hi))
 }
+
+/// One output channel's requantization constants in the form [`requantize_prepared`] reads,
+/// derived once per call from the channel's (multiplier, shift) instead of once per vector:
+/// the left shift `max(s, 0)`, the right exponent `e = min(max(−s, 0), 31)`, the remainder
+/// mask `2^e − 1` and its half (`mask >> 1`, the rounding threshold for `x ≥ 0`).
+#[cfg_attr(any(not(vnni512), feature = "single-rounding"), allow(dead_code))]
+#[derive(Clone, Copy)]
+pub(crate) struct ShiftParts {
+    pub left: i32,
+    pub right: i32,
+    pub mask: i32,
+    pub half: i32,
+}
+
+impl ShiftParts {
+    /// The parts of `shift` (any i32; a valid plan's is in `-31..=30`), as [`mbqm`] computes
+    /// them per lane.
+    #[cfg_attr(any(not(vnni512), feature = "single-rounding"), allow(dead_code))]
+    pub(crate) fn of(shift: i32) -> Self {
+        let right = shift.saturating_neg().clamp(0, 31);
+        // (1 << 31) − 1 wraps to i32::MAX, as `rdbp_lanes` (and the scalar i64 form) gives.
+        let mask = 1i32.wrapping_shl(right as u32).wrapping_sub(1);
+        ShiftParts {
+            left: shift.max(0),
+            right,
+            mask,
+            half: mask >> 1,
+        }
+    }
+}
+
+/// [`requantize`] from constants prepared per channel: `m_odd` holds in lane `2i` the
+/// multiplier of lane `2i + 1` (what `vpmuldq` reads for the odd products), and `left`,
+/// `right`, `mask`, `half` are lanes of [`ShiftParts`]. Bit-identical to [`requantize`] for
+/// every `x` provided no lane's multiplier is `i32::MIN` — which holds for every valid plan
+/// (`fixed::validate_multiplier`: multipliers are ≥ 0; callers check it where they build the
+/// tables) — because SRDHM's one saturating case, `a = b = i32::MIN`, then cannot occur. About
+/// twenty vector operations per sixteen lanes against [`requantize`]'s thirty-three (the VNNI
+/// conv tile's epilogue was a third of the samples of the 24-channel camera conv).
+#[cfg_attr(any(not(vnni512), feature = "single-rounding"), allow(dead_code))]
+#[allow(clippy::too_many_arguments)]
+#[inline]
+#[target_feature(enable = "avx512f")]
+pub(crate) fn requantize_prepared(
+    x: Lanes,
+    m: Lanes,
+    m_odd: Lanes,
+    parts: [Lanes; 4],
+    zp: i32,
+    lo: i32,
+    hi: i32,
+) -> Lanes {
+    let [left, right, mask, half] = parts;
+    let a = _mm512_sllv_epi32(x, left);
+    // SRDHM as `low32((a·m + 2^30) >> 31)`, even and odd lanes (see `srdhm`).
+    let nudge = _mm512_set1_epi64(1 << 30);
+    let even = _mm512_add_epi64(_mm512_mul_epi32(a, m), nudge);
+    let odd = _mm512_mul_epi32(_mm512_srli_epi64::<32>(a), m_odd);
+    let odd = _mm512_add_epi64(odd, nudge);
+    let r = _mm512_mask_blend_epi32(
+        0xAAAA,
+        _mm512_srli_epi64::<31>(even),
+        _mm512_slli_epi64::<1>(odd),
+    );
+    // RoundingDivideByPOT (see `rdbp_lanes`), its mask and half from the table.
+    let remainder = _mm512_and_si512(r, mask);
+    let negative = _mm512_cmplt_epi32_mask(r, _mm512_setzero_si512());
+    let threshold = _mm512_mask_add_epi32(half, negative, half, splat(1));
+    let shifted = _mm512_srav_epi32(r, right);
+    let up = _mm512_cmpgt_epi32_mask(remainder, threshold);
+    let q = _mm512_mask_add_epi32(shifted, up, shifted, splat(1));
+    let v = _mm512_add_epi32(q, splat(zp));
+    _mm512_min_epi32(_mm512_max_epi32(v, splat(lo)), splat(hi))
+}

@@ -61,6 +61,57 @@ pub(super) struct Epilogue {
     #[cfg(vnni512)]
     #[cfg_attr(feature = "single-rounding", allow(dead_code))]
     packed: packed::Weights,
+    /// The multipliers and shifts in the form the sixteen-lane epilogue reads
+    /// (`avx512_util::requantize_prepared`), on AVX-512 builds.
+    #[cfg(vnni512)]
+    #[cfg_attr(feature = "single-rounding", allow(dead_code))]
+    lanes: LaneTables,
+}
+
+/// Per-channel tables of `avx512_util::requantize_prepared`: `mult_odd[c]` is channel
+/// `c ^ 1`'s multiplier (lane `2i` of a load from an even channel then holds lane `2i + 1`'s,
+/// as `vpmuldq` wants it: the broadcast tile's 16-channel blocks), the rest are
+/// `avx512_util::ShiftParts` of each channel's shift.
+#[cfg(vnni512)]
+#[cfg_attr(feature = "single-rounding", allow(dead_code))]
+#[repr(C, align(64))]
+struct LaneTables {
+    mult_odd: [i32; MAX_CHANNELS],
+    left: [i32; MAX_CHANNELS],
+    right: [i32; MAX_CHANNELS],
+    mask: [i32; MAX_CHANNELS],
+    half: [i32; MAX_CHANNELS],
+}
+
+#[cfg(vnni512)]
+impl LaneTables {
+    #[inline(always)]
+    fn zeroed() -> Self {
+        LaneTables {
+            mult_odd: [0; MAX_CHANNELS],
+            left: [0; MAX_CHANNELS],
+            right: [0; MAX_CHANNELS],
+            mask: [0; MAX_CHANNELS],
+            half: [0; MAX_CHANNELS],
+        }
+    }
+
+    /// Channel `c`'s entries from its multiplier and shift (and its odd partner's multiplier).
+    fn set(&mut self, c: usize, shift: i32, partner_mult: i32) {
+        let parts = crate::kernels::avx512_util::ShiftParts::of(shift);
+        let entries = [
+            (&mut self.mult_odd, partner_mult),
+            (&mut self.left, parts.left),
+            (&mut self.right, parts.right),
+            (&mut self.mask, parts.mask),
+            (&mut self.half, parts.half),
+        ];
+        for (table, v) in entries {
+            if let Some(d) = table.get_mut(c) {
+                *d = v;
+            }
+        }
+    }
 }
 
 impl Epilogue {
@@ -75,17 +126,22 @@ impl Epilogue {
             shift: [0; MAX_CHANNELS],
             #[cfg(vnni512)]
             packed: packed::Weights::zeroed(),
+            #[cfg(vnni512)]
+            lanes: LaneTables::zeroed(),
         }
     }
 }
 
 /// Fills a call's epilogue tables in place (`k` weights per row, `e` as from
-/// [`Epilogue::zeroed`]); `false` (the tile does not run) past [`MAX_CHANNELS`] output channels.
+/// [`Epilogue::zeroed`]); `false` (the tile does not run) past [`MAX_CHANNELS`] output channels
+/// or where a multiplier is negative (never from a valid plan, see
+/// `avx512_util::requantize_prepared`, whose exactness needs it).
 /// `windows`: the call may read the broadcast tile's patches from row windows (the caller has
 /// their scratch; see `simd::grouped`).
 #[cfg_attr(not(vnni512), allow(unused_variables))]
 pub(super) fn prepare(e: &mut Epilogue, plan: &Conv2dPlan<'_>, k: usize, windows: bool) -> bool {
-    if plan.filter.n > MAX_CHANNELS {
+    let n = plan.filter.n;
+    if n > MAX_CHANNELS || (0..n).any(|c| plan.requant.channel(c).0 < 0) {
         return false;
     }
     let offset = plan.input_zero_point + 128;
@@ -101,6 +157,9 @@ pub(super) fn prepare(e: &mut Epilogue, plan: &Conv2dPlan<'_>, k: usize, windows
         {
             (*b, *mm, *ss) = (bias.wrapping_sub(offset.wrapping_mul(sum)), m, s);
         }
+        // (Past the last channel the partner `n` does not exist; its lane is never stored.)
+        #[cfg(vnni512)]
+        e.lanes.set(c, s, plan.requant.channel(c ^ 1).0);
     }
     true
 }
@@ -187,30 +246,13 @@ pub(super) fn row_quads<T: ConvOut>(
     let done = if tiles == 0 { 0 } else { os.w };
     #[cfg(all(vnni512, not(feature = "single-rounding")))]
     if let Some((win, stride)) = windows {
-        // The broadcast tile reading each pixel's patch in place from the row windows.
-        // Segments of up to `WINDOW_PIXELS` output pixels (whole tiles, and the overlapping
-        // last tile as its own): each builds the windows of the input columns it reads, then
-        // runs its tiles, whose pixels are at `ox − first`.
-        let per_segment = (super::WINDOW_PIXELS / PIXELS).max(1);
-        let segments = (0..tiles)
-            .step_by(per_segment)
-            .map(|t| (PIXELS * t, per_segment.min(tiles - t)))
-            .chain(tail.map(|first| (first, 1)));
-        for (first, count) in segments {
-            let cols = (PIXELS * count - 1) * p.stride_w + fs.w;
-            build_windows(plan, input, b, oy, first * p.stride_w, cols, win, stride);
-            for i in 0..count {
-                let out = part_mut(out_row, (first + PIXELS * i) * os.c, PIXELS * os.c);
-                let mut px = out.chunks_exact_mut(os.c.max(1));
-                let (Some(o0), Some(o1), Some(o2), Some(o3)) =
-                    (px.next(), px.next(), px.next(), px.next())
-                else {
-                    return first + PIXELS * i;
-                };
-                let mut outs = [o0, o1, o2, o3];
-                let ox = PIXELS * i;
-                packed::pixels_windows(plan, &ep.packed, win, stride, ox, &mut outs, ep);
-            }
+        // Eight pixels per tile where there are at most two 16-channel blocks: four pixels ×
+        // one or two blocks are only four or eight accumulator chains, too few to cover
+        // `vpdpbusd`'s latency at two per cycle (3×3 24→24, 32→32 and the first conv).
+        if ep.packed.blocks() <= 2 && os.w >= packed::WIDE {
+            window_row::<T, { packed::WIDE }>(plan, input, b, oy, out_row, ep, win, stride);
+        } else {
+            window_row::<T, PIXELS>(plan, input, b, oy, out_row, ep, win, stride);
         }
         return done;
     }
@@ -228,19 +270,19 @@ pub(super) fn row_quads<T: ConvOut>(
             );
         }
         let out = part_mut(out_row, first * os.c, PIXELS * os.c);
+        #[cfg(all(vnni512, not(feature = "single-rounding")))]
+        // (Weights packed with padded kernel rows are for the windows only.)
+        if ep.packed.ready && !ep.packed.rows_padded && T::TYPE == super::ConvOutput::I8 {
+            let pg: [&[u8]; PIXELS] = core::array::from_fn(|j| part(patches, j * span, k_pad));
+            packed::pixels(plan, &ep.packed, pg, out, ep);
+            continue;
+        }
         let mut px = out.chunks_exact_mut(os.c.max(1));
         let (Some(o0), Some(o1), Some(o2), Some(o3)) = (px.next(), px.next(), px.next(), px.next())
         else {
             return first;
         };
         let mut outs = [o0, o1, o2, o3];
-        #[cfg(all(vnni512, not(feature = "single-rounding")))]
-        // (Weights packed with padded kernel rows are for the windows only.)
-        if ep.packed.ready && !ep.packed.rows_padded && T::TYPE == super::ConvOutput::I8 {
-            let pg: [&[u8]; PIXELS] = core::array::from_fn(|j| part(patches, j * span, k_pad));
-            packed::pixels(plan, &ep.packed, pg, &mut outs, ep);
-            continue;
-        }
         for g in 0..p.groups {
             let pg: [&[u8]; PIXELS] =
                 core::array::from_fn(|j| part(patches, j * span + g * k_pad, k_pad));
@@ -268,6 +310,43 @@ pub(super) fn row_quads<T: ConvOut>(
     done
 }
 
+/// Output row (b, oy) through the broadcast tile of `P` pixels reading each pixel's patch in
+/// place from the row windows: segments of up to `WINDOW_PIXELS` output pixels (whole tiles,
+/// and an overlapping last tile as its own where the width is not a multiple of `P`; the
+/// caller checked `os.w ≥ P`), each building the windows of the input columns it reads, then
+/// running its tiles, whose pixels are at `ox − first`.
+#[cfg(all(vnni512, not(feature = "single-rounding")))]
+#[allow(clippy::too_many_arguments)]
+#[inline]
+#[target_feature(enable = "avx512f,avx512bw,avx512vnni")]
+fn window_row<T: ConvOut, const P: usize>(
+    plan: &Conv2dPlan<'_>,
+    input: &[i8],
+    b: usize,
+    oy: usize,
+    out_row: &mut [T],
+    ep: &Epilogue,
+    win: &mut [u8],
+    stride: usize,
+) {
+    let (fs, os, p) = (plan.filter, plan.output, plan.params);
+    let tiles = os.w / P;
+    let tail = (os.w % P != 0).then(|| os.w - P);
+    let per_segment = (super::WINDOW_PIXELS / P).max(1);
+    let segments = (0..tiles)
+        .step_by(per_segment)
+        .map(|t| (P * t, per_segment.min(tiles - t)))
+        .chain(tail.map(|first| (first, 1)));
+    for (first, count) in segments {
+        let cols = (P * count - 1) * p.stride_w + fs.w;
+        build_windows(plan, input, b, oy, first * p.stride_w, cols, win, stride);
+        for i in 0..count {
+            let out = part_mut(out_row, (first + P * i) * os.c, P * os.c);
+            packed::pixels_windows::<T, P>(plan, &ep.packed, win, stride, P * i, out, ep);
+        }
+    }
+}
+
 /// Corrects, biases and requantizes `acc[pixel][r]` into channel `co + r` of each pixel from
 /// the epilogue tables: four channels × two pixels per eight-lane requantization when `R = 4`,
 /// one by one otherwise.
@@ -284,7 +363,7 @@ fn store<T: ConvOut, const R: usize>(
     // AVX-512: the tile's sixteen sums (pixel-major) in one vector, requantized at once.
     #[cfg(all(vnni512, not(feature = "single-rounding")))]
     if R == 4 && T::TYPE == super::ConvOutput::I8 {
-        use crate::kernels::avx512_util::{requantize, Lanes};
+        use crate::kernels::avx512_util::{requantize_prepared, Lanes};
         use core::arch::x86_64::{_mm512_add_epi32, _mm512_cvtepi32_epi8};
         let sums: [i32; 16] = core::array::from_fn(|l| {
             acc.get(l / 4)
@@ -299,7 +378,13 @@ fn store<T: ConvOut, const R: usize>(
         let rq = &plan.requant;
         let biased = _mm512_add_epi32(bytemuck::cast(sums), rep(&ep.bias));
         let (zp, lo, hi) = (rq.output_zero_point, rq.act_min, rq.act_max);
-        let y = requantize(biased, rep(&ep.mult), rep(&ep.shift), zp, lo, hi);
+        let t = &ep.lanes;
+        let parts = [&t.left, &t.right, &t.mask, &t.half].map(rep);
+        // The odd lanes' multipliers from `mult` itself: `co` need not be even here (a group
+        // of eleven channels starts at channel 11), so `mult_odd`'s pairs do not line up.
+        let q = chunk_at::<4, i32>(&ep.mult, co).copied().unwrap_or([0; 4]);
+        let m_odd = bytemuck::cast::<[i32; 16], Lanes>(core::array::from_fn(|l| q[(l ^ 1) % 4]));
+        let y = requantize_prepared(biased, rep(&ep.mult), m_odd, parts, zp, lo, hi);
         // In the int8 range already: `vpmovdb` truncates to the same bytes.
         let bytes: [i8; 16] = bytemuck::cast(_mm512_cvtepi32_epi8(y));
         for (p, o) in outs.iter_mut().enumerate() {
@@ -470,7 +555,7 @@ fn tile<const R: usize>(patch: [&[u8]; PIXELS], rows: [&[i8]; R], k: usize) -> [
 #[cfg_attr(feature = "single-rounding", allow(dead_code))] // see `Epilogue::packed`
 mod packed {
     use super::{Epilogue, PIXELS};
-    use crate::kernels::avx512_util::requantize;
+    use crate::kernels::avx512_util::requantize_prepared;
     use crate::kernels::conv::{Conv2dPlan, ConvOut};
     use crate::kernels::simd_util::chunk_at;
     use core::arch::x86_64::*;
@@ -516,6 +601,11 @@ mod packed {
                 windows: false,
                 rows_padded: false,
             }
+        }
+
+        /// Blocks of sixteen output channels.
+        pub fn blocks(&self) -> usize {
+            self.blocks
         }
 
         /// Packs the plan's weights into zeroed bytes (from [`Weights::zeroed`]: every byte
@@ -567,74 +657,50 @@ mod packed {
         }
     }
 
-    /// All output channels of four pixels from their u8 patches.
+    /// Pixels of the wide broadcast tile (at most two blocks, see `window_row`).
+    pub const WIDE: usize = 8;
+
+    /// All output channels of four pixels from their u8 patches, into `out` (the four pixels'
+    /// channels, contiguous).
     #[inline]
     #[target_feature(enable = "avx512f,avx512bw,avx512vnni")]
     pub fn pixels<T: ConvOut>(
         plan: &Conv2dPlan<'_>,
         w: &Weights,
         patches: [&[u8]; PIXELS],
-        outs: &mut [&mut [T]; PIXELS],
+        out: &mut [T],
         ep: &Epilogue,
     ) {
         let mut b0 = 0;
         while b0 < w.blocks {
-            match w.blocks - b0 {
-                1 => finish(plan, outs, b0, &kernel::<1>(w, patches, b0), ep),
-                2 => finish(plan, outs, b0, &kernel::<2>(w, patches, b0), ep),
-                3 => finish(plan, outs, b0, &kernel::<3>(w, patches, b0), ep),
-                _ => finish(plan, outs, b0, &kernel::<4>(w, patches, b0), ep),
-            }
-            b0 += 4;
-        }
-    }
-
-    /// All output channels of the four pixels from `ox0` of an output row, their patches read
-    /// in place from the row windows `win` (`stride` bytes per kernel row, see
-    /// `conv::RowWindows`): per block pass, kernel row `ky` of pixel `j` is the run of
-    /// `⌈kw·cin/4⌉` dwords at `ky·stride + (ox0 + j)·stride_w·cin`, against weight dwords from
-    /// `ky·⌈kw·cin/4⌉` — the im2col patch's dwords exactly, because kernel rows are whole
-    /// dwords (or there is one); a last partial dword's extra bytes meet zero weights.
-    #[inline]
-    #[target_feature(enable = "avx512f,avx512bw,avx512vnni")]
-    pub fn pixels_windows<T: ConvOut>(
-        plan: &Conv2dPlan<'_>,
-        w: &Weights,
-        win: &[u8],
-        stride: usize,
-        ox0: usize,
-        outs: &mut [&mut [T]; PIXELS],
-        ep: &Epilogue,
-    ) {
-        let mut b0 = 0;
-        while b0 < w.blocks {
+            let all = (0, w.k4);
             match w.blocks - b0 {
                 1 => finish(
                     plan,
-                    outs,
+                    out,
                     b0,
-                    &window_pass::<1>(plan, w, win, stride, ox0, b0),
+                    &kernel_into(zeros::<1, PIXELS>(), w, patches, b0, all),
                     ep,
                 ),
                 2 => finish(
                     plan,
-                    outs,
+                    out,
                     b0,
-                    &window_pass::<2>(plan, w, win, stride, ox0, b0),
+                    &kernel_into(zeros::<2, PIXELS>(), w, patches, b0, all),
                     ep,
                 ),
                 3 => finish(
                     plan,
-                    outs,
+                    out,
                     b0,
-                    &window_pass::<3>(plan, w, win, stride, ox0, b0),
+                    &kernel_into(zeros::<3, PIXELS>(), w, patches, b0, all),
                     ep,
                 ),
                 _ => finish(
                     plan,
-                    outs,
+                    out,
                     b0,
-                    &window_pass::<4>(plan, w, win, stride, ox0, b0),
+                    &kernel_into(zeros::<4, PIXELS>(), w, patches, b0, all),
                     ep,
                 ),
             }
@@ -642,87 +708,111 @@ mod packed {
         }
     }
 
-    /// Blocks `b0 .. b0 + B` of the four pixels from `ox0`, over every kernel row's window
-    /// (accumulators passed by value, so they stay in registers).
+    /// All output channels of the `P` pixels from `ox0` of an output row, into `out` (their
+    /// channels, contiguous), their patches read in place from the row windows `win` (`stride`
+    /// bytes per kernel row, see `conv::RowWindows`): per block pass, kernel row `ky` of pixel
+    /// `j` is the run of `⌈kw·cin/4⌉` dwords at `ky·stride + (ox0 + j)·stride_w·cin`, against
+    /// weight dwords from `ky·⌈kw·cin/4⌉` — the im2col patch's dwords exactly, because kernel
+    /// rows are whole dwords (or there is one); a last partial dword's extra bytes meet zero
+    /// weights.
     #[inline]
     #[target_feature(enable = "avx512f,avx512bw,avx512vnni")]
-    fn window_pass<const B: usize>(
+    pub fn pixels_windows<T: ConvOut, const P: usize>(
         plan: &Conv2dPlan<'_>,
         w: &Weights,
         win: &[u8],
         stride: usize,
         ox0: usize,
-        b0: usize,
-    ) -> [[__m512i; B]; PIXELS] {
+        out: &mut [T],
+        ep: &Epilogue,
+    ) {
+        let mut b0 = 0;
+        while b0 < w.blocks {
+            let at = (win, stride, ox0, b0);
+            match w.blocks - b0 {
+                1 => finish(plan, out, b0, &window_pass::<1, P>(plan, w, at), ep),
+                2 => finish(plan, out, b0, &window_pass::<2, P>(plan, w, at), ep),
+                3 => finish(plan, out, b0, &window_pass::<3, P>(plan, w, at), ep),
+                _ => finish(plan, out, b0, &window_pass::<4, P>(plan, w, at), ep),
+            }
+            b0 += 4;
+        }
+    }
+
+    /// Blocks `b0 .. b0 + B` of the `P` pixels from `ox0` (`at = (win, stride, ox0, b0)`),
+    /// over every kernel row's window (accumulators passed by value, so they stay in
+    /// registers).
+    #[inline]
+    #[target_feature(enable = "avx512f,avx512bw,avx512vnni")]
+    fn window_pass<const B: usize, const P: usize>(
+        plan: &Conv2dPlan<'_>,
+        w: &Weights,
+        (win, stride, ox0, b0): (&[u8], usize, usize, usize),
+    ) -> [[__m512i; B]; P] {
         let (fs, p) = (plan.filter, plan.params);
         let r4 = (fs.w * fs.c).div_ceil(4);
         let step = p.stride_w * fs.c;
-        let mut acc = [[_mm512_setzero_si512(); B]; PIXELS];
+        let mut acc = zeros::<B, P>();
         for ky in 0..fs.h {
-            let src: [&[u8]; PIXELS] = core::array::from_fn(|j| {
+            let src: [&[u8]; P] = core::array::from_fn(|j| {
                 let at = ky * stride + (ox0 + j) * step;
                 win.get(at..at + 4 * r4).unwrap_or(&[])
             });
-            acc = kernel_into::<B>(acc, w, src, b0, ky * r4, r4);
+            acc = kernel_into::<B, P>(acc, w, src, b0, (ky * r4, r4));
         }
         acc
     }
 
-    /// `acc[p][b]`: blocks `b0 .. b0 + B` of pixel `p`, sixteen channels each.
+    /// Zeroed accumulators of `P` pixels × `B` blocks.
     #[inline]
-    #[target_feature(enable = "avx512f,avx512bw,avx512vnni")]
-    fn kernel<const B: usize>(
-        w: &Weights,
-        patches: [&[u8]; PIXELS],
-        b0: usize,
-    ) -> [[__m512i; B]; PIXELS] {
-        kernel_into::<B>(
-            [[_mm512_setzero_si512(); B]; PIXELS],
-            w,
-            patches,
-            b0,
-            0,
-            w.k4,
-        )
+    #[target_feature(enable = "avx512f")]
+    fn zeros<const B: usize, const P: usize>() -> [[__m512i; B]; P] {
+        [[_mm512_setzero_si512(); B]; P]
     }
 
-    /// `acc[p][b]` plus the products of pixel `p`'s patch dwords (`patches[p]`,
-    /// up to `n`) with weight dwords `kd0 .. kd0 + n` of blocks `b0 .. b0 + B`.
+    /// `acc[p][b]` plus the products of pixel `p`'s patch dwords (`patches[p]`, up to `n`)
+    /// with weight dwords `kd0 .. kd0 + n` of blocks `b0 .. b0 + B` (`(kd0, n) = dwords`).
     #[inline]
     #[target_feature(enable = "avx512f,avx512bw,avx512vnni")]
-    fn kernel_into<const B: usize>(
-        mut acc: [[__m512i; B]; PIXELS],
+    fn kernel_into<const B: usize, const P: usize>(
+        mut acc: [[__m512i; B]; P],
         w: &Weights,
-        patches: [&[u8]; PIXELS],
+        patches: [&[u8]; P],
         b0: usize,
-        kd0: usize,
-        n: usize,
-    ) -> [[__m512i; B]; PIXELS] {
+        (kd0, n): (usize, usize),
+    ) -> [[__m512i; B]; P] {
         let k4 = w.k4;
         // Each pixel's patch as dwords and each block's weight rows as 64-byte chunks, all cut
         // to one length `n` up front: the loop below then has no bounds checks or branches, and
         // the broadcasts stay `vpbroadcastd` loads (with a branch between the patch load and
         // its use, LLVM split them into `vmovd` + a shuffle-port `vpbroadcastd`, which
         // competes with `vpdpbusd` for port 5).
-        let [p0, p1, p2, p3] = patches.map(|p| p.as_chunks::<4>().0);
+        let px = patches.map(|p| p.as_chunks::<4>().0);
         let (chunks, _) = w.bytes.0.as_chunks::<64>();
         let n = n.min(k4.saturating_sub(kd0));
         let rows: [&[[u8; 64]]; B] = core::array::from_fn(|b| {
             let at = (b0 + b) * k4 + kd0;
             chunks.get(at..at + n).unwrap_or(&[])
         });
-        let n = [p0.len(), p1.len(), p2.len(), p3.len()]
-            .into_iter()
+        let n = px
+            .iter()
+            .map(|p| p.len())
             .chain(rows.iter().map(|r| r.len()))
             .fold(n, usize::min);
-        // n ≤ every length: these cuts cannot fail (and let LLVM drop the indexing checks).
-        let (p0, p1, p2, p3) = (&p0[..n], &p1[..n], &p2[..n], &p3[..n]);
-        let rows = rows.map(|r| &r[..n]);
+        // n ≤ every length. Indexed checked, the loop kept a compare and branch per pixel
+        // and dword (LLVM does not carry the slices' lengths through the arrays), and the
+        // branches split each broadcast into `vmovd` + a port-5 `vpbroadcastd`: the 8-pixel
+        // tile ran 3×3 24→24 in 255 µs against the 4-pixel tile's 190.
         for kd in 0..n {
-            let x =
-                [p0[kd], p1[kd], p2[kd], p3[kd]].map(|d| _mm512_set1_epi32(i32::from_ne_bytes(d)));
+            // SAFETY: `kd < n` and `n` is at most every `px[j].len()` and `rows[b].len()`
+            // (the fold above), so both reads are in bounds.
+            let x: [__m512i; P] = core::array::from_fn(|j| {
+                let d = unsafe { *px[j].get_unchecked(kd) };
+                _mm512_set1_epi32(i32::from_ne_bytes(d))
+            });
             for (b, row) in rows.iter().enumerate() {
-                let wv: __m512i = bytemuck::cast(row[kd]);
+                // SAFETY: as above.
+                let wv: __m512i = bytemuck::cast(unsafe { *row.get_unchecked(kd) });
                 for (a, &x) in acc.iter_mut().zip(&x) {
                     a[b] = _mm512_dpbusd_epi32(a[b], x, wv);
                 }
@@ -734,11 +824,11 @@ mod packed {
     /// Requantizes `acc` (blocks from `b0`) into each pixel's output channels.
     #[inline]
     #[target_feature(enable = "avx512f,avx512bw,avx512vnni")]
-    fn finish<T: ConvOut, const B: usize>(
+    fn finish<T: ConvOut, const B: usize, const P: usize>(
         plan: &Conv2dPlan<'_>,
-        outs: &mut [&mut [T]; PIXELS],
+        out: &mut [T],
         b0: usize,
-        acc: &[[__m512i; B]; PIXELS],
+        acc: &[[__m512i; B]; P],
         ep: &Epilogue,
     ) {
         let rq = &plan.requant;
@@ -749,12 +839,15 @@ mod packed {
             let table = |t: &[i32; super::MAX_CHANNELS]| -> __m512i {
                 bytemuck::cast(chunk_at::<16, i32>(t, co).copied().unwrap_or([0; 16]))
             };
-            let (bias, m, s) = (table(&ep.bias), table(&ep.mult), table(&ep.shift));
+            let t = &ep.lanes;
+            let (bias, m, m_odd) = (table(&ep.bias), table(&ep.mult), table(&t.mult_odd));
+            let parts = [&t.left, &t.right, &t.mask, &t.half].map(table);
             let n = cout.saturating_sub(co).min(16);
-            for (o, a) in outs.iter_mut().zip(acc) {
-                let y = requantize(_mm512_add_epi32(a[b], bias), m, s, zp, lo, hi);
+            let out: &mut [i8] = bytemuck::try_cast_slice_mut(&mut *out).unwrap_or(&mut []);
+            for (o, a) in out.chunks_exact_mut(cout.max(1)).zip(acc) {
+                let biased = _mm512_add_epi32(a[b], bias);
+                let y = requantize_prepared(biased, m, m_odd, parts, zp, lo, hi);
                 let bytes: [i8; 16] = bytemuck::cast(_mm512_cvtepi32_epi8(y));
-                let o: &mut [i8] = bytemuck::try_cast_slice_mut(o).unwrap_or(&mut []);
                 // A whole block is one 16-byte store; a partial one byte by byte (a
                 // variable-length `copy_from_slice` was a `memmove` call, 7 % of the 3×3
                 // 24→24 samples).
