@@ -246,11 +246,15 @@ pub(super) fn row_quads<T: ConvOut>(
     let done = if tiles == 0 { 0 } else { os.w };
     #[cfg(all(vnni512, not(feature = "single-rounding")))]
     if let Some((win, stride)) = windows {
-        // Eight pixels per tile where there are at most two 16-channel blocks: four pixels ×
-        // one or two blocks are only four or eight accumulator chains, too few to cover
-        // `vpdpbusd`'s latency at two per cycle (3×3 24→24, 32→32 and the first conv).
+        // Eight pixels per tile where there are at most two 16-channel blocks, six where there
+        // are three: four pixels × one to three blocks are only four to twelve accumulator
+        // chains, too few to cover `vpdpbusd`'s latency at two per cycle (3×3 24→24, 32→32
+        // and the first conv; 48→48 at 100×100 0.93–0.96 → 0.87–0.94 ms). Eight pixels × three
+        // blocks spill (24 accumulators and 8 broadcasts: 1.06–1.21 ms).
         if ep.packed.blocks() <= 2 && os.w >= packed::WIDE {
             window_row::<T, { packed::WIDE }>(plan, input, b, oy, out_row, ep, win, stride);
+        } else if ep.packed.blocks() == 3 && os.w >= 6 {
+            window_row::<T, 6>(plan, input, b, oy, out_row, ep, win, stride);
         } else {
             window_row::<T, PIXELS>(plan, input, b, oy, out_row, ep, win, stride);
         }
