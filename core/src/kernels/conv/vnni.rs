@@ -852,22 +852,44 @@ mod packed {
                 let biased = _mm512_add_epi32(a[b], bias);
                 let y = requantize_prepared(biased, m, m_odd, parts, zp, lo, hi);
                 let bytes: [i8; 16] = bytemuck::cast(_mm512_cvtepi32_epi8(y));
-                // A whole block is one 16-byte store; a partial one byte by byte (a
-                // variable-length `copy_from_slice` was a `memmove` call, 7 % of the 3×3
-                // 24→24 samples).
+                // A whole block is one 16-byte store; a partial one 8, 4 and 1 bytes at a time
+                // (a variable-length `copy_from_slice` was a `memmove` call, 7 % of the 3×3
+                // 24→24 samples; byte by byte, its 8-channel half block was 5 %).
                 match o
                     .get_mut(co..co + 16)
                     .and_then(|d| <&mut [i8; 16]>::try_from(d).ok())
                 {
                     Some(d) if n == 16 => *d = bytes,
-                    _ => {
-                        for (d, &v) in o.iter_mut().skip(co).zip(&bytes).take(n) {
-                            *d = v;
-                        }
-                    }
+                    _ => super::store_partial(o.get_mut(co..).unwrap_or(&mut []), &bytes, n),
                 }
             }
         }
+    }
+}
+
+/// The first `n` (< 16) of `bytes` into `dst` (as far as it reaches): 8, 4, then 1 byte at a
+/// time.
+#[cfg(vnni512)]
+#[cfg_attr(feature = "single-rounding", allow(dead_code))]
+#[inline(always)]
+fn store_partial(dst: &mut [i8], bytes: &[i8; 16], n: usize) {
+    // Both cut to one length, so that their 8- and 4-byte chunks line up.
+    let len = n.min(dst.len()).min(16);
+    let (Some(dst), Some(src)) = (dst.get_mut(..len), bytes.get(..len)) else {
+        return;
+    };
+    let (d8, dst) = dst.as_chunks_mut::<8>();
+    let (s8, src) = src.as_chunks::<8>();
+    for (d, s) in d8.iter_mut().zip(s8) {
+        *d = *s;
+    }
+    let (d4, dst) = dst.as_chunks_mut::<4>();
+    let (s4, src) = src.as_chunks::<4>();
+    for (d, s) in d4.iter_mut().zip(s4) {
+        *d = *s;
+    }
+    for (d, s) in dst.iter_mut().zip(src) {
+        *d = *s;
     }
 }
 
