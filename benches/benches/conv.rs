@@ -1,6 +1,8 @@
 //! int8 convolution benches on the model's shapes, reference and `wide` paths. Throughput is in
 //! multiply-accumulates, so criterion reports MAC/s ("elements/s"). IDs: `conv/<shape>/<path>`.
-//! `benches/peers/compare.py` times ONNX Runtime on the same shapes in the same run.
+//! `benches/peers/compare.py` times ONNX Runtime on the same shapes in the same run. The AMX
+//! tile is on where the CPU and OS have it, as in the CLI (`XALIGN_NO_AMX=1`: the AVX-512 VNNI
+//! tile on the same machine).
 
 use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion, Throughput};
 use std::time::Duration;
@@ -8,6 +10,7 @@ use xalign_bench::{conv_shapes, ConvFixture};
 use xalign_core::kernels::conv;
 
 fn bench_conv(c: &mut Criterion) {
+    xalign_cli::amx::request();
     let mut group = c.benchmark_group("conv");
     group
         .sample_size(10)
@@ -43,6 +46,7 @@ fn bench_conv(c: &mut Criterion) {
 fn bench_transpose_conv(c: &mut Criterion) {
     use xalign_core::kernels::transpose_conv::{self, TransposeConvParams, TransposeConvPlan};
     use xalign_core::tensor::Requant;
+    xalign_cli::amx::request();
     use xalign_core::{Padding, Shape4};
     let mut group = c.benchmark_group("transpose_conv");
     group

@@ -10,14 +10,17 @@
 //! with AVX-512 VNNI or AVX-VNNI enabled add `kernels/conv/vnni.rs`, with AVX-512 VNNI also
 //! `kernels/deform/vnni.rs`, `kernels/voxel_pool/vnni.rs` and `kernels/attention/vnni.rs`,
 //! with AVX-512 F `kernels/softmax/avx512.rs` and `kernels/elementwise/avx512.rs`, with AVX-512
-//! VBMI `kernels/concat/avx512.rs`, bit-identical as well.
+//! VBMI `kernels/concat/avx512.rs`, bit-identical as well; AVX-512 VNNI builds also carry
+//! `kernels/conv/amx.rs`, the conv tile on Intel AMX, off until the integrator switches it on
+//! ([`kernels::conv::amx::enable`], after the OS granted the tile state).
 #![cfg_attr(not(test), no_std)]
 // `unsafe` is denied everywhere except the `vnni.rs` files of `kernels/conv`, `kernels/deform`,
 // `kernels/voxel_pool` and `kernels/attention` (x86 vector loads, stores and gathers, and the
 // calls into `#[target_feature]` code), `kernels/softmax/avx512.rs` (the calls into
 // `#[target_feature]` code and the exponential table's bounded gather) and
 // `kernels/elementwise/avx512.rs` and `kernels/concat/avx512.rs` (the calls into
-// `#[target_feature]` code), each block with a
+// `#[target_feature]` code) and `kernels/conv/amx.rs` (AMX tile instructions in `asm!`, and
+// the `unsafe fn` that switches them on), each block with a
 // `// SAFETY:` comment; the portable build has none.
 #![deny(unsafe_code)]
 #![warn(missing_docs)]

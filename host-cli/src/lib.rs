@@ -1,6 +1,7 @@
 //! xalign host library: ONNX import, the f32 reference engine, the ONNX backend-test runner and
 //! the built-in int8 pipeline. Everything here is `std`; the int8 core stays in `xalign-core`.
 
+pub mod amx;
 pub mod app;
 pub mod firmware;
 pub mod frames;

@@ -201,6 +201,8 @@ enum Command {
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
+    // The core's AMX conv tile, where the CPU and OS have it (`XALIGN_NO_AMX=1`: off).
+    xalign_cli::amx::request();
     match cli.command.unwrap_or(Command::Demo {
         frames: 4,
         seed: 2026,

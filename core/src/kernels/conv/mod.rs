@@ -18,6 +18,31 @@
 //! Overflow: the accumulation depth `kh·kw·(in / groups)` is capped at
 //! [`MAX_ACCUMULATION_DEPTH`](super::MAX_ACCUMULATION_DEPTH), so the product sum fits in i32.
 
+#[cfg(all(vnni512, not(feature = "single-rounding")))]
+#[allow(unsafe_code)]
+pub mod amx;
+/// The AMX tile path's switch on builds without it (no AVX-512 VNNI tile, or single
+/// rounding): always off.
+#[cfg(not(all(vnni512, not(feature = "single-rounding"))))]
+pub mod amx {
+    /// Always `false`: this build has no AMX path.
+    ///
+    /// # Safety
+    /// None needed here; `unsafe` to match the AMX build's contract (the caller has the OS's
+    /// permission for the tile state).
+    #[allow(unsafe_code)]
+    pub unsafe fn enable() -> bool {
+        false
+    }
+
+    /// Nothing to turn off.
+    pub fn disable() {}
+
+    /// Always `false`.
+    pub fn enabled() -> bool {
+        false
+    }
+}
 pub mod reference;
 pub mod simd;
 #[cfg(vnni_conv)]

@@ -115,6 +115,12 @@ impl LaneTables {
 }
 
 impl Epilogue {
+    /// The packed weights (for the AMX tile, `conv/amx.rs`).
+    #[cfg(all(vnni512, not(feature = "single-rounding")))]
+    pub(super) fn packed(&self) -> &packed::Weights {
+        &self.packed
+    }
+
     /// Zeroed tables, for [`prepare`] to fill where they lie: the caller's frame. Built and
     /// returned by value (140 KiB with the packed weights) they were copied twice per call,
     /// 14 % of the samples of the model's 4×4 transposed conv (sixteen small 1×1 calls).
@@ -251,6 +257,12 @@ pub(super) fn row_quads<T: ConvOut>(
         // chains, too few to cover `vpdpbusd`'s latency at two per cycle (3×3 24→24, 32→32
         // and the first conv; 48→48 at 100×100 0.93–0.96 → 0.87–0.94 ms). Eight pixels × three
         // blocks spill (24 accumulators and 8 broadcasts: 1.06–1.21 ms).
+        if super::amx::enabled()
+            && os.w >= super::amx::PIXELS
+            && super::amx::window_row(plan, input, b, oy, out_row, ep, win, stride)
+        {
+            return done;
+        }
         if ep.packed.blocks() <= 2 && os.w >= packed::WIDE {
             window_row::<T, { packed::WIDE }>(plan, input, b, oy, out_row, ep, win, stride);
         } else if ep.packed.blocks() == 3 && os.w >= 6 {
@@ -461,7 +473,7 @@ fn gather_u8(
 #[cfg(all(vnni512, not(feature = "single-rounding")))]
 #[allow(clippy::too_many_arguments)]
 #[inline]
-fn build_windows(
+pub(super) fn build_windows(
     plan: &Conv2dPlan<'_>,
     input: &[i8],
     b: usize,
@@ -557,7 +569,7 @@ fn tile<const R: usize>(patch: [&[u8]; PIXELS], rows: [&[i8]; R], k: usize) -> [
 /// zero, so the patch bytes past `k` (not cleared) multiply zero.
 #[cfg(vnni512)]
 #[cfg_attr(feature = "single-rounding", allow(dead_code))] // see `Epilogue::packed`
-mod packed {
+pub(super) mod packed {
     use super::{Epilogue, PIXELS};
     use crate::kernels::avx512_util::requantize_prepared;
     use crate::kernels::conv::{Conv2dPlan, ConvOut};
@@ -610,6 +622,16 @@ mod packed {
         /// Blocks of sixteen output channels.
         pub fn blocks(&self) -> usize {
             self.blocks
+        }
+
+        /// Dwords per weight row.
+        pub fn k4(&self) -> usize {
+            self.k4
+        }
+
+        /// The packed bytes: block `b`'s dword `d` of its sixteen channels at `(b·k4 + d)·64`.
+        pub fn bytes(&self) -> &[u8] {
+            &self.bytes.0
         }
 
         /// Packs the plan's weights into zeroed bytes (from [`Weights::zeroed`]: every byte
@@ -828,7 +850,7 @@ mod packed {
     /// Requantizes `acc` (blocks from `b0`) into each pixel's output channels.
     #[inline]
     #[target_feature(enable = "avx512f,avx512bw,avx512vnni")]
-    fn finish<T: ConvOut, const B: usize, const P: usize>(
+    pub(in crate::kernels::conv) fn finish<T: ConvOut, const B: usize, const P: usize>(
         plan: &Conv2dPlan<'_>,
         out: &mut [T],
         b0: usize,
