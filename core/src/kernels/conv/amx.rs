@@ -37,6 +37,12 @@ static ENABLED: AtomicBool = AtomicBool::new(false);
 /// Pixels per AMX tile (the tile's rows).
 pub(super) const PIXELS: usize = 16;
 
+/// Fewest dwords per kernel row (`⌈kw·cin/4⌉`) for which the AMX tile runs: each kernel row is
+/// at least one `tdpbusd` per block whatever its length, so short rows leave most of the tile
+/// idle. The shipped model's first conv (3 channels: three dwords per row) ran 92 µs on the
+/// VNNI tile against 106 on AMX; 24 channels (18 dwords) run 174 → 121 µs.
+const MIN_ROW_DWORDS: usize = 8;
+
 /// Turns the AMX path on where the CPU reports AMX-TILE and AMX-INT8 (CPUID leaf 7, EDX bits
 /// 24 and 25) and the OS has enabled their state in XCR0 (bits 17 and 18); returns whether it
 /// is on.
@@ -137,7 +143,9 @@ pub(super) fn window_row<T: ConvOut>(
     let last = super::WINDOW_PIXELS.min(os.w).saturating_sub(1);
     let a_end = (fs.h.max(1) - 1) * stride + last * step + 4 * r4;
     let b_end = w.blocks() * w.k4() * 64;
-    if a_end > win.len() || b_end > w.bytes().len() || r4 == 0 || os.w < PIXELS {
+    // Kernel rows under `MIN_ROW_DWORDS` fill too little of a tile's 16 dwords to pay for its
+    // loads (see there).
+    if a_end > win.len() || b_end > w.bytes().len() || r4 < MIN_ROW_DWORDS || os.w < PIXELS {
         return false;
     }
     let tiles = os.w / PIXELS;
@@ -148,6 +156,9 @@ pub(super) fn window_row<T: ConvOut>(
         .map(|t| (PIXELS * t, per_segment.min(tiles - t)))
         .chain(tail.map(|first| (first, 1)));
     let config = Config::new(r4 % 16);
+    // The accumulator tiles' stores, once per row (zeroed once: each tile's store overwrites
+    // the blocks it reads back).
+    let mut sums = [const { Sums([[0; 16]; PIXELS]) }; 4];
     // SAFETY: `enabled()` (checked by the caller) means the CPU has AMX and the OS granted its
     // state; the configuration is 64 readable bytes.
     unsafe { asm!("ldtilecfg [{}]", in(reg) config.0.as_ptr(), options(nostack, readonly)) };
@@ -156,7 +167,7 @@ pub(super) fn window_row<T: ConvOut>(
         build_windows(plan, input, b, oy, first * p.stride_w, cols, win, stride);
         for i in 0..count {
             let out = part_mut(out_row, (first + PIXELS * i) * os.c, PIXELS * os.c);
-            tile16(plan, ep, win, stride, PIXELS * i, r4, out);
+            tile16(plan, ep, win, stride, PIXELS * i, r4, out, &mut sums);
         }
     }
     // SAFETY: as above; releases the tile state this call configured.
@@ -169,7 +180,8 @@ pub(super) fn window_row<T: ConvOut>(
 struct Sums([[i32; 16]; PIXELS]);
 
 /// All output channels of the sixteen pixels from `ox0` (window-relative) into `out`, in passes
-/// of up to four blocks.
+/// of up to four blocks (`sums`: the accumulators' stores).
+#[allow(clippy::too_many_arguments)]
 #[inline]
 #[target_feature(enable = "avx512f,avx512bw,avx512vnni")]
 fn tile16<T: ConvOut>(
@@ -180,6 +192,7 @@ fn tile16<T: ConvOut>(
     ox0: usize,
     r4: usize,
     out: &mut [T],
+    sums: &mut [Sums; 4],
 ) {
     let w = ep.packed();
     let (fs, p) = (plan.filter, plan.params);
@@ -229,12 +242,6 @@ fn tile16<T: ConvOut>(
                 }
             }
         }
-        let mut sums = [
-            Sums([[0; 16]; PIXELS]),
-            Sums([[0; 16]; PIXELS]),
-            Sums([[0; 16]; PIXELS]),
-            Sums([[0; 16]; PIXELS]),
-        ];
         for (bb, s) in sums.iter_mut().enumerate().take(nb) {
             // SAFETY: the tile writes 16 rows of 64 bytes at stride 64: exactly `s` (1 KiB).
             unsafe { store(bb, s.0.as_mut_ptr().cast()) };
