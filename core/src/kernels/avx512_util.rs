@@ -113,6 +113,32 @@ impl ShiftParts {
     }
 }
 
+/// `vpmuldq`: the signed products of the low dwords of each qword. Written as `asm!` because
+/// `_mm512_mul_epi32` is lowered as a 64-bit multiply of two sign-extended operands, and where
+/// LLVM hoisted one extension out of a loop (a multiplier table loaded once per channel block,
+/// used for every pixel) it could no longer see the operand was one, and emitted `vpmullq` (three
+/// µops, 15 cycles' latency) after an explicit extension of the other: in the AMX conv tile's
+/// epilogue, half its samples.
+#[cfg_attr(any(not(vnni512), feature = "single-rounding"), allow(dead_code))]
+#[allow(unsafe_code)]
+#[inline]
+#[target_feature(enable = "avx512f")]
+fn mul_epi32(a: Lanes, b: Lanes) -> Lanes {
+    let r: Lanes;
+    // SAFETY: `vpmuldq` on registers only (no memory, no stack, no flags); the function's
+    // target feature guarantees AVX-512 F.
+    unsafe {
+        core::arch::asm!(
+            "vpmuldq {r}, {a}, {b}",
+            r = lateout(zmm_reg) r,
+            a = in(zmm_reg) a,
+            b = in(zmm_reg) b,
+            options(pure, nomem, nostack, preserves_flags)
+        );
+    }
+    r
+}
+
 /// [`requantize`] from constants prepared per channel: `m_odd` holds in lane `2i` the
 /// multiplier of lane `2i + 1` (what `vpmuldq` reads for the odd products), and `left`,
 /// `right`, `mask`, `half` are lanes of [`ShiftParts`]. Bit-identical to [`requantize`] for
@@ -138,8 +164,8 @@ pub(crate) fn requantize_prepared(
     let a = _mm512_sllv_epi32(x, left);
     // SRDHM as `low32((a·m + 2^30) >> 31)`, even and odd lanes (see `srdhm`).
     let nudge = _mm512_set1_epi64(1 << 30);
-    let even = _mm512_add_epi64(_mm512_mul_epi32(a, m), nudge);
-    let odd = _mm512_mul_epi32(_mm512_srli_epi64::<32>(a), m_odd);
+    let even = _mm512_add_epi64(mul_epi32(a, m), nudge);
+    let odd = mul_epi32(_mm512_srli_epi64::<32>(a), m_odd);
     let odd = _mm512_add_epi64(odd, nudge);
     let r = _mm512_mask_blend_epi32(
         0xAAAA,
