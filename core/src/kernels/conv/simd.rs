@@ -105,7 +105,7 @@ fn grouped<T: ConvOut>(
     // The VNNI tile's epilogue tables (builds with `cfg(vnni_conv)` only), once per call,
     // filled where they lie.
     #[cfg(vnni_conv)]
-    let mut tables = super::vnni::Epilogue::zeroed();
+    let mut tables = super::vnni::Epilogue::uninit();
     #[cfg(vnni_conv)]
     let epilogue = {
         // Whether the broadcast tile may read its patches from row windows: the caller gave

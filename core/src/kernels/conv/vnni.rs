@@ -50,11 +50,18 @@ pub(super) const PIXELS: usize = 4;
 /// comment), and the channel's multiplier and shift. On a cache-line boundary, as the packed
 /// weights: the tables are read sixteen lanes (64 bytes) at a time, and an unaligned stack slot
 /// (its address moves with the randomised stack base) split every such load in two.
+///
+/// Not zeroed: [`prepare`] writes the first `len` entries of every table (the channels, then
+/// zeros up to a whole 16-channel block) and only those are read. Zeroing all 32 KiB of tables
+/// and 128 KiB of packed weights per call was 10 % of the model's transposed conv (sixteen
+/// small 1×1 calls) and a few % of every small conv.
 #[repr(C, align(64))]
 pub(super) struct Epilogue {
-    bias: [i32; MAX_CHANNELS],
-    mult: [i32; MAX_CHANNELS],
-    shift: [i32; MAX_CHANNELS],
+    bias: Table,
+    mult: Table,
+    shift: Table,
+    /// Entries written in every table.
+    len: usize,
     /// The weights packed for the broadcast tile, when they fit (AVX-512 builds; the tile's
     /// epilogue rounds once per lane the double-rounding way, so `single-rounding` builds
     /// leave it unused).
@@ -76,23 +83,23 @@ pub(super) struct Epilogue {
 #[cfg_attr(feature = "single-rounding", allow(dead_code))]
 #[repr(C, align(64))]
 struct LaneTables {
-    mult_odd: [i32; MAX_CHANNELS],
-    left: [i32; MAX_CHANNELS],
-    right: [i32; MAX_CHANNELS],
-    mask: [i32; MAX_CHANNELS],
-    half: [i32; MAX_CHANNELS],
+    mult_odd: Table,
+    left: Table,
+    right: Table,
+    mask: Table,
+    half: Table,
 }
 
 #[cfg(vnni512)]
 impl LaneTables {
     #[inline(always)]
-    fn zeroed() -> Self {
+    fn uninit() -> Self {
         LaneTables {
-            mult_odd: [0; MAX_CHANNELS],
-            left: [0; MAX_CHANNELS],
-            right: [0; MAX_CHANNELS],
-            mask: [0; MAX_CHANNELS],
-            half: [0; MAX_CHANNELS],
+            mult_odd: Table::uninit(),
+            left: Table::uninit(),
+            right: Table::uninit(),
+            mask: Table::uninit(),
+            half: Table::uninit(),
         }
     }
 
@@ -107,39 +114,87 @@ impl LaneTables {
             (&mut self.half, parts.half),
         ];
         for (table, v) in entries {
-            if let Some(d) = table.get_mut(c) {
-                *d = v;
-            }
+            table.set(c, v);
         }
     }
 }
 
+/// One per-channel i32 table of [`Epilogue`], written entry by entry; [`Epilogue`] tracks how
+/// far (`len`), and reads only that prefix ([`Table::prefix`]).
+#[repr(C, align(64))]
+struct Table([core::mem::MaybeUninit<i32>; MAX_CHANNELS]);
+
+impl Table {
+    #[inline(always)]
+    fn uninit() -> Self {
+        Table([const { core::mem::MaybeUninit::uninit() }; MAX_CHANNELS])
+    }
+
+    fn set(&mut self, c: usize, v: i32) {
+        if let Some(d) = self.0.get_mut(c) {
+            d.write(v);
+        }
+    }
+
+    /// The first `len` entries (capped at the table).
+    ///
+    /// The caller must have written entries `0 .. len` ([`Table::set`]); [`Epilogue`]'s
+    /// accessors pass its `len`, which [`prepare`] sets only after writing them.
+    fn prefix(&self, len: usize) -> &[i32] {
+        let len = len.min(MAX_CHANNELS);
+        // SAFETY: entries `0 .. len` are initialized (above: `prepare` wrote them before
+        // setting `len`), `MaybeUninit<i32>` has `i32`'s layout, and the slice borrows `self`.
+        unsafe { core::slice::from_raw_parts(self.0.as_ptr().cast::<i32>(), len) }
+    }
+}
+
 impl Epilogue {
+    fn bias(&self) -> &[i32] {
+        self.bias.prefix(self.len)
+    }
+
+    fn mult(&self) -> &[i32] {
+        self.mult.prefix(self.len)
+    }
+
+    fn shift(&self) -> &[i32] {
+        self.shift.prefix(self.len)
+    }
+
+    /// One of the sixteen-lane epilogue's tables (`LaneTables`), its written prefix.
+    #[cfg(vnni512)]
+    #[cfg_attr(feature = "single-rounding", allow(dead_code))]
+    fn lanes(&self, pick: impl Fn(&LaneTables) -> &Table) -> &[i32] {
+        pick(&self.lanes).prefix(self.len)
+    }
+
     /// The packed weights (for the AMX tile, `conv/amx.rs`).
     #[cfg(all(vnni512, not(feature = "single-rounding")))]
     pub(super) fn packed(&self) -> &packed::Weights {
         &self.packed
     }
 
-    /// Zeroed tables, for [`prepare`] to fill where they lie: the caller's frame. Built and
-    /// returned by value (140 KiB with the packed weights) they were copied twice per call,
-    /// 14 % of the samples of the model's 4×4 transposed conv (sixteen small 1×1 calls).
+    /// Unwritten tables (nothing readable yet), for [`prepare`] to fill where they lie: the
+    /// caller's frame. Built and returned by value (140 KiB with the packed weights) they were
+    /// copied twice per call, 14 % of the samples of the model's 4×4 transposed conv (sixteen
+    /// small 1×1 calls).
     #[inline(always)]
-    pub(super) fn zeroed() -> Self {
+    pub(super) fn uninit() -> Self {
         Epilogue {
-            bias: [0; MAX_CHANNELS],
-            mult: [0; MAX_CHANNELS],
-            shift: [0; MAX_CHANNELS],
+            bias: Table::uninit(),
+            mult: Table::uninit(),
+            shift: Table::uninit(),
+            len: 0,
             #[cfg(vnni512)]
-            packed: packed::Weights::zeroed(),
+            packed: packed::Weights::uninit(),
             #[cfg(vnni512)]
-            lanes: LaneTables::zeroed(),
+            lanes: LaneTables::uninit(),
         }
     }
 }
 
 /// Fills a call's epilogue tables in place (`k` weights per row, `e` as from
-/// [`Epilogue::zeroed`]); `false` (the tile does not run) past [`MAX_CHANNELS`] output channels
+/// [`Epilogue::uninit`]); `false` (the tile does not run) past [`MAX_CHANNELS`] output channels
 /// or where a multiplier is negative (never from a valid plan, see
 /// `avx512_util::requantize_prepared`, whose exactness needs it).
 /// `windows`: the call may read the broadcast tile's patches from row windows (the caller has
@@ -153,20 +208,39 @@ pub(super) fn prepare(e: &mut Epilogue, plan: &Conv2dPlan<'_>, k: usize, windows
     let offset = plan.input_zero_point + 128;
     #[cfg(vnni512)]
     e.packed.fill(plan, k, windows);
-    let rows = plan.weights.chunks_exact(k.max(1)).take(plan.filter.n);
-    for (c, row) in rows.enumerate() {
-        let sum: i32 = row.iter().map(|&w| w as i32).sum();
-        let bias = plan.bias.and_then(|b| b.get(c)).copied().unwrap_or(0);
-        let (m, s) = plan.requant.channel(c);
-        if let (Some(b), Some(mm), Some(ss)) =
-            (e.bias.get_mut(c), e.mult.get_mut(c), e.shift.get_mut(c))
-        {
-            (*b, *mm, *ss) = (bias.wrapping_sub(offset.wrapping_mul(sum)), m, s);
-        }
-        // (Past the last channel the partner `n` does not exist; its lane is never stored.)
+    // Every channel, then zeros to the end of the last 16-channel block (lanes the tiles load
+    // and compute but never store).
+    let len = n.next_multiple_of(16).min(MAX_CHANNELS);
+    for c in 0..len {
+        let row = (c < n)
+            .then(|| plan.weights.get(c * k..(c + 1) * k))
+            .flatten();
+        let (bias, m, s) = match row {
+            Some(row) => {
+                let sum: i32 = row.iter().map(|&w| w as i32).sum();
+                let bias = plan.bias.and_then(|b| b.get(c)).copied().unwrap_or(0);
+                let (m, s) = plan.requant.channel(c);
+                (bias.wrapping_sub(offset.wrapping_mul(sum)), m, s)
+            }
+            None => (0, 0, 0),
+        };
+        e.bias.set(c, bias);
+        e.mult.set(c, m);
+        e.shift.set(c, s);
+        // The odd partner's multiplier (0 past the last channel: its lane is never stored).
         #[cfg(vnni512)]
-        e.lanes.set(c, s, plan.requant.channel(c ^ 1).0);
+        e.lanes.set(
+            c,
+            s,
+            if c ^ 1 < n {
+                plan.requant.channel(c ^ 1).0
+            } else {
+                0
+            },
+        );
     }
+    // Only now readable: `Table::prefix` relies on entries `0 .. len` being written.
+    e.len = len;
     true
 }
 
@@ -387,20 +461,25 @@ fn store<T: ConvOut, const R: usize>(
                 .copied()
                 .unwrap_or(0)
         });
-        let rep = |t: &[i32; MAX_CHANNELS]| -> Lanes {
+        let rep = |t: &[i32]| -> Lanes {
             let q = chunk_at::<4, i32>(t, co).copied().unwrap_or([0; 4]);
             bytemuck::cast::<[i32; 16], Lanes>(core::array::from_fn(|l| q[l % 4]))
         };
         let rq = &plan.requant;
-        let biased = _mm512_add_epi32(bytemuck::cast(sums), rep(&ep.bias));
+        let biased = _mm512_add_epi32(bytemuck::cast(sums), rep(ep.bias()));
         let (zp, lo, hi) = (rq.output_zero_point, rq.act_min, rq.act_max);
-        let t = &ep.lanes;
-        let parts = [&t.left, &t.right, &t.mask, &t.half].map(rep);
+        let parts = [
+            ep.lanes(|t| &t.left),
+            ep.lanes(|t| &t.right),
+            ep.lanes(|t| &t.mask),
+            ep.lanes(|t| &t.half),
+        ]
+        .map(rep);
         // The odd lanes' multipliers from `mult` itself: `co` need not be even here (a group
         // of eleven channels starts at channel 11), so `mult_odd`'s pairs do not line up.
-        let q = chunk_at::<4, i32>(&ep.mult, co).copied().unwrap_or([0; 4]);
+        let q = chunk_at::<4, i32>(ep.mult(), co).copied().unwrap_or([0; 4]);
         let m_odd = bytemuck::cast::<[i32; 16], Lanes>(core::array::from_fn(|l| q[(l ^ 1) % 4]));
-        let y = requantize_prepared(biased, rep(&ep.mult), m_odd, parts, zp, lo, hi);
+        let y = requantize_prepared(biased, rep(ep.mult()), m_odd, parts, zp, lo, hi);
         // In the int8 range already: `vpmovdb` truncates to the same bytes.
         let bytes: [i8; 16] = bytemuck::cast(_mm512_cvtepi32_epi8(y));
         for (p, o) in outs.iter_mut().enumerate() {
@@ -413,11 +492,11 @@ fn store<T: ConvOut, const R: usize>(
     }
     if R == 4 {
         // The four channels' table entries, twice (two pixels per eight lanes).
-        let twice = |t: &[i32; MAX_CHANNELS]| -> [i32; 8] {
+        let twice = |t: &[i32]| -> [i32; 8] {
             let q = chunk_at::<4, i32>(t, co).copied().unwrap_or([0; 4]);
             core::array::from_fn(|l| q[l % 4])
         };
-        let (bias, m, s) = (twice(&ep.bias), twice(&ep.mult), twice(&ep.shift));
+        let (bias, m, s) = (twice(ep.bias()), twice(ep.mult()), twice(ep.shift()));
         let (first, second) = outs.split_at_mut(2);
         for (pair, a) in [first, second].into_iter().zip(acc.chunks_exact(2)) {
             let lanes: [i32; 8] = core::array::from_fn(|l| {
@@ -440,11 +519,11 @@ fn store<T: ConvOut, const R: usize>(
     for (o, a) in outs.iter_mut().zip(acc) {
         for (r, &v) in a.iter().enumerate() {
             let c = co + r;
-            let at = |t: &[i32; MAX_CHANNELS]| t.get(c).copied().unwrap_or(0);
+            let at = |t: &[i32]| t.get(c).copied().unwrap_or(0);
             if let Some(d) = o.get_mut(c) {
-                let biased = v.wrapping_add(at(&ep.bias));
+                let biased = v.wrapping_add(at(ep.bias()));
                 let (zp, lo, hi) = (rq.output_zero_point, rq.act_min, rq.act_max);
-                let q = crate::fixed::requantize(biased, at(&ep.mult), at(&ep.shift), zp, lo, hi);
+                let q = crate::fixed::requantize(biased, at(ep.mult()), at(ep.shift()), zp, lo, hi);
                 *d = T::from_requantized(q);
             }
         }
@@ -582,12 +661,16 @@ pub(super) mod packed {
     /// The packed bytes, on a cache-line boundary: the tile loads them 64 at a time, and
     /// where the frame put them off a line every load split two (1×1 256→256 6.0 → 7.8 ms
     /// when building them in the caller's frame moved them).
+    /// Not zeroed up front: [`Weights::fill`] zeroes and writes the `len` bytes a call packs
+    /// (a few KiB for most convs), and only those are read.
     #[repr(C, align(64))]
-    struct Lines([u8; BYTES]);
+    struct Lines([core::mem::MaybeUninit<u8>; BYTES]);
 
     /// Packed weights of one call.
     pub struct Weights {
         bytes: Lines,
+        /// Bytes of `bytes` written (by [`Weights::fill`]).
+        len: usize,
         /// Dwords per weight row (`⌈k/4⌉`).
         k4: usize,
         /// Blocks of sixteen output channels.
@@ -606,11 +689,12 @@ pub(super) mod packed {
     impl Weights {
         /// `windows`: the caller's decision (`simd::grouped`: the plan has `window_bytes`,
         /// the scratch holds them, int8 rows of whole tiles).
-        /// Nothing packed yet (`ready` false).
+        /// Nothing packed yet (`ready` false, no byte readable).
         #[inline(always)]
-        pub fn zeroed() -> Self {
+        pub fn uninit() -> Self {
             Weights {
-                bytes: Lines([0; BYTES]),
+                bytes: Lines([const { core::mem::MaybeUninit::uninit() }; BYTES]),
+                len: 0,
                 k4: 0,
                 blocks: 0,
                 ready: false,
@@ -629,13 +713,17 @@ pub(super) mod packed {
             self.k4
         }
 
-        /// The packed bytes: block `b`'s dword `d` of its sixteen channels at `(b·k4 + d)·64`.
+        /// The packed bytes: block `b`'s dword `d` of its sixteen channels at `(b·k4 + d)·64`
+        /// (`blocks·k4·64` of them once packed, none before).
         pub fn bytes(&self) -> &[u8] {
-            &self.bytes.0
+            let len = self.len.min(BYTES);
+            // SAFETY: `fill` wrote bytes `0 .. len` before setting `len`; `MaybeUninit<u8>` has
+            // `u8`'s layout, and the slice borrows `self`.
+            unsafe { core::slice::from_raw_parts(self.bytes.0.as_ptr().cast::<u8>(), len) }
         }
 
-        /// Packs the plan's weights into zeroed bytes (from [`Weights::zeroed`]: every byte
-        /// not written is a zero weight).
+        /// Packs the plan's weights: the `blocks·k4·64` bytes zeroed, then each weight written
+        /// (every byte not written is a zero weight).
         pub fn fill(&mut self, plan: &Conv2dPlan<'_>, k: usize, windows: bool) {
             let fs = plan.filter;
             let row = fs.w * fs.c;
@@ -647,21 +735,29 @@ pub(super) mod packed {
             };
             let blocks = fs.n.div_ceil(16);
             (self.k4, self.blocks, self.rows_padded) = (k4, blocks, rows_padded);
-            (self.ready, self.windows) = (false, false);
+            (self.ready, self.windows, self.len) = (false, false, 0);
             // A partial last block leaves lanes idle, but since the tile's loop lost its bounds
             // checks the broadcast tile is faster even so: 3×3 24→24 at 48×88 (one block and
             // a half) 0.31 ms against the four-channel tile's 0.35 (it was 0.41 vs 0.37).
             if plan.params.groups != 1 || k4 * 64 * blocks > BYTES || k == 0 {
                 return;
             }
+            let len = k4 * 64 * blocks;
+            for b in self.bytes.0.iter_mut().take(len) {
+                b.write(0);
+            }
+            self.len = len;
+            let Some(packed) = self.bytes.0.get_mut(..len) else {
+                return;
+            };
             let row_bytes = 4 * row.div_ceil(4);
             for (co, weights) in plan.weights.chunks_exact(k).enumerate() {
                 // Channel `co`'s lane: dword `d` of its row at `((co/16)·k4 + d)·64 + (co%16)·4`.
                 let lane = (co / 16) * k4 * 64 + (co % 16) * 4;
                 let mut put = |d: usize, bytes: &[i8]| {
-                    if let Some(dst) = self.bytes.0.get_mut(lane + 64 * d..) {
+                    if let Some(dst) = packed.get_mut(lane + 64 * d..) {
                         for (o, &x) in dst.iter_mut().zip(bytes) {
-                            *o = x as u8;
+                            o.write(x as u8);
                         }
                     }
                 };
@@ -814,7 +910,7 @@ pub(super) mod packed {
         // its use, LLVM split them into `vmovd` + a shuffle-port `vpbroadcastd`, which
         // competes with `vpdpbusd` for port 5).
         let px = patches.map(|p| p.as_chunks::<4>().0);
-        let (chunks, _) = w.bytes.0.as_chunks::<64>();
+        let (chunks, _) = w.bytes().as_chunks::<64>();
         let n = n.min(k4.saturating_sub(kd0));
         let rows: [&[[u8; 64]]; B] = core::array::from_fn(|b| {
             let at = (b0 + b) * k4 + kd0;
@@ -862,12 +958,18 @@ pub(super) mod packed {
         let cout = plan.filter.n;
         for b in 0..B {
             let co = (b0 + b) * 16;
-            let table = |t: &[i32; super::MAX_CHANNELS]| -> __m512i {
+            let table = |t: &[i32]| -> __m512i {
                 bytemuck::cast(chunk_at::<16, i32>(t, co).copied().unwrap_or([0; 16]))
             };
-            let t = &ep.lanes;
-            let (bias, m, m_odd) = (table(&ep.bias), table(&ep.mult), table(&t.mult_odd));
-            let parts = [&t.left, &t.right, &t.mask, &t.half].map(table);
+            let (bias, m) = (table(ep.bias()), table(ep.mult()));
+            let m_odd = table(ep.lanes(|t| &t.mult_odd));
+            let parts = [
+                ep.lanes(|t| &t.left),
+                ep.lanes(|t| &t.right),
+                ep.lanes(|t| &t.mask),
+                ep.lanes(|t| &t.half),
+            ]
+            .map(table);
             let n = cout.saturating_sub(co).min(16);
             let out: &mut [i8] = bytemuck::try_cast_slice_mut(&mut *out).unwrap_or(&mut []);
             for (o, a) in out.chunks_exact_mut(cout.max(1)).zip(acc) {
