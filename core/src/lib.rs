@@ -8,14 +8,16 @@
 //! `reference.rs` the plain scalar specification, `simd.rs` the `wide` fast path, bit-identical to
 //! the reference. The `force-scalar` feature routes every public `eval` to the reference. Builds
 //! with AVX-512 VNNI or AVX-VNNI enabled add `kernels/conv/vnni.rs`, with AVX-512 VNNI also
-//! `kernels/deform/vnni.rs`, `kernels/voxel_pool/vnni.rs` and `kernels/attention/vnni.rs`,
+//! `kernels/deform/vnni.rs`, `kernels/voxel_pool/vnni.rs`, `kernels/pillars/vnni.rs` and
+//! `kernels/attention/vnni.rs`,
 //! with AVX-512 F `kernels/softmax/avx512.rs` and `kernels/elementwise/avx512.rs`, with AVX-512
 //! VBMI `kernels/concat/avx512.rs`, bit-identical as well; AVX-512 VNNI builds also carry
 //! `kernels/conv/amx.rs`, the conv tile on Intel AMX, off until the integrator switches it on
 //! ([`kernels::conv::amx::enable`], after the OS granted the tile state).
 #![cfg_attr(not(test), no_std)]
 // `unsafe` is denied everywhere except the `vnni.rs` files of `kernels/conv`, `kernels/deform`,
-// `kernels/voxel_pool` and `kernels/attention` (x86 vector loads, stores and gathers, and the
+// `kernels/voxel_pool`, `kernels/pillars` and `kernels/attention` (x86 vector loads, stores and
+// gathers, and the
 // calls into `#[target_feature]` code), `kernels/softmax/avx512.rs` (the calls into
 // `#[target_feature]` code and the exponential table's bounded gather) and
 // `kernels/elementwise/avx512.rs` and `kernels/concat/avx512.rs` (the calls into

@@ -417,12 +417,21 @@ fn both_fast_path_variants_equal_the_reference() {
     let mut rng = Rng(12);
     let p = params(3000, 12, PaddedPoints::ZeroFeatures);
     let bytes = to_bytes(&sweep(&mut rng, 8000));
-    for channels in [1, 8, 13, 64] {
+    // 16-channel blocks on AVX-512 VNNI (`pillars/vnni.rs`, two per pass): one, an odd count
+    // (48: a pair then one), an even one (64), and blocks with an 8-lane and a scalar tail (40,
+    // 37) after them.
+    for channels in [1, 8, 13, 16, 37, 40, 48, 64] {
         let net = random_net(&mut rng, channels);
         // A normal canvas scale: max before requantization.
         let q = OwnedPillarNet::quantize(&p, &net, 0.02, -128).unwrap();
         assert!(PillarPlan::new(p, q.net()).unwrap().max_before_requant);
         run_both(p, &q, &bytes);
+        // Per-tensor requantization (one multiplier and shift for every channel).
+        let mut pt = OwnedPillarNet::quantize(&p, &net, 0.02, -128).unwrap();
+        pt.multipliers.truncate(1);
+        pt.shifts.truncate(1);
+        assert!(PillarPlan::new(p, pt.net()).unwrap().max_before_requant);
+        run_both(p, &pt, &bytes);
         // A canvas scale far below the weight scale (multiplier > 1, a left shift that can
         // wrap under double rounding): the fast path must fall back to requantizing every
         // row. Single rounding saturates instead of wrapping, so it keeps the shortcut.

@@ -37,6 +37,9 @@
 
 pub mod reference;
 pub mod simd;
+#[cfg(vnni512)]
+#[allow(unsafe_code)]
+mod vnni;
 
 use super::fully_connected::MatMulPlan;
 use super::simd_util::{chunk_at, part, part_mut, scratch_bytes_for, take_scratch};

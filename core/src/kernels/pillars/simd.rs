@@ -58,9 +58,15 @@ fn max_then_requant(job: PillarJob<'_, '_>, dst: &mut [i8]) -> Result<()> {
     // The padding row, if any, is last and all zero: its accumulator is the bias.
     let points = (job.features.len() / DECORATED_FEATURES).saturating_sub(job.padded as usize);
     let (feats, _) = part(job.features, 0, points * DECORATED_FEATURES).as_chunks();
+    // AVX-512 VNNI: the whole 16-channel blocks first; the rest continue below from `done`.
+    #[cfg(vnni512)]
+    let done = super::vnni::max_blocks(&job, feats, dst);
+    #[cfg(not(vnni512))]
+    let done = 0;
+    let (_, dst) = dst.split_at_mut(done.min(c));
     let (d8, d_tail) = dst.as_chunks_mut::<8>();
     for (j, d) in d8.iter_mut().enumerate() {
-        let c0 = 8 * j;
+        let c0 = done + 8 * j;
         let w: [i16x16; WEIGHT_PAIRS] = core::array::from_fn(|p| {
             chunk_at::<16, i16>(job.wt, (p * c + c0) * 2).map_or(i16x16::ZERO, |a| (*a).into())
         });
@@ -80,7 +86,7 @@ fn max_then_requant(job: PillarJob<'_, '_>, dst: &mut [i8]) -> Result<()> {
         }
         *d = requant_x8(rq, best, c0);
     }
-    let full = 8 * d8.len();
+    let full = done + 8 * d8.len();
     for (i, d) in d_tail.iter_mut().enumerate() {
         let k = full + i;
         let row = part(weights, k * DECORATED_FEATURES, DECORATED_FEATURES);
