@@ -151,6 +151,18 @@ XalignStatus xalign_output(void *h, uint32_t index, XalignTensor *out);
 XalignStatus xalign_invoke(void *h);
 
 /**
+ * Switches on the core's AMX conv tile (Intel AMX-INT8: `kernels::conv::amx`) where this build
+ * has it (AVX-512 VNNI builds) and the CPU reports AMX; returns 1 if it is on, 0 if not (the
+ * AVX-512 VNNI or portable tile runs, with the same results).
+ *
+ * # Safety
+ * The process must hold the OS's permission for the AMX tile state (Linux:
+ * `syscall(SYS_arch_prctl, ARCH_REQ_XCOMP_PERM, XFEATURE_XTILEDATA)` returned 0); without it the
+ * first tile instruction faults.
+ */
+int32_t xalign_amx_enable(void);
+
+/**
  * A static, NUL-terminated description of a status code.
  */
 const char *xalign_status_message(int32_t code);

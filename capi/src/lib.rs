@@ -287,6 +287,20 @@ pub unsafe extern "C" fn xalign_invoke(h: *mut core::ffi::c_void) -> XalignStatu
     }
 }
 
+/// Switches on the core's AMX conv tile (Intel AMX-INT8: `kernels::conv::amx`) where this build
+/// has it (AVX-512 VNNI builds) and the CPU reports AMX; returns 1 if it is on, 0 if not (the
+/// AVX-512 VNNI or portable tile runs, with the same results).
+///
+/// # Safety
+/// The process must hold the OS's permission for the AMX tile state (Linux:
+/// `syscall(SYS_arch_prctl, ARCH_REQ_XCOMP_PERM, XFEATURE_XTILEDATA)` returned 0); without it the
+/// first tile instruction faults.
+#[no_mangle]
+pub unsafe extern "C" fn xalign_amx_enable() -> i32 {
+    // SAFETY: forwarded contract.
+    i32::from(unsafe { xalign_core::kernels::conv::amx::enable() })
+}
+
 /// A static, NUL-terminated description of a status code.
 #[no_mangle]
 pub extern "C" fn xalign_status_message(code: i32) -> *const c_char {
