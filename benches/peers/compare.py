@@ -53,11 +53,19 @@ def cpu_flags_and_ghz():
 
 
 def peak_macs_per_cycle(rustflags, flags):
-    """int8 MACs per cycle of the conv kernel's inner instruction, two issued per cycle: the AVX-512
-    VNNI tile (vpdpbusd zmm: 64 MACs) when the build targets this CPU and it has VNNI; otherwise
-    `wide`'s i16 pmaddwd: 16 MACs per ymm with AVX2, 8 per xmm on the SSE2 baseline."""
+    """int8 MACs per cycle of the conv kernel's inner instruction: the AMX tile (tdpbusd: 16x16x64
+    MACs, one per 16 cycles = 1024 MAC/cycle; a probe of four independent tdpbusd chains ran
+    2.4-3.0 TMAC/s here) when the build has the AVX-512 VNNI tile, the CPU has AMX-INT8 and
+    XALIGN_NO_AMX is unset (the benches then switch it on); else, two issued per cycle, the
+    AVX-512 VNNI tile (vpdpbusd zmm: 64 MACs) when the build targets this CPU and it has VNNI;
+    otherwise `wide`'s i16 pmaddwd: 16 MACs per ymm with AVX2, 8 per xmm on the SSE2 baseline.
+    Shapes the AMX tile does not take (short kernel rows, weights past 128 KiB, depthwise) run on
+    the VNNI or portable paths, so their percentage is of a peak they cannot reach."""
     native = "target-cpu=native" in rustflags
-    if native and "avx512_vnni" in flags and "avx512bw" in flags:
+    vnni = native and "avx512_vnni" in flags and "avx512bw" in flags
+    if vnni and "amx_int8" in flags and os.environ.get("XALIGN_NO_AMX", "0") in ("", "0"):
+        return 1024, "AMX tdpbusd"
+    if vnni:
         return 128, "AVX-512 VNNI vpdpbusd"
     if (native and "avx2" in flags) or "+avx2" in rustflags:
         return 32, "AVX2 vpmaddwd"

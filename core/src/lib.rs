@@ -21,8 +21,9 @@
 // calls into `#[target_feature]` code), `kernels/softmax/avx512.rs` (the calls into
 // `#[target_feature]` code and the exponential table's bounded gather) and
 // `kernels/elementwise/avx512.rs` and `kernels/concat/avx512.rs` (the calls into
-// `#[target_feature]` code) and `kernels/conv/amx.rs` (AMX tile instructions in `asm!`, and
-// the `unsafe fn` that switches them on), each block with a
+// `#[target_feature]` code), `kernels/conv/amx.rs` (AMX tile instructions in `asm!`, and
+// the `unsafe fn` that switches them on) and one `asm!` `vpmuldq` in `kernels/avx512_util.rs`,
+// each block with a
 // `// SAFETY:` comment; the portable build has none.
 #![deny(unsafe_code)]
 #![warn(missing_docs)]
