@@ -9,7 +9,9 @@ mod conv_cases;
 /// it must come on (CI's native suite runs on such a machine), unless `XALIGN_NO_AMX` is set.
 fn amx() -> bool {
     let on = xalign_cli::amx::request();
-    if !on {
+    if on {
+        eprintln!("AMX on: the cases run on the AMX tile");
+    } else {
         eprintln!("AMX not available here: the cases run on the build's other tile");
     }
     on
