@@ -24,7 +24,7 @@
 //! its buffers, the VNNI tile runs. The instructions are written with `asm!` (the intrinsics are
 //! unstable); every `unsafe` block states the bounds it relies on.
 
-use super::vnni::{build_windows, packed, Epilogue};
+use super::vnni::{packed, window_tiles, Epilogue};
 use super::{Conv2dPlan, ConvOut};
 use crate::kernels::simd_util::part_mut;
 use core::arch::asm;
@@ -51,6 +51,7 @@ const MIN_ROW_DWORDS: usize = 8;
 /// The caller must have obtained the OS's permission for this process to use the AMX tile data
 /// (Linux: `arch_prctl(ARCH_REQ_XCOMP_PERM, 18)` returned 0); without it the first tile
 /// instruction faults.
+// SAFETY: an `unsafe fn` only for its contract (`# Safety` above); its body is safe code.
 pub unsafe fn enable() -> bool {
     let on = cpu_has_amx();
     ENABLED.store(on, Ordering::Relaxed);
@@ -148,13 +149,6 @@ pub(super) fn window_row<T: ConvOut>(
     if a_end > win.len() || b_end > w.bytes().len() || r4 < MIN_ROW_DWORDS || os.w < PIXELS {
         return false;
     }
-    let tiles = os.w / PIXELS;
-    let tail = (os.w % PIXELS != 0).then(|| os.w - PIXELS);
-    let per_segment = (super::WINDOW_PIXELS / PIXELS).max(1);
-    let segments = (0..tiles)
-        .step_by(per_segment)
-        .map(|t| (PIXELS * t, per_segment.min(tiles - t)))
-        .chain(tail.map(|first| (first, 1)));
     let config = Config::new(r4 % 16);
     // The accumulator tiles' stores, once per row (zeroed once: each tile's store overwrites
     // the blocks it reads back).
@@ -162,14 +156,17 @@ pub(super) fn window_row<T: ConvOut>(
     // SAFETY: `enabled()` (checked by the caller) means the CPU has AMX and the OS granted its
     // state; the configuration is 64 readable bytes.
     unsafe { asm!("ldtilecfg [{}]", in(reg) config.0.as_ptr(), options(nostack, readonly)) };
-    for (first, count) in segments {
-        let cols = (PIXELS * count - 1) * p.stride_w + fs.w;
-        build_windows(plan, input, b, oy, first * p.stride_w, cols, win, stride);
-        for i in 0..count {
-            let out = part_mut(out_row, (first + PIXELS * i) * os.c, PIXELS * os.c);
-            tile16(plan, ep, win, stride, PIXELS * i, r4, out, &mut sums);
-        }
-    }
+    window_tiles(
+        plan,
+        input,
+        (b, oy),
+        (win, stride),
+        PIXELS,
+        |win, ox0, first| {
+            let out = part_mut(out_row, first * os.c, PIXELS * os.c);
+            tile16(plan, ep, win, stride, ox0, r4, out, &mut sums);
+        },
+    );
     // SAFETY: as above; releases the tile state this call configured.
     unsafe { asm!("tilerelease", options(nostack, nomem)) };
     true
@@ -292,6 +289,8 @@ fn tile16<T: ConvOut>(
 /// The tiles are configured (`window_row`), `A` was loaded into `tmm4` (`full`) or `tmm6`, and
 /// `b` points at the configured rows of 64 readable bytes.
 #[inline(always)]
+// SAFETY: the `asm!` below relies on the `# Safety` contract above, which every caller (one,
+// `tile16`) states at its call.
 unsafe fn dot(acc: usize, full: bool, b: *const u8) {
     macro_rules! dp {
         ($c:literal, $a:literal, $b:literal) => {
@@ -320,6 +319,7 @@ unsafe fn dot(acc: usize, full: bool, b: *const u8) {
 /// # Safety
 /// The tiles are configured and `dst` points at 1 KiB of writable bytes.
 #[inline(always)]
+// SAFETY: as `dot`: the caller (`tile16`) states the contract at its call.
 unsafe fn store(acc: usize, dst: *mut u8) {
     macro_rules! st {
         ($c:literal) => {

@@ -31,6 +31,7 @@ pub mod amx {
     /// None needed here; `unsafe` to match the AMX build's contract (the caller has the OS's
     /// permission for the tile state).
     #[allow(unsafe_code)]
+    // SAFETY: an `unsafe fn` only to match the AMX build's contract; nothing unsafe happens.
     pub unsafe fn enable() -> bool {
         false
     }

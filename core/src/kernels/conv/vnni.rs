@@ -168,6 +168,19 @@ impl Epilogue {
         pick(&self.lanes).prefix(self.len)
     }
 
+    /// The four `ShiftParts` tables (left, right, mask, half), as
+    /// `avx512_util::requantize_prepared` takes them.
+    #[cfg(vnni512)]
+    #[cfg_attr(feature = "single-rounding", allow(dead_code))]
+    fn shift_parts(&self) -> [&[i32]; 4] {
+        [
+            self.lanes(|t| &t.left),
+            self.lanes(|t| &t.right),
+            self.lanes(|t| &t.mask),
+            self.lanes(|t| &t.half),
+        ]
+    }
+
     /// The packed weights (for the AMX tile, `conv/amx.rs`).
     #[cfg(all(vnni512, not(feature = "single-rounding")))]
     pub(super) fn packed(&self) -> &packed::Weights {
@@ -419,20 +432,43 @@ fn window_row<T: ConvOut, const P: usize>(
     win: &mut [u8],
     stride: usize,
 ) {
+    let c = plan.output.c;
+    window_tiles(plan, input, (b, oy), (win, stride), P, |win, ox0, first| {
+        let out = part_mut(out_row, first * c, P * c);
+        packed::pixels_windows::<T, P>(plan, &ep.packed, win, stride, ox0, out, ep);
+    });
+}
+
+/// Output row (b, oy) in segments of up to `WINDOW_PIXELS` output pixels: whole tiles of
+/// `pixels`, and where the width is not a multiple of it an overlapping last tile as its own
+/// segment (the caller checked `os.w ≥ pixels`). Builds each segment's windows in `win`
+/// (`stride` bytes per kernel row), then calls `tile(win, ox0, first)` for each of its tiles:
+/// `ox0` the tile's first pixel relative to the windows, `first` its output pixel in the row.
+/// The VNNI broadcast tile's and the AMX tile's row loop.
+#[cfg(all(vnni512, not(feature = "single-rounding")))]
+#[inline]
+pub(super) fn window_tiles(
+    plan: &Conv2dPlan<'_>,
+    input: &[i8],
+    (b, oy): (usize, usize),
+    (win, stride): (&mut [u8], usize),
+    pixels: usize,
+    mut tile: impl FnMut(&[u8], usize, usize),
+) {
     let (fs, os, p) = (plan.filter, plan.output, plan.params);
-    let tiles = os.w / P;
-    let tail = (os.w % P != 0).then(|| os.w - P);
-    let per_segment = (super::WINDOW_PIXELS / P).max(1);
+    let px = pixels.max(1);
+    let tiles = os.w / px;
+    let tail = (os.w % px != 0 && os.w >= px).then(|| os.w - px);
+    let per_segment = (super::WINDOW_PIXELS / px).max(1);
     let segments = (0..tiles)
         .step_by(per_segment)
-        .map(|t| (P * t, per_segment.min(tiles - t)))
+        .map(|t| (px * t, per_segment.min(tiles - t)))
         .chain(tail.map(|first| (first, 1)));
     for (first, count) in segments {
-        let cols = (P * count - 1) * p.stride_w + fs.w;
+        let cols = (px * count - 1) * p.stride_w + fs.w;
         build_windows(plan, input, b, oy, first * p.stride_w, cols, win, stride);
         for i in 0..count {
-            let out = part_mut(out_row, (first + P * i) * os.c, P * os.c);
-            packed::pixels_windows::<T, P>(plan, &ep.packed, win, stride, P * i, out, ep);
+            tile(win, px * i, first + px * i);
         }
     }
 }
@@ -468,13 +504,7 @@ fn store<T: ConvOut, const R: usize>(
         let rq = &plan.requant;
         let biased = _mm512_add_epi32(bytemuck::cast(sums), rep(ep.bias()));
         let (zp, lo, hi) = (rq.output_zero_point, rq.act_min, rq.act_max);
-        let parts = [
-            ep.lanes(|t| &t.left),
-            ep.lanes(|t| &t.right),
-            ep.lanes(|t| &t.mask),
-            ep.lanes(|t| &t.half),
-        ]
-        .map(rep);
+        let parts = ep.shift_parts().map(rep);
         // The odd lanes' multipliers from `mult` itself: `co` need not be even here (a group
         // of eleven channels starts at channel 11), so `mult_odd`'s pairs do not line up.
         let q = chunk_at::<4, i32>(ep.mult(), co).copied().unwrap_or([0; 4]);
@@ -963,13 +993,7 @@ pub(super) mod packed {
             };
             let (bias, m) = (table(ep.bias()), table(ep.mult()));
             let m_odd = table(ep.lanes(|t| &t.mult_odd));
-            let parts = [
-                ep.lanes(|t| &t.left),
-                ep.lanes(|t| &t.right),
-                ep.lanes(|t| &t.mask),
-                ep.lanes(|t| &t.half),
-            ]
-            .map(table);
+            let parts = ep.shift_parts().map(table);
             let n = cout.saturating_sub(co).min(16);
             let out: &mut [i8] = bytemuck::try_cast_slice_mut(&mut *out).unwrap_or(&mut []);
             for (o, a) in out.chunks_exact_mut(cout.max(1)).zip(acc) {
