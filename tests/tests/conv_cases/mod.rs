@@ -228,12 +228,15 @@ pub fn conv_row_windows_equal_reference() {
         // model's first conv (3 channels, 3×3, stride 2) and 15-byte rows.
         (96, 3, 24, 3, 3, 2, 1, [1, 1, 1, 1]),
         (30, 5, 16, 3, 3, 1, 1, [1, 1, 1, 1]),
-        // 1×1 with few output channels (`conv::WINDOW_1X1_MAX_COUT`): the shipped model's 48 → 6
-        // head and 112 → 48, stride 2 over 3-byte rows, and a padded 1×1 at exactly 64.
+        // 1×1: the shipped model's 48 → 6 head and 112 → 48, stride 2 over 3-byte rows, a padded
+        // 1×1 at 64 outputs, and wide ones (96 → 130: one 4-block pass and a partial one;
+        // 256 → 256: four passes, 64 dwords per row).
         (100, 48, 6, 1, 1, 1, 1, [0, 0, 0, 0]),
         (37, 112, 48, 1, 1, 1, 1, [0, 0, 0, 0]),
         (33, 3, 16, 1, 1, 2, 1, [0, 0, 0, 0]),
         (20, 7, 64, 1, 1, 1, 1, [1, 1, 2, 1]),
+        (35, 96, 130, 1, 1, 1, 1, [0, 0, 0, 0]),
+        (18, 256, 256, 1, 1, 1, 1, [0, 0, 1, 1]),
     ] {
         for zp in [-128, 0, 127] {
             let params = conv::Conv2dParams {
@@ -264,7 +267,7 @@ pub fn conv_row_windows_equal_reference() {
             cases += 1;
         }
     }
-    assert_eq!(cases, 39);
+    assert_eq!(cases, 45);
 }
 
 /// The fully connected entry (`fully_connected::eval`), which VNNI builds route through the 1×1

@@ -384,15 +384,12 @@ pub(crate) fn row_windows(
     filter: Shape4,
     params: &Conv2dParams,
 ) -> Option<RowWindows> {
-    // A 1×1 conv's patches do not overlap: its windows are the same bytes as its patches, and
-    // they pay only by sparing the per-pixel gather, whose cost is per input channel while the
-    // multiplies' are per input × output channel. So 1×1s take them only for at most
-    // `WINDOW_1X1_MAX_COUT` output channels (the shipped model's 48 → 6 head: 283 → 174 µs).
-    // For 1×1 256 → 256 at 128×128 they make no difference now: 5.8–6.2 ms with windows,
-    // 5.7–6.3 ms without (five runs each, tables cache-line aligned; the 7.9 vs 6.3 ms measured
-    // before predates that alignment, when runs were bimodal).
-    let pays = filter.h * filter.w > 1 || filter.n <= WINDOW_1X1_MAX_COUT;
-    if params.groups != 1 || params.dilation_w != 1 || !pays {
+    // Every conv with one group and no horizontal dilation, 1×1 included. A 1×1 conv's patches
+    // do not overlap: its windows are the same bytes as its patches, and on the VNNI tile they
+    // pay only by sparing the per-pixel gather (the shipped model's 48 → 6 head: 283 → 174 µs;
+    // 1×1 256 → 256 at 128×128 the same either way, 5.8–6.2 against 5.7–6.3 ms). The AMX
+    // tile reads its patches only from windows, so there they are what lets it run at all.
+    if params.groups != 1 || params.dilation_w != 1 {
         return None;
     }
     let padded = input
@@ -406,10 +403,6 @@ pub(crate) fn row_windows(
     let stride = padded.min(span).checked_mul(input.c)?.checked_add(64)?;
     Some(RowWindows { stride })
 }
-
-/// Most output channels for which a 1×1 conv reads its patches from row windows (see
-/// [`row_windows`]).
-pub(crate) const WINDOW_1X1_MAX_COUT: usize = 64;
 
 /// Output pixels per row-window segment: the windows cover this many pixels at a time, so
 /// that with the packed weights they stay in L1 on wide rows (3×3 64→64 at 176 wide: whole-row
