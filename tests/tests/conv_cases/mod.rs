@@ -206,8 +206,8 @@ pub fn conv_epilogue_extremes_equal_reference() {
     assert_eq!(cases, 8);
 }
 
-/// The AVX-512 broadcast tile reading patches in place from row windows (one group, no
-/// horizontal dilation, not 1×1): rows of several 32-pixel window segments with a partial last
+/// The AVX-512 broadcast tile (and the AMX tile) reading patches in place from row windows (one
+/// group, no horizontal dilation): rows of several 32-pixel window segments with a partial last
 /// one and a pixel tail, stride 2, vertical dilation, a single kernel row of 9 bytes (no whole
 /// dwords), several rows of 9 and 15 bytes (padded to whole dwords in the packed weights), 5×5,
 /// and padding so wide that whole segments lie outside the input, at the extreme zero points;

@@ -106,11 +106,12 @@ impl Config {
                 7 => (rem, 64),
                 _ => (16, 64),
             };
-            if let (Some(r), Some(lo)) = (c.get_mut(48 + t), Some(colsb as u16)) {
+            // Bytes 16 + 2t, 17 + 2t: tile t's bytes per row (u16); byte 48 + t: its rows.
+            if let Some(b) = c.get_mut(16 + 2 * t..18 + 2 * t) {
+                b.copy_from_slice(&(colsb as u16).to_le_bytes());
+            }
+            if let Some(r) = c.get_mut(48 + t) {
                 *r = rows as u8;
-                if let Some(b) = c.get_mut(16 + 2 * t..18 + 2 * t) {
-                    b.copy_from_slice(&lo.to_le_bytes());
-                }
             }
         }
         Config(c)

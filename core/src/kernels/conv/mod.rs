@@ -366,11 +366,10 @@ pub fn eval(
 /// The input rows one output row of a conv reads (in segments of [`WINDOW_PIXELS`] output
 /// pixels), as `x + 128` bytes with the horizontal
 /// padding written out (`zp + 128`) and 64 bytes of slack: [`RowWindows::stride`] bytes per
-/// kernel row. From them the AVX-512 broadcast tile reads every pixel's patch dwords in place
-/// (pixel `ox`, kernel row `ky`: `kw·cin` contiguous bytes from `ox·stride_w·cin`), instead of
-/// gathering a patch per pixel. That needs one group and no horizontal dilation, and pays
-/// where neighbouring pixels' patches overlap or, for 1×1, where output channels are few;
-/// `None` otherwise. Kernel rows that are not whole dwords (`kw·cin` not a multiple of 4) are
+/// kernel row. From them the AVX-512 broadcast tile and the AMX tile read every pixel's patch
+/// dwords in place (pixel `ox`, kernel row `ky`: `kw·cin` contiguous bytes from
+/// `ox·stride_w·cin`), instead of gathering a patch per pixel. That needs one group and no
+/// horizontal dilation (`None` otherwise). Kernel rows that are not whole dwords (`kw·cin` not a multiple of 4) are
 /// padded to them in the packed weights, so that no weight dword spans two rows.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub(crate) struct RowWindows {

@@ -414,10 +414,7 @@ pub(super) fn row_quads<T: ConvOut>(
 }
 
 /// Output row (b, oy) through the broadcast tile of `P` pixels reading each pixel's patch in
-/// place from the row windows: segments of up to `WINDOW_PIXELS` output pixels (whole tiles,
-/// and an overlapping last tile as its own where the width is not a multiple of `P`; the
-/// caller checked `os.w ≥ P`), each building the windows of the input columns it reads, then
-/// running its tiles, whose pixels are at `ox − first`.
+/// place from the row windows ([`window_tiles`]; the caller checked `os.w ≥ P`).
 #[cfg(all(vnni512, not(feature = "single-rounding")))]
 #[allow(clippy::too_many_arguments)]
 #[inline]
