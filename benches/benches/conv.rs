@@ -24,8 +24,9 @@ fn bench_conv(c: &mut Criterion) {
         let plan = fx.plan();
         group.throughput(Throughput::Elements(plan.macs()));
         let mut out = vec![0i8; fx.output_len()];
-        // With the row windows' optional scratch, as the interpreter's shared scratch gives it.
-        let mut scratch = vec![0u8; plan.scratch_bytes + plan.window_bytes];
+        // With the row windows' and the large packed weights' optional scratch, as the
+        // interpreter's shared scratch gives it where it is large enough.
+        let mut scratch = vec![0u8; plan.scratch_bytes + plan.window_bytes + plan.packed_bytes];
         if paths.iter().any(|p| p == "simd") {
             group.bench_function(BenchmarkId::new(shape.id, "simd"), |b| {
                 b.iter(|| conv::simd::eval(&plan, &fx.input, &mut out, &mut scratch).unwrap())

@@ -77,10 +77,14 @@ fn check_conv_epilogue(
     let mut a = vec![0i8; n];
     conv::reference::eval(&plan, &x, &mut a).unwrap();
     for bytes in scratch(&plan) {
-        // Garbage in the scratch: no path may depend on its contents.
-        let (mut b, mut sc) = (vec![1i8; n], vec![0x5Au8; bytes]);
-        conv::simd::eval(&plan, &x, &mut b, &mut sc).unwrap();
-        assert_eq!(a, b, "{what}, zp {zp}, scratch {bytes}");
+        // Garbage in the scratch: no path may depend on its contents. Also from an odd
+        // address: nothing may depend on where the scratch lies (the packed weights placed in
+        // it find their own cache-line boundary).
+        for skip in [0, 1] {
+            let (mut b, mut sc) = (vec![1i8; n], vec![0x5Au8; bytes + skip]);
+            conv::simd::eval(&plan, &x, &mut b, &mut sc[skip..]).unwrap();
+            assert_eq!(a, b, "{what}, zp {zp}, scratch {bytes} from +{skip}");
+        }
     }
     // The outputs are not all clamped: the case exercises the arithmetic.
     assert!(a.iter().any(|&v| v != -128 && v != 127), "{what}");
@@ -101,14 +105,20 @@ pub fn conv_fast_path_edges_equal_reference() {
         (12, 96, 16, 2, 3),
         (5, 130, 9, 1, 1),
         (4, 1, 3, 1, 5),
-        // The AVX-512 broadcast tile (one group, packed weights within 128 KiB; the rows above
-        // give it partial last blocks of 6, 1 and 5 channels): k a multiple of 4 and not, one
-        // and several passes of four blocks, and packed weights at the 128 KiB limit (k = 504,
-        // 256 channels: 129 024 bytes) and just past it (k = 513: the four-channel tile).
+        // The AVX-512 broadcast tile (one group; the rows above give it partial last blocks of
+        // 6, 1 and 5 channels): k a multiple of 4 and not, one and several passes of four
+        // blocks, and packed weights at the 128 KiB limit (k = 504, 256 channels: 129 024
+        // bytes). Past it the call runs in passes over groups of output channels, each packed
+        // in turn: k = 513 (12 blocks, then 4), k = 3024 (the paper's fuser, 336 channels:
+        // two blocks per pass, then a partial one), a 1×1 of 2100 (three blocks per pass:
+        // 3, 3, 1); and k = 8199, where one block is past the limit: the four-channel tile.
         (9, 40, 32, 1, 3),
         (6, 13, 48, 1, 3),
         (5, 56, 256, 1, 3),
         (5, 57, 256, 1, 3),
+        (6, 336, 40, 1, 3),
+        (5, 2100, 100, 1, 1),
+        (5, 911, 20, 1, 3),
     ] {
         for zp in [-128, -1, 0, 127] {
             let params = conv::Conv2dParams {
@@ -132,7 +142,7 @@ pub fn conv_fast_path_edges_equal_reference() {
             cases += 1;
         }
     }
-    assert_eq!(cases, 40);
+    assert_eq!(cases, 52);
 }
 
 /// The epilogue at the edges of what a plan accepts, on every tile (the AVX-512 broadcast tile
@@ -237,6 +247,11 @@ pub fn conv_row_windows_equal_reference() {
         (20, 7, 64, 1, 1, 1, 1, [1, 1, 2, 1]),
         (35, 96, 130, 1, 1, 1, 1, [0, 0, 0, 0]),
         (18, 256, 256, 1, 1, 1, 1, [0, 0, 1, 1]),
+        // Packed weights past 128 KiB, in passes over groups of output channels: the paper's
+        // 3×3 336 → 40 (two blocks per pass, then a partial one) and a 1×1 2100 → 100 (three
+        // blocks per pass: the 6-pixel VNNI tile's width, and the AMX tile's three accumulators).
+        (20, 336, 40, 3, 3, 1, 1, [1, 1, 1, 1]),
+        (21, 2100, 100, 1, 1, 1, 1, [0, 0, 0, 0]),
     ] {
         for zp in [-128, 0, 127] {
             let params = conv::Conv2dParams {
@@ -251,10 +266,17 @@ pub fn conv_row_windows_equal_reference() {
                 },
                 ..conv::Conv2dParams::default()
             };
-            // The windows take scratch past the plan's minimum (which still runs: the gather).
+            // The windows take scratch past the plan's minimum (which still runs: the gather),
+            // and packed weights past 128 KiB more past them (without it: passes).
             let sizes = |plan: &conv::Conv2dPlan<'_>| {
                 assert!(plan.window_bytes > 0);
-                vec![plan.scratch_bytes + plan.window_bytes, plan.scratch_bytes]
+                // Only the two cases past 128 KiB (336 and 2100 channels in) have them.
+                assert_eq!(plan.packed_bytes > 0, plan.input.c >= 336);
+                let windows = plan.scratch_bytes + plan.window_bytes;
+                let big = (plan.packed_bytes > 0).then_some(windows + plan.packed_bytes);
+                big.into_iter()
+                    .chain([windows, plan.scratch_bytes])
+                    .collect()
             };
             check_conv_case(
                 params,
@@ -267,7 +289,7 @@ pub fn conv_row_windows_equal_reference() {
             cases += 1;
         }
     }
-    assert_eq!(cases, 45);
+    assert_eq!(cases, 51);
 }
 
 /// The fully connected entry (`fully_connected::eval`), which VNNI builds route through the 1×1

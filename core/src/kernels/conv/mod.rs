@@ -131,6 +131,12 @@ pub struct Conv2dPlan<'a> {
     /// `scratch_bytes` the same results come from the gather), so a model's arena does not grow
     /// for targets that cannot use them; 0 where the geometry does not allow windows.
     pub window_bytes: usize,
+    /// Scratch bytes past `scratch_bytes + window_bytes` where AVX-512 builds pack the weights
+    /// when they are larger than the tiles' stack buffer ([`INLINE_PACKED_BYTES`]: 3×3 over
+    /// more than 56 channels into 256, say): optional too (with less the call runs in passes
+    /// over groups of output channels, building every row's windows once per pass); 0 where
+    /// the weights fit that buffer or the plan has several groups.
+    pub packed_bytes: usize,
     /// What `eval` writes: int8 ([`eval`]) or i16 ([`eval_i16`]).
     pub output_type: ConvOutput,
 }
@@ -222,6 +228,7 @@ impl<'a> Conv2dPlan<'a> {
             Some(w) => w.stride.checked_mul(filter.h).ok_or(Error::SizeOverflow)?,
             None => 0,
         };
+        let packed_bytes = packed_weight_bytes(filter, groups);
         Ok(Conv2dPlan {
             input,
             filter,
@@ -233,6 +240,7 @@ impl<'a> Conv2dPlan<'a> {
             requant,
             scratch_bytes,
             window_bytes,
+            packed_bytes,
             output_type,
         })
     }
@@ -401,6 +409,30 @@ pub(crate) fn row_windows(
         .checked_add(filter.w)?;
     let stride = padded.min(span).checked_mul(input.c)?.checked_add(64)?;
     Some(RowWindows { stride })
+}
+
+/// Bytes of packed weights the AVX-512 tiles hold on the stack (beside the epilogue tables);
+/// larger packings take [`Conv2dPlan::packed_bytes`] of the caller's scratch, or run in passes.
+pub const INLINE_PACKED_BYTES: usize = 128 * 1024;
+
+/// [`Conv2dPlan::packed_bytes`]: the AVX-512 tiles' packing of `filter` (sixteen-channel
+/// blocks of `⌈k/4⌉` dwords, or `kh·⌈kw·cin/4⌉` where kernel rows are padded to whole dwords:
+/// the larger) and 64 bytes to reach a cache-line boundary, where that is more than
+/// [`INLINE_PACKED_BYTES`] and there is one group; else 0. (`k` ≤ `MAX_ACCUMULATION_DEPTH`
+/// and at most 2^24 output channels fit an arena, so no product here overflows in practice;
+/// checked anyway, 0 on overflow.)
+fn packed_weight_bytes(filter: Shape4, groups: usize) -> usize {
+    let row = filter.w * filter.c;
+    let k4 = (row * filter.h).div_ceil(4).max(filter.h * row.div_ceil(4));
+    let bytes = filter
+        .n
+        .div_ceil(16)
+        .checked_mul(k4)
+        .and_then(|b| b.checked_mul(64));
+    match bytes {
+        Some(b) if groups == 1 && b > INLINE_PACKED_BYTES => b + 64,
+        _ => 0,
+    }
 }
 
 /// Output pixels per row-window segment: the windows cover this many pixels at a time, so

@@ -94,32 +94,70 @@ fn grouped<T: ConvOut>(
     scratch: &mut [u8],
 ) -> Result<()> {
     let (fs, os, p) = (plan.filter, plan.output, plan.params);
-    let have = scratch.len();
     let k = fs.h * fs.w * fs.c;
     let out_per_group = fs.n.checked_div(p.groups).unwrap_or(0);
     if k == 0 || out_per_group == 0 || os.c == 0 {
         return Err(Error::ZeroDimension);
     }
     let k_pad = padded16(k);
-    let span = p.groups * k_pad;
+    #[cfg(not(vnni_conv))]
+    return rows(plan, input, output, scratch, k_pad);
     // The VNNI tile's epilogue tables (builds with `cfg(vnni_conv)` only), once per call,
     // filled where they lie.
     #[cfg(vnni_conv)]
-    let mut tables = super::vnni::Epilogue::uninit();
-    #[cfg(vnni_conv)]
-    let epilogue = {
+    {
+        let mut tables = super::vnni::Epilogue::uninit();
         // Whether the broadcast tile may read its patches from row windows: the caller gave
         // the windows' optional scratch, and the output is int8 rows of whole tiles.
+        let with_windows = plan.scratch_bytes.saturating_add(plan.window_bytes);
         let windows = plan.window_bytes > 0
-            && have >= plan.scratch_bytes.saturating_add(plan.window_bytes)
+            && scratch.len() >= with_windows
             && T::TYPE == super::ConvOutput::I8
             && os.w >= super::vnni::PIXELS
             && !cfg!(feature = "single-rounding");
-        super::vnni::prepare(&mut tables, plan, k, windows).then_some(&tables)
-    };
-    // One output row of pixels at a time: the VNNI tile (when built) takes pixel quads, then
-    // pixel pairs, then the odd last pixel. Patch positions past `k` are never read, so the
-    // scratch needs no clearing and the two paths can share it.
+        // Packed weights larger than the tiles' stack buffer go past the windows, where the
+        // caller gave that scratch too (`Conv2dPlan::packed_bytes`).
+        let packed_scratch =
+            windows && plan.packed_bytes > 0 && scratch.len() - with_windows >= plan.packed_bytes;
+        let scratch = if packed_scratch {
+            // (`windows` says the scratch holds `with_windows` bytes.)
+            let (rows_scratch, packed) = scratch.split_at_mut(with_windows.min(scratch.len()));
+            tables.use_scratch(packed);
+            rows_scratch
+        } else {
+            scratch
+        };
+        if !super::vnni::prepare::<T>(&mut tables, plan, k, windows) {
+            return rows(plan, input, output, scratch, k_pad, None);
+        }
+        // Passes over the output channels: one, unless the VNNI broadcast tile's packed
+        // weights hold only a group of them at a time (`vnni::next_pass`); each pass runs every
+        // row, the tile writing its group's channels. Pixels the tile leaves to the portable
+        // path get all their channels in every pass (the same bytes each time).
+        loop {
+            rows(plan, input, output, scratch, k_pad, Some(&tables))?;
+            if !super::vnni::next_pass(&mut tables, plan, k) {
+                return Ok(());
+            }
+        }
+    }
+}
+
+/// Every output row of one pass of [`grouped`]: the VNNI tile (when built) takes pixel quads
+/// or longer tiles, then pixel pairs, then the odd last pixel. Patch positions past `k` are
+/// never read, so the scratch needs no clearing and the two paths can share it.
+fn rows<T: ConvOut>(
+    plan: &Conv2dPlan<'_>,
+    input: &[i8],
+    output: &mut [T],
+    scratch: &mut [u8],
+    k_pad: usize,
+    #[cfg(vnni_conv)] epilogue: Option<&super::vnni::Epilogue>,
+) -> Result<()> {
+    let (fs, os, p) = (plan.filter, plan.output, plan.params);
+    let k = fs.h * fs.w * fs.c;
+    let have = scratch.len();
+    let span = p.groups * k_pad;
     let pixel_rows = output.chunks_exact_mut((os.w * os.c).max(1));
     for (r, out_row) in pixel_rows.take(os.n * os.h).enumerate() {
         let (b, oy) = (r / os.h.max(1), r % os.h.max(1));

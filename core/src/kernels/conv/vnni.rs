@@ -56,7 +56,7 @@ pub(super) const PIXELS: usize = 4;
 /// and 128 KiB of packed weights per call was 10 % of the model's transposed conv (sixteen
 /// small 1×1 calls) and a few % of every small conv.
 #[repr(C, align(64))]
-pub(super) struct Epilogue {
+pub(super) struct Epilogue<'s> {
     bias: Table,
     mult: Table,
     shift: Table,
@@ -67,7 +67,10 @@ pub(super) struct Epilogue {
     /// leave it unused).
     #[cfg(vnni512)]
     #[cfg_attr(feature = "single-rounding", allow(dead_code))]
-    packed: packed::Weights,
+    packed: packed::Weights<'s>,
+    /// (Only AVX-512 builds pack weights, into the caller's scratch where they are large.)
+    #[cfg(not(vnni512))]
+    scratch: core::marker::PhantomData<&'s mut [u8]>,
     /// The multipliers and shifts in the form the sixteen-lane epilogue reads
     /// (`avx512_util::requantize_prepared`), on AVX-512 builds.
     #[cfg(vnni512)]
@@ -148,7 +151,7 @@ impl Table {
     }
 }
 
-impl Epilogue {
+impl<'s> Epilogue<'s> {
     fn bias(&self) -> &[i32] {
         self.bias.prefix(self.len)
     }
@@ -183,8 +186,16 @@ impl Epilogue {
 
     /// The packed weights (for the AMX tile, `conv/amx.rs`).
     #[cfg(all(vnni512, not(feature = "single-rounding")))]
-    pub(super) fn packed(&self) -> &packed::Weights {
+    pub(super) fn packed(&self) -> &packed::Weights<'s> {
         &self.packed
+    }
+
+    /// Gives [`prepare`] the caller's scratch for packed weights larger than the stack's
+    /// (`Conv2dPlan::packed_bytes`; only AVX-512 builds pack).
+    #[cfg_attr(not(vnni512), allow(unused_variables))]
+    pub(super) fn use_scratch(&mut self, scratch: &'s mut [u8]) {
+        #[cfg(vnni512)]
+        self.packed.use_scratch(scratch);
     }
 
     /// Unwritten tables (nothing readable yet), for [`prepare`] to fill where they lie: the
@@ -200,6 +211,8 @@ impl Epilogue {
             len: 0,
             #[cfg(vnni512)]
             packed: packed::Weights::uninit(),
+            #[cfg(not(vnni512))]
+            scratch: core::marker::PhantomData,
             #[cfg(vnni512)]
             lanes: LaneTables::uninit(),
         }
@@ -211,16 +224,27 @@ impl Epilogue {
 /// or where a multiplier is negative (never from a valid plan, see
 /// `avx512_util::requantize_prepared`, whose exactness needs it).
 /// `windows`: the call may read the broadcast tile's patches from row windows (the caller has
-/// their scratch; see `simd::grouped`).
+/// their scratch; see `simd::grouped`). The weights are packed for the broadcast tile only for
+/// int8 outputs (the tile it feeds writes int8), their first pass of output channels
+/// ([`next_pass`]).
 #[cfg_attr(not(vnni512), allow(unused_variables))]
-pub(super) fn prepare(e: &mut Epilogue, plan: &Conv2dPlan<'_>, k: usize, windows: bool) -> bool {
+pub(super) fn prepare<T: ConvOut>(
+    e: &mut Epilogue,
+    plan: &Conv2dPlan<'_>,
+    k: usize,
+    windows: bool,
+) -> bool {
     let n = plan.filter.n;
     if n > MAX_CHANNELS || (0..n).any(|c| plan.requant.channel(c).0 < 0) {
         return false;
     }
     let offset = plan.input_zero_point + 128;
     #[cfg(vnni512)]
-    e.packed.fill(plan, k, windows);
+    if T::TYPE == super::ConvOutput::I8 {
+        e.packed.fill(plan, k, windows, 0);
+    } else {
+        e.packed.fill(plan, 0, false, 0);
+    }
     // Every channel, then zeros to the end of the last 16-channel block (lanes the tiles load
     // and compute but never store).
     let len = n.next_multiple_of(16).min(MAX_CHANNELS);
@@ -255,6 +279,20 @@ pub(super) fn prepare(e: &mut Epilogue, plan: &Conv2dPlan<'_>, k: usize, windows
     // Only now readable: `Table::prefix` relies on entries `0 .. len` being written.
     e.len = len;
     true
+}
+
+/// Packs the weights of the call's next group of output channels where [`prepare`]'s did not
+/// hold them all (`packed::Weights::fill`), and says whether there is one: the caller then runs
+/// every output row again, the tiles writing that group's channels. `k` as for `prepare`.
+#[cfg_attr(not(vnni512), allow(unused_variables))]
+pub(super) fn next_pass(e: &mut Epilogue, plan: &Conv2dPlan<'_>, k: usize) -> bool {
+    #[cfg(vnni512)]
+    if let Some(first) = e.packed.next() {
+        let windows = e.packed.windows;
+        e.packed.fill(plan, k, windows, first);
+        return e.packed.ready;
+    }
+    false
 }
 
 /// Pixels of output row (b, oy) the tile wrote ([`row_quads`], from code built without
@@ -682,8 +720,10 @@ pub(super) mod packed {
     use crate::kernels::simd_util::chunk_at;
     use core::arch::x86_64::*;
 
-    /// Bytes of packed weights a call may hold (on the stack, inside the epilogue tables).
-    pub const BYTES: usize = 128 * 1024;
+    /// Bytes of packed weights a call may hold on the stack, inside the epilogue tables
+    /// (`conv::INLINE_PACKED_BYTES`; more only in the caller's scratch, see
+    /// `Conv2dPlan::packed_bytes`).
+    pub const BYTES: usize = crate::kernels::conv::INLINE_PACKED_BYTES;
 
     /// The packed bytes, on a cache-line boundary: the tile loads them 64 at a time, and
     /// where the frame put them off a line every load split two (1×1 256→256 6.0 → 7.8 ms
@@ -693,16 +733,26 @@ pub(super) mod packed {
     #[repr(C, align(64))]
     struct Lines([core::mem::MaybeUninit<u8>; BYTES]);
 
-    /// Packed weights of one call.
-    pub struct Weights {
+    /// Packed weights of one call: in `bytes`, or where they are larger than it and the
+    /// caller's scratch has `Conv2dPlan::packed_bytes` for them, all at once in `scratch`.
+    pub struct Weights<'s> {
         bytes: Lines,
-        /// Bytes of `bytes` written (by [`Weights::fill`]).
+        /// The caller's scratch for packed weights larger than `bytes` (at least
+        /// `packed_bytes`: 64 more than they take, for a cache-line boundary).
+        scratch: Option<&'s mut [u8]>,
+        /// The packed weights are in `scratch` (from its first cache-line boundary).
+        in_scratch: bool,
+        /// Bytes written (by [`Weights::fill`]).
         len: usize,
         /// Dwords per weight row (`⌈k/4⌉`).
         k4: usize,
-        /// Blocks of sixteen output channels.
+        /// Blocks of sixteen output channels packed (this pass's).
         blocks: usize,
-        /// Packed (the layout fits and the plan has one group).
+        /// The first of them (the pass's first output channel over 16).
+        first: usize,
+        /// Blocks of the whole plan (`⌈cout/16⌉`).
+        total: usize,
+        /// Packed (one block fits and the plan has one group).
         pub ready: bool,
         /// The call reads its patches from row windows (`conv::RowWindows`).
         pub windows: bool,
@@ -713,26 +763,40 @@ pub(super) mod packed {
         pub rows_padded: bool,
     }
 
-    impl Weights {
-        /// `windows`: the caller's decision (`simd::grouped`: the plan has `window_bytes`,
-        /// the scratch holds them, int8 rows of whole tiles).
+    impl<'s> Weights<'s> {
         /// Nothing packed yet (`ready` false, no byte readable).
         #[inline(always)]
         pub fn uninit() -> Self {
             Weights {
                 bytes: Lines([const { core::mem::MaybeUninit::uninit() }; BYTES]),
+                scratch: None,
+                in_scratch: false,
                 len: 0,
                 k4: 0,
                 blocks: 0,
+                first: 0,
+                total: 0,
                 ready: false,
                 windows: false,
                 rows_padded: false,
             }
         }
 
-        /// Blocks of sixteen output channels.
+        /// Blocks of sixteen output channels packed (this pass's).
         pub fn blocks(&self) -> usize {
             self.blocks
+        }
+
+        /// The first packed block: the tiles write channels from `16·first`.
+        pub fn first(&self) -> usize {
+            self.first
+        }
+
+        /// The block the next pass starts from, where the plan's blocks did not all fit this
+        /// one (see [`Weights::fill`]).
+        pub fn next(&self) -> Option<usize> {
+            let next = self.first + self.blocks;
+            (self.ready && next < self.total).then_some(next)
         }
 
         /// Dwords per weight row.
@@ -740,18 +804,46 @@ pub(super) mod packed {
             self.k4
         }
 
+        /// Gives the packing the caller's scratch for weights larger than the stack buffer
+        /// (before [`Weights::fill`]; see `Conv2dPlan::packed_bytes`).
+        pub fn use_scratch(&mut self, scratch: &'s mut [u8]) {
+            self.scratch = Some(scratch);
+        }
+
+        /// The caller's scratch from its first cache-line boundary (the tiles load 64 bytes
+        /// at a time; a load across two lines is two).
+        fn aligned_scratch(&mut self) -> &mut [u8] {
+            let s = self.scratch.as_deref_mut().unwrap_or(&mut []);
+            let skip = s.as_ptr().align_offset(64).min(s.len());
+            s.get_mut(skip..).unwrap_or(&mut [])
+        }
+
         /// The packed bytes: block `b`'s dword `d` of its sixteen channels at `(b·k4 + d)·64`
         /// (`blocks·k4·64` of them once packed, none before).
         pub fn bytes(&self) -> &[u8] {
+            if self.in_scratch {
+                let s = self.scratch.as_deref().unwrap_or(&[]);
+                let skip = s.as_ptr().align_offset(64).min(s.len());
+                return s.get(skip..skip + self.len).unwrap_or(&[]);
+            }
             let len = self.len.min(BYTES);
             // SAFETY: `fill` wrote bytes `0 .. len` before setting `len`; `MaybeUninit<u8>` has
             // `u8`'s layout, and the slice borrows `self`.
             unsafe { core::slice::from_raw_parts(self.bytes.0.as_ptr().cast::<u8>(), len) }
         }
 
-        /// Packs the plan's weights: the `blocks·k4·64` bytes zeroed, then each weight written
-        /// (every byte not written is a zero weight).
-        pub fn fill(&mut self, plan: &Conv2dPlan<'_>, k: usize, windows: bool) {
+        /// Packs the plan's weights from block `first` on: all of them where they fit
+        /// [`BYTES`] or the caller's scratch ([`Weights::use_scratch`]), otherwise as many
+        /// whole blocks as fit `BYTES` (a multiple of four where at least four fit: the
+        /// tiles' passes). The `blocks·k4·64` bytes are zeroed, then each weight written
+        /// (every byte not written is a zero weight). Where they do not all fit, the call runs
+        /// in passes over groups of output channels, each packed in turn ([`Weights::next`]),
+        /// and every pass builds the row windows again: the paper's 3×3 336→256 fuser is
+        /// 774 KB of packed weights, two blocks (96 KiB) per pass, 13.5 ms in one pass from
+        /// the scratch against 21 ms in eight (`build_windows` 23 % of those samples).
+        /// `windows`: the caller's decision (`simd::grouped`: the plan has `window_bytes`,
+        /// the scratch holds them, int8 rows of whole tiles).
+        pub fn fill(&mut self, plan: &Conv2dPlan<'_>, k: usize, windows: bool, first: usize) {
             let fs = plan.filter;
             let row = fs.w * fs.c;
             let rows_padded = windows && fs.h > 1 && !row.is_multiple_of(4);
@@ -760,35 +852,87 @@ pub(super) mod packed {
             } else {
                 k.div_ceil(4)
             };
-            let blocks = fs.n.div_ceil(16);
+            let total = fs.n.div_ceil(16);
+            let all = (total - first.min(total)) * k4 * 64;
+            let in_scratch = all > BYTES && self.aligned_scratch().len() >= all;
+            let fit = match BYTES / (k4 * 64).max(1) {
+                _ if in_scratch => total,
+                fit if fit >= 4 => fit - fit % 4,
+                fit => fit,
+            };
+            let blocks = fit.min(total.saturating_sub(first));
             (self.k4, self.blocks, self.rows_padded) = (k4, blocks, rows_padded);
+            (self.first, self.total, self.in_scratch) = (first, total, false);
             (self.ready, self.windows, self.len) = (false, false, 0);
             // A partial last block leaves lanes idle, but since the tile's loop lost its bounds
             // checks the broadcast tile is faster even so: 3×3 24→24 at 48×88 (one block and
             // a half) 0.31 ms against the four-channel tile's 0.35 (it was 0.41 vs 0.37).
-            if plan.params.groups != 1 || k4 * 64 * blocks > BYTES || k == 0 {
+            if plan.params.groups != 1 || blocks == 0 || k == 0 {
                 return;
             }
             let len = k4 * 64 * blocks;
-            for b in self.bytes.0.iter_mut().take(len) {
-                b.write(0);
-            }
-            self.len = len;
-            let Some(packed) = self.bytes.0.get_mut(..len) else {
-                return;
+            let layout = Layout {
+                k,
+                k4,
+                row,
+                rows_padded,
+                first,
+                blocks,
             };
+            if in_scratch {
+                let Some(dst) = self.aligned_scratch().get_mut(..len) else {
+                    return;
+                };
+                layout.pack(plan, dst, |o, x| *o = x);
+            } else {
+                let Some(dst) = self.bytes.0.get_mut(..len) else {
+                    return;
+                };
+                layout.pack(plan, dst, |o, x| {
+                    o.write(x);
+                });
+            }
+            (self.len, self.in_scratch) = (len, in_scratch);
+            self.ready = true;
+            self.windows = windows;
+        }
+    }
+
+    /// Where [`Weights::fill`] puts each weight: `k` per row, packed as `k4` dwords (kernel
+    /// rows of `row` bytes each padded to whole dwords where `rows_padded`), blocks `first ..
+    /// first + blocks`.
+    struct Layout {
+        k: usize,
+        k4: usize,
+        row: usize,
+        rows_padded: bool,
+        first: usize,
+        blocks: usize,
+    }
+
+    impl Layout {
+        /// Writes the packed bytes into `dst` (`blocks·k4·64` of them) with `set`: zeros, then
+        /// each weight (the stack buffer is `MaybeUninit`, the caller's scratch plain bytes).
+        fn pack<E>(&self, plan: &Conv2dPlan<'_>, dst: &mut [E], set: impl Fn(&mut E, u8)) {
+            for b in dst.iter_mut() {
+                set(b, 0);
+            }
+            let (k4, row) = (self.k4, self.row);
             let row_bytes = 4 * row.div_ceil(4);
-            for (co, weights) in plan.weights.chunks_exact(k).enumerate() {
-                // Channel `co`'s lane: dword `d` of its row at `((co/16)·k4 + d)·64 + (co%16)·4`.
-                let lane = (co / 16) * k4 * 64 + (co % 16) * 4;
+            let rows = plan.weights.chunks_exact(self.k.max(1)).enumerate();
+            let first = self.first;
+            for (co, weights) in rows.skip(16 * first).take(16 * self.blocks) {
+                // Channel `co`'s lane: dword `d` of its row at `((co/16 − first)·k4 + d)·64 +
+                // (co%16)·4`.
+                let lane = (co / 16 - first) * k4 * 64 + (co % 16) * 4;
                 let mut put = |d: usize, bytes: &[i8]| {
-                    if let Some(dst) = packed.get_mut(lane + 64 * d..) {
-                        for (o, &x) in dst.iter_mut().zip(bytes) {
-                            o.write(x as u8);
+                    if let Some(out) = dst.get_mut(lane + 64 * d..) {
+                        for (o, &x) in out.iter_mut().zip(bytes) {
+                            set(o, x as u8);
                         }
                     }
                 };
-                if rows_padded {
+                if self.rows_padded {
                     // Each kernel row starts a dword (`row_bytes` apart; zeros in the padding).
                     for (ky, kernel_row) in weights.chunks(row.max(1)).enumerate() {
                         for (d, bytes) in kernel_row.chunks(4).enumerate() {
@@ -801,8 +945,6 @@ pub(super) mod packed {
                     }
                 }
             }
-            self.ready = true;
-            self.windows = windows;
         }
     }
 
@@ -827,28 +969,28 @@ pub(super) mod packed {
                 1 => finish(
                     plan,
                     out,
-                    b0,
+                    w.first + b0,
                     &kernel_into(zeros::<1, PIXELS>(), w, patches, b0, all),
                     ep,
                 ),
                 2 => finish(
                     plan,
                     out,
-                    b0,
+                    w.first + b0,
                     &kernel_into(zeros::<2, PIXELS>(), w, patches, b0, all),
                     ep,
                 ),
                 3 => finish(
                     plan,
                     out,
-                    b0,
+                    w.first + b0,
                     &kernel_into(zeros::<3, PIXELS>(), w, patches, b0, all),
                     ep,
                 ),
                 _ => finish(
                     plan,
                     out,
-                    b0,
+                    w.first + b0,
                     &kernel_into(zeros::<4, PIXELS>(), w, patches, b0, all),
                     ep,
                 ),
@@ -879,10 +1021,34 @@ pub(super) mod packed {
         while b0 < w.blocks {
             let at = (win, stride, ox0, b0);
             match w.blocks - b0 {
-                1 => finish(plan, out, b0, &window_pass::<1, P>(plan, w, at), ep),
-                2 => finish(plan, out, b0, &window_pass::<2, P>(plan, w, at), ep),
-                3 => finish(plan, out, b0, &window_pass::<3, P>(plan, w, at), ep),
-                _ => finish(plan, out, b0, &window_pass::<4, P>(plan, w, at), ep),
+                1 => finish(
+                    plan,
+                    out,
+                    w.first + b0,
+                    &window_pass::<1, P>(plan, w, at),
+                    ep,
+                ),
+                2 => finish(
+                    plan,
+                    out,
+                    w.first + b0,
+                    &window_pass::<2, P>(plan, w, at),
+                    ep,
+                ),
+                3 => finish(
+                    plan,
+                    out,
+                    w.first + b0,
+                    &window_pass::<3, P>(plan, w, at),
+                    ep,
+                ),
+                _ => finish(
+                    plan,
+                    out,
+                    w.first + b0,
+                    &window_pass::<4, P>(plan, w, at),
+                    ep,
+                ),
             }
             b0 += 4;
         }
@@ -970,7 +1136,8 @@ pub(super) mod packed {
         acc
     }
 
-    /// Requantizes `acc` (blocks from `b0`) into each pixel's output channels.
+    /// Requantizes `acc` into each pixel's output channels from block `b0` (of the plan's:
+    /// channels from `16·b0`).
     #[inline]
     #[target_feature(enable = "avx512f,avx512bw,avx512vnni")]
     pub(in crate::kernels::conv) fn finish<T: ConvOut, const B: usize, const P: usize>(
