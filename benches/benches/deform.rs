@@ -1,6 +1,7 @@
 //! int8 modulated deformable convolution benches, `wide` path (and the reference on the small
 //! shape). Throughput in multiply-accumulates of the weighted sum (MAC/s). IDs:
-//! `deform/<shape>/<path>`. `benches/peers/compare_deform.py` times ONNX Runtime's f32
+//! `deform/<shape>/<path>`. The AMX tile is on where the CPU and OS have it.
+//! `benches/peers/compare_deform.py` times ONNX Runtime's f32
 //! DeformConv on the same shapes in the same run.
 
 use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion, Throughput};
@@ -9,6 +10,8 @@ use xalign_bench::{deform_shapes, DeformFixture};
 use xalign_core::kernels::deform;
 
 fn bench_deform(c: &mut Criterion) {
+    // The AMX tile where the CPU and OS have it, as in the CLI (`XALIGN_NO_AMX=1`: off).
+    xalign_cli::amx::request();
     let mut group = c.benchmark_group("deform");
     group
         .sample_size(10)
@@ -19,7 +22,9 @@ fn bench_deform(c: &mut Criterion) {
         let plan = fx.plan();
         group.throughput(Throughput::Elements(plan.macs()));
         let mut out = vec![0i8; fx.output_len()];
-        let mut scratch = vec![0u8; plan.scratch_bytes];
+        // With the AMX tile's optional scratch, as the interpreter's shared scratch gives it
+        // where it is large enough.
+        let mut scratch = vec![0u8; plan.scratch_bytes + plan.amx_bytes];
         group.bench_function(BenchmarkId::new(shape.id, "simd"), |b| {
             b.iter(|| {
                 deform::simd::eval(

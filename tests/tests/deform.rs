@@ -26,13 +26,14 @@ struct Case {
     mask: Option<Vec<u8>>,
 }
 
-fn case(max_c: usize) -> impl Strategy<Value = Case> {
+/// A random case: up to `max_c` input channels and `max_out` output channels per group.
+fn case(max_c: usize, max_out: usize) -> impl Strategy<Value = Case> {
     (
         (
             1usize..=2,
             1usize..=2,
             1usize..=(max_c / 2).max(1),
-            1usize..=9,
+            1usize..=max_out,
         ),
         (
             1usize..=3,
@@ -129,10 +130,93 @@ fn runner(cases: u32) -> TestRunner {
 
 #[test]
 fn simd_equals_reference() {
-    runner(160)
+    random_cases_equal_reference(160, 9);
+}
+
+/// The fast path at the plan's scratch and, where the plan has one, with the AMX tile's
+/// optional scratch past it (from an odd address: the tile finds its own cache-line
+/// boundary); `out` prefilled with 1s. With AMX on (`amx_tile_equals_reference`) the second
+/// run is the AMX tile's.
+fn fast_paths(
+    plan: &DeformPlan<'_>,
+    x: &[i8],
+    offsets: &[i16],
+    mask: Option<&[u8]>,
+) -> Vec<Vec<i8>> {
+    let o = plan.output;
+    let n = o.n * o.h * o.w * o.c;
+    let mut sizes = vec![(plan.scratch_bytes, 0)];
+    if plan.amx_bytes > 0 {
+        sizes.push((plan.scratch_bytes + plan.amx_bytes, 1));
+    }
+    sizes
+        .into_iter()
+        .map(|(bytes, skip)| {
+            let mut out = vec![1i8; n];
+            let mut scratch = vec![0x5Au8; bytes + skip];
+            deform::simd::eval(plan, x, offsets, mask, &mut out, &mut scratch[skip..]).unwrap();
+            out
+        })
+        .collect()
+}
+
+/// The AMX tile (where the CPU and OS have it: `xalign_cli::amx::request`; elsewhere these
+/// run the other fast paths again) against the reference: the random cases, the wide channel
+/// runs, and samples at both ends of their range (±4080: `hi` bytes −16 and 15). Sixteen-pixel
+/// tiles over 30 pixels (one partial), batches of two, depths on and off 64-byte chunks
+/// (576 = 9·64, 297), one, two, three and a partial block of output channels.
+#[test]
+fn amx_tile_equals_reference() {
+    if xalign_cli::amx::request() {
+        eprintln!("AMX on: the cases run on the AMX tile");
+    } else {
+        eprintln!("AMX not available here: the cases run on the build's other paths");
+    }
+    // Up to 40 output channels per group: the tile takes more than 16.
+    random_cases_equal_reference(64, 40);
+    wide_channel_cases();
+    for (x, zp) in [(127i8, -128), (-128, 127)] {
+        let (input, filter) = (Shape4::new(1, 4, 17, 64), Shape4::new(40, 3, 3, 64));
+        let params = DeformParams {
+            padding: Padding {
+                top: 1,
+                bottom: 1,
+                left: 1,
+                right: 1,
+            },
+            ..DeformParams::default()
+        };
+        let w: Vec<i8> = (0..filter.n * 9 * 64)
+            .map(|i| (i * 37 % 256) as i8)
+            .collect();
+        let mult: Vec<i32> = (0..40).map(|c| (1 << 30) + c * 7_919).collect();
+        let shift: Vec<i32> = (0..40).map(|c| -17 - c % 3).collect();
+        let rq = Requant {
+            multipliers: &mult,
+            shifts: &shift,
+            output_zero_point: 0,
+            act_min: -128,
+            act_max: 127,
+        };
+        let plan =
+            DeformPlan::new(params, input, zp, filter, &w, None, 1.0 / 1024.0, false, rq).unwrap();
+        let xs = vec![x; 4 * 17 * 64];
+        let off = vec![0i16; plan.offsets_len()];
+        let n = plan.output.n * plan.output.h * plan.output.w * 40;
+        let mut a = vec![0i8; n];
+        deform::reference::eval(&plan, &xs, &off, None, &mut a).unwrap();
+        for b in fast_paths(&plan, &xs, &off, None) {
+            assert_eq!(a, b, "samples ±4080, x {x}, zp {zp}");
+        }
+        assert!(a.iter().any(|&v| v != -128 && v != 127), "saturated");
+    }
+}
+
+fn random_cases_equal_reference(cases: u32, max_out: usize) {
+    runner(cases)
         .run(
             &(
-                case(40),
+                case(40, max_out),
                 prop::collection::vec((1i32 << 30)..i32::MAX, 1),
                 -31i32..=0,
                 any::<i8>(),
@@ -170,12 +254,12 @@ fn simd_equals_reference() {
                 )
                 .unwrap();
                 let n = plan.output.n * plan.output.h * plan.output.w * plan.output.c;
-                let (mut a, mut b) = (vec![0i8; n], vec![1i8; n]);
-                let mut scratch = vec![0u8; plan.scratch_bytes];
+                let mut a = vec![0i8; n];
                 let mask = c.mask.as_deref();
                 deform::reference::eval(&plan, &c.x, &c.offsets, mask, &mut a).unwrap();
-                deform::simd::eval(&plan, &c.x, &c.offsets, mask, &mut b, &mut scratch).unwrap();
-                prop_assert_eq!(a, b);
+                for b in fast_paths(&plan, &c.x, &c.offsets, mask) {
+                    prop_assert_eq!(&a, &b);
+                }
                 Ok(())
             },
         )
@@ -288,7 +372,7 @@ fn int8_is_within_2_lsb_of_f32_on_the_dequantized_inputs() {
     let (worst, sum, count) = (Cell::new(0f64), Cell::new(0f64), Cell::new(0usize));
     runner(64)
         .run(
-            &(case(24), 0.002f32..0.05, 0.001f32..0.02),
+            &(case(24, 9), 0.002f32..0.05, 0.001f32..0.02),
             |(mut c, s_x, s_w0)| {
                 // Offsets of a few pixels for this accuracy test (huge ones only read zeros).
                 for o in &mut c.offsets {
@@ -572,6 +656,10 @@ fn plan_errors() {
 /// without bias. Fast path == reference bit for bit.
 #[test]
 fn wide_channel_runs_equal_reference() {
+    wide_channel_cases();
+}
+
+fn wide_channel_cases() {
     let mut seed = 0x2545_f491u64;
     let mut next = move || {
         seed = seed
@@ -586,6 +674,7 @@ fn wide_channel_runs_equal_reference() {
         (71, 1, 1, 16),
         (128, 2, 1, 20),
         (96, 1, 2, 9),
+        (64, 1, 1, 40),
     ] {
         for offsets_kind in 0..3 {
             for (zp, masked, with_bias) in
@@ -644,11 +733,11 @@ fn wide_channel_runs_equal_reference() {
                 .unwrap();
                 let mask = masked.then_some(mask.as_slice());
                 let len = plan.output.n * plan.output.h * plan.output.w * cout;
-                let (mut a, mut b) = (vec![0i8; len], vec![1i8; len]);
+                let mut a = vec![0i8; len];
                 deform::reference::eval(&plan, &x, &offsets, mask, &mut a).unwrap();
-                let mut scratch = vec![0u8; plan.scratch_bytes];
-                deform::simd::eval(&plan, &x, &offsets, mask, &mut b, &mut scratch).unwrap();
-                assert_eq!(a, b, "{cin}/{groups}/{offset_groups}→{cout}, offsets {offsets_kind}, zp {zp}, mask {masked}");
+                for b in fast_paths(&plan, &x, &offsets, mask) {
+                    assert_eq!(a, b, "{cin}/{groups}/{offset_groups}→{cout}, offsets {offsets_kind}, zp {zp}, mask {masked}");
+                }
                 assert!(
                     a.iter().any(|&v| v != -128 && v != 127 && v != -5),
                     "saturated: {a:?}"
@@ -657,5 +746,5 @@ fn wide_channel_runs_equal_reference() {
             }
         }
     }
-    assert_eq!(cases, 45);
+    assert_eq!(cases, 54);
 }

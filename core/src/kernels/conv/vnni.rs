@@ -713,7 +713,7 @@ fn tile<const R: usize>(patch: [&[u8]; PIXELS], rows: [&[i8]; R], k: usize) -> [
 /// zero, so the patch bytes past `k` (not cleared) multiply zero.
 #[cfg(vnni512)]
 #[cfg_attr(feature = "single-rounding", allow(dead_code))] // see `Epilogue::packed`
-pub(super) mod packed {
+pub(crate) mod packed {
     use super::{Epilogue, PIXELS};
     use crate::kernels::avx512_util::requantize_prepared;
     use crate::kernels::conv::{Conv2dPlan, ConvOut};
@@ -883,12 +883,12 @@ pub(super) mod packed {
                 let Some(dst) = self.aligned_scratch().get_mut(..len) else {
                     return;
                 };
-                layout.pack(plan, dst, |o, x| *o = x);
+                layout.pack(plan.weights, dst, |o, x| *o = x);
             } else {
                 let Some(dst) = self.bytes.0.get_mut(..len) else {
                     return;
                 };
-                layout.pack(plan, dst, |o, x| {
+                layout.pack(plan.weights, dst, |o, x| {
                     o.write(x);
                 });
             }
@@ -913,13 +913,13 @@ pub(super) mod packed {
     impl Layout {
         /// Writes the packed bytes into `dst` (`blocks·k4·64` of them) with `set`: zeros, then
         /// each weight (the stack buffer is `MaybeUninit`, the caller's scratch plain bytes).
-        fn pack<E>(&self, plan: &Conv2dPlan<'_>, dst: &mut [E], set: impl Fn(&mut E, u8)) {
+        fn pack<E>(&self, weights: &[i8], dst: &mut [E], set: impl Fn(&mut E, u8)) {
             for b in dst.iter_mut() {
                 set(b, 0);
             }
             let (k4, row) = (self.k4, self.row);
             let row_bytes = 4 * row.div_ceil(4);
-            let rows = plan.weights.chunks_exact(self.k.max(1)).enumerate();
+            let rows = weights.chunks_exact(self.k.max(1)).enumerate();
             let first = self.first;
             for (co, weights) in rows.skip(16 * first).take(16 * self.blocks) {
                 // Channel `co`'s lane: dword `d` of its row at `((co/16 − first)·k4 + d)·64 +
@@ -948,6 +948,21 @@ pub(super) mod packed {
         }
     }
 
+    /// `weights` (rows of `k`) packed into `dst` as the tiles read them, every row `k4` dwords
+    /// (`k4 ≥ ⌈k/4⌉`; zero weights past `k`), all `blocks` blocks of sixteen rows: for the
+    /// deformable conv's AMX tile (`deform/amx.rs`), whose samples are not row windows.
+    pub(crate) fn pack_rows(weights: &[i8], k: usize, k4: usize, blocks: usize, dst: &mut [u8]) {
+        let layout = Layout {
+            k,
+            k4,
+            row: k,
+            rows_padded: false,
+            first: 0,
+            blocks,
+        };
+        layout.pack(weights, dst, |o, x| *o = x);
+    }
+
     /// Pixels of the wide broadcast tile (at most two blocks, see `window_row`).
     pub const WIDE: usize = 8;
 
@@ -955,7 +970,7 @@ pub(super) mod packed {
     /// channels, contiguous).
     #[inline]
     #[target_feature(enable = "avx512f,avx512bw,avx512vnni")]
-    pub fn pixels<T: ConvOut>(
+    pub(in crate::kernels::conv) fn pixels<T: ConvOut>(
         plan: &Conv2dPlan<'_>,
         w: &Weights,
         patches: [&[u8]; PIXELS],
@@ -1008,7 +1023,7 @@ pub(super) mod packed {
     /// weights.
     #[inline]
     #[target_feature(enable = "avx512f,avx512bw,avx512vnni")]
-    pub fn pixels_windows<T: ConvOut, const P: usize>(
+    pub(in crate::kernels::conv) fn pixels_windows<T: ConvOut, const P: usize>(
         plan: &Conv2dPlan<'_>,
         w: &Weights,
         win: &[u8],

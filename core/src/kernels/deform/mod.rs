@@ -30,6 +30,9 @@
 //! (depth = `kh·kw·C/groups` ≤ [`MAX_DEFORM_DEPTH`]). Coordinates are clamped before they are
 //! narrowed, so any i16 offset, including −32768 and 32767, reads zero rather than out of bounds.
 
+#[cfg(all(vnni512, not(feature = "single-rounding")))]
+#[allow(unsafe_code)]
+mod amx;
 pub mod reference;
 pub mod simd;
 #[cfg(vnni512)]
@@ -181,6 +184,26 @@ pub struct DeformPlan<'a> {
     pub requant: Requant<'a>,
     /// Scratch bytes `eval` needs.
     pub scratch_bytes: usize,
+    /// Scratch bytes past `scratch_bytes` for the AMX tile (`deform/amx.rs`), optional: the
+    /// samples of sixteen pixels as two byte planes and the weights packed for the tile
+    /// ([`amx_scratch_bytes`]); without them, or without AMX, the other paths run.
+    pub amx_bytes: usize,
+}
+
+/// Output pixels per AMX tile (the tile's rows).
+pub(crate) const AMX_PIXELS: usize = 16;
+
+/// [`DeformPlan::amx_bytes`]: 64 bytes to reach a cache-line boundary, the low and high bytes
+/// of sixteen pixels' samples (`depth` rounded up to 64 each), and the weights packed in
+/// sixteen-channel blocks of as many bytes; 0 for several groups. (The plan caps `depth` at
+/// `MAX_DEFORM_DEPTH` and the output channels fit an arena: no overflow; checked anyway.)
+fn amx_scratch_bytes(filter: Shape4, groups: usize) -> usize {
+    let k64 = (filter.h * filter.w * filter.c).div_ceil(64) * 64;
+    let rows = (2 * AMX_PIXELS).checked_add(filter.n.div_ceil(16) * 16);
+    match rows.and_then(|r| r.checked_mul(k64)) {
+        Some(b) if groups == 1 => b + 64,
+        _ => 0,
+    }
 }
 
 /// One tap's bilinear corners: flat pixel index (`y·W + x`) and Q15 weight (0 = skip).
@@ -265,6 +288,7 @@ impl<'a> DeformPlan<'a> {
             bias,
             requant,
             scratch_bytes,
+            amx_bytes: amx_scratch_bytes(filter, g),
         })
     }
 

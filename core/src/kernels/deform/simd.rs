@@ -26,6 +26,10 @@ pub fn eval(
 ) -> Result<()> {
     plan.check_io(input, offsets, mask, output)?;
     check_scratch(scratch.len(), plan.scratch_bytes)?;
+    #[cfg(all(vnni512, not(feature = "single-rounding")))]
+    if super::amx::eval(plan, input, offsets, mask, output, scratch) {
+        return Ok(());
+    }
     let (fs, os, p) = (plan.filter, plan.output, plan.params);
     let k = plan.taps() * fs.c;
     let k_pad = k.div_ceil(16) * 16;
@@ -130,7 +134,7 @@ fn join(lo: [i32; 4], hi: [i32; 4]) -> i32x8 {
 /// [`DeformPlan::finish`] for channels `co..co + 8` on eight lanes: `acc + 16·bias` (wrapping,
 /// as the scalar form), then the per-channel requantization.
 #[inline(always)]
-fn finish_x8(plan: &DeformPlan<'_>, acc: i32x8, co: usize) -> [i8; 8] {
+pub(super) fn finish_x8(plan: &DeformPlan<'_>, acc: i32x8, co: usize) -> [i8; 8] {
     let acc = match plan.bias {
         Some(b) => {
             let bias: &[i32; 8] = part(b, co, 8).try_into().unwrap_or(&[0; 8]);
@@ -144,7 +148,7 @@ fn finish_x8(plan: &DeformPlan<'_>, acc: i32x8, co: usize) -> [i8; 8] {
 /// Writes every modulated sample of one output pixel into `patch`: group `g`'s segment starts at
 /// `g·k_pad`, and inside it tap `t`, channel `ci` sits at `t·Cg + ci` (the OHWI row order).
 #[allow(clippy::too_many_arguments)]
-fn build_patch(
+pub(super) fn build_patch(
     plan: &DeformPlan<'_>,
     input: &[i8],
     offsets: &[i16],
