@@ -680,6 +680,11 @@ fn conv_fast_path_edges_equal_reference() {
 }
 
 #[test]
+fn depthwise_edges_equal_reference() {
+    conv_cases::depthwise_edges_equal_reference();
+}
+
+#[test]
 fn conv_epilogue_extremes_equal_reference() {
     conv_cases::conv_epilogue_extremes_equal_reference();
 }

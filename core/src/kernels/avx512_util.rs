@@ -4,7 +4,8 @@
 //! conv tile's epilogue (`conv/vnni.rs`) and the int8 add and mul (`elementwise/avx512.rs`).
 //!
 //! Every function is `#[target_feature(enable = "avx512f")]` and computes on values only (no
-//! pointer is read), so callers with the feature call them without `unsafe`.
+//! pointer is read, except [`load16`]'s bounds-checked slice), so callers with the feature call
+//! them without `unsafe`.
 
 use core::arch::x86_64::*;
 
@@ -16,6 +17,22 @@ pub(crate) type Lanes = __m512i;
 #[target_feature(enable = "avx512f")]
 pub(crate) fn splat(x: i32) -> Lanes {
     _mm512_set1_epi32(x)
+}
+
+/// Lanes `t[at .. at + 16]` (zeros where `t` is shorter), one 64-byte load. Reading a
+/// `[i32; 16]` chunk through `bytemuck::cast(*chunk)` instead, LLVM sometimes copied it to the
+/// stack as two 32-byte halves and loaded those as one vector, a store-forwarding stall (the
+/// AVX-512 depthwise conv's per-channel tables: 5.6 → 3.4 ms once they were vectors; the conv
+/// tile's epilogue, which had the same copy, measured the same either way).
+#[allow(unsafe_code)]
+#[inline]
+#[target_feature(enable = "avx512f")]
+pub(crate) fn load16(t: &[i32], at: usize) -> Lanes {
+    match t.get(at..at.saturating_add(16)) {
+        // SAFETY: `c` is sixteen readable i32 (64 bytes); the load needs no alignment.
+        Some(c) => unsafe { _mm512_loadu_si512(c.as_ptr().cast()) },
+        None => _mm512_setzero_si512(),
+    }
 }
 
 /// `SaturatingRoundingDoublingHighMul` per lane as `low32((a·b + 2^30) >> 31)` (exact for

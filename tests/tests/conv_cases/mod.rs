@@ -145,6 +145,86 @@ pub fn conv_fast_path_edges_equal_reference() {
     assert_eq!(cases, 52);
 }
 
+/// Depthwise convolutions with channel multiplier 1 (AVX-512 builds run them sixteen channels
+/// per vector, `conv/depthwise512.rs`; elsewhere the portable path): channel counts below,
+/// at and past one 16-lane block and with a tail (1, 15, 16, 17, 40, 256), and past the
+/// AVX-512 path's tables (1025: the portable path); 3×3 and 5×5, stride 2, dilation 2, one-sided
+/// padding (border pixels with fewer taps), the extreme input zero points, and the epilogue's
+/// extremes (multipliers 0 to i32::MAX, shifts −31 to +30, wrapping biases).
+pub fn depthwise_edges_equal_reference() {
+    let mut cases = 0;
+    // (channels, kernel, stride, dilation, [top, bottom, left, right], w)
+    for (c, k, stride, dil, pad, w) in [
+        (1, 3, 1, 1, [1, 1, 1, 1], 9),
+        (15, 3, 1, 1, [1, 1, 1, 1], 7),
+        (16, 3, 2, 1, [1, 1, 1, 1], 10),
+        (17, 5, 1, 1, [2, 2, 2, 2], 8),
+        (40, 3, 1, 2, [2, 0, 0, 2], 9),
+        (256, 3, 1, 1, [1, 1, 1, 1], 6),
+        (1025, 3, 1, 1, [1, 1, 1, 1], 3),
+    ] {
+        for zp in [-128, 0, 127] {
+            let params = conv::Conv2dParams {
+                stride_h: stride,
+                stride_w: stride,
+                dilation_h: dil,
+                dilation_w: dil,
+                padding: Padding {
+                    top: pad[0],
+                    bottom: pad[1],
+                    left: pad[2],
+                    right: pad[3],
+                },
+                groups: c,
+            };
+            let (input, filter) = (Shape4::new(2, 5, w, c), Shape4::new(c, k, k, 1));
+            let what = format!("depthwise {c} ch, {k}x{k}, s {stride}, d {dil}");
+            check_conv_case(params, input, filter, zp, |p| vec![p.scratch_bytes], &what);
+            cases += 1;
+        }
+        let ch = c as i32;
+        let ep = ConvEpilogue {
+            // (Channel 0 gets a plain bias, 2^30 and −9: the one-channel case is not all
+            // clamped.)
+            bias: (0..ch)
+                .map(|i| match (i + 2) % 3 {
+                    0 => i32::MAX - i,
+                    1 => i32::MIN + i,
+                    _ => i * 1_001 - 7_000,
+                })
+                .collect(),
+            mult: (0..ch)
+                .map(|i| [0, 1, 1 << 30, i32::MAX, 1_518_500_250][(i as usize + 2) % 5])
+                .collect(),
+            shift: (0..ch)
+                .map(|i| [-31, -9, 0, 7, 30, -3][(i as usize + 1) % 6])
+                .collect(),
+            output_zero_point: 127,
+        };
+        let params = conv::Conv2dParams {
+            padding: Padding {
+                top: 1,
+                bottom: 1,
+                left: 1,
+                right: 1,
+            },
+            groups: c,
+            ..conv::Conv2dParams::default()
+        };
+        check_conv_epilogue(
+            params,
+            Shape4::new(1, 4, 7, c),
+            Shape4::new(c, 3, 3, 1),
+            -7,
+            &ep,
+            |p| vec![p.scratch_bytes],
+            &format!("depthwise {c} ch, epilogue extremes"),
+        );
+        cases += 1;
+    }
+    assert_eq!(cases, 28);
+}
+
 /// The epilogue at the edges of what a plan accepts, on every tile (the AVX-512 broadcast tile
 /// with full and partial 16-channel blocks, from patches and from row windows, and the
 /// four-channel tile of a grouped conv): per-channel multipliers 0, 1, 2^30, i32::MAX and

@@ -44,6 +44,9 @@ pub mod amx {
         false
     }
 }
+#[cfg(all(vnni512, not(feature = "single-rounding")))]
+#[allow(unsafe_code)]
+mod depthwise512;
 pub mod reference;
 pub mod simd;
 #[cfg(vnni_conv)]

@@ -56,6 +56,11 @@ pub fn eval(
         && plan.filter.n == plan.input.c
         && plan.filter.h * plan.filter.w <= MAX_DW_TAPS
     {
+        // AVX-512 builds: sixteen channels per `vpdpwssd` (`depthwise512.rs`).
+        #[cfg(all(vnni512, not(feature = "single-rounding")))]
+        if super::depthwise512::eval(plan, input, output, scratch) {
+            return Ok(());
+        }
         depthwise_m1(plan, input, output, scratch)
     } else if plan.is_depthwise() {
         depthwise(plan, input, output, scratch)

@@ -715,9 +715,8 @@ fn tile<const R: usize>(patch: [&[u8]; PIXELS], rows: [&[i8]; R], k: usize) -> [
 #[cfg_attr(feature = "single-rounding", allow(dead_code))] // see `Epilogue::packed`
 pub(crate) mod packed {
     use super::{Epilogue, PIXELS};
-    use crate::kernels::avx512_util::requantize_prepared;
+    use crate::kernels::avx512_util::{load16, requantize_prepared};
     use crate::kernels::conv::{Conv2dPlan, ConvOut};
-    use crate::kernels::simd_util::chunk_at;
     use core::arch::x86_64::*;
 
     /// Bytes of packed weights a call may hold on the stack, inside the epilogue tables
@@ -1167,9 +1166,7 @@ pub(crate) mod packed {
         let cout = plan.filter.n;
         for b in 0..B {
             let co = (b0 + b) * 16;
-            let table = |t: &[i32]| -> __m512i {
-                bytemuck::cast(chunk_at::<16, i32>(t, co).copied().unwrap_or([0; 16]))
-            };
+            let table = |t: &[i32]| -> __m512i { load16(t, co) };
             let (bias, m) = (table(ep.bias()), table(ep.mult()));
             let m_odd = table(ep.lanes(|t| &t.mult_odd));
             let parts = ep.shift_parts().map(table);

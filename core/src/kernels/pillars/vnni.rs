@@ -56,8 +56,7 @@ fn requant16(rq: &crate::tensor::Requant<'_>, acc: __m512i, c0: usize) -> [i8; 1
         let lanes = |t: &[i32]| -> __m512i {
             match t {
                 [one] => splat(*one),
-                _ => chunk_at::<16, i32>(t, c0)
-                    .map_or(_mm512_setzero_si512(), |a| bytemuck::cast(*a)),
+                _ => crate::kernels::avx512_util::load16(t, c0),
             }
         };
         let (zp, lo, hi) = (rq.output_zero_point, rq.act_min, rq.act_max);
@@ -93,9 +92,7 @@ fn max_blocks_lanes(
                 .map_or(_mm512_setzero_si512(), |a| bytemuck::cast(*a))
         })
     };
-    let bias16 = |b: usize| {
-        chunk_at::<16, i32>(bias, 16 * b).map_or(_mm512_setzero_si512(), |a| bytemuck::cast(*a))
-    };
+    let bias16 = |b: usize| crate::kernels::avx512_util::load16(bias, 16 * b);
     let start = |b: __m512i| {
         if job.padded {
             b
