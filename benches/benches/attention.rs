@@ -1,4 +1,5 @@
-//! int8 multi-head attention benches (the blocked fast path at the plan's scratch), and, on the small
+//! int8 multi-head attention benches (the fast path at its scratch: AMX where the CPU and OS have
+//! it, else the blocked path), and, on the small
 //! shape, the reference. Throughput in the two matmuls' MACs (2·heads·N²·dh). IDs:
 //! `attention/<shape>/<path>`; `benches/peers/compare_f32.py --bench attention --peer
 //! ort_attention.py` times ONNX Runtime's f32 attention in the same run.
@@ -10,6 +11,8 @@ use xalign_core::kernels::attention::{self, pv_multiplier, AttentionPlan};
 use xalign_core::tensor::{QuantParams, Requant};
 
 fn bench_attention(c: &mut Criterion) {
+    // The AMX path where the CPU and OS have it, as in the CLI (`XALIGN_NO_AMX=1`: off).
+    xalign_cli::amx::request();
     let mut group = c.benchmark_group("attention");
     group
         .sample_size(10)
@@ -42,7 +45,8 @@ fn bench_attention(c: &mut Criterion) {
         let macs = 2 * shape.heads * shape.tokens * shape.tokens * shape.head_dim;
         group.throughput(Throughput::Elements(macs as u64));
         let mut out = vec![0i8; plan.len()];
-        let mut scratch = vec![0u8; plan.scratch_bytes];
+        // The fast paths' scratch (the blocked path's, or the AMX path's where it is larger).
+        let mut scratch = vec![0u8; plan.scratch_bytes.max(plan.amx_bytes)];
         group.bench_function(BenchmarkId::new(shape.id, "simd"), |b| {
             b.iter(|| attention::simd::eval(&plan, &q, &k, &v, &mut out, &mut scratch).unwrap())
         });

@@ -204,6 +204,84 @@ fn blocked_with_exp_table_equals_reference() {
         .unwrap();
 }
 
+/// The AMX path (`attention/amx.rs`; where the CPU and OS have AMX, `xalign_cli::amx::request`,
+/// else these run the blocked path again) against the reference: random cases (1 to 40 tokens:
+/// one partial 16-row block or two or three), and soft rows with the exponential table at 56 to
+/// 150 tokens (past one 64-key chunk, several row blocks), heads of 1 to 19 dims and of 31, 32,
+/// 64 (the widest it takes) and 65 (the blocked path); with its scratch, the table, and
+/// without the table's bytes.
+#[test]
+fn amx_path_equals_reference() {
+    if xalign_cli::amx::request() {
+        eprintln!("AMX on: the cases run on the AMX path");
+    } else {
+        eprintln!("AMX not available here: the cases run on the blocked path");
+    }
+    let check = |c: &Case, zo: i32, s_o: f32| -> Result<(), TestCaseError> {
+        let pv = pv_multiplier(c.scale[2], s_o).unwrap();
+        let (m, s) = ([pv.multiplier], [pv.shift]);
+        let plan = plan_for(c, &m, &s, zo);
+        prop_assert_eq!(plan.amx_bytes > 0, c.dh <= attention::AMX_MAX_HEAD_DIM);
+        let full = plan.amx_bytes.max(plan.scratch_bytes);
+        let mut scratch = vec![0xA5u8; full];
+        let (mut a, mut b) = (vec![0i8; plan.len()], vec![1i8; plan.len()]);
+        attention::reference::eval(&plan, &c.q, &c.k, &c.v, &mut a, &mut scratch).unwrap();
+        // Without the table's bytes (at least the minimum: heads past 64 dims have no AMX
+        // scratch and run the blocked path, then the row path).
+        let no_table = plan
+            .amx_bytes
+            .saturating_sub(4 * plan.exp_table + 3)
+            .max(plan.min_scratch_bytes);
+        for bytes in [full, no_table] {
+            b.fill(1);
+            attention::simd::eval(&plan, &c.q, &c.k, &c.v, &mut b, &mut scratch[..bytes]).unwrap();
+            prop_assert_eq!(&a, &b, "scratch {}", bytes);
+        }
+        Ok(())
+    };
+    runner(100)
+        .run(&case(), |c| check(&c, c.zp[2], c.scale[2] * 255.0 / 254.0))
+        .unwrap();
+    let near = |len: usize| prop::collection::vec(-12i32..=12, len);
+    let strat = (
+        56usize..=150,
+        1usize..=2,
+        prop_oneof![1usize..=19, Just(31), Just(32), Just(64), Just(65)],
+        (
+            prop_oneof![Just(-128i8), Just(127), any::<i8>()],
+            prop_oneof![Just(-128i8), Just(127), any::<i8>()],
+            prop_oneof![Just(-128i8), Just(127), any::<i8>()],
+        )
+            .prop_map(|(a, b, c)| [a, b, c]),
+        [0.3f32..0.9, 0.3f32..0.9, 0.01f32..0.1],
+    )
+        .prop_flat_map(move |(n, heads, dh, zp, scale)| {
+            let len = n * heads * dh;
+            let v = prop::collection::vec(any::<i8>(), len);
+            (Just((n, heads, dh, zp, scale)), near(len), near(len), v)
+        })
+        .prop_map(|((n, heads, dh, zp, scale), q, k, v)| {
+            let around = |x: Vec<i32>, z: i8| -> Vec<i8> {
+                x.iter()
+                    .map(|&d| (z as i32 + d).clamp(-128, 127) as i8)
+                    .collect()
+            };
+            Case {
+                n,
+                heads,
+                dh,
+                zp: zp.map(|z| z as i32),
+                scale,
+                q: around(q, zp[0]),
+                k: around(k, zp[1]),
+                v,
+            }
+        });
+    runner(40)
+        .run(&strat, |c| check(&c, c.zp[0], c.scale[2] * 1.1))
+        .unwrap();
+}
+
 #[test]
 fn scratch_is_linear_in_tokens_and_exactly_sufficient() {
     let q = QuantParams::new(0.05, 0).unwrap();

@@ -26,6 +26,9 @@
 //! The probabilities of a row sum to at most `65 536 + N/2` (each rounds by ≤ ½), so with
 //! `|v − zv| ≤ 255`, `|o| ≤ 255·(65 536 + N/2) < 2^25` for every `N ≤ 65 535`.
 
+#[cfg(all(vnni512, not(feature = "single-rounding")))]
+#[allow(unsafe_code)]
+mod amx;
 pub mod blocked;
 pub mod reference;
 pub mod simd;
@@ -71,6 +74,62 @@ pub struct AttentionPlan<'a> {
     pub scratch_bytes: usize,
     /// Scratch bytes `eval` needs at least (the row path and the reference).
     pub min_scratch_bytes: usize,
+    /// Scratch bytes of the AMX path (`amx.rs`: its buffers, then the exponential table), which
+    /// runs where the CPU and OS have AMX, heads are at most [`AMX_MAX_HEAD_DIM`] dims and the
+    /// scratch holds its buffers (with the table where it holds all of these); 0 for wider
+    /// heads. Optional, like the blocked path's.
+    pub amx_bytes: usize,
+}
+
+/// Query rows per block of the AMX path (the tiles' rows).
+pub(crate) const AMX_ROWS: usize = 16;
+
+/// Largest head the AMX path takes: one 64-byte tile row per query.
+pub const AMX_MAX_HEAD_DIM: usize = 64;
+
+/// The AMX path's buffers (`amx.rs`) for `tokens` keys of `head_dim` dims; on every build, so
+/// that [`AttentionPlan::amx_bytes`] is the same everywhere.
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct AmxLayout {
+    /// Blocks of sixteen keys.
+    pub(crate) kb: usize,
+    /// Dwords per key (`⌈dh/4⌉`).
+    pub(crate) dq: usize,
+    /// Keys rounded up to whole 64-key chunks.
+    pub(crate) k64: usize,
+    /// Blocks of sixteen dims.
+    pub(crate) db: usize,
+}
+
+impl AmxLayout {
+    pub(crate) const fn new(tokens: usize, head_dim: usize) -> Self {
+        AmxLayout {
+            kb: tokens.div_ceil(16),
+            dq: head_dim.div_ceil(4),
+            k64: tokens.div_ceil(64) * 64,
+            db: head_dim.div_ceil(16),
+        }
+    }
+
+    /// 64-byte lines: `Kᵀ` (`kb·dq`), the per-key corrections (`kb`), V (`db·k64/4`), the
+    /// query staging (16), the scores (`16·kb`), the u16 probabilities (`16·kb/2`, rounded
+    /// up), the two byte planes (`2·16·k64/64`), two accumulator stores (32).
+    pub(crate) const fn lines(&self) -> usize {
+        self.kb * self.dq
+            + self.kb
+            + self.db * self.k64 / 4
+            + AMX_ROWS
+            + AMX_ROWS * self.kb
+            + (AMX_ROWS * self.kb).div_ceil(2)
+            + 2 * AMX_ROWS * self.k64 / 64
+            + 2 * AMX_ROWS
+    }
+
+    /// Scratch bytes of the buffers (from any alignment).
+    pub(crate) const fn scratch_bytes(&self) -> usize {
+        // 64-byte lines on a 64-byte boundary (`take_scratch::<__m512i>`): up to 63 to skip.
+        64 * self.lines() + 63
+    }
 }
 
 impl<'a> AttentionPlan<'a> {
@@ -118,6 +177,14 @@ impl<'a> AttentionPlan<'a> {
             .checked_add(scratch_bytes_for::<i32>(exp_table))
             .ok_or(Error::SizeOverflow)?
             .max(min_scratch_bytes);
+        let amx_bytes = if head_dim <= AMX_MAX_HEAD_DIM {
+            AmxLayout::new(tokens, head_dim)
+                .scratch_bytes()
+                .checked_add(scratch_bytes_for::<i32>(exp_table))
+                .ok_or(Error::SizeOverflow)?
+        } else {
+            0
+        };
         Ok(AttentionPlan {
             tokens,
             heads,
@@ -130,6 +197,7 @@ impl<'a> AttentionPlan<'a> {
             exp_table,
             scratch_bytes,
             min_scratch_bytes,
+            amx_bytes,
         })
     }
 

@@ -21,6 +21,12 @@ pub fn eval(
     out: &mut [i8],
     scratch: &mut [u8],
 ) -> Result<()> {
+    // AVX-512 builds with AMX on and the scratch for it: sixteen query rows per tile
+    // (`amx.rs`).
+    #[cfg(all(vnni512, not(feature = "single-rounding")))]
+    if super::amx::eval(plan, q, k, v, out, scratch)? {
+        return Ok(());
+    }
     // Scratch for the blocked path (what the plan asks for): four query rows at a time on K and
     // V packed per head. Less (at least the minimum): this one, a query row at a time.
     if scratch.len() >= super::blocked::Layout::new(plan.tokens, plan.head_dim).scratch_bytes() {

@@ -1,0 +1,420 @@
+//! Intel AMX form of the attention's two products (on only where `conv::amx::enable` turned the
+//! AMX paths on and the caller gave [`AttentionPlan::amx_bytes`] of scratch; heads of at most
+//! 64 dims). The softmax between them is the softmax kernel's fast path, row by row, as in the
+//! other paths. Bit-identical to [`super::reference`].
+//!
+//! Sixteen query rows per block.
+//! - **Scores**: one `tdpbssd` (s8 × s8) of the block's raw queries (`A`: 16 rows × dh bytes)
+//!   and sixteen raw keys (`B`: `⌈dh/4⌉` dword rows of 16 keys × 4 dims) gives `Σ_d q·k` for
+//!   16 × 16 pairs, and the zero points come back as sums: `Σ (q − zq)(k − zk) = Σ q·k − zk·Σ q
+//!   − zq·Σ k + dh·zq·zk`. Only `−zq·Σ k` is added (per key, `colcorr`): the other two terms
+//!   are the same for every score of a query row, and the softmax reads a row only through the
+//!   differences `s − max(row)` (exact, mod.rs), so its probabilities are the same without them.
+//!   `|Σ q·k − zq·Σ k| ≤ 2·dh·2^14`: no i32 wraps.
+//! - **`P·V`**: the u16 probabilities split exactly into bytes, `p = 256·hi + lo` (both u8), and
+//!   `Σ_j p·v = 256·Σ hi·v + Σ lo·v`: two `tdpbusd` (u8 × s8) per 64 keys against the raw values
+//!   (`B`: 16 key dwords × 16 dims × 4 keys), then `Σ p·(v − zv) = Σ p·v − zv·Σ p`. `Σ lo·v` and
+//!   `Σ hi·v` are at most `255·128·N < 2^31` (N ≤ 65 535), and the result below 2^25 (mod.rs):
+//!   exact.
+//!
+//! Padding: keys past N are zero in `B` (both products), dims past dh are zero in `A` and `B`;
+//! query rows past N in the last block have zero queries, no softmax and no output.
+
+use super::{AmxLayout as Layout, AttentionPlan, AMX_ROWS as ROWS};
+use crate::error::{Error, Result};
+use crate::kernels::simd_util::{part, part_mut, take_scratch};
+use crate::kernels::softmax;
+use core::arch::asm;
+use core::arch::x86_64::__m512i;
+
+/// The 64-byte tile configuration (palette 1): `tmm0`, `tmm3`, `tmm7` accumulators and
+/// `tmm4`–`tmm6` the `P·V` operands, 16 rows × 64 bytes; `tmm1` the queries (16 rows × `4·dq`
+/// bytes), `tmm2` a key block (`dq` rows × 64 bytes).
+#[repr(C, align(64))]
+struct Config([u8; 64]);
+
+impl Config {
+    fn new(dq: usize) -> Self {
+        let dq = dq.clamp(1, 16);
+        let mut c = [0u8; 64];
+        c[0] = 1;
+        for t in 0..8 {
+            let (rows, colsb) = match t {
+                1 => (16, 4 * dq),
+                2 => (dq, 64),
+                _ => (16, 64),
+            };
+            // Bytes 16 + 2t, 17 + 2t: tile t's bytes per row (u16); byte 48 + t: its rows.
+            if let Some(b) = c.get_mut(16 + 2 * t..18 + 2 * t) {
+                b.copy_from_slice(&(colsb as u16).to_le_bytes());
+            }
+            if let Some(r) = c.get_mut(48 + t) {
+                *r = rows as u8;
+            }
+        }
+        Config(c)
+    }
+}
+
+/// The whole call on AMX (`Ok(true)`), or `Ok(false)` (nothing written) where this path does not
+/// run: AMX off, a head over `AMX_MAX_HEAD_DIM` dims, or a scratch below the buffers (the
+/// exponential table after them is used where the scratch also holds it: `amx_bytes`).
+pub(super) fn eval(
+    plan: &AttentionPlan<'_>,
+    q: &[i8],
+    k: &[i8],
+    v: &[i8],
+    out: &mut [i8],
+    scratch: &mut [u8],
+) -> Result<bool> {
+    let (n, dh) = (plan.tokens, plan.head_dim);
+    let lay = Layout::new(n, dh);
+    if !crate::kernels::conv::amx::enabled()
+        || dh > super::AMX_MAX_HEAD_DIM
+        || plan.amx_bytes == 0
+        || scratch.len() < lay.scratch_bytes()
+    {
+        return Ok(false);
+    }
+    plan.check_io(q, k, v, out)?;
+    let have = scratch.len();
+    let err = || Error::ScratchTooSmall {
+        needed: plan.amx_bytes,
+        actual: have,
+    };
+    let (lines, rest) = take_scratch::<__m512i>(scratch, lay.lines()).ok_or_else(err)?;
+    let bytes: &mut [u8] = bytemuck::cast_slice_mut(lines);
+    let (kt, bytes) = bytes
+        .split_at_mut_checked(64 * lay.kb * lay.dq)
+        .ok_or_else(err)?;
+    let (colcorr, bytes) = bytes.split_at_mut_checked(64 * lay.kb).ok_or_else(err)?;
+    let (vt, bytes) = bytes
+        .split_at_mut_checked(16 * lay.db * lay.k64)
+        .ok_or_else(err)?;
+    let (qs, bytes) = bytes.split_at_mut_checked(64 * ROWS).ok_or_else(err)?;
+    let (scores, bytes) = bytes
+        .split_at_mut_checked(64 * ROWS * lay.kb)
+        .ok_or_else(err)?;
+    let probs_len = 64 * (ROWS * lay.kb).div_ceil(2);
+    let (probs, bytes) = bytes.split_at_mut_checked(probs_len).ok_or_else(err)?;
+    let (planes, sums) = bytes
+        .split_at_mut_checked(2 * ROWS * lay.k64)
+        .ok_or_else(err)?;
+    let colcorr: &mut [i32] = bytemuck::cast_slice_mut(colcorr);
+    let scores: &mut [i32] = bytemuck::cast_slice_mut(scores);
+    let probs: &mut [u16] = bytemuck::cast_slice_mut(probs);
+    let sums: &mut [i32] = bytemuck::cast_slice_mut(sums);
+    // The exponential table after the buffers, as the blocked path takes it.
+    let table = match plan.exp_table {
+        0 => None,
+        len if len == plan.softmax.exp_table_len() => take_scratch::<i32>(rest, len),
+        _ => None,
+    };
+    let mut table = match table {
+        Some((t, _)) => Some(softmax::simd::ExpTable::new(&plan.softmax, t)?),
+        None => None,
+    };
+    let width = (plan.heads * dh).max(1);
+    let (zq, zv) = (plan.q.zero_point, plan.v.zero_point);
+    let config = Config::new(lay.dq);
+    // SAFETY: `enabled()` means the CPU has AMX and the integrator obtained the OS's permission
+    // for the tile state (`conv::amx::enable`); the configuration is 64 readable bytes.
+    unsafe { asm!("ldtilecfg [{}]", in(reg) config.0.as_ptr(), options(nostack, readonly)) };
+    let result = (|| -> Result<()> {
+        for h in 0..plan.heads {
+            let head = |rows, j| head_row(rows, width, h * dh, dh, j);
+            pack_keys(kt, colcorr, &lay, n, |j| head(k, j), zq);
+            pack_values(vt, &lay, n, |j| head(v, j));
+            for i0 in (0..n).step_by(ROWS) {
+                let rows = (n - i0).min(ROWS);
+                for (m, line) in qs.chunks_exact_mut(64).enumerate() {
+                    line.fill(0);
+                    if m < rows {
+                        for (d, &x) in line.iter_mut().zip(head(q, i0 + m)) {
+                            *d = x as u8;
+                        }
+                    }
+                }
+                // SAFETY: as above (the tile state is configured); `scores_tiles` checks its
+                // buffers.
+                unsafe { scores_tiles(qs, kt, scores, &lay) };
+                let kb16 = 16 * lay.kb;
+                for m in 0..rows {
+                    let s = part_mut(scores, m * kb16, n);
+                    for (x, &c) in s.iter_mut().zip(colcorr.iter()) {
+                        *x = x.wrapping_add(c);
+                    }
+                    let p = part_mut(probs, m * kb16, n);
+                    match table.as_mut() {
+                        Some(t) => {
+                            softmax::simd::eval_scores_in_place_with_table(&plan.softmax, t, s, p)?
+                        }
+                        None => softmax::simd::eval_scores_in_place(&plan.softmax, s, p)?,
+                    }
+                }
+                let mut psum = [0i32; ROWS];
+                let (lo, hi) = planes.split_at_mut(ROWS * lay.k64);
+                for (m, ps) in psum.iter_mut().enumerate().take(rows) {
+                    let p = part(probs, m * kb16, n);
+                    let (l, r) = (
+                        part_mut(lo, m * lay.k64, lay.k64),
+                        part_mut(hi, m * lay.k64, lay.k64),
+                    );
+                    // SAFETY: this module is compiled only under `cfg(vnni512)`, which
+                    // core/build.rs sets only when the build enables avx512f and avx512bw.
+                    *ps = unsafe { split(p, l, r) };
+                }
+                for b in 0..lay.db {
+                    // SAFETY: as above; `pv_tiles` checks its buffers.
+                    let acc = unsafe { pv_tiles(lo, hi, vt, sums, &lay, b) };
+                    for (m, (lanes, &ps)) in acc.iter().zip(&psum).enumerate().take(rows) {
+                        let dims = (dh - (16 * b).min(dh)).min(16);
+                        let dst = part_mut(out, (i0 + m) * width + h * dh + 16 * b, dims);
+                        // SAFETY: as for `split`.
+                        let y = unsafe { finish16(plan, lanes, zv.wrapping_mul(ps)) };
+                        for (o, &y) in dst.iter_mut().zip(&y) {
+                            *o = y;
+                        }
+                    }
+                }
+            }
+        }
+        Ok(())
+    })();
+    // SAFETY: as above; releases the tile state this call configured.
+    unsafe { asm!("tilerelease", options(nostack, nomem)) };
+    result.map(|()| true)
+}
+
+/// Token `j`'s columns `at .. at + dh` (one head) in `width`-wide rows.
+#[inline(always)]
+fn head_row(rows: &[i8], width: usize, at: usize, dh: usize, j: usize) -> &[i8] {
+    part(rows, j * width + at, dh)
+}
+
+/// `Kᵀ` of one head as `B` tiles, raw: block `b`'s dword row `d` holds dims `4d .. 4d + 4` of
+/// keys `16b .. 16b + 16` (key `n` at bytes `4n ..`), zero past N and dh; and each key's
+/// `colcorr[j] = −zq·Σ_d k[j, d]` (zero past N).
+fn pack_keys<'k>(
+    kt: &mut [u8],
+    colcorr: &mut [i32],
+    lay: &Layout,
+    n: usize,
+    key: impl Fn(usize) -> &'k [i8],
+    zq: i32,
+) {
+    kt.fill(0);
+    colcorr.fill(0);
+    for j in 0..n {
+        let (block, lane) = (j / 16, j % 16);
+        let row = key(j);
+        for (d, &x) in row.iter().enumerate() {
+            let at = (block * lay.dq + d / 4) * 64 + 4 * lane + d % 4;
+            if let Some(b) = kt.get_mut(at) {
+                *b = x as u8;
+            }
+        }
+        let sum: i32 = row.iter().map(|&x| x as i32).sum();
+        if let Some(c) = colcorr.get_mut(j) {
+            *c = zq.wrapping_mul(sum).wrapping_neg();
+        }
+    }
+}
+
+/// V of one head as `B` tiles, raw: dim block `b`'s dword row `r` (keys `4r .. 4r + 4`) holds
+/// dim `16b + c` of key `4r + i` at byte `4c + i`; zero past N and dh.
+fn pack_values<'v>(vt: &mut [u8], lay: &Layout, n: usize, value: impl Fn(usize) -> &'v [i8]) {
+    vt.fill(0);
+    let rows = lay.k64 / 4;
+    for j in 0..n {
+        for (d, &x) in value(j).iter().enumerate() {
+            let at = ((d / 16) * rows + j / 4) * 64 + 4 * (d % 16) + j % 4;
+            if let Some(b) = vt.get_mut(at) {
+                *b = x as u8;
+            }
+        }
+    }
+}
+
+/// One row's u16 probabilities as low and high bytes (`lo`, `hi`: the row's `k64` bytes of each
+/// plane, zero past the row); returns their exact sum (`Σ lo + 256·Σ hi`, each by `vpsadbw`:
+/// at most 65 535 · 255 < 2^31).
+#[target_feature(enable = "avx512f,avx512bw")]
+fn split(p: &[u16], lo: &mut [u8], hi: &mut [u8]) -> i32 {
+    use core::arch::x86_64::*;
+    lo.fill(0);
+    hi.fill(0);
+    let zero = _mm512_setzero_si512();
+    let (mut sum_lo, mut sum_hi) = (zero, zero);
+    let (p32, tail) = p.as_chunks::<32>();
+    let (lo32, _) = lo.as_chunks_mut::<32>();
+    let (hi32, _) = hi.as_chunks_mut::<32>();
+    for ((x, l), h) in p32.iter().zip(lo32).zip(hi32) {
+        let x: __m512i = bytemuck::cast(*x);
+        let (xl, xh) = (
+            _mm512_cvtepi16_epi8(x),
+            _mm512_cvtepi16_epi8(_mm512_srli_epi16::<8>(x)),
+        );
+        *l = bytemuck::cast(xl);
+        *h = bytemuck::cast(xh);
+        // Byte sums of the 32 bytes (zero-extended to 64 for `vpsadbw`).
+        let sad = |v: __m256i| _mm512_sad_epu8(_mm512_cvtepu8_epi16(v), zero);
+        sum_lo = _mm512_add_epi64(sum_lo, sad(xl));
+        sum_hi = _mm512_add_epi64(sum_hi, sad(xh));
+    }
+    let done = 32 * p32.len();
+    let mut sum = (_mm512_reduce_add_epi64(sum_lo) + 256 * _mm512_reduce_add_epi64(sum_hi)) as i32;
+    for (i, &x) in tail.iter().enumerate() {
+        if let (Some(l), Some(h)) = (lo.get_mut(done + i), hi.get_mut(done + i)) {
+            (*l, *h) = (x as u8, (x >> 8) as u8);
+        }
+        sum += x as i32;
+    }
+    sum
+}
+
+/// Sixteen `Σ p·v` sums minus `zv·Σ p` (`offset`), requantized by the plan's per-tensor
+/// multiplier (`avx512_util::requantize`, `plan.requant.apply` on sixteen lanes).
+#[target_feature(enable = "avx512f")]
+fn finish16(plan: &AttentionPlan<'_>, acc: &[i32; 16], offset: i32) -> [i8; 16] {
+    use crate::kernels::avx512_util::{requantize, splat};
+    use core::arch::x86_64::*;
+    let rq = &plan.requant;
+    let (m, s) = rq.channel(0);
+    let x = _mm512_sub_epi32(bytemuck::cast(*acc), splat(offset));
+    let y = requantize(
+        x,
+        splat(m),
+        splat(s),
+        rq.output_zero_point,
+        rq.act_min,
+        rq.act_max,
+    );
+    bytemuck::cast(_mm512_cvtepi32_epi8(y))
+}
+
+/// The block's scores: for each key block, `tdpbssd` of the staged queries (`qs`: 16 rows of
+/// 64 bytes) and the block's `Kᵀ` tile, stored as row `m`'s keys `16b .. 16b + 16` at
+/// `scores[m·16·kb + 16b]`. Nothing runs where a buffer is shorter than the tiles read.
+///
+/// # Safety
+/// The tiles are configured ([`Config`] for this layout).
+#[target_feature(enable = "avx512f")]
+// SAFETY: the `asm!` blocks rely on the configured tiles (the `# Safety` contract, stated by
+// the one caller) and on the lengths checked at the top.
+unsafe fn scores_tiles(qs: &[u8], kt: &[u8], scores: &mut [i32], lay: &Layout) {
+    let stride = 64 * lay.kb;
+    // `tmm1` reads 16 rows of `4·dq ≤ 64` bytes at stride 64; each key block `dq` rows of 64
+    // bytes; each store 16 rows of 64 bytes at stride `64·kb`, the last ending at the buffer.
+    if qs.len() < 64 * ROWS || kt.len() < 64 * lay.kb * lay.dq || scores.len() < 16 * ROWS * lay.kb
+    {
+        return;
+    }
+    // SAFETY: 16 rows of at most 64 bytes at stride 64 inside `qs` (checked).
+    unsafe {
+        asm!("tileloadd tmm1, [{p} + {s}*1]", p = in(reg) qs.as_ptr(), s = in(reg) 64usize,
+            options(nostack, readonly))
+    };
+    for b in 0..lay.kb {
+        let (Some(bt), Some(dst)) = (kt.get(64 * lay.dq * b..), scores.get_mut(16 * b..)) else {
+            return;
+        };
+        // SAFETY: `dq` rows of 64 bytes from `64·dq·b` (inside `kt`: checked), and 16 rows of
+        // 64 bytes at stride `64·kb` from element `16b`: the last ends at `16·(15·kb + b + 1)
+        // ≤ 16·16·kb` elements (checked); tiles configured.
+        unsafe {
+            asm!(
+                "tilezero tmm0",
+                "tileloadd tmm2, [{b} + {s}*1]",
+                "tdpbssd tmm0, tmm1, tmm2",
+                "tilestored [{d} + {t}*1], tmm0",
+                b = in(reg) bt.as_ptr(),
+                s = in(reg) 64usize,
+                d = in(reg) dst.as_mut_ptr(),
+                t = in(reg) stride,
+                options(nostack)
+            )
+        };
+    }
+}
+
+/// Dim block `b` of the block's `Σ_j p·v` (raw values): per 64 keys, `tdpbusd` of the low and
+/// of the high probability bytes against the packed values; returns row `m`'s sixteen sums
+/// `Σ lo·v + 256·Σ hi·v` (wrapping). Zeros where a buffer is shorter than the tiles read.
+///
+/// # Safety
+/// The tiles are configured ([`Config`]).
+#[target_feature(enable = "avx512f")]
+// SAFETY: as `scores_tiles`.
+unsafe fn pv_tiles(
+    lo: &[u8],
+    hi: &[u8],
+    vt: &[u8],
+    sums: &mut [i32],
+    lay: &Layout,
+    b: usize,
+) -> [[i32; 16]; ROWS] {
+    let mut acc = [[0i32; 16]; ROWS];
+    let chunks = lay.k64 / 64;
+    let vrows = lay.k64 / 4;
+    // Planes: 16 rows of `k64` bytes; values: block `b`'s `k64/4` rows of 64 bytes; two
+    // stores of 16 rows of 64 bytes.
+    if lo.len() < ROWS * lay.k64
+        || hi.len() < ROWS * lay.k64
+        || vt.len() < 64 * vrows * (b + 1)
+        || sums.len() < 2 * 16 * ROWS
+    {
+        return acc;
+    }
+    // SAFETY: tiles configured.
+    unsafe { asm!("tilezero tmm3", "tilezero tmm7", options(nostack, nomem)) };
+    for c in 0..chunks {
+        let (Some(l), Some(h), Some(w)) = (
+            lo.get(64 * c..),
+            hi.get(64 * c..),
+            vt.get(64 * (vrows * b + 16 * c)..),
+        ) else {
+            return acc;
+        };
+        // SAFETY: rows m = 0..16 of 64 bytes at `64c + m·k64` inside each plane, and 16 rows of
+        // 64 bytes from row `vrows·b + 16c` of the values (all checked above); tiles configured.
+        unsafe {
+            asm!(
+                "tileloadd tmm4, [{l} + {s}*1]",
+                "tileloadd tmm5, [{h} + {s}*1]",
+                "tileloadd tmm6, [{w} + {t}*1]",
+                "tdpbusd tmm3, tmm4, tmm6",
+                "tdpbusd tmm7, tmm5, tmm6",
+                l = in(reg) l.as_ptr(),
+                h = in(reg) h.as_ptr(),
+                w = in(reg) w.as_ptr(),
+                s = in(reg) lay.k64,
+                t = in(reg) 64usize,
+                options(nostack, readonly)
+            )
+        };
+    }
+    let (s_lo, s_hi) = sums.split_at_mut(16 * ROWS);
+    // SAFETY: each store writes 16 rows of 64 bytes at stride 64: 256 i32, inside `s_lo` and
+    // `s_hi` (checked); tiles configured.
+    unsafe {
+        asm!(
+            "tilestored [{a} + {s}*1], tmm3",
+            "tilestored [{b} + {s}*1], tmm7",
+            a = in(reg) s_lo.as_mut_ptr(),
+            b = in(reg) s_hi.as_mut_ptr(),
+            s = in(reg) 64usize,
+            options(nostack)
+        )
+    };
+    for ((row, l), h) in acc
+        .iter_mut()
+        .zip(s_lo.chunks_exact(16))
+        .zip(s_hi.chunks_exact(16))
+    {
+        for ((a, &l), &h) in row.iter_mut().zip(l).zip(h) {
+            *a = l.wrapping_add(h.wrapping_shl(8));
+        }
+    }
+    acc
+}
