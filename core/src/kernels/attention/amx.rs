@@ -27,23 +27,16 @@ use crate::kernels::softmax;
 use core::arch::asm;
 use core::arch::x86_64::__m512i;
 
-/// The 64-byte tile configuration (palette 1): `tmm0`, `tmm3`, `tmm7` accumulators and
-/// `tmm4`–`tmm6` the `P·V` operands, 16 rows × 64 bytes; `tmm1` the queries (16 rows × `4·dq`
-/// bytes), `tmm2` a key block (`dq` rows × 64 bytes).
+/// A 64-byte tile configuration (palette 1).
 #[repr(C, align(64))]
 struct Config([u8; 64]);
 
 impl Config {
-    fn new(dq: usize) -> Self {
-        let dq = dq.clamp(1, 16);
+    /// Tile `t` of `shape[t] = (rows, bytes per row)`.
+    fn of(shape: [(usize, usize); 8]) -> Self {
         let mut c = [0u8; 64];
         c[0] = 1;
-        for t in 0..8 {
-            let (rows, colsb) = match t {
-                1 => (16, 4 * dq),
-                2 => (dq, 64),
-                _ => (16, 64),
-            };
+        for (t, (rows, colsb)) in shape.into_iter().enumerate() {
             // Bytes 16 + 2t, 17 + 2t: tile t's bytes per row (u16); byte 48 + t: its rows.
             if let Some(b) = c.get_mut(16 + 2 * t..18 + 2 * t) {
                 b.copy_from_slice(&(colsb as u16).to_le_bytes());
@@ -53,6 +46,31 @@ impl Config {
             }
         }
         Config(c)
+    }
+
+    /// The scores: accumulators `tmm0`, `tmm3`, `tmm4` (16 rows × 64 bytes), the queries `tmm1`
+    /// (16 rows × `4·dq` bytes), key blocks `tmm2`, `tmm6`, `tmm7` (`dq` rows × 64 bytes): three
+    /// independent chains (one left each block waiting on the last one's store).
+    fn scores(dq: usize) -> Self {
+        let dq = dq.clamp(1, 16);
+        let (c, a, b) = ((16, 64), (16, 4 * dq), (dq, 64));
+        Config::of([c, a, b, c, c, (16, 64), b, b])
+    }
+
+    /// `P·V`: accumulators `tmm3` (low bytes) and `tmm7` (high bytes), the planes' chunks
+    /// `tmm4`, `tmm5`, the values `tmm6`; all 16 rows × 64 bytes.
+    fn pv() -> Self {
+        Config::of([(16, 64); 8])
+    }
+
+    /// Loads this configuration.
+    ///
+    /// # Safety
+    /// The CPU has AMX and the OS granted the tile state (`conv::amx::enabled()`).
+    #[inline(always)]
+    // SAFETY: the contract above; the configuration is 64 readable bytes.
+    unsafe fn load(&self) {
+        unsafe { asm!("ldtilecfg [{}]", in(reg) self.0.as_ptr(), options(nostack, readonly)) };
     }
 }
 
@@ -93,12 +111,12 @@ pub(super) fn eval(
         .ok_or_else(err)?;
     let (qs, bytes) = bytes.split_at_mut_checked(64 * ROWS).ok_or_else(err)?;
     let (scores, bytes) = bytes
-        .split_at_mut_checked(64 * ROWS * lay.kb)
+        .split_at_mut_checked(4 * ROWS * lay.score_row())
         .ok_or_else(err)?;
-    let probs_len = 64 * (ROWS * lay.kb).div_ceil(2);
+    let probs_len = 64 * (ROWS * (lay.kb + 1)).div_ceil(2);
     let (probs, bytes) = bytes.split_at_mut_checked(probs_len).ok_or_else(err)?;
     let (planes, sums) = bytes
-        .split_at_mut_checked(2 * ROWS * lay.k64)
+        .split_at_mut_checked(2 * ROWS * lay.plane_row())
         .ok_or_else(err)?;
     let colcorr: &mut [i32] = bytemuck::cast_slice_mut(colcorr);
     let scores: &mut [i32] = bytemuck::cast_slice_mut(scores);
@@ -116,10 +134,10 @@ pub(super) fn eval(
     };
     let width = (plan.heads * dh).max(1);
     let (zq, zv) = (plan.q.zero_point, plan.v.zero_point);
-    let config = Config::new(lay.dq);
-    // SAFETY: `enabled()` means the CPU has AMX and the integrator obtained the OS's permission
-    // for the tile state (`conv::amx::enable`); the configuration is 64 readable bytes.
-    unsafe { asm!("ldtilecfg [{}]", in(reg) config.0.as_ptr(), options(nostack, readonly)) };
+    let (scores_cfg, pv_cfg) = (Config::scores(lay.dq), Config::pv());
+    // The work runs in a closure so that every exit, `?` included, reaches the `tilerelease`
+    // below.
+    #[allow(clippy::redundant_closure_call)]
     let result = (|| -> Result<()> {
         for h in 0..plan.heads {
             let head = |rows, j| head_row(rows, width, h * dh, dh, j);
@@ -135,35 +153,39 @@ pub(super) fn eval(
                         }
                     }
                 }
-                // SAFETY: as above (the tile state is configured); `scores_tiles` checks its
-                // buffers.
-                unsafe { scores_tiles(qs, kt, scores, &lay) };
-                let kb16 = 16 * lay.kb;
+                // SAFETY: `enabled()` means the CPU has AMX and the integrator obtained the OS's
+                // permission for the tile state (`conv::amx::enable`); the configuration is
+                // the one `scores_tiles` uses, and it checks its buffers.
+                unsafe {
+                    scores_cfg.load();
+                    scores_tiles(qs, kt, scores, &lay)
+                };
+                let kb16 = lay.score_row();
                 for m in 0..rows {
                     let s = part_mut(scores, m * kb16, n);
-                    for (x, &c) in s.iter_mut().zip(colcorr.iter()) {
-                        *x = x.wrapping_add(c);
-                    }
+                    // SAFETY: as for `split` below.
+                    let range = unsafe { add_corrections(s, colcorr) };
                     let p = part_mut(probs, m * kb16, n);
-                    match table.as_mut() {
-                        Some(t) => {
-                            softmax::simd::eval_scores_in_place_with_table(&plan.softmax, t, s, p)?
-                        }
-                        None => softmax::simd::eval_scores_in_place(&plan.softmax, s, p)?,
-                    }
+                    softmax::simd::score_row_in_place_with_table(
+                        &plan.softmax,
+                        table.as_mut(),
+                        s,
+                        p,
+                        range,
+                    );
                 }
                 let mut psum = [0i32; ROWS];
-                let (lo, hi) = planes.split_at_mut(ROWS * lay.k64);
+                let pr = lay.plane_row();
+                let (lo, hi) = planes.split_at_mut(ROWS * pr);
                 for (m, ps) in psum.iter_mut().enumerate().take(rows) {
                     let p = part(probs, m * kb16, n);
-                    let (l, r) = (
-                        part_mut(lo, m * lay.k64, lay.k64),
-                        part_mut(hi, m * lay.k64, lay.k64),
-                    );
+                    let (l, r) = (part_mut(lo, m * pr, lay.k64), part_mut(hi, m * pr, lay.k64));
                     // SAFETY: this module is compiled only under `cfg(vnni512)`, which
                     // core/build.rs sets only when the build enables avx512f and avx512bw.
                     *ps = unsafe { split(p, l, r) };
                 }
+                // SAFETY: as for the scores, with `pv_tiles`' configuration.
+                unsafe { pv_cfg.load() };
                 for b in 0..lay.db {
                     // SAFETY: as above; `pv_tiles` checks its buffers.
                     let acc = unsafe { pv_tiles(lo, hi, vt, sums, &lay, b) };
@@ -236,6 +258,29 @@ fn pack_values<'v>(vt: &mut [u8], lay: &Layout, n: usize, value: impl Fn(usize) 
     }
 }
 
+/// Adds each key's correction to its score (`s[j] += colcorr[j]`) and returns the row's
+/// maximum and minimum (the softmax's two passes over the row, here in the pass that writes it).
+#[target_feature(enable = "avx512f")]
+fn add_corrections(s: &mut [i32], colcorr: &[i32]) -> (i32, i32) {
+    use core::arch::x86_64::*;
+    let (s16, s_tail) = s.as_chunks_mut::<16>();
+    let (c16, _) = colcorr.as_chunks::<16>();
+    let (mut hi, mut lo) = (_mm512_set1_epi32(i32::MIN), _mm512_set1_epi32(i32::MAX));
+    for (x, c) in s16.iter_mut().zip(c16) {
+        let v = _mm512_add_epi32(bytemuck::cast(*x), bytemuck::cast(*c));
+        (hi, lo) = (_mm512_max_epi32(hi, v), _mm512_min_epi32(lo, v));
+        *x = bytemuck::cast(v);
+    }
+    let (mut max, mut min) = (_mm512_reduce_max_epi32(hi), _mm512_reduce_min_epi32(lo));
+    // The tail's corrections follow the whole chunks'.
+    let c_rest = colcorr.get(16 * s16.len()..).unwrap_or(&[]);
+    for (x, &c) in s_tail.iter_mut().zip(c_rest) {
+        *x = x.wrapping_add(c);
+        (max, min) = (max.max(*x), min.min(*x));
+    }
+    (max, min)
+}
+
 /// One row's u16 probabilities as low and high bytes (`lo`, `hi`: the row's `k64` bytes of each
 /// plane, zero past the row); returns their exact sum (`Σ lo + 256·Σ hi`, each by `vpsadbw`:
 /// at most 65 535 · 255 < 2^31).
@@ -303,11 +348,12 @@ fn finish16(plan: &AttentionPlan<'_>, acc: &[i32; 16], offset: i32) -> [i8; 16] 
 // SAFETY: the `asm!` blocks rely on the configured tiles (the `# Safety` contract, stated by
 // the one caller) and on the lengths checked at the top.
 unsafe fn scores_tiles(qs: &[u8], kt: &[u8], scores: &mut [i32], lay: &Layout) {
-    let stride = 64 * lay.kb;
+    let row = lay.score_row();
+    let stride = 4 * row;
     // `tmm1` reads 16 rows of `4·dq ≤ 64` bytes at stride 64; each key block `dq` rows of 64
-    // bytes; each store 16 rows of 64 bytes at stride `64·kb`, the last ending at the buffer.
-    if qs.len() < 64 * ROWS || kt.len() < 64 * lay.kb * lay.dq || scores.len() < 16 * ROWS * lay.kb
-    {
+    // bytes; each store 16 rows of 64 bytes at stride `4·row` bytes (`row = 16·(kb + 1)`
+    // elements).
+    if qs.len() < 64 * ROWS || kt.len() < 64 * lay.kb * lay.dq || scores.len() < ROWS * row {
         return;
     }
     // SAFETY: 16 rows of at most 64 bytes at stride 64 inside `qs` (checked).
@@ -315,26 +361,42 @@ unsafe fn scores_tiles(qs: &[u8], kt: &[u8], scores: &mut [i32], lay: &Layout) {
         asm!("tileloadd tmm1, [{p} + {s}*1]", p = in(reg) qs.as_ptr(), s = in(reg) 64usize,
             options(nostack, readonly))
     };
-    for b in 0..lay.kb {
-        let (Some(bt), Some(dst)) = (kt.get(64 * lay.dq * b..), scores.get_mut(16 * b..)) else {
-            return;
-        };
-        // SAFETY: `dq` rows of 64 bytes from `64·dq·b` (inside `kt`: checked), and 16 rows of
-        // 64 bytes at stride `64·kb` from element `16b`: the last ends at `16·(15·kb + b + 1)
-        // ≤ 16·16·kb` elements (checked); tiles configured.
-        unsafe {
-            asm!(
-                "tilezero tmm0",
-                "tileloadd tmm2, [{b} + {s}*1]",
-                "tdpbssd tmm0, tmm1, tmm2",
-                "tilestored [{d} + {t}*1], tmm0",
-                b = in(reg) bt.as_ptr(),
-                s = in(reg) 64usize,
-                d = in(reg) dst.as_mut_ptr(),
-                t = in(reg) stride,
-                options(nostack)
-            )
-        };
+    // Three key blocks at a time on three accumulator / key-block pairs (see `Config::scores`).
+    macro_rules! block {
+        ($c:literal, $b:literal, $blk:expr) => {{
+            let blk = $blk;
+            let (Some(bt), Some(dst)) = (kt.get(64 * lay.dq * blk..), scores.get_mut(16 * blk..))
+            else {
+                return;
+            };
+            // SAFETY: `dq` rows of 64 bytes from `64·dq·blk` (inside `kt`: checked), and 16
+            // rows of 16 elements at stride `row` from element `16·blk`: the last ends at
+            // `15·row + 16·(blk + 1) ≤ 16·row` elements (blk < kb; checked); tiles configured.
+            unsafe {
+                asm!(
+                    concat!("tilezero ", $c),
+                    concat!("tileloadd ", $b, ", [{b} + {s}*1]"),
+                    concat!("tdpbssd ", $c, ", tmm1, ", $b),
+                    concat!("tilestored [{d} + {t}*1], ", $c),
+                    b = in(reg) bt.as_ptr(),
+                    s = in(reg) 64usize,
+                    d = in(reg) dst.as_mut_ptr(),
+                    t = in(reg) stride,
+                    options(nostack)
+                )
+            };
+        }};
+    }
+    let mut blk = 0;
+    while blk + 3 <= lay.kb {
+        block!("tmm0", "tmm2", blk);
+        block!("tmm3", "tmm6", blk + 1);
+        block!("tmm4", "tmm7", blk + 2);
+        blk += 3;
+    }
+    while blk < lay.kb {
+        block!("tmm0", "tmm2", blk);
+        blk += 1;
     }
 }
 
@@ -357,10 +419,11 @@ unsafe fn pv_tiles(
     let mut acc = [[0i32; 16]; ROWS];
     let chunks = lay.k64 / 64;
     let vrows = lay.k64 / 4;
-    // Planes: 16 rows of `k64` bytes; values: block `b`'s `k64/4` rows of 64 bytes; two
-    // stores of 16 rows of 64 bytes.
-    if lo.len() < ROWS * lay.k64
-        || hi.len() < ROWS * lay.k64
+    let pr = lay.plane_row();
+    // Planes: 16 rows of `k64` bytes at stride `pr`; values: block `b`'s `k64/4` rows of 64
+    // bytes; two stores of 16 rows of 64 bytes.
+    if lo.len() < ROWS * pr
+        || hi.len() < ROWS * pr
         || vt.len() < 64 * vrows * (b + 1)
         || sums.len() < 2 * 16 * ROWS
     {
@@ -376,7 +439,7 @@ unsafe fn pv_tiles(
         ) else {
             return acc;
         };
-        // SAFETY: rows m = 0..16 of 64 bytes at `64c + m·k64` inside each plane, and 16 rows of
+        // SAFETY: rows m = 0..16 of 64 bytes at `64c + m·pr` inside each plane, and 16 rows of
         // 64 bytes from row `vrows·b + 16c` of the values (all checked above); tiles configured.
         unsafe {
             asm!(
@@ -388,7 +451,7 @@ unsafe fn pv_tiles(
                 l = in(reg) l.as_ptr(),
                 h = in(reg) h.as_ptr(),
                 w = in(reg) w.as_ptr(),
-                s = in(reg) lay.k64,
+                s = in(reg) pr,
                 t = in(reg) 64usize,
                 options(nostack, readonly)
             )
@@ -417,4 +480,38 @@ unsafe fn pv_tiles(
         }
     }
     acc
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The corrected row and its range against the plain loop: every length from 1 to 70 (whole
+    /// 16-lane chunks and tails), the extremes where the row's maximum or minimum lies in the
+    /// tail, and wrapping corrections.
+    #[test]
+    fn corrections_and_range_equal_the_plain_loop() {
+        for n in 1..=70usize {
+            for (at_max, at_min) in [(0, n - 1), (n - 1, 0), (n / 2, n - 1)] {
+                let row: Vec<i32> = (0..n as i32).map(|j| (j * 7_919) % 1_001 - 500).collect();
+                let mut corr: Vec<i32> = (0..80).map(|j| (j * 31) % 97 - 48).collect();
+                corr[at_max] = i32::MAX - 600;
+                corr[at_min] = i32::MIN + 600;
+                let want: Vec<i32> = row
+                    .iter()
+                    .zip(&corr)
+                    .map(|(&x, &c)| x.wrapping_add(c))
+                    .collect();
+                let range = (
+                    *want.iter().max().unwrap_or(&0),
+                    *want.iter().min().unwrap_or(&0),
+                );
+                let mut got = row.clone();
+                // SAFETY: the module is compiled only where the build enables AVX-512 F.
+                let r = unsafe { add_corrections(&mut got, &corr) };
+                assert_eq!(got, want, "n {n}");
+                assert_eq!(r, range, "n {n}, max at {at_max}, min at {at_min}");
+            }
+        }
+    }
 }

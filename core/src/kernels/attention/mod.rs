@@ -112,17 +112,32 @@ impl AmxLayout {
     }
 
     /// 64-byte lines: `Kᵀ` (`kb·dq`), the per-key corrections (`kb`), V (`db·k64/4`), the
-    /// query staging (16), the scores (`16·kb`), the u16 probabilities (`16·kb/2`, rounded
-    /// up), the two byte planes (`2·16·k64/64`), two accumulator stores (32).
+    /// query staging (16), the scores (`16·(kb + 1)`), the u16 probabilities (half as many,
+    /// rounded up), the two byte planes (`2·16·(k64/64 + 1)`), two accumulator stores (32).
     pub(crate) const fn lines(&self) -> usize {
         self.kb * self.dq
             + self.kb
             + self.db * self.k64 / 4
             + AMX_ROWS
-            + AMX_ROWS * self.kb
-            + (AMX_ROWS * self.kb).div_ceil(2)
-            + 2 * AMX_ROWS * self.k64 / 64
+            + AMX_ROWS * (self.kb + 1)
+            + (AMX_ROWS * (self.kb + 1)).div_ceil(2)
+            + 2 * AMX_ROWS * (self.k64 / 64 + 1)
             + 2 * AMX_ROWS
+    }
+
+    /// i32 elements from one query row's scores to the next: the keys' 16-key blocks and one
+    /// spare block, so that the 16 rows a tile stores do not all fall in one L1 set (at 4096
+    /// keys, rows 16 KiB apart did: the stores were a fifth of the attention's samples).
+    #[cfg_attr(not(all(vnni512, not(feature = "single-rounding"))), allow(dead_code))]
+    pub(crate) const fn score_row(&self) -> usize {
+        16 * (self.kb + 1)
+    }
+
+    /// Bytes from one query row's probability bytes to the next (in each plane): the keys
+    /// rounded up to 64 and one spare line, for the same reason.
+    #[cfg_attr(not(all(vnni512, not(feature = "single-rounding"))), allow(dead_code))]
+    pub(crate) const fn plane_row(&self) -> usize {
+        self.k64 + 64
     }
 
     /// Scratch bytes of the buffers (from any alignment).

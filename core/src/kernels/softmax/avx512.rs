@@ -219,12 +219,48 @@ fn exponentials_lanes(x: &mut [i32], max: i32, threshold: i32, m: i32, r: i32) -
     (lane_sum(sums.1) << 16) + lane_sum(sums.0)
 }
 
+/// [`probabilities16`] for `e ≥ 0`, `scale ≥ 0` and `1 ≤ exponent ≤ 31`, in one rounding:
+/// with `t = scale·e` (i64, `0 ≤ t < 2^62`), SRDHM is `⌊(t + 2^30) / 2^31⌋` and the rounding
+/// divide of that non-negative value is `⌊(v + 2^(r−1)) / 2^r⌋`; since `⌊⌊a/b⌋ + n) / c⌋ =
+/// ⌊(a + n·b) / (b·c)⌋` for integers, the probability is `⌊(t + 2^30 + 2^(30+r)) / 2^(31+r)⌋`
+/// (below 2^31, so its low dword is the value): one add and one shift per i64 lane instead of
+/// SRDHM's and the divide's twenty-odd operations. Bit-identical to [`probabilities16`].
+#[inline]
+#[target_feature(enable = "avx512f")]
+fn probabilities16_positive(e: Lanes, scale: Lanes, nudge: Lanes, r: u32) -> [u16; 16] {
+    let count = _mm_cvtsi32_si128(31 + r as i32);
+    // Odd lanes: shifted by `r − 1` only, so the quotient lands in the high dword (the low
+    // dword, not blended in, holds the remainder's bits).
+    let count_odd = _mm_cvtsi32_si128(r as i32 - 1);
+    let even = _mm512_srl_epi64(_mm512_add_epi64(_mm512_mul_epu32(e, scale), nudge), count);
+    let odd = _mm512_mul_epu32(_mm512_srli_epi64::<32>(e), scale);
+    let odd = _mm512_srl_epi64(_mm512_add_epi64(odd, nudge), count_odd);
+    let p = _mm512_mask_blend_epi32(0xAAAA, even, odd);
+    store(_mm512_min_epi32(p, splat(65535))).map(|v| v as u16)
+}
+
 #[target_feature(enable = "avx512f")]
 fn probabilities_lanes(x: &[i32], out: &mut [u16], scale: i32, exponent: i32) {
     let (e16, e_tail) = x.as_chunks::<16>();
     let (o16, o_tail) = out.as_chunks_mut::<16>();
-    for (o, e) in o16.iter_mut().zip(e16) {
-        *o = probabilities16(load(*e), scale, exponent);
+    // Exponentials are ≥ 0 (Q0.31) and a row's reciprocal scale is positive; the one-rounding
+    // form needs that (checked per chunk: one mask test) and a right shift of at least one.
+    if scale >= 0 && (1..=31).contains(&exponent) {
+        let r = exponent as u32;
+        let scale_lanes = _mm512_set1_epi64(scale as i64);
+        let nudge = _mm512_set1_epi64((1i64 << 30) + (1i64 << (30 + r)));
+        for (o, e) in o16.iter_mut().zip(e16) {
+            let e = load(*e);
+            *o = if _mm512_cmplt_epi32_mask(e, _mm512_setzero_si512()) == 0 {
+                probabilities16_positive(e, scale_lanes, nudge, r)
+            } else {
+                probabilities16(e, scale, exponent)
+            };
+        }
+    } else {
+        for (o, e) in o16.iter_mut().zip(e16) {
+            *o = probabilities16(load(*e), scale, exponent);
+        }
     }
     let mut last = [0i32; 16];
     for (d, &e) in last.iter_mut().zip(e_tail) {
@@ -235,5 +271,61 @@ fn probabilities_lanes(x: &[i32], out: &mut [u16], scale: i32, exponent: i32) {
         .zip(&probabilities16(load(last), scale, exponent))
     {
         *o = p;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The one-rounding probabilities equal the two-rounding ones at the edges: exponentials
+    /// 0, 1, around 2^15, 2^30 and i32::MAX, scales 0, 1, 2^30 and i32::MAX, every exponent
+    /// 1..=31.
+    #[test]
+    fn one_rounding_probabilities_equal_srdhm_then_divide() {
+        if !std::arch::is_x86_feature_detected!("avx512f") {
+            return;
+        }
+        let es: [i32; 16] = [
+            0,
+            1,
+            2,
+            3,
+            32_767,
+            32_768,
+            65_535,
+            1 << 20,
+            (1 << 30) - 1,
+            1 << 30,
+            (1 << 30) + 1,
+            i32::MAX - 1,
+            i32::MAX,
+            1_518_500_250,
+            123_456_789,
+            7,
+        ];
+        for scale in [
+            0,
+            1,
+            2,
+            1 << 15,
+            (1 << 30) - 1,
+            1 << 30,
+            i32::MAX - 1,
+            i32::MAX,
+        ] {
+            for r in 1..=31u32 {
+                // SAFETY: AVX-512 F detected above; the functions compute on values only.
+                let (a, b) = unsafe {
+                    let scale_lanes = _mm512_set1_epi64(scale as i64);
+                    let nudge = _mm512_set1_epi64((1i64 << 30) + (1i64 << (30 + r)));
+                    (
+                        probabilities16(load(es), scale, r as i32),
+                        probabilities16_positive(load(es), scale_lanes, nudge, r),
+                    )
+                };
+                assert_eq!(a, b, "scale {scale}, exponent {r}");
+            }
+        }
     }
 }

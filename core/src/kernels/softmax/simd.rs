@@ -210,13 +210,40 @@ fn row_u16_in_place(
     table: Option<&mut ExpTable<'_>>,
 ) {
     let max = x.iter().copied().max().unwrap_or(0);
+    let min = x.iter().copied().min().unwrap_or(max);
+    row_u16_in_place_of(plan, x, out, table, (max, min));
+}
+
+/// One score row whose maximum and minimum the caller already has (`(max, min)`; the AMX
+/// attention takes them while it writes the row), in place, with the exponential table:
+/// [`eval_scores_in_place_with_table`] on one row, minus its two passes over the row. With
+/// a range that is not the row's the result is not the reference's (no read leaves the
+/// table: `exponentials_from_table` bounds every index).
+#[cfg_attr(not(all(vnni512, not(feature = "single-rounding"))), allow(dead_code))]
+pub(crate) fn score_row_in_place_with_table(
+    plan: &SoftmaxPlan,
+    table: Option<&mut ExpTable<'_>>,
+    x: &mut [i32],
+    out: &mut [u16],
+    range: (i32, i32),
+) {
+    row_u16_in_place_of(plan, x, out, table, range);
+}
+
+fn row_u16_in_place_of(
+    plan: &SoftmaxPlan,
+    x: &mut [i32],
+    out: &mut [u16],
+    table: Option<&mut ExpTable<'_>>,
+    (max, min): (i32, i32),
+) {
     // Lanes count where `s − max ≥ diff_min`, i.e. `s ≥ max + diff_min` (clamped: below
     // i32::MIN every score counts). On those lanes `s − max` is exact in i32 (|d| ≤ |diff_min|).
     let threshold = (max as i64 + plan.diff_min).max(i32::MIN as i64) as i32;
     let looked_up = table.and_then(|t| {
         // Every score is ≥ the row's minimum, so keeping `s ≥ max(min, threshold)` keeps the
         // same scores, and the table needs only `max − that + 1` entries.
-        let lowest = x.iter().copied().min().unwrap_or(max).max(threshold);
+        let lowest = min.max(threshold);
         let entries = t.reach(plan, (max as i64 - lowest as i64) as usize + 1);
         exponentials_from_table(x, max, lowest, entries)
     });
