@@ -151,9 +151,10 @@ XalignStatus xalign_output(void *h, uint32_t index, XalignTensor *out);
 XalignStatus xalign_invoke(void *h);
 
 /**
- * Switches on the core's AMX conv tile (Intel AMX-INT8: `kernels::conv::amx`) where this build
- * has it (AVX-512 VNNI builds) and the CPU reports AMX; returns 1 if it is on, 0 if not (the
- * AVX-512 VNNI or portable tile runs, with the same results).
+ * Switches on the core's AMX paths (Intel AMX-INT8: the conv tile `kernels::conv::amx`, and
+ * the deformable conv's and the attention's products) where this build has them (AVX-512 VNNI
+ * builds) and the CPU reports AMX; returns 1 if they are on, 0 if not (the AVX-512 VNNI or
+ * portable paths run, with the same results).
  *
  * # Safety
  * The process must hold the OS's permission for the AMX tile state (Linux:

@@ -287,9 +287,10 @@ pub unsafe extern "C" fn xalign_invoke(h: *mut core::ffi::c_void) -> XalignStatu
     }
 }
 
-/// Switches on the core's AMX conv tile (Intel AMX-INT8: `kernels::conv::amx`) where this build
-/// has it (AVX-512 VNNI builds) and the CPU reports AMX; returns 1 if it is on, 0 if not (the
-/// AVX-512 VNNI or portable tile runs, with the same results).
+/// Switches on the core's AMX paths (Intel AMX-INT8: the conv tile `kernels::conv::amx`, and
+/// the deformable conv's and the attention's products) where this build has them (AVX-512 VNNI
+/// builds) and the CPU reports AMX; returns 1 if they are on, 0 if not (the AVX-512 VNNI or
+/// portable paths run, with the same results).
 ///
 /// # Safety
 /// The process must hold the OS's permission for the AMX tile state (Linux:

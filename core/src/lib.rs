@@ -12,8 +12,9 @@
 //! `kernels/attention/vnni.rs`,
 //! with AVX-512 F `kernels/softmax/avx512.rs` and `kernels/elementwise/avx512.rs`, with AVX-512
 //! VBMI `kernels/concat/avx512.rs`, bit-identical as well; AVX-512 VNNI builds also carry
-//! `kernels/conv/amx.rs`, the conv tile on Intel AMX, off until the integrator switches it on
-//! ([`kernels::conv::amx::enable`], after the OS granted the tile state).
+//! `kernels/conv/depthwise512.rs` and the Intel AMX paths `kernels/conv/amx.rs`,
+//! `kernels/deform/amx.rs` and `kernels/attention/amx.rs`, off until the integrator switches
+//! them on ([`kernels::conv::amx::enable`], after the OS granted the tile state).
 #![cfg_attr(not(test), no_std)]
 // `unsafe` is denied everywhere except the `vnni.rs` files of `kernels/conv`, `kernels/deform`,
 // `kernels/voxel_pool`, `kernels/pillars` and `kernels/attention` (x86 vector loads, stores and
@@ -21,10 +22,11 @@
 // calls into `#[target_feature]` code), `kernels/softmax/avx512.rs` (the calls into
 // `#[target_feature]` code and the exponential table's bounded gather) and
 // `kernels/elementwise/avx512.rs` and `kernels/concat/avx512.rs` (the calls into
-// `#[target_feature]` code), `kernels/conv/amx.rs` (AMX tile instructions in `asm!`, and
-// the `unsafe fn` that switches them on) and one `asm!` `vpmuldq` in `kernels/avx512_util.rs`,
-// each block with a
-// `// SAFETY:` comment; the portable build has none.
+// `#[target_feature]` code), `kernels/conv/depthwise512.rs` (the call into its
+// `#[target_feature]` code), the three `amx.rs` files of `kernels/conv`, `kernels/deform` and
+// `kernels/attention` (AMX tile instructions in `asm!`, and the `unsafe fn` that switches them
+// on) and in `kernels/avx512_util.rs` one `asm!` `vpmuldq` and `load16`'s bounds-checked
+// vector load, each block with a `// SAFETY:` comment; the portable build has none.
 #![deny(unsafe_code)]
 #![warn(missing_docs)]
 

@@ -22,56 +22,25 @@
 
 use super::{AmxLayout as Layout, AttentionPlan, AMX_ROWS as ROWS};
 use crate::error::{Error, Result};
+use crate::kernels::conv::amx::{release, TileConfig};
 use crate::kernels::simd_util::{part, part_mut, take_scratch};
 use crate::kernels::softmax;
 use core::arch::asm;
 use core::arch::x86_64::__m512i;
 
-/// A 64-byte tile configuration (palette 1).
-#[repr(C, align(64))]
-struct Config([u8; 64]);
+/// The scores' tiles: accumulators `tmm0`, `tmm3`, `tmm4` (16 rows × 64 bytes), the queries
+/// `tmm1` (16 rows × `4·dq` bytes), key blocks `tmm2`, `tmm6`, `tmm7` (`dq` rows × 64 bytes):
+/// three independent chains (one made each block wait on the last one's store).
+fn scores_config(dq: usize) -> TileConfig {
+    let dq = dq.clamp(1, 16);
+    let (c, a, b) = ((16, 64), (16, 4 * dq), (dq, 64));
+    TileConfig::of([c, a, b, c, c, (16, 64), b, b])
+}
 
-impl Config {
-    /// Tile `t` of `shape[t] = (rows, bytes per row)`.
-    fn of(shape: [(usize, usize); 8]) -> Self {
-        let mut c = [0u8; 64];
-        c[0] = 1;
-        for (t, (rows, colsb)) in shape.into_iter().enumerate() {
-            // Bytes 16 + 2t, 17 + 2t: tile t's bytes per row (u16); byte 48 + t: its rows.
-            if let Some(b) = c.get_mut(16 + 2 * t..18 + 2 * t) {
-                b.copy_from_slice(&(colsb as u16).to_le_bytes());
-            }
-            if let Some(r) = c.get_mut(48 + t) {
-                *r = rows as u8;
-            }
-        }
-        Config(c)
-    }
-
-    /// The scores: accumulators `tmm0`, `tmm3`, `tmm4` (16 rows × 64 bytes), the queries `tmm1`
-    /// (16 rows × `4·dq` bytes), key blocks `tmm2`, `tmm6`, `tmm7` (`dq` rows × 64 bytes): three
-    /// independent chains (one left each block waiting on the last one's store).
-    fn scores(dq: usize) -> Self {
-        let dq = dq.clamp(1, 16);
-        let (c, a, b) = ((16, 64), (16, 4 * dq), (dq, 64));
-        Config::of([c, a, b, c, c, (16, 64), b, b])
-    }
-
-    /// `P·V`: accumulators `tmm3` (low bytes) and `tmm7` (high bytes), the planes' chunks
-    /// `tmm4`, `tmm5`, the values `tmm6`; all 16 rows × 64 bytes.
-    fn pv() -> Self {
-        Config::of([(16, 64); 8])
-    }
-
-    /// Loads this configuration.
-    ///
-    /// # Safety
-    /// The CPU has AMX and the OS granted the tile state (`conv::amx::enabled()`).
-    #[inline(always)]
-    // SAFETY: the contract above; the configuration is 64 readable bytes.
-    unsafe fn load(&self) {
-        unsafe { asm!("ldtilecfg [{}]", in(reg) self.0.as_ptr(), options(nostack, readonly)) };
-    }
+/// `P·V`'s tiles: accumulators `tmm3` (low bytes) and `tmm7` (high bytes), the planes' chunks
+/// `tmm4`, `tmm5`, the values `tmm6`; all 16 rows × 64 bytes.
+fn pv_config() -> TileConfig {
+    TileConfig::of([(16, 64); 8])
 }
 
 /// The whole call on AMX (`Ok(true)`), or `Ok(false)` (nothing written) where this path does not
@@ -134,7 +103,7 @@ pub(super) fn eval(
     };
     let width = (plan.heads * dh).max(1);
     let (zq, zv) = (plan.q.zero_point, plan.v.zero_point);
-    let (scores_cfg, pv_cfg) = (Config::scores(lay.dq), Config::pv());
+    let (scores_cfg, pv_cfg) = (scores_config(lay.dq), pv_config());
     // The work runs in a closure so that every exit, `?` included, reaches the `tilerelease`
     // below.
     #[allow(clippy::redundant_closure_call)]
@@ -176,7 +145,7 @@ pub(super) fn eval(
                 }
                 let mut psum = [0i32; ROWS];
                 let pr = lay.plane_row();
-                let (lo, hi) = planes.split_at_mut(ROWS * pr);
+                let (lo, hi) = planes.split_at_mut_checked(ROWS * pr).ok_or_else(err)?;
                 for (m, ps) in psum.iter_mut().enumerate().take(rows) {
                     let p = part(probs, m * kb16, n);
                     let (l, r) = (part_mut(lo, m * pr, lay.k64), part_mut(hi, m * pr, lay.k64));
@@ -204,7 +173,7 @@ pub(super) fn eval(
         Ok(())
     })();
     // SAFETY: as above; releases the tile state this call configured.
-    unsafe { asm!("tilerelease", options(nostack, nomem)) };
+    unsafe { release() };
     result.map(|()| true)
 }
 
@@ -343,7 +312,7 @@ fn finish16(plan: &AttentionPlan<'_>, acc: &[i32; 16], offset: i32) -> [i8; 16] 
 /// `scores[m·16·kb + 16b]`. Nothing runs where a buffer is shorter than the tiles read.
 ///
 /// # Safety
-/// The tiles are configured ([`Config`] for this layout).
+/// The tiles are configured ([`scores_config`] for this layout).
 #[target_feature(enable = "avx512f")]
 // SAFETY: the `asm!` blocks rely on the configured tiles (the `# Safety` contract, stated by
 // the one caller) and on the lengths checked at the top.
@@ -361,7 +330,7 @@ unsafe fn scores_tiles(qs: &[u8], kt: &[u8], scores: &mut [i32], lay: &Layout) {
         asm!("tileloadd tmm1, [{p} + {s}*1]", p = in(reg) qs.as_ptr(), s = in(reg) 64usize,
             options(nostack, readonly))
     };
-    // Three key blocks at a time on three accumulator / key-block pairs (see `Config::scores`).
+    // Three key blocks at a time on three accumulator / key-block pairs (see `scores_config`).
     macro_rules! block {
         ($c:literal, $b:literal, $blk:expr) => {{
             let blk = $blk;
@@ -405,7 +374,7 @@ unsafe fn scores_tiles(qs: &[u8], kt: &[u8], scores: &mut [i32], lay: &Layout) {
 /// `Σ lo·v + 256·Σ hi·v` (wrapping). Zeros where a buffer is shorter than the tiles read.
 ///
 /// # Safety
-/// The tiles are configured ([`Config`]).
+/// The tiles are configured ([`pv_config`]).
 #[target_feature(enable = "avx512f")]
 // SAFETY: as `scores_tiles`.
 unsafe fn pv_tiles(
@@ -457,7 +426,9 @@ unsafe fn pv_tiles(
             )
         };
     }
-    let (s_lo, s_hi) = sums.split_at_mut(16 * ROWS);
+    let Some((s_lo, s_hi)) = sums.split_at_mut_checked(16 * ROWS) else {
+        return acc;
+    };
     // SAFETY: each store writes 16 rows of 64 bytes at stride 64: 256 i32, inside `s_lo` and
     // `s_hi` (checked); tiles configured.
     unsafe {

@@ -43,9 +43,10 @@ pub(super) const PIXELS: usize = 16;
 /// VNNI tile against 106 on AMX; 24 channels (18 dwords) run 174 → 121 µs.
 const MIN_ROW_DWORDS: usize = 8;
 
-/// Turns the AMX path on where the CPU reports AMX-TILE and AMX-INT8 (CPUID leaf 7, EDX bits
-/// 24 and 25) and the OS has enabled their state in XCR0 (bits 17 and 18); returns whether it
-/// is on.
+/// Turns the AMX paths on (this conv tile, and the deformable conv's and the attention's
+/// products, `deform/amx.rs` and `attention/amx.rs`, which read the same switch) where the CPU
+/// reports AMX-TILE and AMX-INT8 (CPUID leaf 7, EDX bits 24 and 25) and the OS has enabled
+/// their state in XCR0 (bits 17 and 18); returns whether they are on.
 ///
 /// # Safety
 /// The caller must have obtained the OS's permission for this process to use the AMX tile data
@@ -89,34 +90,62 @@ fn cpu_has_amx() -> bool {
     xcr0 & (0b11 << 17) == 0b11 << 17
 }
 
-/// The 64-byte tile configuration (palette 1).
+/// A 64-byte AMX tile configuration (palette 1); the deformable conv's and the attention's AMX
+/// paths (`deform/amx.rs`, `attention/amx.rs`) use it too.
 #[repr(C, align(64))]
-struct Config([u8; 64]);
+pub(crate) struct TileConfig([u8; 64]);
 
-impl Config {
-    /// `tmm0..tmm5` 16 rows × 64 bytes; `tmm6` 16 rows × `4·rem` bytes and `tmm7` `rem` rows ×
-    /// 64 bytes (the partial chunk; full where `rem` is 0).
-    fn new(rem: usize) -> Self {
-        let rem = if rem == 0 { 16 } else { rem.min(16) };
+impl TileConfig {
+    /// Tile `t` of `shape[t] = (rows, bytes per row)` (each at most 16 and 64).
+    pub(crate) fn of(shape: [(usize, usize); 8]) -> Self {
         let mut c = [0u8; 64];
         c[0] = 1;
-        for t in 0..8 {
-            let (rows, colsb) = match t {
-                6 => (16, 4 * rem),
-                7 => (rem, 64),
-                _ => (16, 64),
-            };
+        for (t, (rows, colsb)) in shape.into_iter().enumerate() {
             // Bytes 16 + 2t, 17 + 2t: tile t's bytes per row (u16); byte 48 + t: its rows.
             if let Some(b) = c.get_mut(16 + 2 * t..18 + 2 * t) {
-                b.copy_from_slice(&(colsb as u16).to_le_bytes());
+                b.copy_from_slice(&(colsb.min(64) as u16).to_le_bytes());
             }
             if let Some(r) = c.get_mut(48 + t) {
-                *r = rows as u8;
+                *r = rows.min(16) as u8;
             }
         }
-        Config(c)
+        TileConfig(c)
+    }
+
+    /// This tile's: `tmm0..tmm5` 16 rows × 64 bytes; `tmm6` 16 rows × `4·rem` bytes and `tmm7`
+    /// `rem` rows × 64 bytes (the partial chunk; full where `rem` is 0).
+    fn conv(rem: usize) -> Self {
+        let rem = if rem == 0 { 16 } else { rem.min(16) };
+        let full = (16, 64);
+        TileConfig::of([full, full, full, full, full, full, (16, 4 * rem), (rem, 64)])
+    }
+
+    /// Loads this configuration (`ldtilecfg`; every tile zeroed).
+    ///
+    /// # Safety
+    /// The AMX paths are on ([`enabled`]: the CPU has AMX and the OS granted its state).
+    #[inline(always)]
+    // SAFETY: an `unsafe fn` for the contract above; the block relies on it, and the
+    // configuration is 64 readable bytes.
+    pub(crate) unsafe fn load(&self) {
+        unsafe { asm!("ldtilecfg [{}]", in(reg) self.0.as_ptr(), options(nostack, readonly)) };
     }
 }
+
+/// Releases the tile state a [`TileConfig::load`] configured (`tilerelease`).
+///
+/// # Safety
+/// As [`TileConfig::load`].
+#[inline(always)]
+// SAFETY: an `unsafe fn` for the contract above, on which the block relies.
+pub(crate) unsafe fn release() {
+    unsafe { asm!("tilerelease", options(nostack, nomem)) };
+}
+
+/// Sixteen i32 rows of one accumulator tile (pixel-major, 16 channels each), for its
+/// `tilestored`.
+#[repr(C, align(64))]
+pub(crate) struct Sums(pub(crate) [[i32; 16]; 16]);
 
 /// Output row (b, oy) through the AMX tile, reading patches from the row windows: segments of
 /// up to `WINDOW_PIXELS` output pixels (whole 16-pixel tiles, and an overlapping last tile
@@ -150,13 +179,13 @@ pub(super) fn window_row<T: ConvOut>(
     if a_end > win.len() || b_end > w.bytes().len() || r4 < MIN_ROW_DWORDS || os.w < PIXELS {
         return false;
     }
-    let config = Config::new(r4 % 16);
+    let config = TileConfig::conv(r4 % 16);
     // The accumulator tiles' stores, once per row (zeroed once: each tile's store overwrites
     // the blocks it reads back).
     let mut sums = [const { Sums([[0; 16]; PIXELS]) }; 4];
     // SAFETY: `enabled()` (checked by the caller) means the CPU has AMX and the OS granted its
-    // state; the configuration is 64 readable bytes.
-    unsafe { asm!("ldtilecfg [{}]", in(reg) config.0.as_ptr(), options(nostack, readonly)) };
+    // state.
+    unsafe { config.load() };
     window_tiles(
         plan,
         input,
@@ -169,13 +198,9 @@ pub(super) fn window_row<T: ConvOut>(
         },
     );
     // SAFETY: as above; releases the tile state this call configured.
-    unsafe { asm!("tilerelease", options(nostack, nomem)) };
+    unsafe { release() };
     true
 }
-
-/// Sixteen i32 rows of one accumulator tile (pixel-major, 16 channels each).
-#[repr(C, align(64))]
-struct Sums([[i32; 16]; PIXELS]);
 
 /// All output channels of the sixteen pixels from `ox0` (window-relative) into `out`, in passes
 /// of up to four blocks (`sums`: the accumulators' stores).

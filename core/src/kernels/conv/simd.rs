@@ -132,7 +132,8 @@ fn grouped<T: ConvOut>(
         } else {
             scratch
         };
-        if !super::vnni::prepare::<T>(&mut tables, plan, k, windows) {
+        let int8_out = T::TYPE == super::ConvOutput::I8;
+        if !super::vnni::prepare(&mut tables, plan, k, windows, int8_out) {
             return rows(plan, input, output, scratch, k_pad, None);
         }
         // Passes over the output channels: one, unless the VNNI broadcast tile's packed

@@ -225,14 +225,15 @@ impl<'s> Epilogue<'s> {
 /// `avx512_util::requantize_prepared`, whose exactness needs it).
 /// `windows`: the call may read the broadcast tile's patches from row windows (the caller has
 /// their scratch; see `simd::grouped`). The weights are packed for the broadcast tile only for
-/// int8 outputs (the tile it feeds writes int8), their first pass of output channels
-/// ([`next_pass`]).
+/// int8 outputs (`int8_out`: the tile it feeds writes int8), their first pass of output
+/// channels ([`next_pass`]).
 #[cfg_attr(not(vnni512), allow(unused_variables))]
-pub(super) fn prepare<T: ConvOut>(
+pub(super) fn prepare(
     e: &mut Epilogue,
     plan: &Conv2dPlan<'_>,
     k: usize,
     windows: bool,
+    int8_out: bool,
 ) -> bool {
     let n = plan.filter.n;
     if n > MAX_CHANNELS || (0..n).any(|c| plan.requant.channel(c).0 < 0) {
@@ -240,7 +241,7 @@ pub(super) fn prepare<T: ConvOut>(
     }
     let offset = plan.input_zero_point + 128;
     #[cfg(vnni512)]
-    if T::TYPE == super::ConvOutput::I8 {
+    if int8_out {
         e.packed.fill(plan, k, windows, 0);
     } else {
         e.packed.fill(plan, 0, false, 0);

@@ -22,6 +22,7 @@
 //! The sums leave through the portable path's epilogue (`simd::finish_x8`, `plan.finish`).
 
 use super::DeformPlan;
+use crate::kernels::conv::amx::{release, Sums, TileConfig};
 use crate::kernels::conv::vnni::packed;
 use crate::kernels::simd_util::{part_mut, take_scratch};
 use core::arch::asm;
@@ -34,31 +35,6 @@ const PIXELS: usize = super::AMX_PIXELS;
 fn k64(plan: &DeformPlan<'_>) -> usize {
     (plan.taps() * plan.filter.c).div_ceil(64) * 64
 }
-
-/// The 64-byte tile configuration (palette 1): all eight tiles 16 rows × 64 bytes.
-#[repr(C, align(64))]
-struct Config([u8; 64]);
-
-impl Config {
-    fn new() -> Self {
-        let mut c = [0u8; 64];
-        c[0] = 1;
-        for t in 0..8 {
-            // Bytes 16 + 2t, 17 + 2t: tile t's bytes per row (u16); byte 48 + t: its rows.
-            if let Some(b) = c.get_mut(16 + 2 * t..18 + 2 * t) {
-                b.copy_from_slice(&64u16.to_le_bytes());
-            }
-            if let Some(r) = c.get_mut(48 + t) {
-                *r = PIXELS as u8;
-            }
-        }
-        Config(c)
-    }
-}
-
-/// Sixteen i32 rows of one accumulator tile (pixel-major, 16 channels each).
-#[repr(C, align(64))]
-struct Sums([[i32; 16]; PIXELS]);
 
 /// The whole call on AMX where it may run (the switch is on, one group, more than sixteen
 /// output channels, the scratch holds `scratch_bytes + amx_bytes`); `false` (nothing
@@ -103,12 +79,15 @@ pub(super) fn eval(
         return false;
     };
     packed::pack_rows(plan.weights, k, k64 / 4, blocks, weights);
-    let (lo, hi) = planes.split_at_mut(PIXELS * k64);
+    let Some((lo, hi)) = planes.split_at_mut_checked(PIXELS * k64) else {
+        return false;
+    };
     let pixels = os.n * os.h * os.w;
-    let config = Config::new();
+    // All eight tiles 16 rows × 64 bytes.
+    let config = TileConfig::of([(PIXELS, 64); 8]);
     // SAFETY: `enabled()` means the CPU has AMX and the integrator obtained the OS's
-    // permission for the tile state (`conv::amx::enable`); the configuration is 64 bytes.
-    unsafe { asm!("ldtilecfg [{}]", in(reg) config.0.as_ptr(), options(nostack, readonly)) };
+    // permission for the tile state (`conv::amx::enable`).
+    unsafe { config.load() };
     let mut sums = [const { Sums([[0; 16]; PIXELS]) }; 4];
     for first in (0..pixels).step_by(PIXELS) {
         let count = PIXELS.min(pixels - first);
@@ -126,7 +105,7 @@ pub(super) fn eval(
         unsafe { tile(plan, planes, weights, sizes, pixels, output, &mut sums) };
     }
     // SAFETY: as above; releases the tile state this call configured.
-    unsafe { asm!("tilerelease", options(nostack, nomem)) };
+    unsafe { release() };
     true
 }
 
