@@ -128,6 +128,7 @@ impl TileConfig {
     // SAFETY: an `unsafe fn` for the contract above; the block relies on it, and the
     // configuration is 64 readable bytes.
     pub(crate) unsafe fn load(&self) {
+        // SAFETY: AMX is on (the contract); `ldtilecfg` reads the 64 bytes of `self`.
         unsafe { asm!("ldtilecfg [{}]", in(reg) self.0.as_ptr(), options(nostack, readonly)) };
     }
 }
@@ -139,6 +140,7 @@ impl TileConfig {
 #[inline(always)]
 // SAFETY: an `unsafe fn` for the contract above, on which the block relies.
 pub(crate) unsafe fn release() {
+    // SAFETY: AMX is on (the contract); `tilerelease` touches no memory.
     unsafe { asm!("tilerelease", options(nostack, nomem)) };
 }
 
