@@ -140,26 +140,16 @@ fn simd_equals_reference_and_f64_within_2_lsb() {
         .unwrap();
 }
 
-/// Coarse scales make the softmax's exponential table short enough to pay (the plan takes it),
-/// and Q and K within ±12 of their zero points keep the rows soft (score differences of a few
-/// units, so every look-up matters): the blocked path with the table, without it (its bytes
-/// left out), and the row path all equal the reference, at zero points −128 and 127 among
-/// random ones.
-#[test]
-fn blocked_with_exp_table_equals_reference() {
+/// Soft rows: coarse scales (the plan takes the exponential table) and Q and K within ±12 of
+/// their zero points (score differences of a few units, so every look-up matters); V random.
+fn soft_rows(
+    n: std::ops::RangeInclusive<usize>,
+    heads: std::ops::RangeInclusive<usize>,
+    dh: impl Strategy<Value = usize>,
+    zp: impl Strategy<Value = [i8; 3]>,
+) -> impl Strategy<Value = Case> {
     let near = |len: usize| prop::collection::vec(-12i32..=12, len);
-    let strat = (
-        56usize..=100,
-        1usize..=3,
-        1usize..=19,
-        (
-            any::<i8>(),
-            prop_oneof![Just(-128i8), Just(127), any::<i8>()],
-            any::<i8>(),
-        )
-            .prop_map(|(a, b, c)| [a, b, c]),
-        [0.3f32..0.9, 0.3f32..0.9, 0.01f32..0.1],
-    )
+    (n, heads, dh, zp, [0.3f32..0.9, 0.3f32..0.9, 0.01f32..0.1])
         .prop_flat_map(move |(n, heads, dh, zp, scale)| {
             let len = n * heads * dh;
             let v = prop::collection::vec(any::<i8>(), len);
@@ -181,7 +171,23 @@ fn blocked_with_exp_table_equals_reference() {
                 k: around(k, zp[1]),
                 v,
             }
-        });
+        })
+}
+
+/// Coarse scales make the softmax's exponential table short enough to pay (the plan takes it),
+/// and Q and K within ±12 of their zero points keep the rows soft (score differences of a few
+/// units, so every look-up matters): the blocked path with the table, without it (its bytes
+/// left out), and the row path all equal the reference, at zero points −128 and 127 among
+/// random ones.
+#[test]
+fn blocked_with_exp_table_equals_reference() {
+    let zp = (
+        any::<i8>(),
+        prop_oneof![Just(-128i8), Just(127), any::<i8>()],
+        any::<i8>(),
+    )
+        .prop_map(|(a, b, c)| [a, b, c]);
+    let strat = soft_rows(56..=100, 1..=3, 1usize..=19, zp);
     runner(40)
         .run(&strat, |c| {
             let pv = pv_multiplier(c.scale[2], c.scale[2] * 1.1).unwrap();
@@ -242,41 +248,10 @@ fn amx_path_equals_reference() {
     runner(100)
         .run(&case(), |c| check(&c, c.zp[2], c.scale[2] * 255.0 / 254.0))
         .unwrap();
-    let near = |len: usize| prop::collection::vec(-12i32..=12, len);
-    let strat = (
-        56usize..=150,
-        1usize..=2,
-        prop_oneof![1usize..=19, Just(31), Just(32), Just(64), Just(65)],
-        (
-            prop_oneof![Just(-128i8), Just(127), any::<i8>()],
-            prop_oneof![Just(-128i8), Just(127), any::<i8>()],
-            prop_oneof![Just(-128i8), Just(127), any::<i8>()],
-        )
-            .prop_map(|(a, b, c)| [a, b, c]),
-        [0.3f32..0.9, 0.3f32..0.9, 0.01f32..0.1],
-    )
-        .prop_flat_map(move |(n, heads, dh, zp, scale)| {
-            let len = n * heads * dh;
-            let v = prop::collection::vec(any::<i8>(), len);
-            (Just((n, heads, dh, zp, scale)), near(len), near(len), v)
-        })
-        .prop_map(|((n, heads, dh, zp, scale), q, k, v)| {
-            let around = |x: Vec<i32>, z: i8| -> Vec<i8> {
-                x.iter()
-                    .map(|&d| (z as i32 + d).clamp(-128, 127) as i8)
-                    .collect()
-            };
-            Case {
-                n,
-                heads,
-                dh,
-                zp: zp.map(|z| z as i32),
-                scale,
-                q: around(q, zp[0]),
-                k: around(k, zp[1]),
-                v,
-            }
-        });
+    let edge = || prop_oneof![Just(-128i8), Just(127), any::<i8>()];
+    let zp = (edge(), edge(), edge()).prop_map(|(a, b, c)| [a, b, c]);
+    let dh = prop_oneof![1usize..=19, Just(31), Just(32), Just(64), Just(65)];
+    let strat = soft_rows(56..=150, 1..=2, dh, zp);
     runner(40)
         .run(&strat, |c| check(&c, c.zp[0], c.scale[2] * 1.1))
         .unwrap();

@@ -92,15 +92,7 @@ pub(super) fn eval(
     let probs: &mut [u16] = bytemuck::cast_slice_mut(probs);
     let sums: &mut [i32] = bytemuck::cast_slice_mut(sums);
     // The exponential table after the buffers, as the blocked path takes it.
-    let table = match plan.exp_table {
-        0 => None,
-        len if len == plan.softmax.exp_table_len() => take_scratch::<i32>(rest, len),
-        _ => None,
-    };
-    let mut table = match table {
-        Some((t, _)) => Some(softmax::simd::ExpTable::new(&plan.softmax, t)?),
-        None => None,
-    };
+    let mut table = super::blocked::exp_table(plan, rest)?;
     let width = (plan.heads * dh).max(1);
     let (zq, zv) = (plan.q.zero_point, plan.v.zero_point);
     let (scores_cfg, pv_cfg) = (scores_config(lay.dq), pv_config());
@@ -109,7 +101,7 @@ pub(super) fn eval(
     #[allow(clippy::redundant_closure_call)]
     let result = (|| -> Result<()> {
         for h in 0..plan.heads {
-            let head = |rows, j| head_row(rows, width, h * dh, dh, j);
+            let head = |rows, j| super::blocked::head_row(rows, width, h * dh, dh, j);
             pack_keys(kt, colcorr, &lay, n, |j| head(k, j), zq);
             pack_values(vt, &lay, n, |j| head(v, j));
             for i0 in (0..n).step_by(ROWS) {
@@ -175,12 +167,6 @@ pub(super) fn eval(
     // SAFETY: as above; releases the tile state this call configured.
     unsafe { release() };
     result.map(|()| true)
-}
-
-/// Token `j`'s columns `at .. at + dh` (one head) in `width`-wide rows.
-#[inline(always)]
-fn head_row(rows: &[i8], width: usize, at: usize, dh: usize, j: usize) -> &[i8] {
-    part(rows, j * width + at, dh)
 }
 
 /// `Kᵀ` of one head as `B` tiles, raw: block `b`'s dword row `d` holds dims `4d .. 4d + 4` of

@@ -114,18 +114,8 @@ pub fn eval(
     let (scores, rest) = take_scratch::<[i32; 16]>(rest, ROWS * kb).ok_or_else(err)?;
     let (probs, rest) = take_scratch::<u32>(rest, ROWS * kb * 8).ok_or_else(err)?;
     let (qw, rest) = take_scratch::<u32>(rest, ROWS * dp).ok_or_else(err)?;
-    // The exponential table, where the plan asks for one and the scratch holds it (a model
-    // compiled before the table, or a caller giving only the blocked layout, runs without).
-    let table = match plan.exp_table {
-        0 => None,
-        len if len == plan.softmax.exp_table_len() => take_scratch::<i32>(rest, len),
-        _ => None,
-    };
     // Filled as the rows need it, once for all heads.
-    let mut table = match table {
-        Some((t, _)) => Some(softmax::simd::ExpTable::new(&plan.softmax, t)?),
-        None => None,
-    };
+    let mut table = exp_table(plan, rest)?;
     let (zq, zk, zv) = (plan.q.zero_point, plan.k.zero_point, plan.v.zero_point);
     let bias = 32_768i32;
 
@@ -173,9 +163,27 @@ pub fn eval(
     Ok(())
 }
 
+/// The exponential table from the front of `rest`, where the plan asks for one and `rest`
+/// holds it (a model compiled before the table, or a caller giving only a path's buffers, runs
+/// without); empty, to be filled as the rows need it. The blocked and the AMX paths' table.
+pub(super) fn exp_table<'t>(
+    plan: &AttentionPlan<'_>,
+    rest: &'t mut [u8],
+) -> Result<Option<softmax::simd::ExpTable<'t>>> {
+    let entries = match plan.exp_table {
+        0 => None,
+        len if len == plan.softmax.exp_table_len() => take_scratch::<i32>(rest, len),
+        _ => None,
+    };
+    match entries {
+        Some((t, _)) => Ok(Some(softmax::simd::ExpTable::new(&plan.softmax, t)?)),
+        None => Ok(None),
+    }
+}
+
 /// Token `j`'s columns `at .. at + dh` (one head) in `width`-wide rows.
 #[inline(always)]
-fn head_row(rows: &[i8], width: usize, at: usize, dh: usize, j: usize) -> &[i8] {
+pub(super) fn head_row(rows: &[i8], width: usize, at: usize, dh: usize, j: usize) -> &[i8] {
     part(rows, j * width + at, dh)
 }
 

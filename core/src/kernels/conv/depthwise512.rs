@@ -23,8 +23,8 @@ use core::arch::x86_64::*;
 /// Most channels the per-call tables (on the stack) hold.
 const MAX_CHANNELS: usize = 1024;
 
-/// Most taps (the tap list lives on the stack; `simd::MAX_DW_TAPS` too).
-const MAX_TAPS: usize = 64;
+/// Most taps (the tap list lives on the stack).
+const MAX_TAPS: usize = super::simd::MAX_DW_TAPS;
 
 /// The channel tables of one call: bias, multiplier and shift, as vectors of sixteen channels.
 /// (As i32 arrays read through `bytemuck::cast` of a copied chunk, every read went through two
@@ -117,7 +117,10 @@ fn pixels(plan: &Conv2dPlan<'_>, input: &[i8], output: &mut [i8], wt: &[i32], t:
                 let (taps_here, origin) = if inside {
                     (all_taps, is.offset(b, iy0 as usize, ix0 as usize, 0))
                 } else {
-                    (border_taps(plan, b, iy0, ix0, &mut tap_list), 0)
+                    (
+                        super::simd::in_bounds_taps(plan, b, (iy0, ix0), &mut tap_list),
+                        0,
+                    )
                 };
                 let out = part_mut(output, os.offset(b, oy, ox, 0), c);
                 let (o16, tail) = out.as_chunks_mut::<16>();
@@ -154,35 +157,6 @@ fn pixels(plan: &Conv2dPlan<'_>, input: &[i8], output: &mut [i8], wt: &[i32], t:
             }
         }
     }
-}
-
-/// The in-bounds taps of output pixel `(b, ·)` whose window starts at input `(iy0, ix0)`
-/// (possibly outside): `(tap index, the input pixel's first channel)`, in `list`.
-fn border_taps<'l>(
-    plan: &Conv2dPlan<'_>,
-    b: usize,
-    iy0: isize,
-    ix0: isize,
-    list: &'l mut [(usize, usize); MAX_TAPS],
-) -> &'l [(usize, usize)] {
-    let (is, fs, p) = (plan.input, plan.filter, plan.params);
-    let mut n_taps = 0;
-    for ky in 0..fs.h {
-        let iy = iy0 + (ky * p.dilation_h) as isize;
-        if iy < 0 || iy >= is.h as isize {
-            continue;
-        }
-        for kx in 0..fs.w {
-            let ix = ix0 + (kx * p.dilation_w) as isize;
-            if ix >= 0 && ix < is.w as isize {
-                if let Some(slot) = list.get_mut(n_taps) {
-                    *slot = (ky * fs.w + kx, is.offset(b, iy as usize, ix as usize, 0));
-                    n_taps += 1;
-                }
-            }
-        }
-    }
-    list.get(..n_taps).unwrap_or(&[])
 }
 
 /// Channels `co .. co + 16·B` of one pixel from its in-bounds taps (`(tap, input offset from

@@ -430,8 +430,37 @@ fn widen8_i16(x: &[i8; 8]) -> i16x8 {
     lo
 }
 
-/// Largest kernel the register-resident depthwise path takes (its tap list lives on the stack).
-const MAX_DW_TAPS: usize = 64;
+/// Largest kernel the register-resident depthwise paths take (their tap list lives on the
+/// stack).
+pub(super) const MAX_DW_TAPS: usize = 64;
+
+/// The in-bounds taps of the output pixel of batch `b` whose window starts at input `(iy0,
+/// ix0)` (possibly outside): `(tap index, the input pixel's first channel)`, in `list`.
+pub(super) fn in_bounds_taps<'l>(
+    plan: &Conv2dPlan<'_>,
+    b: usize,
+    (iy0, ix0): (isize, isize),
+    list: &'l mut [(usize, usize); MAX_DW_TAPS],
+) -> &'l [(usize, usize)] {
+    let (is, fs, p) = (plan.input, plan.filter, plan.params);
+    let mut n_taps = 0;
+    for ky in 0..fs.h {
+        let iy = iy0 + (ky * p.dilation_h) as isize;
+        if iy < 0 || iy >= is.h as isize {
+            continue;
+        }
+        for kx in 0..fs.w {
+            let ix = ix0 + (kx * p.dilation_w) as isize;
+            if ix >= 0 && ix < is.w as isize {
+                if let Some(slot) = list.get_mut(n_taps) {
+                    *slot = (ky * fs.w + kx, is.offset(b, iy as usize, ix as usize, 0));
+                    n_taps += 1;
+                }
+            }
+        }
+    }
+    list.get(..n_taps).unwrap_or(&[])
+}
 
 /// Depthwise with channel multiplier 1: eight channels stay in one register across all taps;
 /// `(x − zp)` and the weights are i16 (|x − zp| ≤ 255, |w| ≤ 128) and multiply with a widening
@@ -442,7 +471,7 @@ fn depthwise_m1(
     output: &mut [i8],
     scratch: &mut [u8],
 ) -> Result<()> {
-    let (is, fs, os, p) = (plan.input, plan.filter, plan.output, plan.params);
+    let (fs, os, p) = (plan.filter, plan.output, plan.params);
     let have = scratch.len();
     let taps = fs.h * fs.w;
     let c = fs.n;
@@ -466,23 +495,7 @@ fn depthwise_m1(
             let iy0 = (oy * p.stride_h) as isize - p.padding.top as isize;
             for ox in 0..os.w {
                 let ix0 = (ox * p.stride_w) as isize - p.padding.left as isize;
-                let mut n_taps = 0;
-                for ky in 0..fs.h {
-                    let iy = iy0 + (ky * p.dilation_h) as isize;
-                    if iy < 0 || iy >= is.h as isize {
-                        continue;
-                    }
-                    for kx in 0..fs.w {
-                        let ix = ix0 + (kx * p.dilation_w) as isize;
-                        if ix >= 0 && ix < is.w as isize {
-                            if let Some(slot) = tap_list.get_mut(n_taps) {
-                                *slot = (ky * fs.w + kx, is.offset(b, iy as usize, ix as usize, 0));
-                                n_taps += 1;
-                            }
-                        }
-                    }
-                }
-                let taps_here = tap_list.get(..n_taps).unwrap_or(&[]);
+                let taps_here = in_bounds_taps(plan, b, (iy0, ix0), &mut tap_list);
                 let out = part_mut(output, os.offset(b, oy, ox, 0), c);
                 let (o8, o_tail) = out.as_chunks_mut::<8>();
                 for (j, o) in o8.iter_mut().enumerate() {
