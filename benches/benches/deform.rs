@@ -1,7 +1,7 @@
 //! int8 modulated deformable convolution benches, `wide` path (and the reference on the small
 //! shape). Throughput in multiply-accumulates of the weighted sum (MAC/s). IDs:
 //! `deform/<shape>/<path>`. The AMX tile is on where the CPU and OS have it.
-//! `benches/peers/compare_deform.py` times ONNX Runtime's f32
+//! `benches/peers/compare_f32.py --bench deform --peer ort_deform.py` times ONNX Runtime's f32
 //! DeformConv on the same shapes in the same run.
 
 use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion, Throughput};

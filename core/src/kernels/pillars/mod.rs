@@ -83,11 +83,14 @@ impl PillarAxis {
         Ok(n as usize)
     }
 
-    /// Pillar index of `v`, if inside.
+    /// Pillar index of `v`, if inside: `floor(q)` for `q = (v − min) / step` when it is in
+    /// `0..n`. For an integer `n`, `0 ≤ floor(q) < n` exactly when `0 ≤ q < n` (NaN fails
+    /// both), and there the truncating cast is the floor, so no `floorf` call is needed (it
+    /// was a libm call per coordinate, two per point).
     #[inline]
     fn index(&self, v: f32, n: usize) -> Option<usize> {
-        let t = libm::floorf((v - self.min) / self.step);
-        (t >= 0.0 && t < n as f32).then_some(t as usize)
+        let q = (v - self.min) / self.step;
+        (q >= 0.0 && q < n as f32).then_some(q as usize)
     }
 }
 
