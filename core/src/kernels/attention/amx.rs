@@ -30,7 +30,8 @@ use core::arch::x86_64::__m512i;
 
 /// The scores' tiles: accumulators `tmm0`, `tmm3`, `tmm4` (16 rows × 64 bytes), the queries
 /// `tmm1` (16 rows × `4·dq` bytes), key blocks `tmm2`, `tmm6`, `tmm7` (`dq` rows × 64 bytes):
-/// three independent chains (one made each block wait on the last one's store).
+/// three independent chains (against one, the same time within the noise: 121 against
+/// 121–125 ms at 4096 tokens).
 fn scores_config(dq: usize) -> TileConfig {
     let dq = dq.clamp(1, 16);
     let (c, a, b) = ((16, 64), (16, 4 * dq), (dq, 64));
@@ -71,22 +72,22 @@ pub(super) fn eval(
     };
     let (lines, rest) = take_scratch::<__m512i>(scratch, lay.lines()).ok_or_else(err)?;
     let bytes: &mut [u8] = bytemuck::cast_slice_mut(lines);
-    let (kt, bytes) = bytes
-        .split_at_mut_checked(64 * lay.kb * lay.dq)
-        .ok_or_else(err)?;
-    let (colcorr, bytes) = bytes.split_at_mut_checked(64 * lay.kb).ok_or_else(err)?;
-    let (vt, bytes) = bytes
-        .split_at_mut_checked(16 * lay.db * lay.k64)
-        .ok_or_else(err)?;
-    let (qs, bytes) = bytes.split_at_mut_checked(64 * ROWS).ok_or_else(err)?;
-    let (scores, bytes) = bytes
-        .split_at_mut_checked(4 * ROWS * lay.score_row())
-        .ok_or_else(err)?;
-    let probs_len = 64 * (ROWS * (lay.kb + 1)).div_ceil(2);
-    let (probs, bytes) = bytes.split_at_mut_checked(probs_len).ok_or_else(err)?;
-    let (planes, sums) = bytes
-        .split_at_mut_checked(2 * ROWS * lay.plane_row())
-        .ok_or_else(err)?;
+    // The buffers, in `AmxLayout::parts`' order and sizes.
+    let [kt, colcorr, vt, qs, scores, probs, planes, sums] = {
+        let mut bytes = Some(bytes);
+        lay.parts().map(|len| {
+            let (part, rest) = bytes.take().unwrap_or_default().split_at_mut_checked(len)?;
+            bytes = Some(rest);
+            Some(part)
+        })
+    };
+    let (Some(kt), Some(colcorr), Some(vt), Some(qs)) = (kt, colcorr, vt, qs) else {
+        return Err(err());
+    };
+    let (Some(scores), Some(probs), Some(planes), Some(sums)) = (scores, probs, planes, sums)
+    else {
+        return Err(err());
+    };
     let colcorr: &mut [i32] = bytemuck::cast_slice_mut(colcorr);
     let scores: &mut [i32] = bytemuck::cast_slice_mut(scores);
     let probs: &mut [u16] = bytemuck::cast_slice_mut(probs);

@@ -111,23 +111,34 @@ impl AmxLayout {
         }
     }
 
-    /// 64-byte lines: `Kᵀ` (`kb·dq`), the per-key corrections (`kb`), V (`db·k64/4`), the
-    /// query staging (16), the scores (`16·(kb + 1)`), the u16 probabilities (half as many,
-    /// rounded up), the two byte planes (`2·16·(k64/64 + 1)`), two accumulator stores (32).
+    /// Bytes of each buffer, in the order the path cuts them from its scratch (each a whole
+    /// number of 64-byte lines): `Kᵀ` (`kb·dq` lines), the per-key corrections (`kb`), V
+    /// (`db·k64/4`), the query staging (16), the scores (`16·score_row/16` lines), the u16
+    /// probabilities (half as many, rounded up), the two byte planes (`2·16` rows of
+    /// `plane_row` bytes), two accumulator stores (32 lines).
+    pub(crate) const fn parts(&self) -> [usize; 8] {
+        [
+            64 * self.kb * self.dq,
+            64 * self.kb,
+            16 * self.db * self.k64,
+            64 * AMX_ROWS,
+            64 * AMX_ROWS * (self.kb + 1),
+            64 * (AMX_ROWS * (self.kb + 1)).div_ceil(2),
+            2 * AMX_ROWS * (self.k64 + 64),
+            2 * 64 * AMX_ROWS,
+        ]
+    }
+
+    /// 64-byte lines of all the buffers ([`AmxLayout::parts`]).
     pub(crate) const fn lines(&self) -> usize {
-        self.kb * self.dq
-            + self.kb
-            + self.db * self.k64 / 4
-            + AMX_ROWS
-            + AMX_ROWS * (self.kb + 1)
-            + (AMX_ROWS * (self.kb + 1)).div_ceil(2)
-            + 2 * AMX_ROWS * (self.k64 / 64 + 1)
-            + 2 * AMX_ROWS
+        let p = self.parts();
+        (p[0] + p[1] + p[2] + p[3] + p[4] + p[5] + p[6] + p[7]) / 64
     }
 
     /// i32 elements from one query row's scores to the next: the keys' 16-key blocks and one
     /// spare block, so that the 16 rows a tile stores do not all fall in one L1 set (at 4096
-    /// keys, rows 16 KiB apart did: the stores were a fifth of the attention's samples).
+    /// keys rows 16 KiB apart did; with the spare block and `plane_row`'s spare line the
+    /// 4096-token bench went from 127–131 to 121–122 ms).
     #[cfg_attr(not(all(vnni512, not(feature = "single-rounding"))), allow(dead_code))]
     pub(crate) const fn score_row(&self) -> usize {
         16 * (self.kb + 1)

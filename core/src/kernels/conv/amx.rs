@@ -144,6 +144,25 @@ pub(crate) unsafe fn release() {
     unsafe { asm!("tilerelease", options(nostack, nomem)) };
 }
 
+/// Zeroes the accumulator tiles `tmm0..tmm3` (the conv's and the deformable conv's passes).
+///
+/// # Safety
+/// As [`TileConfig::load`], with those tiles configured.
+#[inline(always)]
+// SAFETY: an `unsafe fn` for the contract above, on which the block relies.
+pub(crate) unsafe fn zero_accumulators() {
+    // SAFETY: the contract; `tilezero` touches no memory.
+    unsafe {
+        asm!(
+            "tilezero tmm0",
+            "tilezero tmm1",
+            "tilezero tmm2",
+            "tilezero tmm3",
+            options(nostack, nomem)
+        )
+    };
+}
+
 /// Sixteen i32 rows of one accumulator tile (pixel-major, 16 channels each), for its
 /// `tilestored`.
 #[repr(C, align(64))]
@@ -227,15 +246,7 @@ fn tile16<T: ConvOut>(
     while b0 < w.blocks() {
         let nb = (w.blocks() - b0).min(4);
         // SAFETY: tiles configured by `window_row`.
-        unsafe {
-            asm!(
-                "tilezero tmm0",
-                "tilezero tmm1",
-                "tilezero tmm2",
-                "tilezero tmm3",
-                options(nostack, nomem)
-            )
-        };
+        unsafe { zero_accumulators() };
         for ky in 0..fs.h {
             for t in 0..r4.div_ceil(16) {
                 let dwords = (r4 - 16 * t).min(16);

@@ -22,7 +22,7 @@
 //! The sums leave through the portable path's epilogue (`simd::finish_x8`, `plan.finish`).
 
 use super::DeformPlan;
-use crate::kernels::conv::amx::{release, Sums, TileConfig};
+use crate::kernels::conv::amx::{release, zero_accumulators, Sums, TileConfig};
 use crate::kernels::conv::vnni::packed;
 use crate::kernels::simd_util::{part_mut, take_scratch};
 use core::arch::asm;
@@ -165,15 +165,7 @@ unsafe fn tile(
     while b0 < blocks {
         let nb = (blocks - b0).min(2);
         // SAFETY: tiles configured (the contract).
-        unsafe {
-            asm!(
-                "tilezero tmm0",
-                "tilezero tmm1",
-                "tilezero tmm2",
-                "tilezero tmm3",
-                options(nostack, nomem)
-            )
-        };
+        unsafe { zero_accumulators() };
         for c in 0..chunks {
             let (Some(a_lo), Some(a_hi)) = (lo.get(64 * c..), hi.get(64 * c..)) else {
                 return false;

@@ -210,7 +210,11 @@ fn row_u16_in_place(
     table: Option<&mut ExpTable<'_>>,
 ) {
     let max = x.iter().copied().max().unwrap_or(0);
-    let min = x.iter().copied().min().unwrap_or(max);
+    // (Only the table's reach reads the minimum.)
+    let min = match table {
+        Some(_) => x.iter().copied().min().unwrap_or(max),
+        None => max,
+    };
     row_u16_in_place_of(plan, x, out, table, (max, min));
 }
 
