@@ -1,7 +1,10 @@
 //! Intel AMX form of the attention's two products (on only where `conv::amx::enable` turned the
 //! AMX paths on and the caller gave [`AttentionPlan::amx_bytes`] of scratch; heads of at most
-//! 64 dims). The softmax between them is the softmax kernel's fast path, row by row, as in the
-//! other paths. Bit-identical to [`super::reference`].
+//! 64 dims). The softmax between them is the softmax kernel's fast path in three steps per
+//! block: each row's exponentials and their exact sum (`softmax::simd::score_row_exponentials`),
+//! the sixteen rows' reciprocals at once (`softmax::avx512::reciprocals16`), and each row's
+//! probabilities straight into the byte planes `P·V` reads (`probability_planes`): the same
+//! numbers as the row softmax. Bit-identical to [`super::reference`].
 //!
 //! Sixteen query rows per block.
 //! - **Scores**: one `tdpbssd` (s8 × s8) of the block's raw queries (`A`: 16 rows × dh bytes)
@@ -28,20 +31,17 @@ use crate::kernels::softmax;
 use core::arch::asm;
 use core::arch::x86_64::__m512i;
 
-/// The scores' tiles: accumulators `tmm0`, `tmm3`, `tmm4` (16 rows × 64 bytes), the queries
-/// `tmm1` (16 rows × `4·dq` bytes), key blocks `tmm2`, `tmm6`, `tmm7` (`dq` rows × 64 bytes):
-/// three independent chains (against one, the same time within the noise: 121 against
-/// 121–125 ms at 4096 tokens).
-fn scores_config(dq: usize) -> TileConfig {
+/// The tiles of both products, configured once per call: the scores' accumulator `tmm0` (16
+/// rows × 64 bytes), the queries `tmm1` (16 rows × `4·dq` bytes) and a key block `tmm2` (`dq`
+/// rows × 64 bytes); `P·V`'s accumulators `tmm3` (low bytes) and `tmm4` (high bytes), the
+/// planes' chunks `tmm5`, `tmm6` and the values `tmm7`, all 16 rows × 64 bytes. (Two
+/// configurations, loaded in turn for each block of sixteen query rows, cost two `ldtilecfg`
+/// per block: a tenth of the 64-token bench's AMX samples. The scores' one accumulator chain
+/// ran as fast as three at 4096 tokens: 121 against 121–125 ms.)
+fn tiles_config(dq: usize) -> TileConfig {
     let dq = dq.clamp(1, 16);
-    let (c, a, b) = ((16, 64), (16, 4 * dq), (dq, 64));
-    TileConfig::of([c, a, b, c, c, (16, 64), b, b])
-}
-
-/// `P·V`'s tiles: accumulators `tmm3` (low bytes) and `tmm7` (high bytes), the planes' chunks
-/// `tmm4`, `tmm5`, the values `tmm6`; all 16 rows × 64 bytes.
-fn pv_config() -> TileConfig {
-    TileConfig::of([(16, 64); 8])
+    let full = (16, 64);
+    TileConfig::of([full, (16, 4 * dq), (dq, 64), full, full, full, full, full])
 }
 
 /// The whole call on AMX (`Ok(true)`), or `Ok(false)` (nothing written) where this path does not
@@ -73,7 +73,7 @@ pub(super) fn eval(
     let (lines, rest) = take_scratch::<__m512i>(scratch, lay.lines()).ok_or_else(err)?;
     let bytes: &mut [u8] = bytemuck::cast_slice_mut(lines);
     // The buffers, in `AmxLayout::parts`' order and sizes.
-    let [kt, colcorr, vt, qs, scores, probs, planes, sums] = {
+    let [kt, colcorr, vt, qs, scores, planes, sums] = {
         let mut bytes = Some(bytes);
         lay.parts().map(|len| {
             let (part, rest) = bytes.take().unwrap_or_default().split_at_mut_checked(len)?;
@@ -84,21 +84,23 @@ pub(super) fn eval(
     let (Some(kt), Some(colcorr), Some(vt), Some(qs)) = (kt, colcorr, vt, qs) else {
         return Err(err());
     };
-    let (Some(scores), Some(probs), Some(planes), Some(sums)) = (scores, probs, planes, sums)
-    else {
+    let (Some(scores), Some(planes), Some(sums)) = (scores, planes, sums) else {
         return Err(err());
     };
     let colcorr: &mut [i32] = bytemuck::cast_slice_mut(colcorr);
     let scores: &mut [i32] = bytemuck::cast_slice_mut(scores);
-    let probs: &mut [u16] = bytemuck::cast_slice_mut(probs);
     let sums: &mut [i32] = bytemuck::cast_slice_mut(sums);
     // The exponential table after the buffers, as the blocked path takes it.
     let mut table = super::blocked::exp_table(plan, rest)?;
     let width = (plan.heads * dh).max(1);
     let (zq, zv) = (plan.q.zero_point, plan.v.zero_point);
-    let (scores_cfg, pv_cfg) = (scores_config(lay.dq), pv_config());
+    let config = tiles_config(lay.dq);
     // The work runs in a closure so that every exit, `?` included, reaches the `tilerelease`
     // below.
+    // SAFETY: `enabled()` means the CPU has AMX and the integrator obtained the OS's permission
+    // for the tile state (`conv::amx::enable`); `scores_tiles` and `pv_tiles` use this
+    // configuration and check their buffers.
+    unsafe { config.load() };
     #[allow(clippy::redundant_closure_call)]
     let result = (|| -> Result<()> {
         for h in 0..plan.heads {
@@ -115,46 +117,43 @@ pub(super) fn eval(
                         }
                     }
                 }
-                // SAFETY: `enabled()` means the CPU has AMX and the integrator obtained the OS's
-                // permission for the tile state (`conv::amx::enable`); the configuration is
-                // the one `scores_tiles` uses, and it checks its buffers.
-                unsafe {
-                    scores_cfg.load();
-                    scores_tiles(qs, kt, scores, &lay)
-                };
+                // SAFETY: tiles configured above (`tiles_config`); `scores_tiles` checks its
+                // buffers.
+                unsafe { scores_tiles(qs, kt, scores, &lay) };
+                // Each row's exponentials in place of its scores and their exact sums, then
+                // the sixteen rows' reciprocals at once (rows past N: sum 0, never read).
                 let kb16 = lay.score_row();
-                for m in 0..rows {
+                let mut exact = [0i64; ROWS];
+                for (m, sum) in exact.iter_mut().enumerate().take(rows) {
                     let s = part_mut(scores, m * kb16, n);
-                    // SAFETY: as for `split` below.
+                    // SAFETY: this module is compiled only under `cfg(vnni512)`, which
+                    // core/build.rs sets only when the build enables avx512f and avx512bw.
                     let range = unsafe { add_corrections(s, colcorr) };
-                    let p = part_mut(probs, m * kb16, n);
-                    softmax::simd::score_row_in_place_with_table(
+                    *sum = softmax::simd::score_row_exponentials(
                         &plan.softmax,
                         table.as_mut(),
                         s,
-                        p,
                         range,
                     );
                 }
+                let (scale, bits) = softmax::avx512::reciprocals16(&exact);
                 let mut psum = [0i32; ROWS];
                 let pr = lay.plane_row();
                 let (lo, hi) = planes.split_at_mut_checked(ROWS * pr).ok_or_else(err)?;
                 for (m, ps) in psum.iter_mut().enumerate().take(rows) {
-                    let p = part(probs, m * kb16, n);
+                    let e = part(scores, m * kb16, n);
                     let (l, r) = (part_mut(lo, m * pr, lay.k64), part_mut(hi, m * pr, lay.k64));
-                    // SAFETY: this module is compiled only under `cfg(vnni512)`, which
-                    // core/build.rs sets only when the build enables avx512f and avx512bw.
-                    *ps = unsafe { split(p, l, r) };
+                    // The row softmax's output exponent (`row_u16_in_place_of`).
+                    let exponent = bits[m] + 31 - 16;
+                    *ps = softmax::avx512::probability_planes(e, scale[m], exponent, l, r);
                 }
-                // SAFETY: as for the scores, with `pv_tiles`' configuration.
-                unsafe { pv_cfg.load() };
                 for b in 0..lay.db {
-                    // SAFETY: as above; `pv_tiles` checks its buffers.
+                    // SAFETY: tiles configured above; `pv_tiles` checks its buffers.
                     let acc = unsafe { pv_tiles(lo, hi, vt, sums, &lay, b) };
                     for (m, (lanes, &ps)) in acc.iter().zip(&psum).enumerate().take(rows) {
                         let dims = (dh - (16 * b).min(dh)).min(16);
                         let dst = part_mut(out, (i0 + m) * width + h * dh + 16 * b, dims);
-                        // SAFETY: as for `split`.
+                        // SAFETY: as for `add_corrections`.
                         let y = unsafe { finish16(plan, lanes, zv.wrapping_mul(ps)) };
                         for (o, &y) in dst.iter_mut().zip(&y) {
                             *o = y;
@@ -237,43 +236,6 @@ fn add_corrections(s: &mut [i32], colcorr: &[i32]) -> (i32, i32) {
     (max, min)
 }
 
-/// One row's u16 probabilities as low and high bytes (`lo`, `hi`: the row's `k64` bytes of each
-/// plane, zero past the row); returns their exact sum (`Σ lo + 256·Σ hi`, each by `vpsadbw`:
-/// at most 65 535 · 255 < 2^31).
-#[target_feature(enable = "avx512f,avx512bw")]
-fn split(p: &[u16], lo: &mut [u8], hi: &mut [u8]) -> i32 {
-    use core::arch::x86_64::*;
-    lo.fill(0);
-    hi.fill(0);
-    let zero = _mm512_setzero_si512();
-    let (mut sum_lo, mut sum_hi) = (zero, zero);
-    let (p32, tail) = p.as_chunks::<32>();
-    let (lo32, _) = lo.as_chunks_mut::<32>();
-    let (hi32, _) = hi.as_chunks_mut::<32>();
-    for ((x, l), h) in p32.iter().zip(lo32).zip(hi32) {
-        let x: __m512i = bytemuck::cast(*x);
-        let (xl, xh) = (
-            _mm512_cvtepi16_epi8(x),
-            _mm512_cvtepi16_epi8(_mm512_srli_epi16::<8>(x)),
-        );
-        *l = bytemuck::cast(xl);
-        *h = bytemuck::cast(xh);
-        // Byte sums of the 32 bytes (zero-extended to 64 for `vpsadbw`).
-        let sad = |v: __m256i| _mm512_sad_epu8(_mm512_cvtepu8_epi16(v), zero);
-        sum_lo = _mm512_add_epi64(sum_lo, sad(xl));
-        sum_hi = _mm512_add_epi64(sum_hi, sad(xh));
-    }
-    let done = 32 * p32.len();
-    let mut sum = (_mm512_reduce_add_epi64(sum_lo) + 256 * _mm512_reduce_add_epi64(sum_hi)) as i32;
-    for (i, &x) in tail.iter().enumerate() {
-        if let (Some(l), Some(h)) = (lo.get_mut(done + i), hi.get_mut(done + i)) {
-            (*l, *h) = (x as u8, (x >> 8) as u8);
-        }
-        sum += x as i32;
-    }
-    sum
-}
-
 /// Sixteen `Σ p·v` sums minus `zv·Σ p` (`offset`), requantized by the plan's per-tensor
 /// multiplier (`avx512_util::requantize`, `plan.requant.apply` on sixteen lanes).
 #[target_feature(enable = "avx512f")]
@@ -299,7 +261,7 @@ fn finish16(plan: &AttentionPlan<'_>, acc: &[i32; 16], offset: i32) -> [i8; 16] 
 /// `scores[m·16·kb + 16b]`. Nothing runs where a buffer is shorter than the tiles read.
 ///
 /// # Safety
-/// The tiles are configured ([`scores_config`] for this layout).
+/// The tiles are configured ([`tiles_config`] for this layout).
 #[target_feature(enable = "avx512f")]
 // SAFETY: the `asm!` blocks rely on the configured tiles (the `# Safety` contract, stated by
 // the one caller) and on the lengths checked at the top.
@@ -317,42 +279,27 @@ unsafe fn scores_tiles(qs: &[u8], kt: &[u8], scores: &mut [i32], lay: &Layout) {
         asm!("tileloadd tmm1, [{p} + {s}*1]", p = in(reg) qs.as_ptr(), s = in(reg) 64usize,
             options(nostack, readonly))
     };
-    // Three key blocks at a time on three accumulator / key-block pairs (see `scores_config`).
-    macro_rules! block {
-        ($c:literal, $b:literal, $blk:expr) => {{
-            let blk = $blk;
-            let (Some(bt), Some(dst)) = (kt.get(64 * lay.dq * blk..), scores.get_mut(16 * blk..))
-            else {
-                return;
-            };
-            // SAFETY: `dq` rows of 64 bytes from `64·dq·blk` (inside `kt`: checked), and 16
-            // rows of 16 elements at stride `row` from element `16·blk`: the last ends at
-            // `15·row + 16·(blk + 1) ≤ 16·row` elements (blk < kb; checked); tiles configured.
-            unsafe {
-                asm!(
-                    concat!("tilezero ", $c),
-                    concat!("tileloadd ", $b, ", [{b} + {s}*1]"),
-                    concat!("tdpbssd ", $c, ", tmm1, ", $b),
-                    concat!("tilestored [{d} + {t}*1], ", $c),
-                    b = in(reg) bt.as_ptr(),
-                    s = in(reg) 64usize,
-                    d = in(reg) dst.as_mut_ptr(),
-                    t = in(reg) stride,
-                    options(nostack)
-                )
-            };
-        }};
-    }
-    let mut blk = 0;
-    while blk + 3 <= lay.kb {
-        block!("tmm0", "tmm2", blk);
-        block!("tmm3", "tmm6", blk + 1);
-        block!("tmm4", "tmm7", blk + 2);
-        blk += 3;
-    }
-    while blk < lay.kb {
-        block!("tmm0", "tmm2", blk);
-        blk += 1;
+    for blk in 0..lay.kb {
+        let (Some(bt), Some(dst)) = (kt.get(64 * lay.dq * blk..), scores.get_mut(16 * blk..))
+        else {
+            return;
+        };
+        // SAFETY: `dq` rows of 64 bytes from `64·dq·blk` (inside `kt`: checked), and 16 rows of
+        // 16 elements at stride `row` from element `16·blk`: the last ends at
+        // `15·row + 16·(blk + 1) ≤ 16·row` elements (blk < kb; checked); tiles configured.
+        unsafe {
+            asm!(
+                "tilezero tmm0",
+                "tileloadd tmm2, [{b} + {s}*1]",
+                "tdpbssd tmm0, tmm1, tmm2",
+                "tilestored [{d} + {t}*1], tmm0",
+                b = in(reg) bt.as_ptr(),
+                s = in(reg) 64usize,
+                d = in(reg) dst.as_mut_ptr(),
+                t = in(reg) stride,
+                options(nostack)
+            )
+        };
     }
 }
 
@@ -361,7 +308,7 @@ unsafe fn scores_tiles(qs: &[u8], kt: &[u8], scores: &mut [i32], lay: &Layout) {
 /// `Σ lo·v + 256·Σ hi·v` (wrapping). Zeros where a buffer is shorter than the tiles read.
 ///
 /// # Safety
-/// The tiles are configured ([`pv_config`]).
+/// The tiles are configured ([`tiles_config`]).
 #[target_feature(enable = "avx512f")]
 // SAFETY: as `scores_tiles`.
 unsafe fn pv_tiles(
@@ -386,7 +333,7 @@ unsafe fn pv_tiles(
         return acc;
     }
     // SAFETY: tiles configured.
-    unsafe { asm!("tilezero tmm3", "tilezero tmm7", options(nostack, nomem)) };
+    unsafe { asm!("tilezero tmm3", "tilezero tmm4", options(nostack, nomem)) };
     for c in 0..chunks {
         let (Some(l), Some(h), Some(w)) = (
             lo.get(64 * c..),
@@ -399,11 +346,11 @@ unsafe fn pv_tiles(
         // 64 bytes from row `vrows·b + 16c` of the values (all checked above); tiles configured.
         unsafe {
             asm!(
-                "tileloadd tmm4, [{l} + {s}*1]",
-                "tileloadd tmm5, [{h} + {s}*1]",
-                "tileloadd tmm6, [{w} + {t}*1]",
-                "tdpbusd tmm3, tmm4, tmm6",
-                "tdpbusd tmm7, tmm5, tmm6",
+                "tileloadd tmm5, [{l} + {s}*1]",
+                "tileloadd tmm6, [{h} + {s}*1]",
+                "tileloadd tmm7, [{w} + {t}*1]",
+                "tdpbusd tmm3, tmm5, tmm7",
+                "tdpbusd tmm4, tmm6, tmm7",
                 l = in(reg) l.as_ptr(),
                 h = in(reg) h.as_ptr(),
                 w = in(reg) w.as_ptr(),
@@ -421,7 +368,7 @@ unsafe fn pv_tiles(
     unsafe {
         asm!(
             "tilestored [{a} + {s}*1], tmm3",
-            "tilestored [{b} + {s}*1], tmm7",
+            "tilestored [{b} + {s}*1], tmm4",
             a = in(reg) s_lo.as_mut_ptr(),
             b = in(reg) s_hi.as_mut_ptr(),
             s = in(reg) 64usize,

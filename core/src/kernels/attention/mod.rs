@@ -113,17 +113,16 @@ impl AmxLayout {
 
     /// Bytes of each buffer, in the order the path cuts them from its scratch (each a whole
     /// number of 64-byte lines): `Kᵀ` (`kb·dq` lines), the per-key corrections (`kb`), V
-    /// (`db·k64/4`), the query staging (16), the scores (`16·score_row/16` lines), the u16
-    /// probabilities (half as many, rounded up), the two byte planes (`2·16` rows of
+    /// (`db·k64/4`), the query staging (16), the scores, in place of which the exponentials
+    /// go (`16·score_row/16` lines), the probabilities' two byte planes (`2·16` rows of
     /// `plane_row` bytes), two accumulator stores (32 lines).
-    pub(crate) const fn parts(&self) -> [usize; 8] {
+    pub(crate) const fn parts(&self) -> [usize; 7] {
         [
             64 * self.kb * self.dq,
             64 * self.kb,
             16 * self.db * self.k64,
             64 * AMX_ROWS,
             64 * AMX_ROWS * (self.kb + 1),
-            64 * (AMX_ROWS * (self.kb + 1)).div_ceil(2),
             2 * AMX_ROWS * (self.k64 + 64),
             2 * 64 * AMX_ROWS,
         ]
@@ -132,7 +131,7 @@ impl AmxLayout {
     /// 64-byte lines of all the buffers ([`AmxLayout::parts`]).
     pub(crate) const fn lines(&self) -> usize {
         let p = self.parts();
-        (p[0] + p[1] + p[2] + p[3] + p[4] + p[5] + p[6] + p[7]) / 64
+        (p[0] + p[1] + p[2] + p[3] + p[4] + p[5] + p[6]) / 64
     }
 
     /// i32 elements from one query row's scores to the next: the keys' 16-key blocks and one

@@ -103,9 +103,15 @@ fn accumulate(sums: (Lanes, Lanes), e: Lanes) -> (Lanes, Lanes) {
 #[inline]
 #[target_feature(enable = "avx512f")]
 fn probabilities16(e: Lanes, scale: i32, exponent: i32) -> [u16; 16] {
+    store(probability_lanes(e, scale, exponent)).map(|v| v as u16)
+}
+
+/// [`probabilities16`] as i32 lanes.
+#[inline]
+#[target_feature(enable = "avx512f")]
+fn probability_lanes(e: Lanes, scale: i32, exponent: i32) -> Lanes {
     let p = rdbp(srdhm(splat(scale), e), exponent);
-    let p = _mm512_min_epi32(_mm512_max_epi32(p, _mm512_setzero_si512()), splat(65535));
-    store(p).map(|v| v as u16)
+    _mm512_min_epi32(_mm512_max_epi32(p, _mm512_setzero_si512()), splat(65535))
 }
 
 /// [`exponentials_lanes`]: each score replaced by its exponential (0 where dropped), their exact
@@ -228,6 +234,13 @@ fn exponentials_lanes(x: &mut [i32], max: i32, threshold: i32, m: i32, r: i32) -
 #[inline]
 #[target_feature(enable = "avx512f")]
 fn probabilities16_positive(e: Lanes, scale: Lanes, nudge: Lanes, r: u32) -> [u16; 16] {
+    store(positive_probability_lanes(e, scale, nudge, r)).map(|v| v as u16)
+}
+
+/// [`probabilities16_positive`] as i32 lanes.
+#[inline]
+#[target_feature(enable = "avx512f")]
+fn positive_probability_lanes(e: Lanes, scale: Lanes, nudge: Lanes, r: u32) -> Lanes {
     let count = _mm_cvtsi32_si128(31 + r as i32);
     // Odd lanes: shifted by `r − 1` only, so the quotient lands in the high dword (the low
     // dword, not blended in, holds the remainder's bits).
@@ -236,7 +249,7 @@ fn probabilities16_positive(e: Lanes, scale: Lanes, nudge: Lanes, r: u32) -> [u1
     let odd = _mm512_mul_epu32(_mm512_srli_epi64::<32>(e), scale);
     let odd = _mm512_srl_epi64(_mm512_add_epi64(odd, nudge), count_odd);
     let p = _mm512_mask_blend_epi32(0xAAAA, even, odd);
-    store(_mm512_min_epi32(p, splat(65535))).map(|v| v as u16)
+    _mm512_min_epi32(p, splat(65535))
 }
 
 #[target_feature(enable = "avx512f")]
@@ -274,9 +287,235 @@ fn probabilities_lanes(x: &[i32], out: &mut [u16], scale: i32, exponent: i32) {
     }
 }
 
+/// `x·2^E` with saturation per lane (gemmlowp's `SaturatingRoundingMultiplyByPOT` for E > 0).
+#[inline]
+#[target_feature(enable = "avx512f")]
+fn saturating_shl<const E: u32>(x: Lanes) -> Lanes {
+    let threshold = (1i32 << (31 - E)) - 1;
+    let above = _mm512_cmpgt_epi32_mask(x, splat(threshold));
+    let below = _mm512_cmplt_epi32_mask(x, splat(-threshold - 1));
+    let r = _mm512_sllv_epi32(x, splat(E as i32));
+    let r = _mm512_mask_mov_epi32(r, above, splat(i32::MAX));
+    _mm512_mask_mov_epi32(r, below, splat(i32::MIN))
+}
+
+/// `fixed_math::one_over_one_plus_x_for_x_in_0_1` per lane (any i32, bit-identical): the same
+/// Newton–Raphson steps on sixteen lanes. `rounding_half_sum(a, i32::MAX)` is
+/// `(a + 2^31) / 2` for `a > i32::MIN` (a non-negative sum, so the division is the shift of its
+/// u32 form, `a ^ 2^31`) and −1 for `a = i32::MIN` (sum −1).
+#[inline]
+#[target_feature(enable = "avx512f")]
+fn one_over_one_plus_x16(a: Lanes) -> Lanes {
+    const C48_17: i32 = 1_515_870_810; // 48/17 in Q2.29
+    const CNEG32_17: i32 = -1_010_580_540; // −32/17 in Q2.29
+    const ONE_Q2: i32 = 1 << 29;
+    let half = _mm512_srli_epi32::<1>(_mm512_xor_si512(a, splat(i32::MIN)));
+    let half = _mm512_mask_mov_epi32(half, _mm512_cmpeq_epi32_mask(a, splat(i32::MIN)), splat(-1));
+    let mut x = _mm512_add_epi32(splat(C48_17), srdhm(half, splat(CNEG32_17)));
+    for _ in 0..3 {
+        let one_minus = _mm512_sub_epi32(splat(ONE_Q2), srdhm(half, x));
+        x = _mm512_add_epi32(x, saturating_shl::<2>(srdhm(x, one_minus)));
+    }
+    saturating_shl::<1>(x)
+}
+
+/// [`SoftmaxPlan::score_reciprocal`](super::SoftmaxPlan::score_reciprocal) of sixteen score
+/// rows' exact sums at once: `(scale, bits_over_unit)` per row, bit-identical. The
+/// normalization (a leading-zero count and two shifts per row) is scalar; the Newton–Raphson
+/// steps, a chain of ten rounding multiplies per row that the AMX attention paid one row at a
+/// time (a tenth of the 64-token bench), run on sixteen lanes.
+pub(crate) fn reciprocals16(sums: &[i64; 16]) -> ([i32; 16], [i32; 16]) {
+    let mut bits = [0i32; 16];
+    let shifted: [i32; 16] = core::array::from_fn(|l| {
+        // As `score_reciprocal`, then `fixed_math::get_reciprocal`.
+        let sum = sums[l].max(1);
+        let shift = (64 - sum.leading_zeros() as i32 - 31).max(0);
+        let x = (sum >> shift) as i32;
+        let headroom_plus_one = (x as u32).leading_zeros() as i32;
+        bits[l] = shift - headroom_plus_one;
+        ((x as u32) << headroom_plus_one).wrapping_sub(1u32 << 31) as i32
+    });
+    // SAFETY: AVX-512 F is enabled for the whole build (as in `exponentials_in_place`); the
+    // function computes on values only.
+    let scale = unsafe { store(one_over_one_plus_x16(load(shifted))) };
+    (scale, bits)
+}
+
+/// A row of exponentials (`e`, each ≥ 0 and 0 where dropped) into its u16 probabilities
+/// `RDBP(SRDHM(scale, e), exponent)` clamped to 0..=65535 (all 0 where `exponent > 31`, as
+/// the row softmax gives), written as their low bytes into `lo` and high bytes into `hi`
+/// (the first `e.len()` bytes of each; the rest of both zeroed), and the probabilities' exact
+/// sum returned. The probabilities the AMX attention had stored as u16 and split in a second
+/// pass; each vector's sixteen probabilities are now split where they are computed. The sum's
+/// lanes are at most 65 535 · 4 096 < 2^28.
+pub(crate) fn probability_planes(
+    e: &[i32],
+    scale: i32,
+    exponent: i32,
+    lo: &mut [u8],
+    hi: &mut [u8],
+) -> i32 {
+    lo.fill(0);
+    hi.fill(0);
+    if exponent > 31 {
+        return 0;
+    }
+    // SAFETY: as in `reciprocals16`.
+    unsafe { planes_lanes(e, scale, exponent, lo, hi) }
+}
+
+#[target_feature(enable = "avx512f")]
+fn planes_lanes(e: &[i32], scale: i32, exponent: i32, lo: &mut [u8], hi: &mut [u8]) -> i32 {
+    // The one-rounding form where it holds (see `probabilities_lanes`), else the two roundings.
+    let positive = scale >= 0 && (1..=31).contains(&exponent);
+    let r = exponent.clamp(1, 31) as u32;
+    let scale_lanes = _mm512_set1_epi64(scale as i64);
+    let nudge = _mm512_set1_epi64((1i64 << 30) + (1i64 << (30 + r)));
+    let sixteen = |e: Lanes| -> Lanes {
+        if positive && _mm512_cmplt_epi32_mask(e, _mm512_setzero_si512()) == 0 {
+            positive_probability_lanes(e, scale_lanes, nudge, r)
+        } else {
+            probability_lanes(e, scale, exponent)
+        }
+    };
+    let mut sum = _mm512_setzero_si512();
+    // The planes cut to the row, so that their chunks line up with its.
+    let n = e.len().min(lo.len()).min(hi.len());
+    let (lo, hi) = (&mut lo[..n], &mut hi[..n]);
+    let (e16, e_tail) = e.as_chunks::<16>();
+    let (lo16, lo_rest) = lo.as_chunks_mut::<16>();
+    let (hi16, hi_rest) = hi.as_chunks_mut::<16>();
+    for ((x, l), h) in e16.iter().zip(lo16.iter_mut()).zip(hi16.iter_mut()) {
+        let p = sixteen(load(*x));
+        sum = _mm512_add_epi32(sum, p);
+        *l = bytemuck::cast(_mm512_cvtepi32_epi8(p));
+        *h = bytemuck::cast(_mm512_cvtepi32_epi8(_mm512_srli_epi32::<8>(p)));
+    }
+    let mut total = _mm512_reduce_add_epi32(sum);
+    if !e_tail.is_empty() {
+        let mut last = [0i32; 16];
+        for (d, &x) in last.iter_mut().zip(e_tail) {
+            *d = x;
+        }
+        let p = store(sixteen(load(last)));
+        // The tail's bytes follow the whole chunks' (in `lo_rest`, `hi_rest`, where the planes
+        // reach).
+        for ((&p, l), h) in p
+            .iter()
+            .zip(lo_rest.iter_mut())
+            .zip(hi_rest.iter_mut())
+            .take(e_tail.len())
+        {
+            (*l, *h) = (p as u8, (p >> 8) as u8);
+            total += p;
+        }
+    }
+    total
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The planes and their sum equal the u16 probabilities split byte by byte: rows of 1 to
+    /// 70 exponentials (whole chunks and tails), exponentials at 0, 1, 2^30 and i32::MAX,
+    /// scales at 0, 1 and i32::MAX, exponents 1 to 33 (past 31: all zero), and the rest of
+    /// both planes zeroed.
+    #[test]
+    fn probability_planes_equal_split_probabilities() {
+        if !std::arch::is_x86_feature_detected!("avx512f") {
+            return;
+        }
+        let mut x = 0x2545_F491_4F6C_DD1Du64;
+        for n in 1..=70usize {
+            let e: Vec<i32> = (0..n)
+                .map(|j| {
+                    x ^= x << 13;
+                    x ^= x >> 7;
+                    x ^= x << 17;
+                    match j % 7 {
+                        0 => i32::MAX,
+                        1 => 0,
+                        2 => 1,
+                        3 => 1 << 30,
+                        _ => (x >> 33) as i32,
+                    }
+                })
+                .collect();
+            for scale in [0, 1, 1 << 29, 1_234_567_890, i32::MAX] {
+                for exponent in 1..=33 {
+                    let mut p = vec![0u16; n];
+                    if exponent <= 31 {
+                        probabilities(&e, &mut p, scale, exponent);
+                    }
+                    let (mut lo, mut hi) = (vec![0xA5u8; n + 9], vec![0x5Au8; n + 9]);
+                    let sum = probability_planes(&e, scale, exponent, &mut lo, &mut hi);
+                    let want_lo: Vec<u8> = p.iter().map(|&v| v as u8).chain([0; 9]).collect();
+                    let want_hi: Vec<u8> =
+                        p.iter().map(|&v| (v >> 8) as u8).chain([0; 9]).collect();
+                    let want_sum: i32 = p.iter().map(|&v| v as i32).sum();
+                    let at = format!("n {n}, scale {scale}, exponent {exponent}");
+                    assert_eq!((lo, hi, sum), (want_lo, want_hi, want_sum), "{at}");
+                }
+            }
+        }
+    }
+
+    /// The sixteen-lane reciprocals equal `score_reciprocal` row by row: sums at the edges of
+    /// each normalization (1, around 2^31, every power of two to 2^47, a row of 65 535 maxima)
+    /// and a spread of others; and the lanes' Newton–Raphson equals the scalar one for any
+    /// i32, the half sum's `i32::MIN` case and the shifts' saturation included.
+    #[test]
+    fn sixteen_reciprocals_equal_the_scalar_ones() {
+        if !std::arch::is_x86_feature_detected!("avx512f") {
+            return;
+        }
+        let mut sums: Vec<i64> = vec![i64::MIN, -1, 0, 1, 2, 3, (1 << 31) - 2, (1 << 31) - 1];
+        for b in 31..48 {
+            sums.extend([(1i64 << b) - 1, 1i64 << b, (1i64 << b) + 1]);
+        }
+        sums.push(65_535 * i32::MAX as i64);
+        let mut x = 0x9E37_79B9_7F4A_7C15u64;
+        for _ in 0..4_000 {
+            x ^= x << 13;
+            x ^= x >> 7;
+            x ^= x << 17;
+            sums.push((x >> (17 + x % 30)) as i64);
+        }
+        for chunk in sums.chunks(16) {
+            let mut lanes = [0i64; 16];
+            lanes[..chunk.len()].copy_from_slice(chunk);
+            let (scale, bits) = reciprocals16(&lanes);
+            for (l, &sum) in lanes.iter().enumerate() {
+                let want = crate::kernels::softmax::SoftmaxPlan::score_reciprocal(sum);
+                assert_eq!((scale[l], bits[l]), want, "sum {sum}");
+            }
+        }
+        let mut a: Vec<i32> = vec![i32::MIN, i32::MIN + 1, -1, 0, 1, (1 << 30) - 1, 1 << 30];
+        a.extend([
+            i32::MAX - 1,
+            i32::MAX,
+            -(1 << 30),
+            123_456_789,
+            -987_654_321,
+        ]);
+        for _ in 0..4_000 {
+            x ^= x << 13;
+            x ^= x >> 7;
+            x ^= x << 17;
+            a.push(x as i32);
+        }
+        for chunk in a.chunks(16) {
+            let mut lanes = [0i32; 16];
+            lanes[..chunk.len()].copy_from_slice(chunk);
+            // SAFETY: AVX-512 F detected above; the functions compute on values only.
+            let got = unsafe { store(one_over_one_plus_x16(load(lanes))) };
+            for (l, &v) in lanes.iter().enumerate() {
+                let want = crate::fixed_math::one_over_one_plus_x_for_x_in_0_1(v);
+                assert_eq!(got[l], want, "a {v}");
+            }
+        }
+    }
 
     /// The one-rounding probabilities equal the two-rounding ones at the edges: exponentials
     /// 0, 1, around 2^15, 2^30 and i32::MAX, scales 0, 1, 2^30 and i32::MAX, every exponent

@@ -24,7 +24,7 @@
 
 #[cfg(all(target_arch = "x86_64", target_feature = "avx512f"))]
 #[allow(unsafe_code)]
-mod avx512;
+pub(crate) mod avx512;
 pub mod reference;
 pub mod simd;
 

@@ -218,29 +218,19 @@ fn row_u16_in_place(
     row_u16_in_place_of(plan, x, out, table, (max, min));
 }
 
-/// One score row whose maximum and minimum the caller already has (`(max, min)`; the AMX
-/// attention takes them while it writes the row), in place, with the exponential table:
-/// [`eval_scores_in_place_with_table`] on one row, minus its two passes over the row. With
-/// a range that is not the row's the result is not the reference's (no read leaves the
-/// table: `exponentials_from_table` bounds every index).
-#[cfg_attr(not(all(vnni512, not(feature = "single-rounding"))), allow(dead_code))]
-pub(crate) fn score_row_in_place_with_table(
+/// The first half of a score row's softmax, for a row whose maximum and minimum the caller
+/// already has (`(max, min)`; the AMX attention takes them while it writes the row): each score
+/// replaced in place by its exponential (0 where dropped; looked up in `table` where it reaches,
+/// extended as needed), and their exact sum returned, from which
+/// [`SoftmaxPlan::score_reciprocal`] gives the row's reciprocal. With a range that is not the
+/// row's the result is not the reference's (no read leaves the table:
+/// `exponentials_from_table` bounds every index).
+pub(crate) fn score_row_exponentials(
     plan: &SoftmaxPlan,
     table: Option<&mut ExpTable<'_>>,
     x: &mut [i32],
-    out: &mut [u16],
-    range: (i32, i32),
-) {
-    row_u16_in_place_of(plan, x, out, table, range);
-}
-
-fn row_u16_in_place_of(
-    plan: &SoftmaxPlan,
-    x: &mut [i32],
-    out: &mut [u16],
-    table: Option<&mut ExpTable<'_>>,
     (max, min): (i32, i32),
-) {
+) -> i64 {
     // Lanes count where `s − max ≥ diff_min`, i.e. `s ≥ max + diff_min` (clamped: below
     // i32::MIN every score counts). On those lanes `s − max` is exact in i32 (|d| ≤ |diff_min|).
     let threshold = (max as i64 + plan.diff_min).max(i32::MIN as i64) as i32;
@@ -251,9 +241,19 @@ fn row_u16_in_place_of(
         let entries = t.reach(plan, (max as i64 - lowest as i64) as usize + 1);
         exponentials_from_table(x, max, lowest, entries)
     });
-    let exact = looked_up.unwrap_or_else(|| {
+    looked_up.unwrap_or_else(|| {
         exponentials_in_place(x, max, threshold, plan.multiplier, 31 - plan.shift)
-    });
+    })
+}
+
+fn row_u16_in_place_of(
+    plan: &SoftmaxPlan,
+    x: &mut [i32],
+    out: &mut [u16],
+    table: Option<&mut ExpTable<'_>>,
+    range: (i32, i32),
+) {
+    let exact = score_row_exponentials(plan, table, x, range);
     let (scale, bits) = SoftmaxPlan::score_reciprocal(exact);
     let exponent = bits + 31 - 16;
     if exponent > 31 {
