@@ -40,18 +40,27 @@ pub(crate) fn load16(t: &[i32], at: usize) -> Lanes {
 #[inline]
 #[target_feature(enable = "avx512f")]
 pub(crate) fn srdhm(a: Lanes, b: Lanes) -> Lanes {
+    let r = srdhm_unsaturated(a, b);
+    let min = splat(i32::MIN);
+    let both_min = _mm512_cmpeq_epi32_mask(a, min) & _mm512_cmpeq_epi32_mask(b, min);
+    _mm512_mask_mov_epi32(r, both_min, splat(i32::MAX))
+}
+
+/// [`srdhm`] without its saturating case: exact (the same value) for every pair of lanes but
+/// `a = b = i32::MIN`, which callers rule out (e.g. one operand bounded away from it); four
+/// vector operations fewer.
+#[inline]
+#[target_feature(enable = "avx512f")]
+pub(crate) fn srdhm_unsaturated(a: Lanes, b: Lanes) -> Lanes {
     let nudge = _mm512_set1_epi64(1 << 30);
     let even = _mm512_add_epi64(_mm512_mul_epi32(a, b), nudge);
     let odd = _mm512_mul_epi32(_mm512_srli_epi64::<32>(a), _mm512_srli_epi64::<32>(b));
     let odd = _mm512_add_epi64(odd, nudge);
-    let r = _mm512_mask_blend_epi32(
+    _mm512_mask_blend_epi32(
         0xAAAA,
         _mm512_srli_epi64::<31>(even),
         _mm512_slli_epi64::<1>(odd),
-    );
-    let min = splat(i32::MIN);
-    let both_min = _mm512_cmpeq_epi32_mask(a, min) & _mm512_cmpeq_epi32_mask(b, min);
-    _mm512_mask_mov_epi32(r, both_min, splat(i32::MAX))
+    )
 }
 
 /// gemmlowp's `RoundingDivideByPOT` per lane with one `exponent` (0..=31).

@@ -15,7 +15,7 @@
 //! enables AVX-512 F.
 
 use crate::fixed_math::{EXP_BARREL, EXP_MINUS_ONE_EIGHTH, ONE_THIRD};
-use crate::kernels::avx512_util::{rdbp, splat, srdhm, Lanes};
+use crate::kernels::avx512_util::{rdbp, splat, srdhm, srdhm_unsaturated, Lanes};
 use core::arch::x86_64::*;
 
 /// Lanes from an array.
@@ -33,16 +33,21 @@ fn store(v: Lanes) -> [i32; 16] {
 }
 
 /// exp on Q5.26 inputs ≤ 0, Q0.31 out: `fixed_math::exp_on_negative_values(·, 5)` per lane.
+/// `SPARSE`: a barrel stage no lane takes is skipped (one mask test and a branch per stage),
+/// for runs of nearby inputs — the exponential table's consecutive entries — whose lanes share
+/// their quarter bits; rows of scattered scores take every stage, branch-free.
 #[inline]
 #[target_feature(enable = "avx512f")]
-fn exp(a: Lanes) -> Lanes {
+fn exp<const SPARSE: bool>(a: Lanes) -> Lanes {
     let one_quarter = splat(1 << 24);
     let amq = _mm512_sub_epi32(_mm512_and_si512(a, splat((1 << 24) - 1)), one_quarter);
     // Rescale Q5 → Q0 (×32, cannot saturate on [−1/4, 0)), plus 1/8: the Taylor point.
     let x = _mm512_add_epi32(_mm512_slli_epi32::<5>(amq), splat(1 << 28));
-    let x2 = srdhm(x, x);
-    let x3 = srdhm(x2, x);
-    let x4 = srdhm(x2, x2);
+    // |x| ≤ 2^28, so no product here is SRDHM's one saturating case (both operands i32::MIN);
+    // the products by constants fold that test away by themselves.
+    let x2 = srdhm_unsaturated(x, x);
+    let x3 = srdhm_unsaturated(x2, x);
+    let x4 = srdhm_unsaturated(x2, x2);
     let inner = srdhm(_mm512_add_epi32(rdbp(x4, 2), x3), splat(ONE_THIRD));
     let poly = rdbp(_mm512_add_epi32(inner, x2), 1);
     let c = splat(EXP_MINUS_ONE_EIGHTH);
@@ -50,6 +55,9 @@ fn exp(a: Lanes) -> Lanes {
     let rem = _mm512_sub_epi32(amq, a);
     for (k, m) in EXP_BARREL {
         let bit_set = _mm512_test_epi32_mask(rem, splat(1 << (26 + k)));
+        if SPARSE && bit_set == 0 {
+            continue;
+        }
         r = _mm512_mask_mov_epi32(r, bit_set, srdhm(r, splat(m)));
     }
     let zero = _mm512_cmpeq_epi32_mask(a, _mm512_setzero_si512());
@@ -75,10 +83,17 @@ fn score_diff(d: Lanes, m: i32, r: i32) -> Lanes {
 /// `s ≥ threshold` and `live`, else 0.
 #[inline]
 #[target_feature(enable = "avx512f")]
-fn exp_of_scores(s: Lanes, live: u16, max: i32, threshold: i32, m: i32, r: i32) -> Lanes {
+fn exp_of_scores<const SPARSE: bool>(
+    s: Lanes,
+    live: u16,
+    max: i32,
+    threshold: i32,
+    m: i32,
+    r: i32,
+) -> Lanes {
     let keep = _mm512_mask_cmpge_epi32_mask(live, s, splat(threshold));
     let d = _mm512_maskz_sub_epi32(keep, s, splat(max));
-    _mm512_maskz_mov_epi32(keep, exp(score_diff(d, m, r)))
+    _mm512_maskz_mov_epi32(keep, exp::<SPARSE>(score_diff(d, m, r)))
 }
 
 /// Whether any of sixteen scores counts (`s ≥ threshold`).
@@ -120,7 +135,15 @@ fn probability_lanes(e: Lanes, scale: i32, exponent: i32) -> Lanes {
 pub fn exponentials_in_place(x: &mut [i32], max: i32, threshold: i32, m: i32, r: i32) -> i64 {
     // SAFETY: the module is compiled only with `target_feature = "avx512f"` enabled for the
     // whole build, so the CPU it runs on has AVX-512 F; the function only computes on values.
-    unsafe { exponentials_lanes(x, max, threshold, m, r) }
+    unsafe { exponentials_lanes::<false>(x, max, threshold, m, r) }
+}
+
+/// [`exponentials_in_place`] for runs of consecutive differences (the exponential table's
+/// entries, `simd::ExpTable::reach`): the same values, with `exp`'s barrel stages skipped where
+/// no lane of a vector takes them.
+pub fn exponentials_of_run(x: &mut [i32], max: i32, threshold: i32, m: i32, r: i32) -> i64 {
+    // SAFETY: as in `exponentials_in_place`.
+    unsafe { exponentials_lanes::<true>(x, max, threshold, m, r) }
 }
 
 /// The u16 probabilities of a row of exponentials ([`probabilities_lanes`]).
@@ -194,7 +217,13 @@ fn table_lanes(x: &mut [i32], max: i32, threshold: i32, table: &[i32]) -> i64 {
 }
 
 #[target_feature(enable = "avx512f")]
-fn exponentials_lanes(x: &mut [i32], max: i32, threshold: i32, m: i32, r: i32) -> i64 {
+fn exponentials_lanes<const SPARSE: bool>(
+    x: &mut [i32],
+    max: i32,
+    threshold: i32,
+    m: i32,
+    r: i32,
+) -> i64 {
     let (x16, x_tail) = x.as_chunks_mut::<16>();
     let zero = _mm512_setzero_si512();
     let mut sums = (zero, zero);
@@ -205,7 +234,7 @@ fn exponentials_lanes(x: &mut [i32], max: i32, threshold: i32, m: i32, r: i32) -
             *c = [0; 16];
             continue;
         }
-        let e = exp_of_scores(s, u16::MAX, max, threshold, m, r);
+        let e = exp_of_scores::<SPARSE>(s, u16::MAX, max, threshold, m, r);
         sums = accumulate(sums, e);
         *c = store(e);
     }
@@ -215,7 +244,7 @@ fn exponentials_lanes(x: &mut [i32], max: i32, threshold: i32, m: i32, r: i32) -
             *d = s;
         }
         let live = (1u16 << x_tail.len().min(15)) - 1;
-        let e = exp_of_scores(load(last), live, max, threshold, m, r);
+        let e = exp_of_scores::<SPARSE>(load(last), live, max, threshold, m, r);
         sums = accumulate(sums, e);
         for (d, &e) in x_tail.iter_mut().zip(&store(e)) {
             *d = e;

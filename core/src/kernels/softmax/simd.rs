@@ -304,7 +304,7 @@ impl<'t> ExpTable<'t> {
                 // differences are `−i`. The sum is not needed (its lane sums may wrap for
                 // long runs: harmless).
                 let threshold = plan.diff_min as i32;
-                exponentials_in_place(new, 0, threshold, plan.multiplier, 31 - plan.shift);
+                exponentials_of_run(new, 0, threshold, plan.multiplier, 31 - plan.shift);
                 self.filled = to;
             }
         }
@@ -408,7 +408,13 @@ fn exponentials_in_place(x: &mut [i32], max: i32, threshold: i32, m: i32, r: i32
 }
 
 #[cfg(all(target_arch = "x86_64", target_feature = "avx512f"))]
-use super::avx512::exponentials_in_place;
+use super::avx512::{exponentials_in_place, exponentials_of_run};
+
+/// The exponential table's runs of consecutive differences (portable lanes: as any row).
+#[cfg(not(all(target_arch = "x86_64", target_feature = "avx512f")))]
+fn exponentials_of_run(x: &mut [i32], max: i32, threshold: i32, m: i32, r: i32) -> i64 {
+    exponentials_in_place(x, max, threshold, m, r)
+}
 
 /// The u16 probabilities of a row of exponentials.
 #[cfg(not(all(target_arch = "x86_64", target_feature = "avx512f")))]
