@@ -911,38 +911,45 @@ pub(crate) mod packed {
     }
 
     impl Layout {
-        /// Writes the packed bytes into `dst` (`blocks·k4·64` of them) with `set`: zeros, then
-        /// each weight (the stack buffer is `MaybeUninit`, the caller's scratch plain bytes).
+        /// Writes the packed bytes into `dst` (`blocks·k4·64` of them) with `set` (the stack
+        /// buffer is `MaybeUninit`, the caller's scratch plain bytes), one 64-byte line — one
+        /// dword of sixteen channels — at a time: each channel's dword read as one `u32` where
+        /// its four bytes are weights (zeros past its kernel row, its `k`, or the plan's
+        /// channels). Every byte of those lines is written once. (Byte by byte after zeroing the whole
+        /// buffer, the packing was 3 % of the shipped model's samples: it runs every call.)
         fn pack<E>(&self, weights: &[i8], dst: &mut [E], set: impl Fn(&mut E, u8)) {
-            for b in dst.iter_mut() {
-                set(b, 0);
-            }
-            let (k4, row) = (self.k4, self.row);
-            let row_bytes = 4 * row.div_ceil(4);
-            let rows = weights.chunks_exact(self.k.max(1)).enumerate();
-            let first = self.first;
-            for (co, weights) in rows.skip(16 * first).take(16 * self.blocks) {
-                // Channel `co`'s lane: dword `d` of its row at `((co/16 − first)·k4 + d)·64 +
-                // (co%16)·4`.
-                let lane = (co / 16 - first) * k4 * 64 + (co % 16) * 4;
-                let mut put = |d: usize, bytes: &[i8]| {
-                    if let Some(out) = dst.get_mut(lane + 64 * d..) {
-                        for (o, &x) in out.iter_mut().zip(bytes) {
-                            set(o, x as u8);
-                        }
-                    }
-                };
-                if self.rows_padded {
-                    // Each kernel row starts a dword (`row_bytes` apart; zeros in the padding).
-                    for (ky, kernel_row) in weights.chunks(row.max(1)).enumerate() {
-                        for (d, bytes) in kernel_row.chunks(4).enumerate() {
-                            put(ky * row_bytes / 4 + d, bytes);
-                        }
-                    }
+            let (k, k4, row) = (self.k, self.k4.max(1), self.row.max(1));
+            // Dwords per kernel row where each row starts a dword.
+            let per_row = row.div_ceil(4);
+            // (`dst` is `blocks·k4` lines: the callers cut it so.)
+            for (i, line) in dst.chunks_mut(64).take(self.blocks * k4).enumerate() {
+                let (b, d) = (i / k4, i % k4);
+                // Dword `d`'s bytes `start .. end` of a channel's `k` weights (empty past them).
+                let (start, end) = if self.rows_padded {
+                    let (ky, dd) = (d / per_row, d % per_row);
+                    (ky * row + 4 * dd, ky * row + (4 * dd + 4).min(row))
                 } else {
-                    for (d, bytes) in weights.chunks(4).enumerate() {
-                        put(d, bytes);
-                    }
+                    (4 * d, 4 * d + 4)
+                };
+                let end = end.min(k).max(start);
+                let mut dwords = [0u32; 16];
+                for (lane, dw) in dwords.iter_mut().enumerate() {
+                    let co = 16 * (self.first + b) + lane;
+                    let at = co * k;
+                    *dw = match weights.get(at + start..at + end) {
+                        Some(&[a, b, c, e]) => {
+                            u32::from_le_bytes([a as u8, b as u8, c as u8, e as u8])
+                        }
+                        Some(part) => part
+                            .iter()
+                            .rev()
+                            .fold(0u32, |v, &x| (v << 8) | x as u8 as u32),
+                        None => 0,
+                    };
+                }
+                let bytes: [u8; 64] = bytemuck::cast(dwords.map(u32::to_le));
+                for (o, &x) in line.iter_mut().zip(&bytes) {
+                    set(o, x);
                 }
             }
         }
