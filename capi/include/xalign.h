@@ -11,7 +11,7 @@
 /**
  * Bytes of the arena the handle occupies (before the model's plan).
  */
-#define XALIGN_HANDLE_BYTES 256
+#define XALIGN_HANDLE_BYTES 512
 
 /**
  * Result codes (0 = success).
@@ -108,6 +108,17 @@ extern "C" {
  * `model` must be null or point to `model_len` readable bytes.
  */
 uintptr_t xalign_arena_needed(const uint8_t *model, uintptr_t model_len);
+
+/**
+ * [`xalign_arena_needed`] plus the optional bytes that keep each attention node's exponential
+ * table across invokes (`Interpreter::table_bytes`: faster invokes after the first, the same
+ * outputs), or 0 if the model does not parse. `xalign_init` uses the tables wherever the arena
+ * it is given has the room.
+ *
+ * # Safety
+ * `model` must be null or point to `model_len` readable bytes.
+ */
+uintptr_t xalign_arena_with_tables(const uint8_t *model, uintptr_t model_len);
 
 /**
  * Parses and validates `model`, and binds it to `arena`. On success `*out` is the handle

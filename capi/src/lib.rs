@@ -36,7 +36,7 @@ pub enum XalignStatus {
 }
 
 /// Bytes of the arena the handle occupies (before the model's plan).
-pub const XALIGN_HANDLE_BYTES: usize = 256;
+pub const XALIGN_HANDLE_BYTES: usize = 512;
 
 /// A tensor as C sees it.
 #[repr(C)]
@@ -104,6 +104,24 @@ pub unsafe extern "C" fn xalign_arena_needed(model: *const u8, model_len: usize)
         return 0;
     };
     Model::parse(m).map_or(0, |m| m.arena_bytes() + XALIGN_HANDLE_BYTES)
+}
+
+/// [`xalign_arena_needed`] plus the optional bytes that keep each attention node's exponential
+/// table across invokes (`Interpreter::table_bytes`: faster invokes after the first, the same
+/// outputs), or 0 if the model does not parse. `xalign_init` uses the tables wherever the arena
+/// it is given has the room.
+///
+/// # Safety
+/// `model` must be null or point to `model_len` readable bytes.
+#[no_mangle]
+pub unsafe extern "C" fn xalign_arena_with_tables(model: *const u8, model_len: usize) -> usize {
+    // SAFETY: forwarded from the caller's contract.
+    let Ok(m) = (unsafe { bytes(model, model_len) }) else {
+        return 0;
+    };
+    Model::parse(m).map_or(0, |m| {
+        m.arena_bytes() + Interpreter::table_bytes(&m) + XALIGN_HANDLE_BYTES
+    })
 }
 
 /// Parses and validates `model`, and binds it to `arena`. On success `*out` is the handle

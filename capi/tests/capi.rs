@@ -30,6 +30,11 @@ fn c_abi_runs_a_model_like_the_rust_api() {
     let needed = unsafe { xalign_arena_needed(mp, ml) };
     let model_arena = Model::parse(m.as_slice()).unwrap().arena_bytes();
     assert_eq!(needed, model_arena + XALIGN_HANDLE_BYTES);
+    // No attention node: no table bytes; and no model, no size.
+    let parsed = Model::parse(m.as_slice()).unwrap();
+    assert_eq!(unsafe { xalign_arena_with_tables(mp, ml) }, needed);
+    assert_eq!(Interpreter::table_bytes(&parsed), 0);
+    assert_eq!(unsafe { xalign_arena_with_tables(std::ptr::null(), 0) }, 0);
     // Too small: the status and the size needed.
     let mut small = AlignedBytes::zeroed(needed - 16);
     let mut h = std::ptr::null_mut();

@@ -108,6 +108,12 @@ impl<'m, 'a> Int8Runner<'m, 'a> {
         Ok(())
     }
 
+    /// How many attention nodes keep a persistent exponential table in this arena
+    /// (`Interpreter::tables_kept`).
+    pub fn tables_kept(&self) -> usize {
+        self.interp.tables_kept()
+    }
+
     /// Runs one frame. `noise` adds σ·N(0, 1) to the normalized images; `dropped` cameras
     /// deliver nothing (all-zero normalized images).
     pub fn run(
@@ -378,14 +384,22 @@ pub fn bev_picture(
     (width, cells, img)
 }
 
-/// Loads a whole-model `.xam`: `(model bytes, arena)` owned and aligned.
+/// Loads a whole-model `.xam`: `(model bytes, arena bytes)`, the bytes owned and aligned. The
+/// arena also holds the persistent exponential tables of the attention nodes
+/// (`Interpreter::table_bytes`; `XALIGN_NO_TABLES=1`: the model's plan only, every invoke
+/// fills its tables in the scratch).
 pub fn load_model(
     path: &std::path::Path,
 ) -> Result<(crate::xam::builder::AlignedBytes, usize), String> {
     let bytes = std::fs::read(path).map_err(|e| format!("{}: {e}", path.display()))?;
     let owned = crate::xam::builder::AlignedBytes::new(&bytes);
-    let arena = Model::parse(owned.as_slice())
-        .map_err(|e| format!("{}: {e}", path.display()))?
-        .arena_bytes();
+    let arena = {
+        let m = Model::parse(owned.as_slice()).map_err(|e| format!("{}: {e}", path.display()))?;
+        let tables = match std::env::var_os("XALIGN_NO_TABLES") {
+            Some(v) if v == "1" => 0,
+            _ => Interpreter::table_bytes(&m),
+        };
+        m.arena_bytes() + tables
+    };
     Ok((owned, arena))
 }

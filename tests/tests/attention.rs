@@ -5,6 +5,7 @@
 use proptest::prelude::*;
 use proptest::test_runner::{Config, RngAlgorithm, TestRng, TestRunner};
 use xalign_core::kernels::attention::{self, pv_multiplier, AttentionPlan};
+use xalign_core::kernels::softmax;
 use xalign_core::tensor::{QuantParams, Requant};
 
 fn runner(cases: u32) -> TestRunner {
@@ -343,4 +344,86 @@ fn plan_errors() {
     let mut out = vec![0i8; 32];
     let mut scratch = vec![0u8; p.scratch_bytes];
     assert!(attention::eval(&p, &[0; 31], &[0; 32], &[0; 32], &mut out, &mut scratch).is_err());
+}
+
+/// A table the caller keeps (`eval_with_table`) gives the reference's bytes call after call on
+/// every path (AMX where on, blocked, row by row): one table per path, its entries poisoned
+/// before the first call, over calls whose rows reach further each time (queries and keys
+/// within ±2, ±12 of their zero points, then anywhere), so later calls read what earlier ones
+/// wrote and extend it. A table of another scaling is refused with nothing written.
+#[test]
+fn a_kept_table_equals_the_reference_call_after_call() {
+    xalign_cli::amx::request();
+    let (n, heads, dh) = (48usize, 2usize, 8usize);
+    let (zq, zk, zv) = (-7i32, 11i32, 3i32);
+    let qp = |s: f32, z: i32| QuantParams::new(s, z).unwrap();
+    let pv = pv_multiplier(0.05, 0.06).unwrap();
+    let (m, s) = ([pv.multiplier], [pv.shift]);
+    let rq = Requant {
+        multipliers: &m,
+        shifts: &s,
+        output_zero_point: -5,
+        act_min: -128,
+        act_max: 127,
+    };
+    let beta = 1.0 / (dh as f32).sqrt();
+    let plan = |sq: f32| {
+        AttentionPlan::new(
+            n,
+            heads,
+            dh,
+            qp(sq, zq),
+            qp(0.5, zk),
+            qp(0.05, zv),
+            beta,
+            rq,
+        )
+        .unwrap()
+    };
+    let p = plan(0.5);
+    let len = p.softmax.exp_table_len();
+    let mut x = 0x853C_49E6_748F_EA9Bu64;
+    let mut draw = |z: i32, spread: i32| -> Vec<i8> {
+        (0..n * heads * dh)
+            .map(|_| {
+                x ^= x << 13;
+                x ^= x >> 7;
+                x ^= x << 17;
+                let d = (x % (2 * spread as u64 + 1)) as i32 - spread;
+                (z + d).clamp(-128, 127) as i8
+            })
+            .collect()
+    };
+    let calls: Vec<[Vec<i8>; 3]> = [2, 12, 255]
+        .iter()
+        .map(|&spread| [draw(zq, spread), draw(zk, spread), draw(zv, 255)])
+        .collect();
+    for bytes in [p.amx_bytes, p.scratch_bytes, p.min_scratch_bytes] {
+        let mut entries = vec![0x7F7F_7F7Fi32; len];
+        let mut table = softmax::simd::ExpTable::new(&p.softmax, &mut entries).unwrap();
+        let mut scratch = vec![0xA5u8; bytes.max(p.min_scratch_bytes)];
+        let mut reached = 0;
+        for (c, [q, k, v]) in calls.iter().enumerate() {
+            let mut want = vec![0i8; p.len()];
+            attention::reference::eval(&p, q, k, v, &mut want, &mut scratch).unwrap();
+            let mut got = vec![1i8; p.len()];
+            attention::eval_with_table(&p, q, k, v, &mut got, &mut scratch, &mut table).unwrap();
+            assert_eq!(got, want, "scratch {bytes}, call {c}");
+            assert!(table.filled() >= reached, "scratch {bytes}, call {c}");
+            reached = table.filled();
+        }
+        assert!(
+            reached > 256,
+            "the calls reach past the first run: {reached} of {len}"
+        );
+        // Another scaling (the queries' scale): refused, the output untouched.
+        let other = plan(0.25);
+        let [q, k, v] = &calls[0];
+        let mut out = vec![9i8; p.len()];
+        assert_eq!(
+            attention::eval_with_table(&other, q, k, v, &mut out, &mut scratch, &mut table),
+            Err(xalign_core::error::Error::ShapeMismatch)
+        );
+        assert!(out.iter().all(|&b| b == 9));
+    }
 }

@@ -207,7 +207,7 @@ fn exp_table_is_the_reference_exponential() {
             assert!(lazy.filled() <= len);
             let mut whole = table.clone();
             let mut whole = ExpTable::new(&plan, &mut whole).unwrap();
-            assert_eq!(whole.reach(&plan, len), &table[..]);
+            assert_eq!(whole.reach(len), &table[..]);
             b.fill(1);
             let mut s2 = row.clone();
             softmax::simd::eval_scores_in_place_with_table(&plan, &mut whole, &mut s2, &mut b)
@@ -216,7 +216,7 @@ fn exp_table_is_the_reference_exponential() {
         }
         // The rows reached diff_min: the lazy table is now the whole one.
         assert_eq!(lazy.filled(), len);
-        assert_eq!(lazy.reach(&plan, 1), &table[..]);
+        assert_eq!(lazy.reach(1), &table[..]);
         let mut short = vec![0; len - 1];
         assert_eq!(
             softmax::simd::fill_exp_table(&plan, &mut short),

@@ -133,3 +133,37 @@ fn the_manifest_compiles_at_the_lower_bound_and_the_shipped_int8_tracks_f32() {
     assert_eq!(r.lidar.kept as usize, f.stats.kept);
     assert_eq!(r.lidar.pillars as usize, f.stats.pillars);
 }
+
+/// The persistent exponential tables (`Interpreter::table_bytes` more arena) change no byte:
+/// X-Align_all's attention node keeps its table over three frames on one interpreter, whose
+/// probabilities equal a plain-arena interpreter's frame by frame; an arena one byte short of
+/// the table keeps none and gives the same bytes too. The arenas start poisoned (0x7F bytes,
+/// exponentials near 1), so a look-up of an entry no invoke wrote shows.
+#[test]
+fn persistent_exponential_tables_change_no_output() {
+    use xalign_core::model::Interpreter;
+    let bytes = AlignedBytes::new(&std::fs::read(weights("all").join("model.xam")).unwrap());
+    let m = Model::parse(bytes.as_slice()).unwrap();
+    let tables = Interpreter::table_bytes(&m);
+    let plain = m.arena_bytes();
+    assert!(tables >= 4 * 209_842, "{tables}");
+    let mut a_plain = AlignedBytes::zeroed(plain);
+    let mut a_full = AlignedBytes::zeroed(plain + tables);
+    let mut a_short = AlignedBytes::zeroed(plain + tables - 1);
+    for a in [&mut a_plain, &mut a_full, &mut a_short] {
+        a.as_mut_slice().fill(0x7F);
+    }
+    let parse = || Model::parse(bytes.as_slice()).unwrap();
+    for (arena, kept) in [(&mut a_full, 1), (&mut a_short, 0)] {
+        let mut with = Int8Runner::new(parse(), arena.as_mut_slice()).unwrap();
+        assert_eq!(with.tables_kept(), kept);
+        for seed in [3, 17, 29] {
+            let f = frame(seed);
+            let mut fresh = Int8Runner::new(parse(), a_plain.as_mut_slice()).unwrap();
+            assert_eq!(fresh.tables_kept(), 0);
+            let want = fresh.run(&f, None, &[]).unwrap().probs;
+            let got = with.run(&f, None, &[]).unwrap().probs;
+            assert!(want == got, "seed {seed}, {kept} tables");
+        }
+    }
+}

@@ -1,6 +1,15 @@
 //! Runs a validated [`Model`] over one caller arena: no allocation, single-threaded,
 //! deterministic. Each node's plan is rebuilt from the model as the node runs (a few hundred
 //! nanoseconds of checks next to a kernel; it keeps the interpreter free of per-node storage).
+//!
+//! **Persistent exponential tables** (optional, TFLite Micro's persistent buffers): an arena
+//! longer than [`Model::arena_bytes`] by [`Interpreter::table_bytes`] also holds one
+//! exponential table per attention node (up to [`MAX_TABLES`]), past the model's plan, which
+//! no other node touches. The first invoke fills each as far as its rows reach and later
+//! invokes look up what is there (the table is a function of the node's plan, which is the same
+//! on every invoke), instead of refilling one in the shared scratch each time: on the shipped
+//! model about 125 000 of its 209 842 entries per frame. The outputs are the same bytes either
+//! way; an arena without the room runs every node as before.
 
 use super::error::ModelError;
 use super::format::{TensorInfo, ALIGN};
@@ -12,11 +21,75 @@ use crate::kernels::{
     pool, resize, softmax, transpose_conv, voxel_pool,
 };
 
+/// Most attention nodes whose exponential tables an interpreter keeps (the rest fill one in
+/// the scratch on every invoke, as without the room).
+pub const MAX_TABLES: usize = 4;
+
+/// Bytes between one persistent table and the next (and from the plan to the first).
+const TABLE_ALIGN: usize = 64;
+
+/// One attention node's persistent table: `len` i32 entries at arena byte `offset`, the first
+/// `filled` of them written by earlier invokes. (Compact: the C API keeps the interpreter in
+/// 512 bytes, with the model; a table past 4 GiB of arena is not kept.)
+#[derive(Debug, Clone, Copy, Default)]
+struct TableSlot {
+    node: u16,
+    offset: u32,
+    len: u32,
+    filled: u32,
+}
+
 /// A model bound to an arena.
 #[derive(Debug)]
 pub struct Interpreter<'m, 'a> {
     model: Model<'m>,
     arena: &'a mut [u8],
+    /// The persistent tables: the first `table_count` slots.
+    tables: [TableSlot; MAX_TABLES],
+    table_count: usize,
+}
+
+/// The persistent tables of `model`'s attention nodes, laid out past its plan as far as
+/// `room` bytes of arena reach (all of them where `room` is `usize::MAX`), and the arena bytes
+/// they end at.
+fn lay_out_tables(model: &Model<'_>, room: usize) -> ([TableSlot; MAX_TABLES], usize, usize) {
+    let mut slots = [TableSlot::default(); MAX_TABLES];
+    let mut end = model.arena_bytes();
+    let mut k = 0;
+    for n in 0..model.header().node_count {
+        if k == MAX_TABLES {
+            break;
+        }
+        // A node that does not bind fails its invoke anyway: no table.
+        let Ok(node) = model.node(n) else { continue };
+        let Ok(bound) = bind(model, n, &node, false) else {
+            continue;
+        };
+        let Kind::Attention(p) = &bound.kind else {
+            continue;
+        };
+        let len = p.softmax.exp_table_len();
+        if len > softmax::MAX_EXP_TABLE {
+            continue;
+        }
+        let offset = end.next_multiple_of(TABLE_ALIGN);
+        let Some(next) = offset.checked_add(4 * len).filter(|&e| e <= room) else {
+            break;
+        };
+        let (Ok(node), Ok(offset), Ok(len)) =
+            (u16::try_from(n), u32::try_from(offset), u32::try_from(len))
+        else {
+            break;
+        };
+        slots[k] = TableSlot {
+            node,
+            offset,
+            len,
+            filled: 0,
+        };
+        (end, k) = (next, k + 1);
+    }
+    (slots, k, end)
 }
 
 /// The read-only pieces of the arena around a node's mutable ranges (its outputs and the
@@ -81,7 +154,27 @@ impl<'m, 'a> Interpreter<'m, 'a> {
         if !(arena.as_ptr() as usize).is_multiple_of(ALIGN) {
             return Err(ModelError::ArenaMisaligned);
         }
-        Ok(Interpreter { model, arena })
+        let (tables, table_count, _) = lay_out_tables(&model, arena.len());
+        Ok(Interpreter {
+            model,
+            arena,
+            tables,
+            table_count,
+        })
+    }
+
+    /// Arena bytes past [`Model::arena_bytes`] that hold a persistent exponential table for
+    /// every attention node (up to [`MAX_TABLES`]; 0 for a model without attention): an arena
+    /// of `arena_bytes() + table_bytes()` runs every attention node on its table (see the
+    /// module's notes). Less room keeps the tables that fit, in node order.
+    pub fn table_bytes(model: &Model<'_>) -> usize {
+        let (_, _, end) = lay_out_tables(model, usize::MAX);
+        end - model.arena_bytes()
+    }
+
+    /// How many attention nodes run on a persistent table in this arena.
+    pub fn tables_kept(&self) -> usize {
+        self.table_count
     }
 
     /// The model.
@@ -154,11 +247,11 @@ impl<'m, 'a> Interpreter<'m, 'a> {
         let out1 = bound
             .second_output
             .map_or((out0.0 + out0.1, 0), |t| (t.offset, t.bytes));
-        let ([out, out1, scratch], rest) = carve(
-            self.arena,
-            [out0, out1, (h.scratch_offset, h.scratch_bytes)],
-        )
-        .ok_or(bad)?;
+        // The model's plan, and past it the persistent tables (which `carve` never hands out).
+        let plan_bytes = self.model.arena_bytes().min(self.arena.len());
+        let (planned, tables_area) = self.arena.split_at_mut(plan_bytes);
+        let ([out, out1, scratch], rest) =
+            carve(planned, [out0, out1, (h.scratch_offset, h.scratch_bytes)]).ok_or(bad)?;
         let out: &mut [i8] = bytemuck::cast_slice_mut(out);
         let mut ins: [&[i8]; MAX_INPUTS] = [&[]; MAX_INPUTS];
         for (k, slot) in ins.iter_mut().enumerate().take(bound.input_count) {
@@ -188,7 +281,33 @@ impl<'m, 'a> Interpreter<'m, 'a> {
             Kind::TransposeConv(p) => transpose_conv::eval(p, ins[0], out, scratch),
             Kind::LayerNorm(p) => layer_norm::eval(p, ins[0], out),
             Kind::GridSample(p) => grid_sample::eval(p, ins[0], out),
-            Kind::Attention(p) => attention::eval(p, ins[0], ins[1], ins[2], out, scratch),
+            Kind::Attention(p) => {
+                let kept = self.tables.get_mut(..self.table_count).unwrap_or(&mut []);
+                let slot = kept.iter_mut().find(|t| t.node as usize == n);
+                // The node's table, where it has one (and the bytes are there, i32-aligned:
+                // `lay_out_tables` placed them so).
+                let entries = slot.as_ref().and_then(|t| {
+                    let from = (t.offset as usize).checked_sub(plan_bytes)?;
+                    let to = from.checked_add(4 * t.len as usize)?;
+                    bytemuck::try_cast_slice_mut::<u8, i32>(tables_area.get_mut(from..to)?).ok()
+                });
+                match (slot, entries) {
+                    (Some(slot), Some(entries)) => {
+                        let filled = slot.filled as usize;
+                        let mut table =
+                            softmax::simd::ExpTable::resume(&p.softmax, entries, filled)
+                                .map_err(kernel)?;
+                        let r = attention::eval_with_table(
+                            p, ins[0], ins[1], ins[2], out, scratch, &mut table,
+                        );
+                        // Whatever the result, the entries written are the table's.
+                        // (At most `len`, a u32.)
+                        slot.filled = table.filled().min(u32::MAX as usize) as u32;
+                        r
+                    }
+                    _ => attention::eval(p, ins[0], ins[1], ins[2], out, scratch),
+                }
+            }
             Kind::VoxelPool(p, t) => {
                 voxel_pool::eval(p, t, bytemuck::cast_slice(ins[0]), ins[1], out, scratch)
             }

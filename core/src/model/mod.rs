@@ -16,7 +16,7 @@ pub mod ops;
 
 pub use error::{Fault, ModelError};
 pub use format::{DType, Header, NodeInfo, Quant, Storage, TensorInfo};
-pub use interpreter::Interpreter;
+pub use interpreter::{Interpreter, MAX_TABLES};
 pub use ops::Op;
 
 use format::{Section, ALIGN, NODE_BYTES, TENSOR_BYTES};

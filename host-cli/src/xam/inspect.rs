@@ -125,6 +125,13 @@ pub fn report(bytes: &[u8]) -> Result<String, String> {
             " (the graph outputs)".to_string()
         }
     );
+    let tables = xalign_core::model::Interpreter::table_bytes(&m);
+    if tables > 0 {
+        let _ = writeln!(
+            r,
+            "optional: {tables} more arena bytes keep the attention nodes' exponential tables across invokes"
+        );
+    }
     let _ = writeln!(r, "  live there:");
     for t in 0..h.tensor_count {
         let info = m.tensor(t).map_err(|e| e.to_string())?;

@@ -54,6 +54,7 @@ pub(super) fn eval(
     v: &[i8],
     out: &mut [i8],
     scratch: &mut [u8],
+    mut external: Option<&mut softmax::simd::ExpTable<'_>>,
 ) -> Result<bool> {
     let (n, dh) = (plan.tokens, plan.head_dim);
     let lay = Layout::new(n, dh);
@@ -90,8 +91,11 @@ pub(super) fn eval(
     let colcorr: &mut [i32] = bytemuck::cast_slice_mut(colcorr);
     let scores: &mut [i32] = bytemuck::cast_slice_mut(scores);
     let sums: &mut [i32] = bytemuck::cast_slice_mut(sums);
-    // The exponential table after the buffers, as the blocked path takes it.
-    let mut table = super::blocked::exp_table(plan, rest)?;
+    // The caller's exponential table, or one after the buffers, as the blocked path takes it.
+    let mut own = match external {
+        Some(_) => None,
+        None => super::blocked::exp_table(plan, rest)?,
+    };
     let width = (plan.heads * dh).max(1);
     let (zq, zv) = (plan.q.zero_point, plan.v.zero_point);
     let config = tiles_config(lay.dq);
@@ -129,12 +133,14 @@ pub(super) fn eval(
                     // SAFETY: this module is compiled only under `cfg(vnni512)`, which
                     // core/build.rs sets only when the build enables avx512f and avx512bw.
                     let range = unsafe { add_corrections(s, colcorr) };
-                    *sum = softmax::simd::score_row_exponentials(
-                        &plan.softmax,
-                        table.as_mut(),
-                        s,
-                        range,
-                    );
+                    // (Two arms for the two tables: their lifetimes differ.)
+                    let sm = &plan.softmax;
+                    *sum = match (external.as_deref_mut(), own.as_mut()) {
+                        (Some(t), _) => {
+                            softmax::simd::score_row_exponentials(sm, Some(t), s, range)
+                        }
+                        (None, t) => softmax::simd::score_row_exponentials(sm, t, s, range),
+                    };
                 }
                 let (scale, bits) = softmax::avx512::reciprocals16(&exact);
                 let mut psum = [0i32; ROWS];

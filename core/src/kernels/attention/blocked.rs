@@ -98,6 +98,20 @@ pub fn eval(
     out: &mut [i8],
     scratch: &mut [u8],
 ) -> Result<()> {
+    eval_with(plan, q, k, v, out, scratch, None)
+}
+
+/// [`eval`] with the caller's exponential table (`external`, which serves the plan: checked by
+/// `super::eval_with_table`) in place of the one in `scratch`.
+pub(super) fn eval_with(
+    plan: &AttentionPlan<'_>,
+    q: &[i8],
+    k: &[i8],
+    v: &[i8],
+    out: &mut [i8],
+    scratch: &mut [u8],
+    mut external: Option<&mut softmax::simd::ExpTable<'_>>,
+) -> Result<()> {
     plan.check_io(q, k, v, out)?;
     let have = scratch.len();
     let err = || Error::ScratchTooSmall {
@@ -114,8 +128,11 @@ pub fn eval(
     let (scores, rest) = take_scratch::<[i32; 16]>(rest, ROWS * kb).ok_or_else(err)?;
     let (probs, rest) = take_scratch::<u32>(rest, ROWS * kb * 8).ok_or_else(err)?;
     let (qw, rest) = take_scratch::<u32>(rest, ROWS * dp).ok_or_else(err)?;
-    // Filled as the rows need it, once for all heads.
-    let mut table = exp_table(plan, rest)?;
+    // Filled as the rows need it, once for all heads (the caller's, or one in the scratch).
+    let mut own = match external {
+        Some(_) => None,
+        None => exp_table(plan, rest)?,
+    };
     let (zq, zk, zv) = (plan.q.zero_point, plan.k.zero_point, plan.v.zero_point);
     let bias = 32_768i32;
 
@@ -137,11 +154,15 @@ pub fn eval(
             for r in 0..rows {
                 let s = part_mut(scores.as_flattened_mut(), r * kb * 16, n);
                 let p = part_mut(bytemuck::cast_slice_mut(probs), r * kb * 16, n);
-                match table.as_mut() {
-                    Some(t) => {
+                // (Two arms for the two tables: their lifetimes differ.)
+                match (external.as_deref_mut(), own.as_mut()) {
+                    (Some(t), _) => {
                         softmax::simd::eval_scores_in_place_with_table(&plan.softmax, t, s, p)?
                     }
-                    None => softmax::simd::eval_scores_in_place(&plan.softmax, s, p)?,
+                    (None, Some(t)) => {
+                        softmax::simd::eval_scores_in_place_with_table(&plan.softmax, t, s, p)?
+                    }
+                    (None, None) => softmax::simd::eval_scores_in_place(&plan.softmax, s, p)?,
                 }
                 for w in part_mut(probs, r * kb * 8, kp) {
                     *w ^= FLIP_PAIR;

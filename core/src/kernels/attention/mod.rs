@@ -251,6 +251,36 @@ pub fn pv_multiplier(v_scale: f32, output_scale: f32) -> Result<crate::fixed::Qu
     crate::fixed::quantize_multiplier(v_scale as f64 / (65536.0 * output_scale as f64))
 }
 
+/// [`eval`] with an exponential table the caller keeps across calls (a
+/// `softmax::simd::ExpTable` of [`AttentionPlan::softmax`]'s
+/// [`SoftmaxPlan::exp_table_len`] entries, `i32`): the fast paths look the rows' exponentials
+/// up in it, extending it as they go, instead of in a table filled in the scratch on every
+/// call — so only the first calls pay for its entries. Bit-identical to [`eval`] (every entry
+/// is the reference's exponential of its difference). The interpreter keeps one per attention
+/// node where the arena has room past the model's plan (`model::Interpreter::table_bytes`).
+///
+/// A table made for another scaling (`ExpTable::serves`) is refused (`ShapeMismatch`) with
+/// nothing written. Under `force-scalar` the reference runs and the table is not touched.
+#[allow(clippy::too_many_arguments)]
+pub fn eval_with_table(
+    plan: &AttentionPlan<'_>,
+    q: &[i8],
+    k: &[i8],
+    v: &[i8],
+    out: &mut [i8],
+    scratch: &mut [u8],
+    table: &mut softmax::simd::ExpTable<'_>,
+) -> Result<()> {
+    if !table.serves(&plan.softmax) {
+        return Err(Error::ShapeMismatch);
+    }
+    if cfg!(feature = "force-scalar") {
+        reference::eval(plan, q, k, v, out, scratch)
+    } else {
+        simd::eval_with(plan, q, k, v, out, scratch, Some(table))
+    }
+}
+
 /// Runs attention (fast path, or the reference under `force-scalar`).
 pub fn eval(
     plan: &AttentionPlan<'_>,

@@ -21,16 +21,30 @@ pub fn eval(
     out: &mut [i8],
     scratch: &mut [u8],
 ) -> Result<()> {
+    eval_with(plan, q, k, v, out, scratch, None)
+}
+
+/// [`eval`] with the caller's exponential table, where given (it serves the plan: checked by
+/// `super::eval_with_table`), in place of one in the scratch; the row path uses it too.
+pub(super) fn eval_with(
+    plan: &AttentionPlan<'_>,
+    q: &[i8],
+    k: &[i8],
+    v: &[i8],
+    out: &mut [i8],
+    scratch: &mut [u8],
+    mut table: Option<&mut softmax::simd::ExpTable<'_>>,
+) -> Result<()> {
     // AVX-512 builds with AMX on and the scratch for it: sixteen query rows per tile
     // (`amx.rs`).
     #[cfg(all(vnni512, not(feature = "single-rounding")))]
-    if super::amx::eval(plan, q, k, v, out, scratch)? {
+    if super::amx::eval(plan, q, k, v, out, scratch, table.as_deref_mut())? {
         return Ok(());
     }
     // Scratch for the blocked path (what the plan asks for): four query rows at a time on K and
     // V packed per head. Less (at least the minimum): this one, a query row at a time.
     if scratch.len() >= super::blocked::Layout::new(plan.tokens, plan.head_dim).scratch_bytes() {
-        return super::blocked::eval(plan, q, k, v, out, scratch);
+        return super::blocked::eval_with(plan, q, k, v, out, scratch, table);
     }
     plan.check_io(q, k, v, out)?;
     let have = scratch.len();
@@ -58,7 +72,12 @@ pub fn eval(
                 *p = (x as i32 - zq) as i16;
             }
             dot_rows(patch, zk, head(k), scores, |d, acc, _| *d = acc);
-            softmax::simd::eval_scores_in_place(&plan.softmax, scores, probs)?;
+            match table.as_deref_mut() {
+                Some(t) => {
+                    softmax::simd::eval_scores_in_place_with_table(&plan.softmax, t, scores, probs)?
+                }
+                None => softmax::simd::eval_scores_in_place(&plan.softmax, scores, probs)?,
+            }
             acc.fill(0);
             let (a16, a_tail) = acc.as_chunks_mut::<16>();
             for (&p, vj) in probs.iter().zip(head(v)) {

@@ -238,7 +238,7 @@ pub(crate) fn score_row_exponentials(
         // Every score is ≥ the row's minimum, so keeping `s ≥ max(min, threshold)` keeps the
         // same scores, and the table needs only `max − that + 1` entries.
         let lowest = min.max(threshold);
-        let entries = t.reach(plan, (max as i64 - lowest as i64) as usize + 1);
+        let entries = t.reach((max as i64 - lowest as i64) as usize + 1);
         exponentials_from_table(x, max, lowest, entries)
     });
     looked_up.unwrap_or_else(|| {
@@ -268,20 +268,41 @@ fn row_u16_in_place_of(
 /// [`SoftmaxPlan::exp_table_len`] entries (every difference that counts). A row whose kept
 /// differences reach past `filled` extends it first, so a call pays one exponential per
 /// difference it meets (at most the table's length) and then one look-up per score.
+///
+/// The table depends on the plan's scaling only (`multiplier`, `shift`, `diff_min`), which it
+/// records: a caller may keep one across calls — and across plans with the same scaling — so
+/// that only the first call fills it ([`ExpTable::serves`] says which plans it serves).
 #[derive(Debug)]
 pub struct ExpTable<'t> {
     entries: &'t mut [i32],
     filled: usize,
+    /// The scaling the entries were computed for: `(multiplier, shift, diff_min)`.
+    scaling: (i32, i32, i64),
 }
 
 impl<'t> ExpTable<'t> {
     /// An empty table over `entries`, which must be exactly the plan's
     /// [`SoftmaxPlan::exp_table_len`] (any contents: nothing is read before it is written).
     pub fn new(plan: &SoftmaxPlan, entries: &'t mut [i32]) -> Result<Self> {
+        Self::resume(plan, entries, 0)
+    }
+
+    /// A table over `entries` whose first `filled` entries a table of a plan with this
+    /// plan's scaling already filled (the interpreter's persistent tables, which keep the count
+    /// between invokes): the caller vouches for them.
+    pub(crate) fn resume(
+        plan: &SoftmaxPlan,
+        entries: &'t mut [i32],
+        filled: usize,
+    ) -> Result<Self> {
         if plan.input != SoftmaxInput::Scores || entries.len() != plan.exp_table_len() {
             return Err(crate::error::Error::ShapeMismatch);
         }
-        Ok(ExpTable { entries, filled: 0 })
+        Ok(ExpTable {
+            filled: filled.min(entries.len()),
+            entries,
+            scaling: (plan.multiplier, plan.shift, plan.diff_min),
+        })
     }
 
     /// Entries filled so far.
@@ -289,9 +310,17 @@ impl<'t> ExpTable<'t> {
         self.filled
     }
 
+    /// Whether this table holds `plan`'s exponentials: a score plan with the scaling it was
+    /// made for (the rows and their length may differ).
+    pub fn serves(&self, plan: &SoftmaxPlan) -> bool {
+        plan.input == SoftmaxInput::Scores
+            && (plan.multiplier, plan.shift, plan.diff_min) == self.scaling
+    }
+
     /// The filled entries, extended first to at least `needed` (capped at the table's length;
-    /// rounded up to a multiple of 256 so that rows do not extend it a few entries at a time).
-    pub fn reach(&mut self, plan: &SoftmaxPlan, needed: usize) -> &[i32] {
+    /// rounded up to a multiple of 256 so that rows do not extend it a few entries at a time),
+    /// by the scaling the table was made for.
+    pub fn reach(&mut self, needed: usize) -> &[i32] {
         let len = self.entries.len();
         if needed > self.filled {
             let to = needed.next_multiple_of(256).min(len);
@@ -303,8 +332,8 @@ impl<'t> ExpTable<'t> {
                 // Scores `−i` against a maximum of 0, every one kept (−i ≥ diff_min): their
                 // differences are `−i`. The sum is not needed (its lane sums may wrap for
                 // long runs: harmless).
-                let threshold = plan.diff_min as i32;
-                exponentials_of_run(new, 0, threshold, plan.multiplier, 31 - plan.shift);
+                let (multiplier, shift, diff_min) = self.scaling;
+                exponentials_of_run(new, 0, diff_min as i32, multiplier, 31 - shift);
                 self.filled = to;
             }
         }
@@ -317,7 +346,7 @@ impl<'t> ExpTable<'t> {
 /// rows' exponentials.
 pub fn fill_exp_table(plan: &SoftmaxPlan, table: &mut [i32]) -> Result<()> {
     let len = table.len();
-    ExpTable::new(plan, table)?.reach(plan, len);
+    ExpTable::new(plan, table)?.reach(len);
     Ok(())
 }
 
@@ -331,7 +360,7 @@ pub fn eval_scores_in_place_with_table(
     output: &mut [u16],
 ) -> Result<()> {
     check_io(plan, SoftmaxInput::Scores, scores.len(), output.len())?;
-    if table.entries.len() != plan.exp_table_len() {
+    if table.entries.len() != plan.exp_table_len() || !table.serves(plan) {
         return Err(crate::error::Error::ShapeMismatch);
     }
     let d = plan.depth.max(1);
