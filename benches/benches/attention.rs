@@ -1,13 +1,16 @@
 //! int8 multi-head attention benches (the fast path at its scratch: AMX where the CPU and OS have
 //! it, else the blocked path), and, on the small
 //! shape, the reference. Throughput in the two matmuls' MACs (2·heads·N²·dh). IDs:
-//! `attention/<shape>/<path>`; `benches/peers/compare_f32.py --bench attention --peer
+//! `attention/<shape>/<path>` (`simd`: the table filled in the scratch on every call;
+//! `kept_table`: a table kept across calls, `attention::eval_with_table`);
+//! `benches/peers/compare_f32.py --bench attention --peer
 //! ort_attention.py` times ONNX Runtime's f32 attention in the same run.
 
 use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion, Throughput};
 use std::time::Duration;
 use xalign_bench::{attention_data, attention_shapes};
 use xalign_core::kernels::attention::{self, pv_multiplier, AttentionPlan};
+use xalign_core::kernels::softmax;
 use xalign_core::tensor::{QuantParams, Requant};
 
 fn bench_attention(c: &mut Criterion) {
@@ -49,6 +52,16 @@ fn bench_attention(c: &mut Criterion) {
         let mut scratch = vec![0u8; plan.scratch_bytes.max(plan.amx_bytes)];
         group.bench_function(BenchmarkId::new(shape.id, "simd"), |b| {
             b.iter(|| attention::simd::eval(&plan, &q, &k, &v, &mut out, &mut scratch).unwrap())
+        });
+        // With the exponential table kept across calls, as the interpreter keeps one per
+        // attention node where the arena has the room (the warm-up fills it).
+        let mut entries = vec![0i32; plan.softmax.exp_table_len()];
+        let mut table = softmax::simd::ExpTable::new(&plan.softmax, &mut entries).unwrap();
+        group.bench_function(BenchmarkId::new(shape.id, "kept_table"), |b| {
+            b.iter(|| {
+                attention::eval_with_table(&plan, &q, &k, &v, &mut out, &mut scratch, &mut table)
+                    .unwrap()
+            })
         });
         if shape.with_reference {
             group.bench_function(BenchmarkId::new(shape.id, "reference"), |b| {

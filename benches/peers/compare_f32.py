@@ -36,7 +36,8 @@ def main():
     ours = {}
     base = os.path.join(target, "criterion", a.group or a.bench)
     for sid in os.listdir(base):
-        for path in ("simd", "reference", "int8", "interval", "interval_reference", "naive_scatter", "lss_per_frame"):
+        for path in ("simd", "kept_table", "reference", "int8", "interval", "interval_reference", "naive_scatter",
+                     "lss_per_frame"):
             f = os.path.join(base, sid, path, "new", "estimates.json")
             if os.path.exists(f):
                 ours[(sid, path)] = json.load(open(f))["median"]["point_estimate"] / 1e6
@@ -60,6 +61,11 @@ def main():
         r = ours.get((sid, "reference")) or ours.get((sid, "interval_reference"))
         t1, t2 = ort[(sid, 1)]["median_ms"], ort[(sid, 2)]["median_ms"]
         print(f"| {sid} | {cell(s)} | {cell(r)} | {cell(t1)} | {t1 / s:.2f}× | {cell(t2)} | {t2 / s:.2f}× |")
+        # Attention with its exponential table kept across calls (as the interpreter keeps it).
+        kept = ours.get((sid, "kept_table"))
+        if kept:
+            print(f"|   {sid} table kept across calls | {cell(kept)} | | {cell(t1)} | {t1 / kept:.2f}× | {cell(t2)} "
+                  f"| {t2 / kept:.2f}× |")
         for base, label in (("naive_scatter", "naive scatter"), ("lss_per_frame", "LSS-style per-frame pooling")):
             t = ours.get((sid, base))
             if t:
