@@ -99,6 +99,39 @@ pub(crate) fn mbqm(x: Lanes, m: Lanes, s: Lanes) -> Lanes {
     rdbp_lanes(srdhm(_mm512_sllv_epi32(x, left), m), right)
 }
 
+/// [`mbqm`] with one multiplier `m ≥ 0` and one shift for all lanes, in one rounding where the
+/// shift is a right shift (`shift ≤ −1`, i.e. `e = −shift ≥ 1`; else [`mbqm`] itself).
+/// With `p = x·m` in i64, SRDHM is `⌊(p + 2^30) / 2^31⌋` (for either sign: gemmlowp's
+/// negative nudge with a truncating division is the same floor) and never saturates (`m` is not
+/// `i32::MIN`); the rounding divide of that `v` by `2^e` is `⌊(v + 2^(e−1) − [v < 0]) / 2^e⌋`
+/// (half away from zero), and `v < 0` exactly when `p < −2^30`. Nested floors of integer
+/// quotients merge (`⌊(⌊a/b⌋ + c)/d⌋ = ⌊(a + c·b)/(b·d)⌋`), so the result is
+/// `⌊(p + 2^30 + 2^(30+e) − 2^31·[p < −2^30]) / 2^(31+e)⌋`: `|p| < 2^62` and the addend is
+/// below 2^62, so nothing wraps. Twelve vector operations per sixteen lanes against
+/// [`mbqm`]'s twenty-odd. Bit-identical to [`mbqm`] for every `x` (unit-tested).
+#[cfg_attr(feature = "single-rounding", allow(dead_code))] // the int8 add and mul
+#[inline]
+#[target_feature(enable = "avx512f")]
+pub(crate) fn mbqm_uniform(x: Lanes, m: i32, shift: i32) -> Lanes {
+    if shift >= 0 || m < 0 {
+        return mbqm(x, splat(m), splat(shift));
+    }
+    let e = (-(shift as i64)).min(31);
+    let mult = _mm512_set1_epi64(m as i64);
+    let add = _mm512_set1_epi64((1i64 << 30) + (1i64 << (30 + e)));
+    let below = _mm512_set1_epi64(-(1i64 << 30));
+    let fix = _mm512_set1_epi64(1i64 << 31);
+    let count = _mm_cvtsi64_si128(31 + e);
+    let round = |p: Lanes| -> Lanes {
+        let t = _mm512_add_epi64(p, add);
+        let t = _mm512_mask_sub_epi64(t, _mm512_cmplt_epi64_mask(p, below), t, fix);
+        _mm512_sra_epi64(t, count)
+    };
+    let even = round(mul_epi32(x, mult));
+    let odd = round(mul_epi32(_mm512_srli_epi64::<32>(x), mult));
+    _mm512_mask_blend_epi32(0xAAAA, even, _mm512_slli_epi64::<32>(odd))
+}
+
 /// `crate::fixed::requantize` per lane (bias already added): [`mbqm`] with lane `l`'s
 /// multiplier `m[l]` and shift `s[l]`, plus the zero point, clamped.
 #[cfg_attr(any(not(vnni512), feature = "single-rounding"), allow(dead_code))] // the VNNI tiles' epilogues
@@ -207,4 +240,67 @@ pub(crate) fn requantize_prepared(
     let q = _mm512_mask_add_epi32(shifted, up, shifted, splat(1));
     let v = _mm512_add_epi32(q, splat(zp));
     _mm512_min_epi32(_mm512_max_epi32(v, splat(lo)), splat(hi))
+}
+
+#[cfg(test)]
+#[allow(unsafe_code)]
+mod tests {
+    use super::*;
+
+    /// The one-rounding MBQM equals the scalar double rounding for every shift −31..=30 (the
+    /// non-negative ones take `mbqm`), multipliers at 0, 1, 2^30 and i32::MAX and others, and
+    /// inputs at both ends of i32, around ±2^30 (where the SRDHM's sign flips the nudge) and
+    /// spread between.
+    #[test]
+    fn one_rounding_mbqm_equals_the_double_rounding() {
+        if !std::arch::is_x86_feature_detected!("avx512f") {
+            return;
+        }
+        let mut xs: Vec<i32> = vec![
+            i32::MIN,
+            i32::MIN + 1,
+            -(1 << 30) - 1,
+            -(1 << 30),
+            -(1 << 30) + 1,
+            -65_536,
+            -32_768,
+            -1,
+            0,
+            1,
+            32_767,
+            1 << 30,
+            i32::MAX - 1,
+            i32::MAX,
+        ];
+        let mut r = 0x9E37_79B9u32;
+        for _ in 0..(16 * 64 - xs.len()) {
+            r ^= r << 13;
+            r ^= r >> 17;
+            r ^= r << 5;
+            xs.push((r as i32) >> (r % 24));
+        }
+        for m in [
+            0,
+            1,
+            3,
+            1 << 30,
+            (1 << 30) + 12_345,
+            1_518_500_250,
+            i32::MAX,
+        ] {
+            for shift in -31..=30 {
+                for chunk in xs.chunks(16) {
+                    let mut lanes = [0i32; 16];
+                    lanes[..chunk.len()].copy_from_slice(chunk);
+                    // SAFETY: AVX-512 F detected above; the function computes on values only.
+                    let got: [i32; 16] =
+                        unsafe { bytemuck::cast(mbqm_uniform(bytemuck::cast(lanes), m, shift)) };
+                    for (l, &x) in lanes.iter().enumerate() {
+                        let want = crate::fixed::double_rounding(x, m, shift);
+                        assert_eq!(got[l], want, "x {x}, m {m}, shift {shift}");
+                    }
+                }
+            }
+        }
+    }
 }

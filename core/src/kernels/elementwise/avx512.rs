@@ -5,15 +5,16 @@
 //! Why: on eight-lane `wide` vectors each `MBQM` is an emulated pair of `vpmuldq` per half, so
 //! add ran from 256-entry addend tables instead, and their scalar look-ups (two loads and two
 //! lane inserts per value) were the cost: 1.1 ns per value on the model's 100×100×48 skip add.
-//! Here the three `MBQM`s of an add are each two `vpmuldq` on sixteen lanes, inputs widen with
-//! one `vpmovsxbd` and outputs narrow with one `vpmovsdb`.
+//! Here the three `MBQM`s of an add are each two `vpmuldq` on sixteen lanes, in one rounding
+//! where the shift is a right shift (`avx512_util::mbqm_uniform`), inputs widen with one
+//! `vpmovsxbd` and outputs narrow with one `vpmovsdb`.
 //!
 //! Every intrinsic is a value operation (vectors come from and go to arrays by `bytemuck`
 //! casts; no pointer is read), safe inside `#[target_feature(enable = "avx512f")]` functions.
 //! The one `unsafe` is the call into them from [`run_full`], compiled without the attribute.
 
 use super::{BinaryOp, BinaryPlan};
-use crate::kernels::avx512_util::{mbqm, splat, Lanes};
+use crate::kernels::avx512_util::{mbqm_uniform, splat, Lanes};
 use core::arch::x86_64::*;
 
 /// The op on sixteen values of each input, clamped, as int8.
@@ -29,17 +30,17 @@ fn chunk(plan: &BinaryPlan, a: [i8; 16], b: [i8; 16]) -> [i8; 16] {
             let b = _mm512_add_epi32(x2, splat(p.input2_offset));
             let ls = _mm_cvtsi32_si128(p.left_shift);
             let (a, b) = (_mm512_sll_epi32(a, ls), _mm512_sll_epi32(b, ls));
-            let a = mbqm(a, splat(p.input1_multiplier), splat(p.input1_shift));
-            let b = mbqm(b, splat(p.input2_multiplier), splat(p.input2_shift));
+            let a = mbqm_uniform(a, p.input1_multiplier, p.input1_shift);
+            let b = mbqm_uniform(b, p.input2_multiplier, p.input2_shift);
             let sum = _mm512_add_epi32(a, b);
-            let out = mbqm(sum, splat(p.output_multiplier), splat(p.output_shift));
+            let out = mbqm_uniform(sum, p.output_multiplier, p.output_shift);
             _mm512_add_epi32(out, splat(p.output_offset))
         }
         BinaryOp::Mul(p) => {
             let a = _mm512_add_epi32(x1, splat(p.input1_offset));
             let b = _mm512_add_epi32(x2, splat(p.input2_offset));
             let prod = _mm512_mullo_epi32(a, b);
-            let out = mbqm(prod, splat(p.output_multiplier), splat(p.output_shift));
+            let out = mbqm_uniform(prod, p.output_multiplier, p.output_shift);
             _mm512_add_epi32(out, splat(p.output_offset))
         }
     };
