@@ -1180,7 +1180,34 @@ pub(crate) mod packed {
             let parts = ep.shift_parts().map(table);
             let n = cout.saturating_sub(co).min(16);
             let out: &mut [i8] = bytemuck::try_cast_slice_mut(&mut *out).unwrap_or(&mut []);
-            for (o, a) in out.chunks_exact_mut(cout.max(1)).zip(acc) {
+            let mut rows = out.chunks_exact_mut(cout.max(1));
+            let mut sums = acc.as_slice();
+            // A block of at most eight channels (the last of 24, 40 or 6 outputs) is requantized
+            // two pixels per vector: lanes 0..8 the first pixel's channels, 8..16 the next's,
+            // the tables' first eight lanes doubled to match (both halves are the same
+            // channels, and each 64-bit lane keeps its even/odd pair). Half the vectors for
+            // that block. (AMX tiles only, sixteen pixels: on the 8-pixel VNNI tile of the first
+            // conv, 3 → 24 channels, it measured 88 → 93 µs, against 139 → 94 µs for the AMX
+            // 1×1 48 → 6 head.)
+            if n <= 8 && P >= 16 {
+                let dup = |v: __m512i| _mm512_shuffle_i64x2::<0b01_00_01_00>(v, v);
+                let (bias2, m2, m_odd2, parts2) = (dup(bias), dup(m), dup(m_odd), parts.map(dup));
+                let (pairs, rest) = acc.as_chunks::<2>();
+                for [a0, a1] in pairs {
+                    let (Some(o0), Some(o1)) = (rows.next(), rows.next()) else {
+                        break;
+                    };
+                    let both = _mm512_shuffle_i64x2::<0b01_00_01_00>(a0[b], a1[b]);
+                    let biased = _mm512_add_epi32(both, bias2);
+                    let y = requantize_prepared(biased, m2, m_odd2, parts2, zp, lo, hi);
+                    let bytes: [i8; 16] = bytemuck::cast(_mm512_cvtepi32_epi8(y));
+                    let second: [i8; 16] = core::array::from_fn(|i| bytes[(i + 8) % 16]);
+                    super::store_partial(o0.get_mut(co..).unwrap_or(&mut []), &bytes, n);
+                    super::store_partial(o1.get_mut(co..).unwrap_or(&mut []), &second, n);
+                }
+                sums = rest;
+            }
+            for (o, a) in rows.zip(sums) {
                 let biased = _mm512_add_epi32(a[b], bias);
                 let y = requantize_prepared(biased, m, m_odd, parts, zp, lo, hi);
                 let bytes: [i8; 16] = bytemuck::cast(_mm512_cvtepi32_epi8(y));
