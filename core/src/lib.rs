@@ -26,7 +26,8 @@
 // `#[target_feature]` code), the three `amx.rs` files of `kernels/conv`, `kernels/deform` and
 // `kernels/attention` (AMX tile instructions in `asm!`, and the `unsafe fn` that switches them
 // on) and in `kernels/avx512_util.rs` one `asm!` `vpmuldq` and `load16`'s bounds-checked
-// vector load, each block with a `// SAFETY:` comment; the portable build has none.
+// vector load (and its tests' calls into `#[target_feature]` code), each block with a
+// `// SAFETY:` comment; the portable build has none.
 #![deny(unsafe_code)]
 #![warn(missing_docs)]
 

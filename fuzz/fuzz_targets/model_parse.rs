@@ -1,5 +1,7 @@
 //! `.xam` parse + interpreter creation + invoke. The first byte chooses whether the CRC is
-//! repaired before parsing, so mutations reach the validation behind the checksum.
+//! repaired before parsing, so mutations reach the validation behind the checksum (bit 0), and
+//! whether the arena also holds the persistent exponential tables, invoked twice so that the
+//! second reads what the first wrote (bit 1).
 #![no_main]
 use libfuzzer_sys::fuzz_target;
 use xalign_cli::xam::builder::AlignedBytes;
@@ -18,10 +20,14 @@ fuzz_target!(|data: &[u8]| {
     }
     let owned = AlignedBytes::new(&b);
     if let Ok(m) = Model::parse(owned.as_slice()) {
-        if m.arena_bytes() <= 64 << 20 {
-            let mut arena = AlignedBytes::zeroed(m.arena_bytes());
+        let tables = if mode & 2 == 2 { Interpreter::table_bytes(&m) } else { 0 };
+        if m.arena_bytes() + tables <= 64 << 20 {
+            let mut arena = AlignedBytes::zeroed(m.arena_bytes() + tables);
             let mut it = Interpreter::new(m, arena.as_mut_slice()).expect("arena sized by the model");
             it.invoke().expect("a model that parses must run");
+            if tables > 0 {
+                it.invoke().expect("and run again on its kept tables");
+            }
         }
     }
 });

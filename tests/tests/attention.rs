@@ -350,7 +350,8 @@ fn plan_errors() {
 /// every path (AMX where on, blocked, row by row): one table per path, its entries poisoned
 /// before the first call, over calls whose rows reach further each time (queries and keys
 /// within ±2, ±12 of their zero points, then anywhere), so later calls read what earlier ones
-/// wrote and extend it. A table of another scaling is refused with nothing written.
+/// wrote and extend it (under `force-scalar` the reference runs and the table stays empty). A
+/// table of another scaling is refused with nothing written.
 #[test]
 fn a_kept_table_equals_the_reference_call_after_call() {
     xalign_cli::amx::request();
@@ -412,10 +413,13 @@ fn a_kept_table_equals_the_reference_call_after_call() {
             assert!(table.filled() >= reached, "scratch {bytes}, call {c}");
             reached = table.filled();
         }
-        assert!(
-            reached > 256,
-            "the calls reach past the first run: {reached} of {len}"
-        );
+        // (Under `force-scalar` the reference runs and leaves the table alone.)
+        if !xalign_core::FORCE_SCALAR {
+            assert!(
+                reached > 256,
+                "the calls reach past the first run: {reached} of {len}"
+            );
+        }
         // Another scaling (the queries' scale): refused, the output untouched.
         let other = plan(0.25);
         let [q, k, v] = &calls[0];

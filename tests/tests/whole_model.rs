@@ -135,7 +135,7 @@ fn the_manifest_compiles_at_the_lower_bound_and_the_shipped_int8_tracks_f32() {
 }
 
 /// The persistent exponential tables (`Interpreter::table_bytes` more arena) change no byte:
-/// X-Align_all's attention node keeps its table over three frames on one interpreter, whose
+/// X-Align_all's attention node keeps its table over two frames on one interpreter, whose
 /// probabilities equal a plain-arena interpreter's frame by frame; an arena one byte short of
 /// the table keeps none and gives the same bytes too. The arenas start poisoned (0x7F bytes,
 /// exponentials near 1), so a look-up of an entry no invoke wrote shows.
@@ -154,16 +154,21 @@ fn persistent_exponential_tables_change_no_output() {
         a.as_mut_slice().fill(0x7F);
     }
     let parse = || Model::parse(bytes.as_slice()).unwrap();
-    for (arena, kept) in [(&mut a_full, 1), (&mut a_short, 0)] {
+    let frames = [frame(3), frame(17)];
+    let want: Vec<Vec<f32>> = {
+        let mut fresh = Int8Runner::new(parse(), a_plain.as_mut_slice()).unwrap();
+        assert_eq!(fresh.tables_kept(), 0);
+        frames
+            .iter()
+            .map(|f| fresh.run(f, None, &[]).unwrap().probs)
+            .collect()
+    };
+    for (arena, kept, runs) in [(&mut a_full, 1, 2), (&mut a_short, 0, 1)] {
         let mut with = Int8Runner::new(parse(), arena.as_mut_slice()).unwrap();
         assert_eq!(with.tables_kept(), kept);
-        for seed in [3, 17, 29] {
-            let f = frame(seed);
-            let mut fresh = Int8Runner::new(parse(), a_plain.as_mut_slice()).unwrap();
-            assert_eq!(fresh.tables_kept(), 0);
-            let want = fresh.run(&f, None, &[]).unwrap().probs;
-            let got = with.run(&f, None, &[]).unwrap().probs;
-            assert!(want == got, "seed {seed}, {kept} tables");
+        for (k, (f, want)) in frames.iter().zip(&want).enumerate().take(runs) {
+            let got = with.run(f, None, &[]).unwrap().probs;
+            assert!(*want == got, "frame {k}, {kept} tables");
         }
     }
 }

@@ -317,6 +317,7 @@ fn probabilities_lanes(x: &[i32], out: &mut [u16], scale: i32, exponent: i32) {
 }
 
 /// `x·2^E` with saturation per lane (gemmlowp's `SaturatingRoundingMultiplyByPOT` for E > 0).
+#[cfg_attr(any(not(vnni512), feature = "single-rounding"), allow(dead_code))] // the AMX attention
 #[inline]
 #[target_feature(enable = "avx512f")]
 fn saturating_shl<const E: u32>(x: Lanes) -> Lanes {
@@ -332,6 +333,7 @@ fn saturating_shl<const E: u32>(x: Lanes) -> Lanes {
 /// Newton–Raphson steps on sixteen lanes. `rounding_half_sum(a, i32::MAX)` is
 /// `(a + 2^31) / 2` for `a > i32::MIN` (a non-negative sum, so the division is the shift of its
 /// u32 form, `a ^ 2^31`) and −1 for `a = i32::MIN` (sum −1).
+#[cfg_attr(any(not(vnni512), feature = "single-rounding"), allow(dead_code))] // the AMX attention
 #[inline]
 #[target_feature(enable = "avx512f")]
 fn one_over_one_plus_x16(a: Lanes) -> Lanes {
@@ -353,6 +355,7 @@ fn one_over_one_plus_x16(a: Lanes) -> Lanes {
 /// normalization (a leading-zero count and two shifts per row) is scalar; the Newton–Raphson
 /// steps, a chain of ten rounding multiplies per row that the AMX attention paid one row at a
 /// time (a tenth of the 64-token bench), run on sixteen lanes.
+#[cfg_attr(any(not(vnni512), feature = "single-rounding"), allow(dead_code))] // the AMX attention
 pub(crate) fn reciprocals16(sums: &[i64; 16]) -> ([i32; 16], [i32; 16]) {
     let mut bits = [0i32; 16];
     let shifted: [i32; 16] = core::array::from_fn(|l| {
@@ -377,6 +380,7 @@ pub(crate) fn reciprocals16(sums: &[i64; 16]) -> ([i32; 16], [i32; 16]) {
 /// sum returned. The probabilities the AMX attention had stored as u16 and split in a second
 /// pass; each vector's sixteen probabilities are now split where they are computed. The sum's
 /// lanes are at most 65 535 · 4 096 < 2^28.
+#[cfg_attr(any(not(vnni512), feature = "single-rounding"), allow(dead_code))] // the AMX attention
 pub(crate) fn probability_planes(
     e: &[i32],
     scale: i32,
@@ -393,6 +397,7 @@ pub(crate) fn probability_planes(
     unsafe { planes_lanes(e, scale, exponent, lo, hi) }
 }
 
+#[cfg_attr(any(not(vnni512), feature = "single-rounding"), allow(dead_code))] // the AMX attention
 #[target_feature(enable = "avx512f")]
 fn planes_lanes(e: &[i32], scale: i32, exponent: i32, lo: &mut [u8], hi: &mut [u8]) -> i32 {
     // The one-rounding form where it holds (see `probabilities_lanes`), else the two roundings.
