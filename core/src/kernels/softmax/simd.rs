@@ -360,7 +360,8 @@ pub fn eval_scores_in_place_with_table(
     output: &mut [u16],
 ) -> Result<()> {
     check_io(plan, SoftmaxInput::Scores, scores.len(), output.len())?;
-    if table.entries.len() != plan.exp_table_len() || !table.serves(plan) {
+    // (A table that serves the plan has its length: the scaling fixes `diff_min`.)
+    if !table.serves(plan) {
         return Err(crate::error::Error::ShapeMismatch);
     }
     let d = plan.depth.max(1);
