@@ -269,3 +269,32 @@ fn values_that_ask_for_huge_outputs_are_refused_not_allocated() {
     let e = reference::run(&g, &[]).unwrap_err();
     assert!(e.to_string().contains("exceeds"), "{e}");
 }
+
+/// A conv whose padding asks for a huge output from a one-pixel input is refused before its
+/// tap tables (16 bytes per tap and output position) or outputs are allocated: the fuzzer's
+/// out-of-memory case (a 3×3 kernel over 2^13 × 2^13 outputs, 9·2^26 taps) and the output
+/// bound itself (2^15 × 2^15 positions).
+#[test]
+fn a_conv_padded_into_a_huge_output_is_refused_not_allocated() {
+    for pad in [(1i64 << 12) + 1, 1 << 14] {
+        let mut init = HashMap::new();
+        init.insert("w".into(), Tensor::f32(vec![1, 1, 3, 3], vec![0.5; 9]));
+        let g = Graph {
+            name: "huge-conv".into(),
+            opset: 19,
+            inputs: vec![value("x", &[1, 1, 1, 1])],
+            outputs: vec![value("y", &[])],
+            initializers: init,
+            nodes: vec![node(
+                "c",
+                "Conv",
+                &["x", "w"],
+                &["y"],
+                vec![("pads", Attr::Ints(vec![pad, pad, pad, pad]))],
+            )],
+        };
+        let x = vec![("x".to_string(), Tensor::f32(vec![1, 1, 1, 1], vec![1.0]))];
+        let e = reference::run(&g, &x).unwrap_err();
+        assert!(e.to_string().contains("exceeds"), "pad {pad}: {e}");
+    }
+}

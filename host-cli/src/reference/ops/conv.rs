@@ -195,7 +195,14 @@ pub fn conv(cx: &Ctx) -> Result<Tensor, Error> {
     let mut out_shape = vec![n, m];
     out_shape.extend_from_slice(&g.out);
     super::shape::checked_count(cx, &out_shape)?;
-    super::shape::checked_count(cx, &[g.kernel.iter().product(), g.out.iter().product()])?;
+    // The tap tables hold one 16-byte `Option<usize>` per tap and output position: a quarter of
+    // the element bound keeps them within the same bytes as the largest f32 output.
+    let taps = [
+        g.kernel.iter().product::<usize>(),
+        g.out.iter().product(),
+        4,
+    ];
+    super::shape::checked_count(cx, &taps)?;
     let xv = cx.floats(0)?;
     let wv = cx.floats(1)?;
     let maps = tap_maps(&g, in_sp);
