@@ -100,10 +100,20 @@ unsafe fn bytes<'a>(ptr: *const u8, len: usize) -> Result<&'a [u8], XalignStatus
 #[no_mangle]
 pub unsafe extern "C" fn xalign_arena_needed(model: *const u8, model_len: usize) -> usize {
     // SAFETY: forwarded from the caller's contract.
+    unsafe { arena_for(model, model_len, |_| 0) }
+}
+
+/// The handle, the model's plan and `extra(model)` more bytes, or 0 if the model does not
+/// parse.
+///
+/// # Safety
+/// As [`xalign_arena_needed`].
+unsafe fn arena_for(model: *const u8, model_len: usize, extra: impl Fn(&Model) -> usize) -> usize {
+    // SAFETY: forwarded from the caller's contract.
     let Ok(m) = (unsafe { bytes(model, model_len) }) else {
         return 0;
     };
-    Model::parse(m).map_or(0, |m| m.arena_bytes() + XALIGN_HANDLE_BYTES)
+    Model::parse(m).map_or(0, |m| m.arena_bytes() + extra(&m) + XALIGN_HANDLE_BYTES)
 }
 
 /// [`xalign_arena_needed`] plus the optional bytes that keep each attention node's exponential
@@ -116,12 +126,7 @@ pub unsafe extern "C" fn xalign_arena_needed(model: *const u8, model_len: usize)
 #[no_mangle]
 pub unsafe extern "C" fn xalign_arena_with_tables(model: *const u8, model_len: usize) -> usize {
     // SAFETY: forwarded from the caller's contract.
-    let Ok(m) = (unsafe { bytes(model, model_len) }) else {
-        return 0;
-    };
-    Model::parse(m).map_or(0, |m| {
-        m.arena_bytes() + Interpreter::table_bytes(&m) + XALIGN_HANDLE_BYTES
-    })
+    unsafe { arena_for(model, model_len, Interpreter::table_bytes) }
 }
 
 /// Parses and validates `model`, and binds it to `arena`. On success `*out` is the handle

@@ -1187,7 +1187,7 @@ pub(crate) mod packed {
             // the tables' first eight lanes doubled to match (both halves are the same
             // channels, and each 64-bit lane keeps its even/odd pair). Half the vectors for
             // that block. (AMX tiles only, sixteen pixels: on the 8-pixel VNNI tile of the first
-            // conv, 3 → 24 channels, it measured 88 → 93 µs, against 139 → 94 µs for the AMX
+            // conv, 3 → 24 channels, it measured 88 → 93 µs, against 139–141 → 94 µs for the AMX
             // 1×1 48 → 6 head.)
             if n <= 8 && P >= 16 {
                 let dup = |v: __m512i| _mm512_shuffle_i64x2::<0b01_00_01_00>(v, v);

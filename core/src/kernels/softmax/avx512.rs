@@ -113,15 +113,8 @@ fn accumulate(sums: (Lanes, Lanes), e: Lanes) -> (Lanes, Lanes) {
     )
 }
 
-/// The u16 probabilities of sixteen exponentials: `RoundingDivideByPOT(SRDHM(scale, e),
-/// exponent)` clamped to 0..=65535.
-#[inline]
-#[target_feature(enable = "avx512f")]
-fn probabilities16(e: Lanes, scale: i32, exponent: i32) -> [u16; 16] {
-    store(probability_lanes(e, scale, exponent)).map(|v| v as u16)
-}
-
-/// [`probabilities16`] as i32 lanes.
+/// The u16 probabilities of sixteen exponentials as i32 lanes: `RoundingDivideByPOT(SRDHM(scale,
+/// e), exponent)` clamped to 0..=65535.
 #[inline]
 #[target_feature(enable = "avx512f")]
 fn probability_lanes(e: Lanes, scale: i32, exponent: i32) -> Lanes {
@@ -254,19 +247,12 @@ fn exponentials_lanes<const SPARSE: bool>(
     (lane_sum(sums.1) << 16) + lane_sum(sums.0)
 }
 
-/// [`probabilities16`] for `e ≥ 0`, `scale ≥ 0` and `1 ≤ exponent ≤ 31`, in one rounding:
+/// [`probability_lanes`] for `e ≥ 0`, `scale ≥ 0` and `1 ≤ exponent ≤ 31`, in one rounding:
 /// with `t = scale·e` (i64, `0 ≤ t < 2^62`), SRDHM is `⌊(t + 2^30) / 2^31⌋` and the rounding
 /// divide of that non-negative value is `⌊(v + 2^(r−1)) / 2^r⌋`; since `⌊⌊a/b⌋ + n) / c⌋ =
 /// ⌊(a + n·b) / (b·c)⌋` for integers, the probability is `⌊(t + 2^30 + 2^(30+r)) / 2^(31+r)⌋`
 /// (below 2^31, so its low dword is the value): one add and one shift per i64 lane instead of
-/// SRDHM's and the divide's twenty-odd operations. Bit-identical to [`probabilities16`].
-#[inline]
-#[target_feature(enable = "avx512f")]
-fn probabilities16_positive(e: Lanes, scale: Lanes, nudge: Lanes, r: u32) -> [u16; 16] {
-    store(positive_probability_lanes(e, scale, nudge, r)).map(|v| v as u16)
-}
-
-/// [`probabilities16_positive`] as i32 lanes.
+/// SRDHM's and the divide's twenty-odd operations. Bit-identical to [`probability_lanes`].
 #[inline]
 #[target_feature(enable = "avx512f")]
 fn positive_probability_lanes(e: Lanes, scale: Lanes, nudge: Lanes, r: u32) -> Lanes {
@@ -281,37 +267,61 @@ fn positive_probability_lanes(e: Lanes, scale: Lanes, nudge: Lanes, r: u32) -> L
     _mm512_min_epi32(p, splat(65535))
 }
 
+/// One row's probabilities from its reciprocal: the one-rounding form
+/// ([`positive_probability_lanes`]) where it holds — a non-negative scale, an exponent in
+/// 1..=31, and (checked per vector: one mask test) no negative exponential — else the two
+/// roundings ([`probability_lanes`]). Shared by the u16 rows and the AMX attention's byte planes.
+#[derive(Clone, Copy)]
+struct RowScale {
+    scale: i32,
+    exponent: i32,
+    positive: bool,
+    scale_lanes: Lanes,
+    nudge: Lanes,
+    r: u32,
+}
+
+impl RowScale {
+    #[inline]
+    #[target_feature(enable = "avx512f")]
+    fn new(scale: i32, exponent: i32) -> Self {
+        let r = exponent.clamp(1, 31) as u32;
+        RowScale {
+            scale,
+            exponent,
+            positive: scale >= 0 && (1..=31).contains(&exponent),
+            scale_lanes: _mm512_set1_epi64(scale as i64),
+            nudge: _mm512_set1_epi64((1i64 << 30) + (1i64 << (30 + r))),
+            r,
+        }
+    }
+
+    /// The probabilities of sixteen exponentials, as i32 lanes.
+    #[inline]
+    #[target_feature(enable = "avx512f")]
+    fn of(&self, e: Lanes) -> Lanes {
+        if self.positive && _mm512_cmplt_epi32_mask(e, _mm512_setzero_si512()) == 0 {
+            positive_probability_lanes(e, self.scale_lanes, self.nudge, self.r)
+        } else {
+            probability_lanes(e, self.scale, self.exponent)
+        }
+    }
+}
+
 #[target_feature(enable = "avx512f")]
 fn probabilities_lanes(x: &[i32], out: &mut [u16], scale: i32, exponent: i32) {
+    let rs = RowScale::new(scale, exponent);
+    let u16s = |e: [i32; 16]| store(rs.of(load(e))).map(|v| v as u16);
     let (e16, e_tail) = x.as_chunks::<16>();
     let (o16, o_tail) = out.as_chunks_mut::<16>();
-    // Exponentials are ≥ 0 (Q0.31) and a row's reciprocal scale is positive; the one-rounding
-    // form needs that (checked per chunk: one mask test) and a right shift of at least one.
-    if scale >= 0 && (1..=31).contains(&exponent) {
-        let r = exponent as u32;
-        let scale_lanes = _mm512_set1_epi64(scale as i64);
-        let nudge = _mm512_set1_epi64((1i64 << 30) + (1i64 << (30 + r)));
-        for (o, e) in o16.iter_mut().zip(e16) {
-            let e = load(*e);
-            *o = if _mm512_cmplt_epi32_mask(e, _mm512_setzero_si512()) == 0 {
-                probabilities16_positive(e, scale_lanes, nudge, r)
-            } else {
-                probabilities16(e, scale, exponent)
-            };
-        }
-    } else {
-        for (o, e) in o16.iter_mut().zip(e16) {
-            *o = probabilities16(load(*e), scale, exponent);
-        }
+    for (o, e) in o16.iter_mut().zip(e16) {
+        *o = u16s(*e);
     }
     let mut last = [0i32; 16];
     for (d, &e) in last.iter_mut().zip(e_tail) {
         *d = e;
     }
-    for (o, &p) in o_tail
-        .iter_mut()
-        .zip(&probabilities16(load(last), scale, exponent))
-    {
+    for (o, &p) in o_tail.iter_mut().zip(&u16s(last)) {
         *o = p;
     }
 }
@@ -400,18 +410,7 @@ pub(crate) fn probability_planes(
 #[cfg_attr(any(not(vnni512), feature = "single-rounding"), allow(dead_code))] // the AMX attention
 #[target_feature(enable = "avx512f")]
 fn planes_lanes(e: &[i32], scale: i32, exponent: i32, lo: &mut [u8], hi: &mut [u8]) -> i32 {
-    // The one-rounding form where it holds (see `probabilities_lanes`), else the two roundings.
-    let positive = scale >= 0 && (1..=31).contains(&exponent);
-    let r = exponent.clamp(1, 31) as u32;
-    let scale_lanes = _mm512_set1_epi64(scale as i64);
-    let nudge = _mm512_set1_epi64((1i64 << 30) + (1i64 << (30 + r)));
-    let sixteen = |e: Lanes| -> Lanes {
-        if positive && _mm512_cmplt_epi32_mask(e, _mm512_setzero_si512()) == 0 {
-            positive_probability_lanes(e, scale_lanes, nudge, r)
-        } else {
-            probability_lanes(e, scale, exponent)
-        }
-    };
+    let rs = RowScale::new(scale, exponent);
     let mut sum = _mm512_setzero_si512();
     // The planes cut to the row, so that their chunks line up with its.
     let n = e.len().min(lo.len()).min(hi.len());
@@ -420,7 +419,7 @@ fn planes_lanes(e: &[i32], scale: i32, exponent: i32, lo: &mut [u8], hi: &mut [u
     let (lo16, lo_rest) = lo.as_chunks_mut::<16>();
     let (hi16, hi_rest) = hi.as_chunks_mut::<16>();
     for ((x, l), h) in e16.iter().zip(lo16.iter_mut()).zip(hi16.iter_mut()) {
-        let p = sixteen(load(*x));
+        let p = rs.of(load(*x));
         sum = _mm512_add_epi32(sum, p);
         *l = bytemuck::cast(_mm512_cvtepi32_epi8(p));
         *h = bytemuck::cast(_mm512_cvtepi32_epi8(_mm512_srli_epi32::<8>(p)));
@@ -431,7 +430,7 @@ fn planes_lanes(e: &[i32], scale: i32, exponent: i32, lo: &mut [u8], hi: &mut [u
         for (d, &x) in last.iter_mut().zip(e_tail) {
             *d = x;
         }
-        let p = store(sixteen(load(last)));
+        let p = store(rs.of(load(last)));
         // The tail's bytes follow the whole chunks' (in `lo_rest`, `hi_rest`, where the planes
         // reach).
         for ((&p, l), h) in p
@@ -593,8 +592,8 @@ mod tests {
                     let scale_lanes = _mm512_set1_epi64(scale as i64);
                     let nudge = _mm512_set1_epi64((1i64 << 30) + (1i64 << (30 + r)));
                     (
-                        probabilities16(load(es), scale, r as i32),
-                        probabilities16_positive(load(es), scale_lanes, nudge, r),
+                        store(probability_lanes(load(es), scale, r as i32)),
+                        store(positive_probability_lanes(load(es), scale_lanes, nudge, r)),
                     )
                 };
                 assert_eq!(a, b, "scale {scale}, exponent {r}");

@@ -10,7 +10,8 @@ use crate::tensor::{element_count, strides, DType, Data, Tensor};
 /// Largest output an op may make from values it reads (2^28 elements: 1 GiB of f32, 2 GiB of
 /// the f64 accumulators some ops keep; 2^30 let a hostile conv ask for 16 GiB of tap tables and
 /// 8 GiB of accumulators, which the fuzzer's 4 GiB limit caught). Real exports stay far below:
-/// the largest tensor of the X-Align blocks is about 2^21 elements.
+/// the shipped X-Align_all's largest node output is 1 120 000 elements, about 2^20 (`xalign
+/// inspect weights/all/model.xam`).
 pub const MAX_ELEMENTS: usize = 1 << 28;
 
 pub(crate) fn checked_count(cx: &Ctx, shape: &[usize]) -> Result<usize, Error> {
