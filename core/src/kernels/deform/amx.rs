@@ -89,12 +89,14 @@ pub(super) fn eval(
     // permission for the tile state (`conv::amx::enable`).
     unsafe { config.load() };
     let mut sums = [const { Sums([[0; 16]; PIXELS]) }; 4];
+    let mut table = super::simd::TapTable::new(plan);
     for first in (0..pixels).step_by(PIXELS) {
         let count = PIXELS.min(pixels - first);
         for j in 0..count {
             let at = first + j;
             let (b, oy, ox) = (at / (os.h * os.w), at / os.w % os.h, at % os.w);
-            super::simd::build_patch(plan, input, offsets, mask, b, oy, ox, patch);
+            let at = (b, oy, ox);
+            super::simd::build_patch(plan, input, offsets, mask, at, patch, &mut table);
             let (lo_row, hi_row) = (part_mut(lo, j * k64, k64), part_mut(hi, j * k64, k64));
             // SAFETY: this module is compiled only under `cfg(vnni512)`, which core/build.rs
             // sets only when the whole build enables avx512f, avx512bw and avx512vnni.

@@ -336,7 +336,7 @@ impl<'a> DeformPlan<'a> {
     }
 
     /// The corners and weights of tap (`i`, `j`) of offset group `og` at output (`b`, `oy`, `ox`):
-    /// steps 1–3 of the module docs. Shared by both paths: it is the definition.
+    /// steps 1–3 of the module docs. The reference's form of [`DeformPlan::tap_into`].
     #[inline]
     #[allow(clippy::too_many_arguments)]
     pub fn tap(
@@ -350,32 +350,59 @@ impl<'a> DeformPlan<'a> {
         i: usize,
         j: usize,
     ) -> Tap {
+        let mut t = Tap::default();
+        self.tap_into(offsets, mask, b, oy, ox, og, i, j, &mut t);
+        t
+    }
+
+    /// [`DeformPlan::tap`] written into `t` (every field), shared by both paths: it is the
+    /// definition. Written in place because the fast path builds a pixel's taps in a table:
+    /// returning the 48-byte `Tap` by value and copying it in stalled on store forwarding (a
+    /// fifth of the 32→16 bench in `perf`).
+    #[inline(always)]
+    #[allow(clippy::too_many_arguments)]
+    pub fn tap_into(
+        &self,
+        offsets: &[i16],
+        mask: Option<&[u8]>,
+        b: usize,
+        oy: usize,
+        ox: usize,
+        og: usize,
+        i: usize,
+        j: usize,
+        t: &mut Tap,
+    ) {
         const F: u32 = COORD_FRAC_BITS;
+        *t = Tap::default();
         let p = self.params;
         let (h, w) = (self.input.h as i64, self.input.w as i64);
         let taps = self.taps();
         let k = i * self.filter.w + j;
         let pix = (b * self.output.h + oy) * self.output.w + ox;
         let oc = (pix * self.params.offset_groups + og) * taps + k;
-        let dy = self.offset_scale.apply(offsets[2 * oc]);
-        let dx = self.offset_scale.apply(offsets[2 * oc + 1]);
+        let (Some(&qy), Some(&qx)) = (offsets.get(2 * oc), offsets.get(2 * oc + 1)) else {
+            // `check_io` sized the offsets: not reached.
+            return;
+        };
+        let dy = self.offset_scale.apply(qy);
+        let dx = self.offset_scale.apply(qx);
         let base_y = (oy * p.stride_h + i * p.dilation_h) as i64 - p.padding.top as i64;
         let base_x = (ox * p.stride_w + j * p.dilation_w) as i64 - p.padding.left as i64;
         let y = (base_y << F) + dy;
         let x = (base_x << F) + dx;
         let one = 1i64 << F;
         if y <= -one || y >= h << F || x <= -one || x >= w << F {
-            return Tap::default();
+            return;
         }
         let m = match mask {
-            Some(mk) => mk[oc] as i64,
+            Some(mk) => mk.get(oc).map_or(0, |&v| v as i64),
             None => 256,
         };
         let (y0, x0) = (y >> F, x >> F);
         let (ly, lx) = (y & (one - 1), x & (one - 1));
         let wy = [one - ly, ly];
         let wx = [one - lx, lx];
-        let mut t = Tap::default();
         for (a, wya) in wy.iter().enumerate() {
             for (c, wxc) in wx.iter().enumerate() {
                 let (yy, xx) = (y0 + a as i64, x0 + c as i64);
@@ -387,7 +414,6 @@ impl<'a> DeformPlan<'a> {
                 }
             }
         }
-        t
     }
 
     /// Step 4 for one channel: the modulated sample of channel `c` of image `b`.

@@ -7,13 +7,17 @@
 //! on corner pairs and take four output pixels per tile with `vpdpwssd`. Integer sums are
 //! exact, so only the order of additions differs.
 
-use super::{DeformPlan, Tap, MAX_DEFORM_TAPS};
+use super::DeformPlan;
+#[cfg(not(vnni512))]
+use super::{Tap, MAX_DEFORM_TAPS};
 use crate::error::{Error, Result};
-use crate::kernels::simd_util::{
-    dot1, load_i32x8, part, part_mut, requant_x8, take_scratch, widen_i8x8_at,
-};
+#[cfg(not(vnni512))]
+use crate::kernels::simd_util::widen_i8x8_at;
+use crate::kernels::simd_util::{dot1, load_i32x8, part, part_mut, requant_x8, take_scratch};
 use crate::tensor::check_scratch;
-use wide::{i16x8, i32x8};
+#[cfg(not(vnni512))]
+use wide::i16x8;
+use wide::i32x8;
 
 /// Fast-path deformable convolution.
 pub fn eval(
@@ -44,6 +48,7 @@ pub fn eval(
     let mut chunks = patches.chunks_exact_mut(span.max(1));
     let mut tiles: [&mut [i16]; PIXELS] =
         core::array::from_fn(|_| chunks.next().unwrap_or_default());
+    let mut table = TapTable::new(plan);
     let out_per_group = fs.n / p.groups;
     for b in 0..os.n {
         for oy in 0..os.h {
@@ -53,7 +58,15 @@ pub fn eval(
                 // whose sums are computed and dropped.
                 let count = PIXELS.min(os.w - ox);
                 for (px, tile) in tiles.iter_mut().enumerate().take(count) {
-                    build_patch(plan, input, offsets, mask, b, oy, ox + px, tile);
+                    build_patch(
+                        plan,
+                        input,
+                        offsets,
+                        mask,
+                        (b, oy, ox + px),
+                        tile,
+                        &mut table,
+                    );
                 }
                 let o0 = os.offset(b, oy, ox, 0);
                 for g in 0..p.groups {
@@ -145,86 +158,129 @@ pub(super) fn finish_x8(plan: &DeformPlan<'_>, acc: i32x8, co: usize) -> [i8; 8]
     requant_x8(&plan.requant, acc, co)
 }
 
+/// The taps of one pixel and offset group, as the build's sampler reads them: corner-major
+/// lanes on AVX-512 VNNI builds (`vnni::TapLanes`), [`Tap`]s elsewhere. Made once per call
+/// (not per pixel: the table is kilobytes).
+#[cfg(vnni512)]
+pub(super) use super::vnni::TapLanes as TapTable;
+
+/// The portable build's tap table: one [`Tap`] per tap.
+#[cfg(not(vnni512))]
+pub(super) struct TapTable([Tap; MAX_DEFORM_TAPS]);
+
+#[cfg(not(vnni512))]
+impl TapTable {
+    /// An empty table for `plan`'s taps.
+    pub(super) fn new(_plan: &DeformPlan<'_>) -> Self {
+        TapTable([Tap::default(); MAX_DEFORM_TAPS])
+    }
+}
+
 /// Writes every modulated sample of one output pixel into `patch`: group `g`'s segment starts at
 /// `g·k_pad`, and inside it tap `t`, channel `ci` sits at `t·Cg + ci` (the OHWI row order).
+/// AVX-512 VNNI builds sample with `vnni::build_patch`.
 #[allow(clippy::too_many_arguments)]
 pub(super) fn build_patch(
     plan: &DeformPlan<'_>,
     input: &[i8],
     offsets: &[i16],
     mask: Option<&[u8]>,
-    b: usize,
-    oy: usize,
-    ox: usize,
+    at: (usize, usize, usize),
     patch: &mut [i16],
+    table: &mut TapTable,
+) {
+    #[cfg(vnni512)]
+    super::vnni::build_patch(plan, input, offsets, mask, at, patch, table);
+    #[cfg(not(vnni512))]
+    {
+        let (b, oy, ox) = at;
+        let fill = |tab: &mut TapTable, og: usize| {
+            let fw = plan.filter.w;
+            for (k, t) in tab.0.iter_mut().enumerate().take(plan.taps()) {
+                plan.tap_into(offsets, mask, b, oy, ox, og, k / fw, k % fw, t);
+            }
+        };
+        let sample = |tab: &TapTable, t: usize, c: usize, run: &mut [i16]| {
+            if let Some(tap) = tab.0.get(t) {
+                sample_run(plan, input, b, tap, c, run);
+            }
+        };
+        build_patch_with(plan, patch, table, fill, sample);
+    }
+}
+
+/// The loops of [`build_patch`] around a tap table: for each offset group `fill(table, og)`
+/// computes its taps (steps 1–3), then for each tap `t` and each run of channels inside one
+/// conv group `sample(table, t, c, run)` writes the samples of channels `c..c + run.len()`
+/// (step 4) into `run`, the patch's range for them. Inlined into each build's sampler.
+#[inline(always)]
+pub(super) fn build_patch_with<T>(
+    plan: &DeformPlan<'_>,
+    patch: &mut [i16],
+    table: &mut T,
+    mut fill: impl FnMut(&mut T, usize),
+    mut sample: impl FnMut(&T, usize, usize, &mut [i16]),
 ) {
     let (is, fs, p) = (plan.input, plan.filter, plan.params);
     let taps = plan.taps();
     let cg = fs.c;
     let k_pad = (taps * cg).div_ceil(16) * 16;
     let cpo = is.c / p.offset_groups;
-    let plane = is.h * is.w;
-    let zp = i32x8::splat(plan.input_zero_point);
-    let half = i32x8::splat(1 << 10);
-    let mut tab = [Tap::default(); MAX_DEFORM_TAPS];
     for og in 0..p.offset_groups {
-        for i in 0..fs.h {
-            for j in 0..fs.w {
-                tab[i * fs.w + j] = plan.tap(offsets, mask, b, oy, ox, og, i, j);
-            }
-        }
+        fill(table, og);
         // Channels of this offset group, split where a conv group ends.
         let mut c = og * cpo;
         let c_end = c + cpo;
         while c < c_end {
             let g = c / cg;
             let run_end = c_end.min((g + 1) * cg);
-            for (t, tap) in tab.iter().enumerate().take(taps) {
+            for t in 0..taps {
                 // This run's samples of tap `t` (the plan sized the patch, so the range exists).
                 let (lo, hi) = (
                     g * k_pad + t * cg + c - g * cg,
                     g * k_pad + t * cg + run_end - g * cg,
                 );
-                let Some(run) = patch.get_mut(lo..hi) else {
-                    continue;
-                };
-                // AVX-512 builds sample the run's whole 32-channel chunks first.
-                #[cfg(vnni512)]
-                let (run, c) = {
-                    let len = run.len();
-                    let rows = tap
-                        .pixel
-                        .map(|px| part(input, (b * plane + px) * is.c + c, len));
-                    let done =
-                        super::vnni::sample_run(rows, tap.weight, plan.input_zero_point, run);
-                    (run.get_mut(done..).unwrap_or(&mut []), c + done)
-                };
-                // The corners that count: their pixels' channels `c..run_end`, and weights.
-                let mut live: [(&[i8], i32); 4] = [(&[], 0); 4];
-                let mut n = 0;
-                for (&pixel, &wt) in tap.pixel.iter().zip(&tap.weight) {
-                    if wt != 0 {
-                        let at = (b * plane + pixel) * is.c + c;
-                        live[n % 4] = (part(input, at, run.len()), wt);
-                        n += 1;
-                    }
-                }
-                let live = live.get(..n).unwrap_or(&[]);
-                let (chunks, tail) = run.as_chunks_mut::<8>();
-                for (i, out) in chunks.iter_mut().enumerate() {
-                    let mut s = i32x8::ZERO;
-                    for &(row, wt) in live {
-                        s += (widen_i8x8_at(row, 8 * i) - zp) * i32x8::splat(wt);
-                    }
-                    // |v| ≤ 4080 (module docs), so the narrowing keeps every value.
-                    *out = i16x8::from_i32x8_truncate((s + half) >> 11).to_array();
-                }
-                let done = c + 8 * chunks.len();
-                for (j, d) in tail.iter_mut().enumerate() {
-                    *d = plan.sample(input, b, tap, done + j) as i16;
+                if let Some(run) = patch.get_mut(lo..hi) {
+                    sample(table, t, c, run);
                 }
             }
             c = run_end;
         }
+    }
+}
+
+/// The portable sampler: step 4 for channels `c..c + run.len()` of image `b`, eight channels
+/// at a time on i32 lanes over the corners that count, the last `len mod 8` by
+/// [`DeformPlan::sample`].
+#[cfg(not(vnni512))]
+#[inline(always)]
+fn sample_run(plan: &DeformPlan<'_>, input: &[i8], b: usize, tap: &Tap, c: usize, run: &mut [i16]) {
+    let is = plan.input;
+    let plane = is.h * is.w;
+    let zp = i32x8::splat(plan.input_zero_point);
+    let half = i32x8::splat(1 << 10);
+    // The corners that count: their pixels' channels `c..c + run.len()`, and weights.
+    let mut live: [(&[i8], i32); 4] = [(&[], 0); 4];
+    let mut n = 0;
+    for (&pixel, &wt) in tap.pixel.iter().zip(&tap.weight) {
+        if wt != 0 {
+            let at = (b * plane + pixel) * is.c + c;
+            live[n % 4] = (part(input, at, run.len()), wt);
+            n += 1;
+        }
+    }
+    let live = live.get(..n).unwrap_or(&[]);
+    let (chunks, tail) = run.as_chunks_mut::<8>();
+    for (i, out) in chunks.iter_mut().enumerate() {
+        let mut s = i32x8::ZERO;
+        for &(row, wt) in live {
+            s += (widen_i8x8_at(row, 8 * i) - zp) * i32x8::splat(wt);
+        }
+        // |v| ≤ 4080 (module docs), so the narrowing keeps every value.
+        *out = i16x8::from_i32x8_truncate((s + half) >> 11).to_array();
+    }
+    let done = c + 8 * chunks.len();
+    for (j, d) in tail.iter_mut().enumerate() {
+        *d = plan.sample(input, b, tap, done + j) as i16;
     }
 }
