@@ -142,6 +142,45 @@ pub(crate) fn requantize(x: Lanes, m: Lanes, s: Lanes, zp: i32, lo: i32, hi: i32
     _mm512_min_epi32(_mm512_max_epi32(v, splat(lo)), splat(hi))
 }
 
+/// Channels `c0 .. c0 + 16` of `acc` (bias added) requantized to int8: [`requantize`] with the
+/// channels' multipliers and shifts loaded as vectors (a per-tensor pair splat). The eight-lane
+/// `simd_util::requant_x8` looks each lane's pair up through `Requant::channel`, which was most
+/// of the pillars' requantization and a seventh of the small DCN. Single-rounding builds run
+/// `requant_x8` on each half (the sixteen-lane form is double rounding). Channels past the
+/// arrays' end get multiplier 0 (callers pass whole blocks).
+#[cfg_attr(not(vnni512), allow(dead_code))] // the pillars' and the DCN's VNNI epilogues
+#[inline]
+#[target_feature(enable = "avx512f")]
+pub(crate) fn requantize_channels(
+    rq: &crate::tensor::Requant<'_>,
+    acc: Lanes,
+    c0: usize,
+) -> [i8; 16] {
+    #[cfg(not(feature = "single-rounding"))]
+    {
+        let lanes = |t: &[i32]| -> Lanes {
+            match t {
+                [one] => splat(*one),
+                _ => load16(t, c0),
+            }
+        };
+        let (zp, lo, hi) = (rq.output_zero_point, rq.act_min, rq.act_max);
+        let y = requantize(acc, lanes(rq.multipliers), lanes(rq.shifts), zp, lo, hi);
+        // In the int8 range already: `vpmovdb` truncates to the same bytes.
+        bytemuck::cast(_mm512_cvtepi32_epi8(y))
+    }
+    #[cfg(feature = "single-rounding")]
+    {
+        use crate::kernels::simd_util::requant_x8;
+        let [a, b]: [[i32; 8]; 2] = bytemuck::cast(acc);
+        let (y0, y1) = (
+            requant_x8(rq, wide::i32x8::from(a), c0),
+            requant_x8(rq, wide::i32x8::from(b), c0 + 8),
+        );
+        bytemuck::cast([y0, y1])
+    }
+}
+
 /// One output channel's requantization constants in the form [`requantize_prepared`] reads,
 /// derived once per call from the channel's (multiplier, shift) instead of once per vector:
 /// the left shift `max(s, 0)`, the right exponent `e = min(max(−s, 0), 31)`, the remainder

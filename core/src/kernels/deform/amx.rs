@@ -254,6 +254,10 @@ unsafe fn tile(
 #[inline(always)]
 fn finish_block(plan: &DeformPlan<'_>, acc: &[i32; 16], co: usize, dst: &mut [i8]) {
     let n = dst.len();
+    if n == 16 {
+        dst.copy_from_slice(&super::vnni::finish16(plan, *acc, co));
+        return;
+    }
     let mut c = 0;
     while c + 8 <= n {
         let lanes: [i32; 8] = core::array::from_fn(|i| acc[c + i]);

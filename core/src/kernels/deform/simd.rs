@@ -75,6 +75,21 @@ pub fn eval(
                     let row = |co: usize| part(plan.weights, co * k, k);
                     let mut co = g * out_per_group;
                     let end = co + out_per_group;
+                    // AVX-512: sixteen channels at a time, four four-row dots per patch, then
+                    // bias and requantization on sixteen lanes.
+                    #[cfg(vnni512)]
+                    while co + 16 <= end {
+                        let q: [[[i32; 4]; PIXELS]; 4] = core::array::from_fn(|r| {
+                            let c = co + 4 * r;
+                            dot_tile(pg, [row(c), row(c + 1), row(c + 2), row(c + 3)])
+                        });
+                        for px in 0..count {
+                            let acc = core::array::from_fn(|i| q[i / 4][px][i % 4]);
+                            let y = super::vnni::finish16(plan, acc, co);
+                            part_mut(output, o0 + px * os.c + co, 16).copy_from_slice(&y);
+                        }
+                        co += 16;
+                    }
                     // Eight channels at a time: two four-row dots per patch, then bias and
                     // requantization on eight lanes (bit-identical to `DeformPlan::finish`).
                     while co + 8 <= end {

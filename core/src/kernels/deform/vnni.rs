@@ -7,6 +7,7 @@
 //! order of additions differs from the reference: bit-identical.
 
 use super::{DeformPlan, Tap, MAX_DEFORM_TAPS};
+use crate::kernels::avx512_util;
 use crate::kernels::conv::vnni::lanes::reduce4;
 use crate::kernels::simd_util::part;
 use core::arch::x86_64::*;
@@ -71,6 +72,25 @@ fn dot4x4(p: [&[i16]; 4], rows: [&[i8]; 4]) -> [[i32; 4]; 4] {
         reduce4(acc[2]),
         reduce4(acc[3]),
     ]
+}
+
+/// [`DeformPlan::finish`] for channels `co..co + 16` on sixteen lanes: `acc + 16·bias`
+/// (wrapping, as the scalar form; `|bias| < 2^26`, so the shift cannot overflow), then
+/// `avx512_util::requantize_channels`.
+#[inline(always)]
+pub(super) fn finish16(plan: &DeformPlan<'_>, acc: [i32; 16], co: usize) -> [i8; 16] {
+    // SAFETY: as in `dot_quad`: the build enables avx512f, avx512bw and avx512vnni.
+    unsafe { finish16_512(plan, acc, co) }
+}
+
+#[target_feature(enable = "avx512f,avx512bw,avx512vnni")]
+fn finish16_512(plan: &DeformPlan<'_>, acc: [i32; 16], co: usize) -> [i8; 16] {
+    let mut v: __m512i = bytemuck::cast(acc);
+    if let Some(b) = plan.bias {
+        let bias = avx512_util::load16(b, co);
+        v = _mm512_add_epi32(v, _mm512_slli_epi32::<{ super::SAMPLE_FRAC_BITS }>(bias));
+    }
+    avx512_util::requantize_channels(&plan.requant, v, co)
 }
 
 /// 32 i16 as one vector.

@@ -9,9 +9,8 @@
 //! `#[target_feature]` function from code compiled without the attribute.
 
 use super::{PillarJob, DECORATED_FEATURES, WEIGHT_PAIRS};
+use crate::kernels::avx512_util::requantize_channels;
 use crate::kernels::simd_util::chunk_at;
-#[cfg(feature = "single-rounding")]
-use crate::kernels::simd_util::requant_x8;
 use core::arch::x86_64::*;
 
 /// Channels `0 .. 16·⌊C/16⌋` of `dst` (`C = dst.len()`): the requantized max over the job's
@@ -39,41 +38,6 @@ fn pairs(q: &[i8; DECORATED_FEATURES]) -> [__m512i; WEIGHT_PAIRS] {
     // Sixteen bytes to sixteen i16: dword p is the pair (q[2p], q[2p+1]).
     let words = _mm512_castsi256_si512(_mm256_cvtepi8_epi16(bytemuck::cast(b)));
     core::array::from_fn(|p| _mm512_permutexvar_epi32(_mm512_set1_epi32(p as i32), words))
-}
-
-/// Channels `c0 .. c0 + 16` of `acc` (bias added) requantized: on sixteen lanes with the
-/// channels' multipliers and shifts loaded as vectors (per-tensor ones splat). The eight-lane
-/// `requant_x8` looked each lane's pair up through `Requant::channel`, which was most of this
-/// stage's time: a pillar has a few points, so its one requantization weighs as much as its
-/// dot products. Single-rounding builds keep `requant_x8` (the sixteen-lane form is double
-/// rounding).
-#[inline]
-#[target_feature(enable = "avx512f,avx512bw,avx512vnni")]
-fn requant16(rq: &crate::tensor::Requant<'_>, acc: __m512i, c0: usize) -> [i8; 16] {
-    #[cfg(not(feature = "single-rounding"))]
-    {
-        use crate::kernels::avx512_util::{requantize, splat};
-        let lanes = |t: &[i32]| -> __m512i {
-            match t {
-                [one] => splat(*one),
-                _ => crate::kernels::avx512_util::load16(t, c0),
-            }
-        };
-        let (zp, lo, hi) = (rq.output_zero_point, rq.act_min, rq.act_max);
-        let y = requantize(acc, lanes(rq.multipliers), lanes(rq.shifts), zp, lo, hi);
-        // In the int8 range already: `vpmovdb` truncates to the same bytes.
-        bytemuck::cast(_mm512_cvtepi32_epi8(y))
-    }
-    #[cfg(feature = "single-rounding")]
-    {
-        let halves: [[i32; 8]; 2] = bytemuck::cast(acc);
-        let [a, b] = halves;
-        let (y0, y1) = (
-            requant_x8(rq, wide::i32x8::from(a), c0),
-            requant_x8(rq, wide::i32x8::from(b), c0 + 8),
-        );
-        bytemuck::cast([y0, y1])
-    }
 }
 
 #[target_feature(enable = "avx512f,avx512bw,avx512vnni")]
@@ -120,7 +84,7 @@ fn max_blocks_lanes(
         for (k, best) in [best0, best1].into_iter().enumerate().take(done) {
             let c0 = 16 * (b0 + k);
             if let Some(d) = dst.get_mut(c0..c0 + 16) {
-                d.copy_from_slice(&requant16(&net.requant, best, c0));
+                d.copy_from_slice(&requantize_channels(&net.requant, best, c0));
             }
         }
         b0 += done;
