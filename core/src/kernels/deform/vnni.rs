@@ -132,8 +132,8 @@ fn tail_i8(s: &[i8], at: usize, k: usize) -> __m512i {
 }
 
 /// One pixel's taps of one offset group as [`sample_tap`] reads them, corner-major: for tap `t`,
-/// `pixel[n][t]` is corner `n`'s flat pixel (`y·W + x`, 0 where the corner is outside the
-/// image), `pair_a[t]` / `pair_b[t]` the Q15 weights of corners (0, 1) / (2, 3) as the i16
+/// `row[n][t]` is where corner `n`'s channels start within the image, `(y·W + x)·C` (0 where
+/// the corner is outside the image), `pair_a[t]` / `pair_b[t]` the Q15 weights of corners (0, 1) / (2, 3) as the i16
 /// pairs `pmaddwd` takes (`W_hi << 16 | W_lo`), `round[t] = 2^10 − zp·ΣW`. The one Q15 weight
 /// that is not an i16, `W_0 = 32768` (a tap on a whole pixel: only corner 0 can reach it, since
 /// every other corner's weight has a factor `ly` or `lx` ≤ 1023), is stored as corners 0 and 1
@@ -143,7 +143,7 @@ fn tail_i8(s: &[i8], at: usize, k: usize) -> __m512i {
 /// i64 lanes, the rest in i32) where the plan's geometry fits those lanes ([`TapLanes::new`]);
 /// elsewhere tap by tap through [`DeformPlan::tap_into`]. Both give the same table (tested).
 pub(crate) struct TapLanes {
-    pixel: [[usize; MAX_DEFORM_TAPS]; 4],
+    row: [[usize; MAX_DEFORM_TAPS]; 4],
     pair_a: [i32; MAX_DEFORM_TAPS],
     pair_b: [i32; MAX_DEFORM_TAPS],
     round: [i32; MAX_DEFORM_TAPS],
@@ -160,7 +160,8 @@ pub(crate) struct TapLanes {
 const LANE_LIMIT: usize = 1 << 20;
 
 impl TapLanes {
-    /// An empty table for `plan`. The vector form needs `H, W < 2^20`, `H·W < 2^31`, and the
+    /// An empty table for `plan`. The vector form needs `H, W < 2^20`, `H·W < 2^31`, `C < 2^32`
+    /// (so `(y·W + x)·C` is one `vpmuludq`), and the
     /// sampling grid (`(Ho − 1)·sh + (kh − 1)·dh`, likewise for x) and the padding below
     /// 2^20, so that every coordinate the scalar form computes in i64 is the same in the
     /// lanes; the tap-by-tap form serves the rest.
@@ -176,6 +177,7 @@ impl TapLanes {
         let lanes = is.h < LANE_LIMIT
             && is.w < LANE_LIMIT
             && is.h * is.w < 1 << 31
+            && is.c < 1 << 32
             && p.padding.top < LANE_LIMIT
             && p.padding.left < LANE_LIMIT
             && extent(os.h, p.stride_h, fs.h, p.dilation_h)
@@ -187,7 +189,7 @@ impl TapLanes {
             i.saturating_mul(d).min(LANE_LIMIT) as i64
         };
         TapLanes {
-            pixel: [[0; MAX_DEFORM_TAPS]; 4],
+            row: [[0; MAX_DEFORM_TAPS]; 4],
             pair_a: [0; MAX_DEFORM_TAPS],
             pair_b: [0; MAX_DEFORM_TAPS],
             round: [0; MAX_DEFORM_TAPS],
@@ -223,7 +225,7 @@ impl TapLanes {
         (b, oy, ox): (usize, usize, usize),
         og: usize,
     ) {
-        let fw = plan.filter.w;
+        let (fw, c) = (plan.filter.w, plan.input.c);
         let zp = plan.input_zero_point;
         for k in 0..plan.taps().min(MAX_DEFORM_TAPS) {
             let mut t = Tap::default();
@@ -233,7 +235,8 @@ impl TapLanes {
                 (w[0], w[1], px[1]) = (1 << 14, 1 << 14, px[0]);
             }
             for (n, &v) in px.iter().enumerate() {
-                self.pixel[n][k] = v;
+                // Below the input's length (the tap's pixel is inside the image).
+                self.row[n][k] = v.saturating_mul(c);
             }
             let pair = |lo: i32, hi: i32| (hi << 16) | (lo & 0xFFFF);
             self.pair_a[k] = pair(w[0], w[1]);
@@ -383,10 +386,13 @@ impl TapLanes {
             store16(&mut self.pair_a, k0, pair(wt[0], wt[1]));
             store16(&mut self.pair_b, k0, pair(wt[2], wt[3]));
             store16(&mut self.round, k0, round);
-            for (dst, v) in self.pixel.iter_mut().zip(px) {
-                // Non-negative: zero-extended to usize.
-                store8_wide(dst, k0, _mm512_cvtepu32_epi64(half(v, 0)));
-                store8_wide(dst, k0 + 8, _mm512_cvtepu32_epi64(half(v, 1)));
+            // Pixels are non-negative and below 2^31, C below 2^32: `vpmuludq` of the
+            // zero-extended lanes is the exact product.
+            let c = _mm512_set1_epi64(is.c as i64);
+            let rows = |v: __m256i| _mm512_mul_epu32(_mm512_cvtepu32_epi64(v), c);
+            for (dst, v) in self.row.iter_mut().zip(px) {
+                store8_wide(dst, k0, rows(half(v, 0)));
+                store8_wide(dst, k0 + 8, rows(half(v, 1)));
             }
             k0 += 16;
         }
@@ -451,19 +457,17 @@ fn build_patch_512(
     patch: &mut [i16],
     table: &mut TapLanes,
 ) {
-    let c_in = plan.input.c;
-    let image = at.0 * plan.input.h * plan.input.w;
+    let is = plan.input;
+    let image = at.0 * is.h * is.w * is.c;
     let fill = |t: &mut TapLanes, og: usize| t.fill(plan, offsets, mask, at, og);
     let sample = |t: &TapLanes, k: usize, c: usize, run: &mut [i16]| {
         let (Some(&a), Some(&b), Some(&r)) = (t.pair_a.get(k), t.pair_b.get(k), t.round.get(k))
         else {
             return;
         };
-        let rows = core::array::from_fn(|n| {
-            let px = t.pixel[n].get(k).copied().unwrap_or(0);
-            part(input, (image + px) * c_in + c, run.len())
-        });
-        sample_tap(rows, (a, b, r), run);
+        let start = image + c;
+        let rows = core::array::from_fn(|n| start + t.row[n].get(k).copied().unwrap_or(0));
+        sample_tap(input, rows, (a, b, r), run);
     };
     super::simd::build_patch_with(plan, patch, table, fill, sample);
 }
@@ -471,14 +475,19 @@ fn build_patch_512(
 /// Step 4 of the module docs for one tap and a run of channels, bit-identical: `pmaddwd` on
 /// corner pairs, `Σ_n W_n·x_n` over the interleaved samples of corners (0, 1) and (2, 3), minus
 /// `zp·Σ W` folded into the rounding constant: `v = (Σ W·x + 2^10 − zp·Σ W) >> 11`, exact in
-/// i32 (`|W·x| < 2^22`). `(pair_a, pair_b, round)` as [`TapLanes`] holds them; `rows[n]` holds
-/// corner `n`'s channels from the run's first on (a zero-weight corner's row is read and
+/// i32 (`|W·x| < 2^22`). `(pair_a, pair_b, round)` as [`TapLanes`] holds them; corner `n`'s
+/// channels of the run start at `input[rows[n]]` (a zero-weight corner's row is read and
 /// multiplied by 0). 32 channels per step; the last `len mod 32` through masked loads and a
-/// masked store. Writes `out[..n]`, `n` the shortest of `out` and the rows (all equal when the
-/// plan sized the buffers).
+/// masked store. Writes all of `out`, or nothing where a row would run past `input` (never
+/// where the plan sized the buffers).
 #[inline]
 #[target_feature(enable = "avx512f,avx512bw,avx512vnni")]
-fn sample_tap(rows: [&[i8]; 4], (pair_a, pair_b, round): (i32, i32, i32), out: &mut [i16]) {
+fn sample_tap(
+    input: &[i8],
+    rows: [usize; 4],
+    (pair_a, pair_b, round): (i32, i32, i32),
+    out: &mut [i16],
+) {
     let (wa, wb) = (_mm512_set1_epi32(pair_a), _mm512_set1_epi32(pair_b));
     let round = _mm512_set1_epi32(round);
     // Per 128-bit block, `unpacklo` pairs channels 0–3 of the block, `unpackhi` 4–7; the
@@ -497,17 +506,18 @@ fn sample_tap(rows: [&[i8]; 4], (pair_a, pair_b, round): (i32, i32, i32), out: &
         let hi = _mm512_srai_epi32::<11>(_mm512_add_epi32(hi, round));
         _mm512_packs_epi32(lo, hi)
     };
-    let n = rows.iter().map(|r| r.len()).fold(out.len(), usize::min);
-    let out = &mut out[..n];
+    let n = out.len();
+    let [Some(r0), Some(r1), Some(r2), Some(r3)] =
+        rows.map(|at| input.get(at..).and_then(|r| r.get(..n)))
+    else {
+        return;
+    };
+    let rows = [r0, r1, r2, r3];
     let (chunks, tail) = out.as_chunks_mut::<STEP>();
     let full = chunks.len();
-    for (i, o) in chunks.iter_mut().enumerate() {
-        let x = rows.map(
-            |r| match r.get(i * STEP..).and_then(|r| r.first_chunk::<STEP>()) {
-                Some(chunk) => widen_i8(chunk),
-                None => _mm512_setzero_si512(),
-            },
-        );
+    let [(c0, _), (c1, _), (c2, _), (c3, _)] = rows.map(|r| r.as_chunks::<STEP>());
+    for ((((o, a), b), c), d) in chunks.iter_mut().zip(c0).zip(c1).zip(c2).zip(c3) {
+        let x = [widen_i8(a), widen_i8(b), widen_i8(c), widen_i8(d)];
         // SAFETY: `o` is 64 writable bytes; the store has no alignment requirement.
         unsafe { _mm512_storeu_si512(o.as_mut_ptr().cast(), samples(x)) };
     }
@@ -627,7 +637,7 @@ mod tests {
                     b.fill_taps(&plan, &offsets, mask, at, g);
                     for t in 0..taps {
                         for c in 0..4 {
-                            prop_assert_eq!(a.pixel[c][t], b.pixel[c][t], "pixel {:?} {} {}", at, t, c);
+                            prop_assert_eq!(a.row[c][t], b.row[c][t], "row {:?} {} {}", at, t, c);
                         }
                         prop_assert_eq!(a.pair_a[t], b.pair_a[t], "pair_a {:?} {}", at, t);
                         prop_assert_eq!(a.pair_b[t], b.pair_b[t], "pair_b {:?} {}", at, t);
