@@ -135,7 +135,7 @@ fn the_manifest_compiles_at_the_lower_bound_and_the_shipped_int8_tracks_f32() {
 }
 
 /// The persistent exponential tables (`Interpreter::table_bytes` more arena) change no byte:
-/// X-Align_all's attention node keeps its table over two frames on one interpreter, whose
+/// X-Align_all's attention node keeps its table over three frames on one interpreter, whose
 /// probabilities equal a plain-arena interpreter's frame by frame; an arena one byte short of
 /// the table keeps none and gives the same bytes too. The arenas start poisoned (0x7F bytes,
 /// exponentials near 1), so a look-up of an entry no invoke wrote shows.
@@ -154,7 +154,16 @@ fn persistent_exponential_tables_change_no_output() {
         a.as_mut_slice().fill(0x7F);
     }
     let parse = || Model::parse(bytes.as_slice()).unwrap();
-    let frames = [frame(3), frame(17)];
+    // A blank frame first (grey images, no LiDAR points): its near-uniform BEV keeps the
+    // attention's score rows narrow, so the table it fills is short and the next frames'
+    // rows reach past it. An interpreter that claimed more entries than it wrote would then
+    // read the arena's poison as exponentials.
+    let mut blank = frame(3);
+    for image in &mut blank.images {
+        image.fill(128);
+    }
+    blank.lidar.clear();
+    let frames = [blank, frame(3), frame(17)];
     let want: Vec<Vec<f32>> = {
         let mut fresh = Int8Runner::new(parse(), a_plain.as_mut_slice()).unwrap();
         assert_eq!(fresh.tables_kept(), 0);
@@ -163,7 +172,7 @@ fn persistent_exponential_tables_change_no_output() {
             .map(|f| fresh.run(f, None, &[]).unwrap().probs)
             .collect()
     };
-    for (arena, kept, runs) in [(&mut a_full, 1, 2), (&mut a_short, 0, 1)] {
+    for (arena, kept, runs) in [(&mut a_full, 1, 3), (&mut a_short, 0, 1)] {
         let mut with = Int8Runner::new(parse(), arena.as_mut_slice()).unwrap();
         assert_eq!(with.tables_kept(), kept);
         for (k, (f, want)) in frames.iter().zip(&want).enumerate().take(runs) {
