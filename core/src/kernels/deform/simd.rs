@@ -79,14 +79,10 @@ pub fn eval(
                     // bias and requantization on sixteen lanes.
                     #[cfg(vnni512)]
                     while co + 16 <= end {
-                        let q: [[[i32; 4]; PIXELS]; 4] = core::array::from_fn(|r| {
-                            let c = co + 4 * r;
-                            dot_tile(pg, [row(c), row(c + 1), row(c + 2), row(c + 3)])
-                        });
-                        for px in 0..count {
-                            let acc = core::array::from_fn(|i| q[i / 4][px][i % 4]);
-                            let y = super::vnni::finish16(plan, acc, co);
-                            part_mut(output, o0 + px * os.c + co, 16).copy_from_slice(&y);
+                        let rows = core::array::from_fn(|r| row(co + r));
+                        let y = super::vnni::block16(plan, pg, rows, co);
+                        for (px, y) in y.iter().enumerate().take(count) {
+                            part_mut(output, o0 + px * os.c + co, 16).copy_from_slice(y);
                         }
                         co += 16;
                     }

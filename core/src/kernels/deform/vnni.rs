@@ -9,7 +9,6 @@
 use super::{DeformPlan, Tap, MAX_DEFORM_TAPS};
 use crate::kernels::avx512_util;
 use crate::kernels::conv::vnni::lanes::reduce4;
-use crate::kernels::simd_util::part;
 use core::arch::x86_64::*;
 
 /// Taps per step: 32 i16 samples fill one `zmm`.
@@ -25,6 +24,7 @@ pub(super) fn dot_quad(p: [&[i16]; 4], rows: [&[i8]; 4]) -> [[i32; 4]; 4] {
 
 /// `out[p][r] = Σ_k patch_p[k] · rows[r][k]` over the rows' length `k` (all four equal, at most
 /// the patches' length). Patches past `k` are not read.
+#[inline]
 #[target_feature(enable = "avx512f,avx512bw,avx512vnni")]
 fn dot4x4(p: [&[i16]; 4], rows: [&[i8]; 4]) -> [[i32; 4]; 4] {
     let k = rows[0].len();
@@ -83,6 +83,45 @@ pub(super) fn finish16(plan: &DeformPlan<'_>, acc: [i32; 16], co: usize) -> [i8;
     unsafe { finish16_512(plan, acc, co) }
 }
 
+/// Output channels `co..co + 16` (weight `rows`) of the four patches `p`, requantized: four
+/// [`dot4x4`]s and [`finish16_512`] in one call (the tile's calls had been a tenth of the
+/// golden export's 32 → 16).
+#[inline(always)]
+pub(super) fn block16(
+    plan: &DeformPlan<'_>,
+    p: [&[i16]; 4],
+    rows: [&[i8]; 16],
+    co: usize,
+) -> [[i8; 16]; 4] {
+    // SAFETY: as in `dot_quad`.
+    unsafe { block16_512(plan, p, rows, co) }
+}
+
+#[target_feature(enable = "avx512f,avx512bw,avx512vnni")]
+fn block16_512(
+    plan: &DeformPlan<'_>,
+    p: [&[i16]; 4],
+    rows: [&[i8]; 16],
+    co: usize,
+) -> [[i8; 16]; 4] {
+    let q: [[[i32; 4]; 4]; 4] = core::array::from_fn(|r| {
+        dot4x4(
+            p,
+            [
+                rows[4 * r],
+                rows[4 * r + 1],
+                rows[4 * r + 2],
+                rows[4 * r + 3],
+            ],
+        )
+    });
+    core::array::from_fn(|px| {
+        let acc = core::array::from_fn(|i| q[i / 4][px][i % 4]);
+        finish16_512(plan, acc, co)
+    })
+}
+
+#[inline]
 #[target_feature(enable = "avx512f,avx512bw,avx512vnni")]
 fn finish16_512(plan: &DeformPlan<'_>, acc: [i32; 16], co: usize) -> [i8; 16] {
     let mut v: __m512i = bytemuck::cast(acc);
