@@ -1226,29 +1226,40 @@ pub(crate) mod packed {
     }
 }
 
-/// The first `n` (< 16) of `bytes` into `dst` (as far as it reaches): 8, 4, then 1 byte at a
-/// time.
+/// The first `n` (< 16) of `bytes` into `dst` (as far as it reaches): at most one copy each of
+/// 8, 4, 2 and 1 bytes, each of a fixed size. (Loops over 8- and 4-byte chunks were turned
+/// into a `memcpy` call: 6 % of the first conv's samples, whose 24 channels end in a block of
+/// 8.)
 #[cfg(vnni512)]
 #[cfg_attr(feature = "single-rounding", allow(dead_code))]
 #[inline(always)]
 fn store_partial(dst: &mut [i8], bytes: &[i8; 16], n: usize) {
-    // Both cut to one length, so that their 8- and 4-byte chunks line up.
     let len = n.min(dst.len()).min(16);
-    let (Some(dst), Some(src)) = (dst.get_mut(..len), bytes.get(..len)) else {
+    let mut at = 0;
+    copy_fixed::<8>(dst, bytes, len, &mut at);
+    copy_fixed::<4>(dst, bytes, len, &mut at);
+    copy_fixed::<2>(dst, bytes, len, &mut at);
+    copy_fixed::<1>(dst, bytes, len, &mut at);
+}
+
+/// `dst[*at .. *at + W] = bytes[*at .. *at + W]` and `*at += W` where `*at + W ≤ len` (and both
+/// reach); nothing otherwise.
+#[cfg(vnni512)]
+#[cfg_attr(feature = "single-rounding", allow(dead_code))]
+#[inline(always)]
+fn copy_fixed<const W: usize>(dst: &mut [i8], bytes: &[i8; 16], len: usize, at: &mut usize) {
+    if *at + W > len {
         return;
-    };
-    let (d8, dst) = dst.as_chunks_mut::<8>();
-    let (s8, src) = src.as_chunks::<8>();
-    for (d, s) in d8.iter_mut().zip(s8) {
-        *d = *s;
     }
-    let (d4, dst) = dst.as_chunks_mut::<4>();
-    let (s4, src) = src.as_chunks::<4>();
-    for (d, s) in d4.iter_mut().zip(s4) {
+    let d = dst
+        .get_mut(*at..*at + W)
+        .and_then(|d| <&mut [i8; W]>::try_from(d).ok());
+    let s = bytes
+        .get(*at..*at + W)
+        .and_then(|s| <&[i8; W]>::try_from(s).ok());
+    if let (Some(d), Some(s)) = (d, s) {
         *d = *s;
-    }
-    for (d, s) in dst.iter_mut().zip(src) {
-        *d = *s;
+        *at += W;
     }
 }
 
