@@ -3,9 +3,10 @@
 //! time (i32 lanes, the same integer formula), written into an i16 patch laid out like a weight
 //! row (`[tap][channel]`), and the weighted sums are the conv kernel's `pmaddwd` dot products,
 //! two output pixels by four output channels at a time, requantized eight channels at a time.
-//! AVX-512 VNNI builds (`cfg(vnni512)`, `vnni.rs`) sample 32 channels per step with `pmaddwd`
-//! on corner pairs and take four output pixels per tile with `vpdpwssd`. Integer sums are
-//! exact, so only the order of additions differs.
+//! AVX-512 VNNI builds (`cfg(vnni512)`, `vnni.rs`) compute a pixel's taps sixteen per vector
+//! (`vnni::TapLanes`), sample 32 channels per step with `pmaddwd` on corner pairs (masked
+//! loads for the rest), take four output pixels per tile with `vpdpwssd` and requantize
+//! sixteen channels at once. Integer sums are exact, so only the order of additions differs.
 
 use super::DeformPlan;
 #[cfg(not(vnni512))]

@@ -5,6 +5,10 @@
 //! each patch vector four rows. Integer sums are
 //! exact (`|v·w| ≤ 4080·128` and the plan caps the depth so the total fits i32), so only the
 //! order of additions differs from the reference: bit-identical.
+//!
+//! The samples: [`TapLanes`] holds a pixel's taps corner-major (steps 1–3 of `deform/mod.rs`
+//! on sixteen taps per vector where the geometry fits the lanes, tap by tap elsewhere), and
+//! [`sample_tap`] computes step 4 for a run of channels from it.
 
 use super::{DeformPlan, Tap, MAX_DEFORM_TAPS};
 use crate::kernels::avx512_util;
@@ -76,7 +80,9 @@ fn dot4x4(p: [&[i16]; 4], rows: [&[i8]; 4]) -> [[i32; 4]; 4] {
 
 /// [`DeformPlan::finish`] for channels `co..co + 16` on sixteen lanes: `acc + 16·bias`
 /// (wrapping, as the scalar form; `|bias| < 2^26`, so the shift cannot overflow), then
-/// `avx512_util::requantize_channels`.
+/// `avx512_util::requantize_channels`. (Called by the AMX tile, which single-rounding builds
+/// leave out.)
+#[cfg_attr(feature = "single-rounding", allow(dead_code))]
 #[inline(always)]
 pub(super) fn finish16(plan: &DeformPlan<'_>, acc: [i32; 16], co: usize) -> [i8; 16] {
     // SAFETY: as in `dot_quad`: the build enables avx512f, avx512bw and avx512vnni.
