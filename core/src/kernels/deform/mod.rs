@@ -357,8 +357,9 @@ impl<'a> DeformPlan<'a> {
 
     /// [`DeformPlan::tap`] written into `t` (every field), shared by both paths: it is the
     /// definition. Written in place because the fast path builds a pixel's taps in a table:
-    /// returning the 48-byte `Tap` by value and copying it in stalled on store forwarding (a
-    /// fifth of the 32→16 bench in `perf`).
+    /// returning the 48-byte `Tap` by value and copying it in stalled on store forwarding (in
+    /// `perf` on the 32→16 bench, the load after the call held a fifth of the patch builder's
+    /// samples).
     #[inline(always)]
     #[allow(clippy::too_many_arguments)]
     pub fn tap_into(

@@ -178,8 +178,9 @@ fn tail_i8(s: &[i8], at: usize, k: usize) -> __m512i {
 
 /// One pixel's taps of one offset group as [`sample_tap`] reads them, corner-major: for tap `t`,
 /// `row[n][t]` is where corner `n`'s channels start within the image, `(y·W + x)·C` (0 where
-/// the corner is outside the image), `pair_a[t]` / `pair_b[t]` the Q15 weights of corners (0, 1) / (2, 3) as the i16
-/// pairs `pmaddwd` takes (`W_hi << 16 | W_lo`), `round[t] = 2^10 − zp·ΣW`. The one Q15 weight
+/// the corner is outside the image), `pair_a[t]` / `pair_b[t]` the Q15 weights of corners
+/// (0, 1) / (2, 3) as the i16 pairs `pmaddwd` takes (`W_hi << 16 | W_lo`), and
+/// `round[t] = 2^10 − zp·ΣW`. The one Q15 weight
 /// that is not an i16, `W_0 = 32768` (a tap on a whole pixel: only corner 0 can reach it, since
 /// every other corner's weight has a factor `ly` or `lx` ≤ 1023), is stored as corners 0 and 1
 /// both on that pixel at 16384 each: the same sum.
@@ -206,10 +207,10 @@ const LANE_LIMIT: usize = 1 << 20;
 
 impl TapLanes {
     /// An empty table for `plan`. The vector form needs `H, W < 2^20`, `H·W < 2^31`, `C < 2^32`
-    /// (so `(y·W + x)·C` is one `vpmuludq`), and the
-    /// sampling grid (`(Ho − 1)·sh + (kh − 1)·dh`, likewise for x) and the padding below
-    /// 2^20, so that every coordinate the scalar form computes in i64 is the same in the
-    /// lanes; the tap-by-tap form serves the rest.
+    /// (so `(y·W + x)·C` is one `vpmuludq`), and the sampling grid (`(Ho − 1)·sh +
+    /// (kh − 1)·dh`, likewise for x) and the padding below 2^20, so that every coordinate the
+    /// scalar form computes in i64 is the same in the lanes; the tap-by-tap form serves the
+    /// rest.
     pub(crate) fn new(plan: &DeformPlan<'_>) -> Self {
         let (is, fs, os, p) = (plan.input, plan.filter, plan.output, plan.params);
         let extent = |o: usize, s: usize, k: usize, d: usize| {
