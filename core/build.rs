@@ -8,6 +8,7 @@ fn main() {
     println!("cargo::rustc-check-cfg=cfg(vnni_conv)");
     println!("cargo::rustc-check-cfg=cfg(vnni512)");
     println!("cargo::rustc-check-cfg=cfg(vnni256)");
+    println!("cargo::rustc-check-cfg=cfg(avx2_conv)");
     println!("cargo::rustc-check-cfg=cfg(avx512_elementwise)");
     println!("cargo::rustc-check-cfg=cfg(avx512_vbmi)");
     let arch = std::env::var("CARGO_CFG_TARGET_ARCH").unwrap_or_default();
@@ -24,6 +25,10 @@ fn main() {
     }
     if v512 || v256 {
         println!("cargo::rustc-cfg=vnni_conv");
+    }
+    // Without either VNNI, AVX2 builds run the conv on `vpmaddwd` (`src/kernels/conv/avx2.rs`).
+    if x86 && !v512 && !v256 && has("avx2") {
+        println!("cargo::rustc-cfg=avx2_conv");
     }
     // `avx512_util::mbqm` is the double-rounding formula only.
     let single_rounding = std::env::var_os("CARGO_FEATURE_SINGLE_ROUNDING").is_some();

@@ -77,6 +77,10 @@ def main():
     ap.add_argument("--rustflags", default="")
     ap.add_argument("--paths", default="simd,reference")
     ap.add_argument("--reps", type=int, default=11)
+    ap.add_argument("--ghz", type=float, default=0.0,
+                    help="clock for the roofline (default: /proc/cpuinfo's 'cpu MHz', which a VM may "
+                         "report as the nominal clock: the AMD EPYC here says 2.45 while a dependent "
+                         "add chain runs at 3.2 GHz)")
     a = ap.parse_args()
     ours = run_ours(a.rustflags, a.paths)
     out = subprocess.run([sys.executable, os.path.join(os.path.dirname(__file__), "ort_conv.py"), str(a.reps)],
@@ -86,6 +90,7 @@ def main():
         r = json.loads(line)
         ort[(r["id"], r["variant"], r["threads"])] = r
     flags, ghz = cpu_flags_and_ghz()
+    ghz = a.ghz or ghz
     per_cycle, inst = peak_macs_per_cycle(a.rustflags, flags)
     peak = per_cycle * ghz
     print(f"xalign build: RUSTFLAGS={a.rustflags or '(none)'}; medians in ms, GMAC/s in brackets; ratio = ORT time / xalign time")

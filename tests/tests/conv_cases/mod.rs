@@ -119,6 +119,13 @@ pub fn conv_fast_path_edges_equal_reference() {
         (6, 336, 40, 1, 3),
         (5, 2100, 100, 1, 1),
         (5, 911, 20, 1, 3),
+        // The AVX2 tile (builds without VNNI; `conv/avx2.rs`): k = 3024 over 11 pixels is a
+        // segment of 8 patches, then 3 (a partial group of four); k = 4096 is its longest row
+        // (one 16-channel block per pass, 17 channels: a last block of 1), k = 4097 the
+        // portable path.
+        (11, 336, 20, 1, 3),
+        (5, 4096, 17, 1, 1),
+        (5, 4097, 3, 1, 1),
     ] {
         for zp in [-128, -1, 0, 127] {
             let params = conv::Conv2dParams {
@@ -142,7 +149,7 @@ pub fn conv_fast_path_edges_equal_reference() {
             cases += 1;
         }
     }
-    assert_eq!(cases, 52);
+    assert_eq!(cases, 64);
 }
 
 /// Depthwise convolutions with channel multiplier 1 (AVX-512 builds run them sixteen channels

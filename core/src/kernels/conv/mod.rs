@@ -44,6 +44,9 @@ pub mod amx {
         false
     }
 }
+#[cfg(avx2_conv)]
+#[allow(unsafe_code)]
+mod avx2;
 #[cfg(all(vnni512, not(feature = "single-rounding")))]
 #[allow(unsafe_code)]
 mod depthwise512;

@@ -105,6 +105,11 @@ fn grouped<T: ConvOut>(
         return Err(Error::ZeroDimension);
     }
     let k_pad = padded16(k);
+    // AVX2 builds without VNNI: the `vpmaddwd` tile over packed weights (`avx2.rs`).
+    #[cfg(avx2_conv)]
+    if super::avx2::eval(plan, input, output) {
+        return Ok(());
+    }
     #[cfg(not(vnni_conv))]
     return rows(plan, input, output, scratch, k_pad);
     // The VNNI tile's epilogue tables (builds with `cfg(vnni_conv)` only), once per call,
@@ -265,7 +270,14 @@ fn groups_of<'p, 'o, 'w, T>(
 /// (`[group][tap][channel]`, each group padded to 16), offset by the input zero point; taps
 /// outside the input are zero.
 #[inline(always)]
-fn gather(plan: &Conv2dPlan<'_>, input: &[i8], b: usize, oy: usize, ox: usize, patch: &mut [i16]) {
+pub(super) fn gather(
+    plan: &Conv2dPlan<'_>,
+    input: &[i8],
+    b: usize,
+    oy: usize,
+    ox: usize,
+    patch: &mut [i16],
+) {
     let zp = plan.input_zero_point;
     gather_into(plan, input, b, oy, ox, patch, 0, |dst, src| {
         for (d, &s) in dst.iter_mut().zip(src) {

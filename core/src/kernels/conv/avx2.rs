@@ -1,0 +1,241 @@
+//! AVX2 path of the dense convolution, for x86-64 builds with AVX2 and neither AVX-512 VNNI nor
+//! AVX-VNNI (`cfg(avx2_conv)`, set by `core/build.rs`; AMD Zen 2/3, Intel before Ice Lake).
+//! Bit-identical to [`super::reference`]: integer sums are exact, only their order changes.
+//!
+//! Without `vpdpbusd` the exact int8 product is `vpmaddwd` on i16: ORT's u8×s8 `vpmaddubsw`
+//! saturates its i16 pair sums (255·127·2 > 2^15), so it is not an option for bit-identical
+//! results. Both operands therefore go to i16 once: the patch holds `x − zp` (in −255..=255,
+//! zero where the window leaves the input, "skip the tap"), and the weights are packed once per
+//! call into **k-pairs**: block `b` of sixteen output channels holds, for every pair
+//! `j = 0..⌈k/2⌉`, sixteen dwords `(w[c][2j], w[c][2j + 1])` as two i16 (0 past `k` and past
+//! the last channel). One `vpmaddwd` of a pixel's broadcast patch dword against a packed vector
+//! then adds `x[2j]·w[c][2j] + x[2j+1]·w[c][2j+1]` to eight channel sums, with no horizontal
+//! reduction at the end (the portable path's `dot4x2` reduces every output).
+//!
+//! Overflow: a pair sum is at most 2·255·128 in magnitude, and a row has at most
+//! `MAX_ACCUMULATION_DEPTH` = 65 536 products (the plan checks), so every partial sum is below
+//! 65 536·255·128 < 2^31: the lanes' wrapping adds never wrap.
+//!
+//! The tile is four output pixels × sixteen channels: eight accumulators (enough independent
+//! chains to cover `vpmaddwd`'s latency at two per cycle), two weight loads and four broadcasts
+//! per pair. Weights are packed on the stack ([`PACK_DWORDS`]), as many sixteen-channel blocks
+//! per pass as fit; each pass runs every pixel (patches gathered again per pass: a few % where
+//! one block's weights are tens of KiB, as on the paper's 336→256 fuser).
+
+use super::{Conv2dPlan, ConvOut};
+use crate::kernels::simd_util::{part, part_mut};
+use core::arch::x86_64::*;
+
+/// Output channels per block: two `ymm` of i32 sums.
+const BLOCK: usize = 16;
+/// Output pixels per tile.
+const PIXELS: usize = 4;
+/// Packed-weight dwords on the stack: 128 KiB (one block of the fuser's `k = 3024` is 94.5 KiB).
+const PACK_DWORDS: usize = 32 * 1024;
+/// Longest patch in dwords (k-pairs): one block's packed weights fit [`PACK_DWORDS`], so `k` up
+/// to 4 096 (3×3 over 455 channels). Longer rows run on the portable path.
+const MAX_PAIRS: usize = PACK_DWORDS / BLOCK;
+/// Largest output channel count (the per-channel epilogue tables live on the stack, 12 KiB).
+const MAX_CHANNELS: usize = 1024;
+
+/// Patches of a row segment, `x − zp` as i16, two per dword: 64 KiB, so that a segment's
+/// patches stay in L2 while each block's packed weights, read once per four pixels, stay in
+/// L1 (48→48 3×3: 13.5 KiB per block; with one four-pixel group per pass over every block, the
+/// three blocks' 41 KiB went through L1 for every group: 55 against 67 GMAC/s).
+const PATCH_DWORDS: usize = 16 * 1024;
+
+#[repr(C, align(32))]
+struct Patches([i32; PATCH_DWORDS]);
+
+/// Runs a dense convolution on the AVX2 tile into `output` (int8 or i16). Returns `false`,
+/// having written nothing, where the plan is outside the tile's limits (several groups, rows
+/// longer than [`MAX_PAIRS`] pairs, more than [`MAX_CHANNELS`] outputs); the caller then runs
+/// the portable path.
+pub(super) fn eval<T: ConvOut>(plan: &Conv2dPlan<'_>, input: &[i8], output: &mut [T]) -> bool {
+    let (fs, os) = (plan.filter, plan.output);
+    let k = fs.h * fs.w * fs.c;
+    let pairs = k.div_ceil(2);
+    let n = fs.n;
+    let block_dwords = pairs * BLOCK;
+    if plan.params.groups != 1
+        || k == 0
+        || pairs > MAX_PAIRS
+        || n == 0
+        || n > MAX_CHANNELS
+        || os.c != n
+        || output.len() != os.n * os.h * os.w * n
+    {
+        return false;
+    }
+    let blocks = n.div_ceil(BLOCK);
+    let per_pass = (PACK_DWORDS / block_dwords).min(blocks);
+    if per_pass == 0 {
+        return false; // (never: `pairs ≤ MAX_PAIRS` fits one block)
+    }
+    // Pixels per segment: whole four-pixel groups of patches in the buffer (at least two:
+    // `pairs ≤ MAX_PAIRS = PATCH_DWORDS / 8`).
+    let segment =
+        (PATCH_DWORDS / pairs / PIXELS * PIXELS).clamp(PIXELS, os.w.next_multiple_of(PIXELS));
+    let tables = EpilogueTables::new(plan);
+    let mut packed = [0i32; PACK_DWORDS];
+    // Zeroed once: a patch's dword past an odd `k` pairs `x[k − 1]` with a 0 that the gather
+    // never overwrites (its packed weight is 0 too, so either way it adds nothing), and the
+    // patches of a last group's missing pixels are computed and never stored.
+    let mut patches = Patches([0; PATCH_DWORDS]);
+    let row_len = os.w * n;
+    let mut first = 0;
+    while first < blocks {
+        let count = per_pass.min(blocks - first);
+        let pass = part_mut(&mut packed, 0, count * block_dwords);
+        pack(plan.weights, k, pairs, n, first * BLOCK, pass);
+        for (r, out_row) in output.chunks_exact_mut(row_len).enumerate() {
+            let (b, oy) = (r / os.h, r % os.h);
+            let mut s0 = 0;
+            while s0 < os.w {
+                let len = segment.min(os.w - s0);
+                for (i, p) in patches.0.chunks_exact_mut(pairs).take(len).enumerate() {
+                    let halves: &mut [i16] = bytemuck::cast_slice_mut(p);
+                    super::simd::gather(plan, input, b, oy, s0 + i, part_mut(halves, 0, k));
+                }
+                for (q, weights) in pass.chunks_exact(block_dwords).enumerate() {
+                    let c0 = (first + q) * BLOCK;
+                    let width = BLOCK.min(n - c0);
+                    for g in (0..len).step_by(PIXELS) {
+                        let quad: [&[i32]; PIXELS] =
+                            core::array::from_fn(|i| part(&patches.0, (g + i) * pairs, pairs));
+                        let sums = tile(quad, weights);
+                        for (i, s) in sums.iter().enumerate().take(len - g) {
+                            let out = part_mut(out_row, (s0 + g + i) * n + c0, width);
+                            finish(plan, &tables, c0, s, out);
+                        }
+                    }
+                }
+                s0 += len;
+            }
+        }
+        first += count;
+    }
+    true
+}
+
+/// Packs output channels `c0..c0 + 16·blocks` (zero past `n`) of the OHWI `weights` into
+/// k-pair blocks (module docs), filling all of `dst`.
+fn pack(weights: &[i8], k: usize, pairs: usize, n: usize, c0: usize, dst: &mut [i32]) {
+    for (q, block) in dst.chunks_exact_mut(pairs * BLOCK).enumerate() {
+        for (lane, c) in (c0 + q * BLOCK..c0 + (q + 1) * BLOCK).enumerate() {
+            let row = if c < n { part(weights, c * k, k) } else { &[] };
+            let (whole, odd) = row.as_chunks::<2>();
+            let mut at = lane;
+            for &[lo, hi] in whole {
+                if let Some(d) = block.get_mut(at) {
+                    *d = pair(lo, hi);
+                }
+                at += BLOCK;
+            }
+            let filled = whole.len() + odd.len();
+            if let Some(&lo) = odd.first() {
+                if let Some(d) = block.get_mut(at) {
+                    *d = pair(lo, 0);
+                }
+                at += BLOCK;
+            }
+            // Past the row (channels past `n`, or nothing left of `k`): zero weights.
+            for _ in filled..pairs {
+                if let Some(d) = block.get_mut(at) {
+                    *d = 0;
+                }
+                at += BLOCK;
+            }
+        }
+    }
+}
+
+/// Two i8 weights as the i16 pair of one dword, `lo` in the low half (as `vpmaddwd` pairs).
+#[inline(always)]
+fn pair(lo: i8, hi: i8) -> i32 {
+    ((hi as i16 as i32) << 16) | (lo as i16 as u16 as i32)
+}
+
+/// The four pixels' sums of one sixteen-channel block: `[pixel][half]`, channels in order.
+#[inline(always)]
+fn tile(patches: [&[i32]; PIXELS], weights: &[i32]) -> [[__m256i; 2]; PIXELS] {
+    // SAFETY: this module is compiled only under `cfg(avx2_conv)`, which core/build.rs sets
+    // only when the whole build enables avx2: the target CPU has it.
+    unsafe { tile_avx2(patches, weights) }
+}
+
+#[target_feature(enable = "avx2")]
+fn tile_avx2(patches: [&[i32]; PIXELS], weights: &[i32]) -> [[__m256i; 2]; PIXELS] {
+    let [p0, p1, p2, p3] = patches;
+    let mut acc = [[_mm256_setzero_si256(); 2]; PIXELS];
+    let (w, _) = weights.as_chunks::<BLOCK>();
+    for ((((w, &a), &b), &c), &d) in w.iter().zip(p0).zip(p1).zip(p2).zip(p3) {
+        let [lo, hi]: [__m256i; 2] = bytemuck::cast(*w);
+        for (s, x) in acc.iter_mut().zip([a, b, c, d]) {
+            let x = _mm256_set1_epi32(x);
+            s[0] = _mm256_add_epi32(s[0], _mm256_madd_epi16(x, lo));
+            s[1] = _mm256_add_epi32(s[1], _mm256_madd_epi16(x, hi));
+        }
+    }
+    acc
+}
+
+/// Per-channel bias, multiplier and shift, contiguous, so that a block's eight lanes are one
+/// slice each (0 past the last channel).
+struct EpilogueTables {
+    bias: [i32; MAX_CHANNELS + BLOCK],
+    mult: [i32; MAX_CHANNELS + BLOCK],
+    shift: [i32; MAX_CHANNELS + BLOCK],
+}
+
+impl EpilogueTables {
+    fn new(plan: &Conv2dPlan<'_>) -> Self {
+        let mut t = EpilogueTables {
+            bias: [0; MAX_CHANNELS + BLOCK],
+            mult: [0; MAX_CHANNELS + BLOCK],
+            shift: [0; MAX_CHANNELS + BLOCK],
+        };
+        let n = plan.filter.n.min(MAX_CHANNELS);
+        for c in 0..n {
+            let (m, s) = plan.requant.channel(c);
+            t.bias[c] = plan.bias.and_then(|b| b.get(c)).copied().unwrap_or(0);
+            t.mult[c] = m;
+            t.shift[c] = s;
+        }
+        t
+    }
+}
+
+/// Bias (wrapping, as the reference's add), requantization and clamp of one pixel's block of
+/// sums into `out` (its first `out.len()` ≤ 16 channels, from channel `c0`).
+#[inline(always)]
+fn finish<T: ConvOut>(
+    plan: &Conv2dPlan<'_>,
+    tables: &EpilogueTables,
+    c0: usize,
+    sums: &[__m256i; 2],
+    out: &mut [T],
+) {
+    for (h, (s, o)) in sums.iter().zip(out.chunks_mut(8)).enumerate() {
+        let c = c0 + 8 * h;
+        let lanes = |t: &[i32; MAX_CHANNELS + BLOCK]| -> [i32; 8] {
+            t.get(c..c + 8)
+                .and_then(|x| x.try_into().ok())
+                .unwrap_or([0; 8])
+        };
+        // SAFETY: as in `tile` (avx2 in the whole build).
+        let biased = unsafe { _mm256_add_epi32(*s, bytemuck::cast(lanes(&tables.bias))) };
+        let biased = wide::i32x8::from(bytemuck::cast::<__m256i, [i32; 8]>(biased));
+        let v = T::finish_prepared(plan, biased, lanes(&tables.mult), lanes(&tables.shift));
+        // A whole half as one fixed-size copy (a variable-length one became a `memcpy` call in
+        // the VNNI tile's epilogue); a last block's partial half element by element.
+        match <&mut [T; 8]>::try_from(&mut *o) {
+            Ok(whole) => *whole = v,
+            Err(_) => {
+                for (d, &x) in o.iter_mut().zip(v.iter()) {
+                    *d = x;
+                }
+            }
+        }
+    }
+}
