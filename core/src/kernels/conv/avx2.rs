@@ -16,33 +16,45 @@
 //! `MAX_ACCUMULATION_DEPTH` = 65 536 products (the plan checks), so every partial sum is below
 //! 65 536·255·128 < 2^31: the lanes' wrapping adds never wrap.
 //!
-//! The tile is four output pixels × sixteen channels: eight accumulators (enough independent
-//! chains to cover `vpmaddwd`'s latency at two per cycle), two weight loads and four broadcasts
-//! per pair. Weights are packed on the stack ([`PACK_DWORDS`]), as many sixteen-channel blocks
-//! per pass as fit; each pass runs every pixel (patches gathered again per pass: a few % where
-//! one block's weights are tens of KiB, as on the paper's 336→256 fuser).
+//! The tile is four output pixels × `8·V` channels, `V` vectors of eight i32 sums per pixel:
+//! `V` = 2 (sixteen channels), or `V` = 1 for convs of at most eight channels
+//! (1×1 48→6: 377 → 269 µs). `V` = 2 has 8 accumulators, enough independent chains to cover
+//! `vpmaddwd`'s latency at up to two per cycle; two weight loads and four broadcasts per pair.
+//! A 24-channel block (`V` = 3, twelve accumulators) would waste no lanes on the camera
+//! encoder's 24 and 48 channels, but LLVM spilled its accumulators: 3.68 → 5.19 ms on 3×3
+//! 48→48, 650 → 714 µs on 24→24.
+//!
+//! Weights are packed on the stack ([`PACK_DWORDS`]), as many blocks per pass as fit; each pass
+//! runs every pixel (patches gathered again per pass: a few % where one block's weights are
+//! tens of KiB, as on the paper's 336→256 fuser).
+//!
+//! Throughput on the AMD EPYC (Zen 3) this was written on: a `vpmaddwd` + `vpaddd` stream
+//! with four broadcasts per eight multiplies runs about 80 GMAC/s (1.6 multiplies per cycle
+//! at 3.2 GHz), the ceiling of this formulation; the sign trick that would make `vpmaddubsw`
+//! exact (`|x|` against `sign(x)·w`) ran 56 (docs/performance.md).
 
 use super::{Conv2dPlan, ConvOut};
 use crate::kernels::simd_util::{part, part_mut};
 use core::arch::x86_64::*;
 
-/// Output channels per block: two `ymm` of i32 sums.
-const BLOCK: usize = 16;
+/// Packed-weight dwords on the stack: 128 KiB (a 16-channel block of the fuser's `k = 3024`
+/// is 94.5 KiB).
+const PACK_DWORDS: usize = 32 * 1024;
+/// Patches of a row segment, `x − zp` as i16, two per dword: 64 KiB, so that a segment's
+/// patches stay in L2 while each block's packed weights stay in L1 where they fit.
+const PATCH_DWORDS: usize = 16 * 1024;
 /// Output pixels per tile.
 const PIXELS: usize = 4;
-/// Packed-weight dwords on the stack: 128 KiB (one block of the fuser's `k = 3024` is 94.5 KiB).
-const PACK_DWORDS: usize = 32 * 1024;
-/// Longest patch in dwords (k-pairs): one block's packed weights fit [`PACK_DWORDS`], so `k` up
-/// to 4 096 (3×3 over 455 channels). Longer rows run on the portable path.
-const MAX_PAIRS: usize = PACK_DWORDS / BLOCK;
+/// Pixels per segment are a multiple of this.
+const SEGMENT_STEP: usize = 8;
+/// Longest patch in dwords (k-pairs): one 16-channel block's packed weights fit
+/// [`PACK_DWORDS`] and a segment holds at least [`SEGMENT_STEP`] patches, so `k` up to 4 096
+/// (3×3 over 455 channels). Longer rows run on the portable path.
+const MAX_PAIRS: usize = PACK_DWORDS / 16;
 /// Largest output channel count (the per-channel epilogue tables live on the stack, 12 KiB).
 const MAX_CHANNELS: usize = 1024;
-
-/// Patches of a row segment, `x − zp` as i16, two per dword: 64 KiB, so that a segment's
-/// patches stay in L2 while each block's packed weights, read once per four pixels, stay in
-/// L1 (48→48 3×3: 13.5 KiB per block; with one four-pixel group per pass over every block, the
-/// three blocks' 41 KiB went through L1 for every group: 55 against 67 GMAC/s).
-const PATCH_DWORDS: usize = 16 * 1024;
+/// Table length: the channels and a last block's lanes past them.
+const TABLE: usize = MAX_CHANNELS + 16;
 
 #[repr(C, align(32))]
 struct Patches([i32; PATCH_DWORDS]);
@@ -56,7 +68,6 @@ pub(super) fn eval<T: ConvOut>(plan: &Conv2dPlan<'_>, input: &[i8], output: &mut
     let k = fs.h * fs.w * fs.c;
     let pairs = k.div_ceil(2);
     let n = fs.n;
-    let block_dwords = pairs * BLOCK;
     if plan.params.groups != 1
         || k == 0
         || pairs > MAX_PAIRS
@@ -67,15 +78,29 @@ pub(super) fn eval<T: ConvOut>(plan: &Conv2dPlan<'_>, input: &[i8], output: &mut
     {
         return false;
     }
-    let blocks = n.div_ceil(BLOCK);
-    let per_pass = (PACK_DWORDS / block_dwords).min(blocks);
-    if per_pass == 0 {
-        return false; // (never: `pairs ≤ MAX_PAIRS` fits one block)
+    if n <= 8 {
+        run::<T, 1>(plan, input, output);
+    } else {
+        run::<T, 2>(plan, input, output);
     }
-    // Pixels per segment: whole four-pixel groups of patches in the buffer (at least two:
-    // `pairs ≤ MAX_PAIRS = PATCH_DWORDS / 8`).
-    let segment =
-        (PATCH_DWORDS / pairs / PIXELS * PIXELS).clamp(PIXELS, os.w.next_multiple_of(PIXELS));
+    true
+}
+
+/// [`eval`] with `V` vectors per block (checks done).
+fn run<T: ConvOut, const V: usize>(plan: &Conv2dPlan<'_>, input: &[i8], output: &mut [T]) {
+    let (fs, os) = (plan.filter, plan.output);
+    let k = fs.h * fs.w * fs.c;
+    let pairs = k.div_ceil(2);
+    let n = fs.n;
+    let width = 8 * V;
+    let block_dwords = pairs * width;
+    let blocks = n.div_ceil(width);
+    // At least one block: `pairs ≤ MAX_PAIRS` fits 16 channels.
+    let per_pass = (PACK_DWORDS / block_dwords).clamp(1, blocks);
+    // Pixels per segment: whole groups of `SEGMENT_STEP` patches in the buffer (at least one:
+    // `pairs ≤ MAX_PAIRS ≤ PATCH_DWORDS / SEGMENT_STEP`), no more than the row needs.
+    let segment = (PATCH_DWORDS / pairs / SEGMENT_STEP * SEGMENT_STEP)
+        .clamp(SEGMENT_STEP, os.w.next_multiple_of(SEGMENT_STEP));
     let tables = EpilogueTables::new(plan);
     let mut packed = [0i32; PACK_DWORDS];
     // Zeroed once: a patch's dword past an odd `k` pairs `x[k − 1]` with a 0 that the gather
@@ -87,7 +112,7 @@ pub(super) fn eval<T: ConvOut>(plan: &Conv2dPlan<'_>, input: &[i8], output: &mut
     while first < blocks {
         let count = per_pass.min(blocks - first);
         let pass = part_mut(&mut packed, 0, count * block_dwords);
-        pack(plan.weights, k, pairs, n, first * BLOCK, pass);
+        pack(plan.weights, k, pairs, n, first * width, width, pass);
         for (r, out_row) in output.chunks_exact_mut(row_len).enumerate() {
             let (b, oy) = (r / os.h, r % os.h);
             let mut s0 = 0;
@@ -98,14 +123,14 @@ pub(super) fn eval<T: ConvOut>(plan: &Conv2dPlan<'_>, input: &[i8], output: &mut
                     super::simd::gather(plan, input, b, oy, s0 + i, part_mut(halves, 0, k));
                 }
                 for (q, weights) in pass.chunks_exact(block_dwords).enumerate() {
-                    let c0 = (first + q) * BLOCK;
-                    let width = BLOCK.min(n - c0);
+                    let c0 = (first + q) * width;
+                    let live = width.min(n - c0);
                     for g in (0..len).step_by(PIXELS) {
-                        let quad: [&[i32]; PIXELS] =
+                        let group: [&[i32]; PIXELS] =
                             core::array::from_fn(|i| part(&patches.0, (g + i) * pairs, pairs));
-                        let sums = tile(quad, weights);
+                        let sums = tile::<V>(group, weights);
                         for (i, s) in sums.iter().enumerate().take(len - g) {
-                            let out = part_mut(out_row, (s0 + g + i) * n + c0, width);
+                            let out = part_mut(out_row, (s0 + g + i) * n + c0, live);
                             finish(plan, &tables, c0, s, out);
                         }
                     }
@@ -115,14 +140,21 @@ pub(super) fn eval<T: ConvOut>(plan: &Conv2dPlan<'_>, input: &[i8], output: &mut
         }
         first += count;
     }
-    true
 }
 
-/// Packs output channels `c0..c0 + 16·blocks` (zero past `n`) of the OHWI `weights` into
-/// k-pair blocks (module docs), filling all of `dst`.
-fn pack(weights: &[i8], k: usize, pairs: usize, n: usize, c0: usize, dst: &mut [i32]) {
-    for (q, block) in dst.chunks_exact_mut(pairs * BLOCK).enumerate() {
-        for (lane, c) in (c0 + q * BLOCK..c0 + (q + 1) * BLOCK).enumerate() {
+/// Packs output channels `c0..c0 + width·blocks` (zero past `n`) of the OHWI `weights` into
+/// k-pair blocks of `width` channels (module docs), filling all of `dst`.
+fn pack(
+    weights: &[i8],
+    k: usize,
+    pairs: usize,
+    n: usize,
+    c0: usize,
+    width: usize,
+    dst: &mut [i32],
+) {
+    for (q, block) in dst.chunks_exact_mut(pairs * width).enumerate() {
+        for (lane, c) in (c0 + q * width..c0 + (q + 1) * width).enumerate() {
             let row = if c < n { part(weights, c * k, k) } else { &[] };
             let (whole, odd) = row.as_chunks::<2>();
             let mut at = lane;
@@ -130,21 +162,21 @@ fn pack(weights: &[i8], k: usize, pairs: usize, n: usize, c0: usize, dst: &mut [
                 if let Some(d) = block.get_mut(at) {
                     *d = pair(lo, hi);
                 }
-                at += BLOCK;
+                at += width;
             }
             let filled = whole.len() + odd.len();
             if let Some(&lo) = odd.first() {
                 if let Some(d) = block.get_mut(at) {
                     *d = pair(lo, 0);
                 }
-                at += BLOCK;
+                at += width;
             }
             // Past the row (channels past `n`, or nothing left of `k`): zero weights.
             for _ in filled..pairs {
                 if let Some(d) = block.get_mut(at) {
                     *d = 0;
                 }
-                at += BLOCK;
+                at += width;
             }
         }
     }
@@ -156,25 +188,28 @@ fn pair(lo: i8, hi: i8) -> i32 {
     ((hi as i16 as i32) << 16) | (lo as i16 as u16 as i32)
 }
 
-/// The four pixels' sums of one sixteen-channel block: `[pixel][half]`, channels in order.
+/// The four pixels' sums of one block of `8·V` channels: `[pixel][vector]`, channels in order.
 #[inline(always)]
-fn tile(patches: [&[i32]; PIXELS], weights: &[i32]) -> [[__m256i; 2]; PIXELS] {
+fn tile<const V: usize>(patches: [&[i32]; PIXELS], weights: &[i32]) -> [[__m256i; V]; PIXELS] {
     // SAFETY: this module is compiled only under `cfg(avx2_conv)`, which core/build.rs sets
     // only when the whole build enables avx2: the target CPU has it.
-    unsafe { tile_avx2(patches, weights) }
+    unsafe { tile_avx2::<V>(patches, weights) }
 }
 
 #[target_feature(enable = "avx2")]
-fn tile_avx2(patches: [&[i32]; PIXELS], weights: &[i32]) -> [[__m256i; 2]; PIXELS] {
+fn tile_avx2<const V: usize>(patches: [&[i32]; PIXELS], weights: &[i32]) -> [[__m256i; V]; PIXELS] {
+    let mut acc = [[_mm256_setzero_si256(); V]; PIXELS];
+    // Zipped iterators, not indices: every access is then free of bounds checks (the indexed
+    // form of this loop ran the 1×1 256→256 bench at 32 ms instead of 20).
+    let (w, _) = weights.as_chunks::<8>();
     let [p0, p1, p2, p3] = patches;
-    let mut acc = [[_mm256_setzero_si256(); 2]; PIXELS];
-    let (w, _) = weights.as_chunks::<BLOCK>();
-    for ((((w, &a), &b), &c), &d) in w.iter().zip(p0).zip(p1).zip(p2).zip(p3) {
-        let [lo, hi]: [__m256i; 2] = bytemuck::cast(*w);
+    for ((((w, &a), &b), &c), &d) in w.chunks_exact(V).zip(p0).zip(p1).zip(p2).zip(p3) {
+        let w: [__m256i; V] = core::array::from_fn(|v| bytemuck::cast(w[v]));
         for (s, x) in acc.iter_mut().zip([a, b, c, d]) {
             let x = _mm256_set1_epi32(x);
-            s[0] = _mm256_add_epi32(s[0], _mm256_madd_epi16(x, lo));
-            s[1] = _mm256_add_epi32(s[1], _mm256_madd_epi16(x, hi));
+            for (a, &wv) in s.iter_mut().zip(&w) {
+                *a = _mm256_add_epi32(*a, _mm256_madd_epi16(x, wv));
+            }
         }
     }
     acc
@@ -183,17 +218,17 @@ fn tile_avx2(patches: [&[i32]; PIXELS], weights: &[i32]) -> [[__m256i; 2]; PIXEL
 /// Per-channel bias, multiplier and shift, contiguous, so that a block's eight lanes are one
 /// slice each (0 past the last channel).
 struct EpilogueTables {
-    bias: [i32; MAX_CHANNELS + BLOCK],
-    mult: [i32; MAX_CHANNELS + BLOCK],
-    shift: [i32; MAX_CHANNELS + BLOCK],
+    bias: [i32; TABLE],
+    mult: [i32; TABLE],
+    shift: [i32; TABLE],
 }
 
 impl EpilogueTables {
     fn new(plan: &Conv2dPlan<'_>) -> Self {
         let mut t = EpilogueTables {
-            bias: [0; MAX_CHANNELS + BLOCK],
-            mult: [0; MAX_CHANNELS + BLOCK],
-            shift: [0; MAX_CHANNELS + BLOCK],
+            bias: [0; TABLE],
+            mult: [0; TABLE],
+            shift: [0; TABLE],
         };
         let n = plan.filter.n.min(MAX_CHANNELS);
         for c in 0..n {
@@ -207,18 +242,18 @@ impl EpilogueTables {
 }
 
 /// Bias (wrapping, as the reference's add), requantization and clamp of one pixel's block of
-/// sums into `out` (its first `out.len()` ≤ 16 channels, from channel `c0`).
+/// sums into `out` (its first `out.len()` ≤ `8·V` channels, from channel `c0`).
 #[inline(always)]
-fn finish<T: ConvOut>(
+fn finish<T: ConvOut, const V: usize>(
     plan: &Conv2dPlan<'_>,
     tables: &EpilogueTables,
     c0: usize,
-    sums: &[__m256i; 2],
+    sums: &[__m256i; V],
     out: &mut [T],
 ) {
     for (h, (s, o)) in sums.iter().zip(out.chunks_mut(8)).enumerate() {
         let c = c0 + 8 * h;
-        let lanes = |t: &[i32; MAX_CHANNELS + BLOCK]| -> [i32; 8] {
+        let lanes = |t: &[i32; TABLE]| -> [i32; 8] {
             t.get(c..c + 8)
                 .and_then(|x| x.try_into().ok())
                 .unwrap_or([0; 8])

@@ -155,10 +155,10 @@ impl<'a> MatMulPlan<'a> {
         check_len(out.len(), s.batches * s.rows * s.units)
     }
 
-    /// Scratch bytes at which [`eval`] also takes the 1×1-convolution route of VNNI builds
-    /// (`simd::eval_fc`; a few hundred bytes): at least [`MatMulPlan::scratch_bytes`]. The
-    /// route is opportunistic — `scratch_bytes` stays the contract, so plans embedded in other
-    /// ops and arenas sized before the route existed keep working — and bit-identical.
+    /// Scratch bytes at which [`eval`] also takes the 1×1-convolution route of VNNI and AVX2
+    /// builds (`simd::eval_fc`; a few hundred bytes): at least [`MatMulPlan::scratch_bytes`].
+    /// The route is opportunistic — `scratch_bytes` stays the contract, so plans embedded in
+    /// other ops and arenas sized before the route existed keep working — and bit-identical.
     pub fn fast_scratch_bytes(&self) -> usize {
         simd::as_conv(self)
             .map_or(0, |c| c.scratch_bytes)

@@ -10,12 +10,13 @@ use crate::tensor::check_scratch;
 use crate::tensor::Shape4;
 
 /// The fully connected layer as the 1×1 convolution it is (`[rows, depth]` as one row of
-/// `rows` pixels, the weights `[units, 1, 1, depth]`), when the build has a VNNI conv tile,
-/// the weights are symmetric and there are at least four rows (the tile's pixel quad): the
-/// same sum, bias and requantization, bit-identical (tested against the reference).
+/// `rows` pixels, the weights `[units, 1, 1, depth]`), when the build has a VNNI or AVX2 conv
+/// tile, the weights are symmetric and there are at least four rows (the tile's pixel quad):
+/// the same sum, bias and requantization, bit-identical (tested against the reference).
 pub(crate) fn as_conv<'a>(plan: &MatMulPlan<'a>) -> Option<Conv2dPlan<'a>> {
     let s = plan.shape;
-    if !cfg!(vnni_conv) || s.batches != 1 || s.rows < 4 || plan.rhs_zero_point != 0 {
+    if !cfg!(any(vnni_conv, avx2_conv)) || s.batches != 1 || s.rows < 4 || plan.rhs_zero_point != 0
+    {
         return None;
     }
     Conv2dPlan::new(

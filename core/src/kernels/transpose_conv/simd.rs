@@ -28,7 +28,7 @@ pub fn eval(
 ) -> Result<()> {
     plan.check_io(input, output)?;
     check_scratch(scratch.len(), plan.scratch_bytes)?;
-    #[cfg(vnni_conv)]
+    #[cfg(any(vnni_conv, avx2_conv))]
     if phases::applies(plan) {
         if let Some(done) = phases::eval(plan, input, output, scratch) {
             return done;
@@ -88,14 +88,14 @@ pub fn eval(
     Ok(())
 }
 
-/// Stride = kernel, no padding, no dilation (the X-FF up-projection) on VNNI builds: every
-/// output pixel takes exactly one tap, so each kernel phase `(ky, kx)` is a 1×1 convolution of
-/// all input pixels with that tap's `[cout][cin]` weights, written to the output pixels
-/// `(y·sh + ky, x·sw + kx)`. Run on the conv kernel's VNNI tiles through a stack buffer of
-/// [`phases::OUT_BYTES`] output bytes at a time; the same sum, bias and requantization as the
-/// reference, bit-identical (tested). Opportunistic: without scratch for the 1×1 conv the
-/// portable path above runs.
-#[cfg(vnni_conv)]
+/// Stride = kernel, no padding, no dilation (the X-FF up-projection) on VNNI and AVX2 builds:
+/// every output pixel takes exactly one tap, so each kernel phase `(ky, kx)` is a 1×1
+/// convolution of all input pixels with that tap's `[cout][cin]` weights, written to the output
+/// pixels `(y·sh + ky, x·sw + kx)`. Run on the conv kernel's VNNI or AVX2 tiles through a stack
+/// buffer of [`phases::OUT_BYTES`] output bytes at a time; the same sum, bias and
+/// requantization as the reference, bit-identical (tested). Opportunistic: without scratch for
+/// the 1×1 conv the portable path above runs.
+#[cfg(any(vnni_conv, avx2_conv))]
 mod phases {
     use super::TransposeConvPlan;
     use crate::error::Result;
