@@ -22,6 +22,13 @@
 //! their exponentials up instead (`simd::ExpTable`: entry `i` is exactly the reference's
 //! `exp(scaled_score_diff(−i))`, filled as far as the rows reach); same numbers, no new rule.
 
+#[cfg(all(
+    target_arch = "x86_64",
+    target_feature = "avx2",
+    not(target_feature = "avx512f")
+))]
+#[allow(unsafe_code)]
+mod avx2;
 #[cfg(all(target_arch = "x86_64", target_feature = "avx512f"))]
 #[allow(unsafe_code)]
 pub(crate) mod avx512;

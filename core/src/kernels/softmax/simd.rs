@@ -374,8 +374,11 @@ pub fn eval_scores_in_place_with_table(
 /// Each score `s ≥ threshold` replaced by `table[max − s]`, the rest by 0, and their exact sum;
 /// `None` (nothing written) unless every such index is inside the table, i.e.
 /// `max − threshold < table.len()`. (A score above `max`, which a row's maximum excludes, would
-/// read as 0.)
-#[cfg(not(all(target_arch = "x86_64", target_feature = "avx512f")))]
+/// read as 0.) AVX2 and AVX-512 builds gather instead (`avx2.rs`, `avx512.rs`).
+#[cfg(not(all(
+    target_arch = "x86_64",
+    any(target_feature = "avx512f", target_feature = "avx2")
+)))]
 fn exponentials_from_table(x: &mut [i32], max: i32, threshold: i32, table: &[i32]) -> Option<i64> {
     let span = (max as i64 - threshold as i64).max(0) as u64;
     if span >= table.len() as u64 {
@@ -396,6 +399,12 @@ fn exponentials_from_table(x: &mut [i32], max: i32, threshold: i32, table: &[i32
     Some(sum)
 }
 
+#[cfg(all(
+    target_arch = "x86_64",
+    target_feature = "avx2",
+    not(target_feature = "avx512f")
+))]
+use super::avx2::exponentials_from_table;
 #[cfg(all(target_arch = "x86_64", target_feature = "avx512f"))]
 use super::avx512::exponentials_from_table;
 
