@@ -16,13 +16,15 @@
 //! `MAX_ACCUMULATION_DEPTH` = 65 536 products (the plan checks), so every partial sum is below
 //! 65 536·255·128 < 2^31: the lanes' wrapping adds never wrap.
 //!
-//! The tile is four output pixels × `8·V` channels, `V` vectors of eight i32 sums per pixel:
-//! `V` = 2 (sixteen channels), or `V` = 1 for convs of at most eight channels
-//! (1×1 48→6: 377 → 269 µs). `V` = 2 has 8 accumulators, enough independent chains to cover
-//! `vpmaddwd`'s latency at up to two per cycle; two weight loads and four broadcasts per pair.
-//! A 24-channel block (`V` = 3, twelve accumulators) would waste no lanes on the camera
-//! encoder's 24 and 48 channels, but LLVM spilled its accumulators: 3.68 → 5.19 ms on 3×3
-//! 48→48, 650 → 714 µs on 24→24.
+//! The tile is `P` output pixels × `8·V` channels, `V` vectors of eight i32 sums per pixel:
+//! - `V` = 2, `P` = 4 (sixteen channels, eight accumulators: enough independent chains to
+//!   cover `vpmaddwd`'s latency at up to two per cycle; two weight loads and four broadcasts
+//!   per pair);
+//! - `V` = 3, `P` = 3 (24 channels, nine accumulators) where 24-channel blocks pad the channel
+//!   count to no more lanes than 16-channel ones (17–24, 33–48, 65–72, … channels): 3×3 24→24
+//!   672 → 549 µs; 48→48 the same within the noise. Four pixels of 24 channels (twelve
+//!   accumulators) spilled: 3.68 → 5.19 ms on 48→48;
+//! - `V` = 1, `P` = 4 for convs of at most eight channels (1×1 48→6: 377 → 269 µs).
 //!
 //! Weights are packed on the stack ([`PACK_DWORDS`]), as many blocks per pass as fit; each pass
 //! runs every pixel (patches gathered again per pass: a few % where one block's weights are
@@ -43,18 +45,14 @@ const PACK_DWORDS: usize = 32 * 1024;
 /// Patches of a row segment, `x − zp` as i16, two per dword: 64 KiB, so that a segment's
 /// patches stay in L2 while each block's packed weights stay in L1 where they fit.
 const PATCH_DWORDS: usize = 16 * 1024;
-/// Output pixels per tile.
-const PIXELS: usize = 4;
-/// Pixels per segment are a multiple of this.
-const SEGMENT_STEP: usize = 8;
 /// Longest patch in dwords (k-pairs): one 16-channel block's packed weights fit
-/// [`PACK_DWORDS`] and a segment holds at least [`SEGMENT_STEP`] patches, so `k` up to 4 096
+/// [`PACK_DWORDS`] and a segment holds at least eight patches, so `k` up to 4 096
 /// (3×3 over 455 channels). Longer rows run on the portable path.
 const MAX_PAIRS: usize = PACK_DWORDS / 16;
 /// Largest output channel count (the per-channel epilogue tables live on the stack, 12 KiB).
 const MAX_CHANNELS: usize = 1024;
 /// Table length: the channels and a last block's lanes past them.
-const TABLE: usize = MAX_CHANNELS + 16;
+const TABLE: usize = MAX_CHANNELS + 24;
 
 #[repr(C, align(32))]
 struct Patches([i32; PATCH_DWORDS]);
@@ -79,15 +77,21 @@ pub(super) fn eval<T: ConvOut>(plan: &Conv2dPlan<'_>, input: &[i8], output: &mut
         return false;
     }
     if n <= 8 {
-        run::<T, 1>(plan, input, output);
+        run::<T, 1, 4>(plan, input, output);
+    } else if n.next_multiple_of(24) <= n.next_multiple_of(16) && pairs * 24 <= PACK_DWORDS {
+        run::<T, 3, 3>(plan, input, output);
     } else {
-        run::<T, 2>(plan, input, output);
+        run::<T, 2, 4>(plan, input, output);
     }
     true
 }
 
-/// [`eval`] with `V` vectors per block (checks done).
-fn run<T: ConvOut, const V: usize>(plan: &Conv2dPlan<'_>, input: &[i8], output: &mut [T]) {
+/// [`eval`] with `V` vectors per block and `P` pixels per tile (checks done).
+fn run<T: ConvOut, const V: usize, const P: usize>(
+    plan: &Conv2dPlan<'_>,
+    input: &[i8],
+    output: &mut [T],
+) {
     let (fs, os) = (plan.filter, plan.output);
     let k = fs.h * fs.w * fs.c;
     let pairs = k.div_ceil(2);
@@ -97,10 +101,11 @@ fn run<T: ConvOut, const V: usize>(plan: &Conv2dPlan<'_>, input: &[i8], output: 
     let blocks = n.div_ceil(width);
     // At least one block: `pairs ≤ MAX_PAIRS` fits 16 channels.
     let per_pass = (PACK_DWORDS / block_dwords).clamp(1, blocks);
-    // Pixels per segment: whole groups of `SEGMENT_STEP` patches in the buffer (at least one:
-    // `pairs ≤ MAX_PAIRS ≤ PATCH_DWORDS / SEGMENT_STEP`), no more than the row needs.
-    let segment = (PATCH_DWORDS / pairs / SEGMENT_STEP * SEGMENT_STEP)
-        .clamp(SEGMENT_STEP, os.w.next_multiple_of(SEGMENT_STEP));
+    // Pixels per segment: whole groups of `2·P` patches in the buffer (at least one:
+    // `pairs ≤ MAX_PAIRS = PATCH_DWORDS / 8`), no more than the row needs. A segment is a
+    // multiple of `P`, so a tile never reads a patch past it.
+    let step = 2 * P;
+    let segment = (PATCH_DWORDS / pairs / step * step).clamp(step, os.w.next_multiple_of(step));
     let tables = EpilogueTables::new(plan);
     let mut packed = [0i32; PACK_DWORDS];
     // Zeroed once: a patch's dword past an odd `k` pairs `x[k − 1]` with a 0 that the gather
@@ -125,10 +130,10 @@ fn run<T: ConvOut, const V: usize>(plan: &Conv2dPlan<'_>, input: &[i8], output: 
                 for (q, weights) in pass.chunks_exact(block_dwords).enumerate() {
                     let c0 = (first + q) * width;
                     let live = width.min(n - c0);
-                    for g in (0..len).step_by(PIXELS) {
-                        let group: [&[i32]; PIXELS] =
+                    for g in (0..len).step_by(P) {
+                        let group: [&[i32]; P] =
                             core::array::from_fn(|i| part(&patches.0, (g + i) * pairs, pairs));
-                        let sums = tile::<V>(group, weights);
+                        let sums = tile::<V, P>(group, weights);
                         for (i, s) in sums.iter().enumerate().take(len - g) {
                             let out = part_mut(out_row, (s0 + g + i) * n + c0, live);
                             finish(plan, &tables, c0, s, out);
@@ -188,24 +193,66 @@ fn pair(lo: i8, hi: i8) -> i32 {
     ((hi as i16 as i32) << 16) | (lo as i16 as u16 as i32)
 }
 
-/// The four pixels' sums of one block of `8·V` channels: `[pixel][vector]`, channels in order.
+/// The `P` pixels' sums of one block of `8·V` channels: `[pixel][vector]`, channels in order.
+/// `P` is 4, or 3 with `V` = 3 (nine accumulators; twelve spilled).
 #[inline(always)]
-fn tile<const V: usize>(patches: [&[i32]; PIXELS], weights: &[i32]) -> [[__m256i; V]; PIXELS] {
-    // SAFETY: this module is compiled only under `cfg(avx2_conv)`, which core/build.rs sets
-    // only when the whole build enables avx2: the target CPU has it.
-    unsafe { tile_avx2::<V>(patches, weights) }
+fn tile<const V: usize, const P: usize>(
+    patches: [&[i32]; P],
+    weights: &[i32],
+) -> [[__m256i; V]; P] {
+    let at = |i: usize| patches.get(i).copied().unwrap_or(&[]);
+    let mut out = [[zero_vector(); V]; P];
+    if P == 3 {
+        // SAFETY: this module is compiled only under `cfg(avx2_conv)`, which core/build.rs sets
+        // only when the whole build enables avx2: the target CPU has it.
+        let sums = unsafe { tile3_avx2::<V>([at(0), at(1), at(2)], weights) };
+        for (o, s) in out.iter_mut().zip(sums) {
+            *o = s;
+        }
+    } else {
+        // SAFETY: as above.
+        let sums = unsafe { tile4_avx2::<V>([at(0), at(1), at(2), at(3)], weights) };
+        for (o, s) in out.iter_mut().zip(sums) {
+            *o = s;
+        }
+    }
+    out
 }
 
+/// A zero vector outside a `target_feature` function.
+#[inline(always)]
+fn zero_vector() -> __m256i {
+    bytemuck::cast([0i32; 8])
+}
+
+// Zipped iterators, not indices, in both tiles: every access is then free of bounds checks (an
+// indexed form of this loop ran the 1×1 256→256 bench at 32 ms instead of 20).
+
 #[target_feature(enable = "avx2")]
-fn tile_avx2<const V: usize>(patches: [&[i32]; PIXELS], weights: &[i32]) -> [[__m256i; V]; PIXELS] {
-    let mut acc = [[_mm256_setzero_si256(); V]; PIXELS];
-    // Zipped iterators, not indices: every access is then free of bounds checks (the indexed
-    // form of this loop ran the 1×1 256→256 bench at 32 ms instead of 20).
+fn tile4_avx2<const V: usize>(patches: [&[i32]; 4], weights: &[i32]) -> [[__m256i; V]; 4] {
+    let mut acc = [[_mm256_setzero_si256(); V]; 4];
     let (w, _) = weights.as_chunks::<8>();
     let [p0, p1, p2, p3] = patches;
     for ((((w, &a), &b), &c), &d) in w.chunks_exact(V).zip(p0).zip(p1).zip(p2).zip(p3) {
         let w: [__m256i; V] = core::array::from_fn(|v| bytemuck::cast(w[v]));
         for (s, x) in acc.iter_mut().zip([a, b, c, d]) {
+            let x = _mm256_set1_epi32(x);
+            for (a, &wv) in s.iter_mut().zip(&w) {
+                *a = _mm256_add_epi32(*a, _mm256_madd_epi16(x, wv));
+            }
+        }
+    }
+    acc
+}
+
+#[target_feature(enable = "avx2")]
+fn tile3_avx2<const V: usize>(patches: [&[i32]; 3], weights: &[i32]) -> [[__m256i; V]; 3] {
+    let mut acc = [[_mm256_setzero_si256(); V]; 3];
+    let (w, _) = weights.as_chunks::<8>();
+    let [p0, p1, p2] = patches;
+    for (((w, &a), &b), &c) in w.chunks_exact(V).zip(p0).zip(p1).zip(p2) {
+        let w: [__m256i; V] = core::array::from_fn(|v| bytemuck::cast(w[v]));
+        for (s, x) in acc.iter_mut().zip([a, b, c]) {
             let x = _mm256_set1_epi32(x);
             for (a, &wv) in s.iter_mut().zip(&w) {
                 *a = _mm256_add_epi32(*a, _mm256_madd_epi16(x, wv));
