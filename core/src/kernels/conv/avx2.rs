@@ -42,8 +42,10 @@ use core::arch::x86_64::*;
 /// Packed-weight dwords on the stack: 128 KiB (a 16-channel block of the fuser's `k = 3024`
 /// is 94.5 KiB).
 const PACK_DWORDS: usize = 32 * 1024;
-/// Patches of a row segment, `x − zp` as i16, two per dword: 64 KiB, so that a segment's
-/// patches stay in L2 while each block's packed weights stay in L1 where they fit.
+/// Patches of a row segment, `x − zp` as i16, two per dword: 64 KiB. Each block's weights
+/// are then read once per segment's tiles instead of every block once per four pixels, meant
+/// to keep a block in L1; alternated against the per-four-pixel order (three rounds) it
+/// measured the same within the noise on 48→48, 24→24, 64→64, 1×1 256 and the fuser.
 const PATCH_DWORDS: usize = 16 * 1024;
 /// Longest patch in dwords (k-pairs): one 16-channel block's packed weights fit
 /// [`PACK_DWORDS`] and a segment holds at least eight patches, so `k` up to 4 096
