@@ -164,6 +164,95 @@ simd_matches_reference!(
     }
 );
 
+/// Dense 3×3 convs of stride 1 and dilation 1, the geometry AVX2 builds run with Winograd
+/// F(2×2, 3×3) (`conv/winograd.rs`; [`conv_case`] draws it about once in 12 000): input
+/// channels 1..=67 and, one case in four, up to the path's limit of 256 and past it; outputs
+/// 1..=48 channels, 1..=13 rows and columns, padding 0..=3 on each side, batches of 1 or 2.
+fn winograd_case() -> impl Strategy<Value = ConvCase> {
+    let cin = prop_oneof![3 => 1usize..=67, 1 => 200usize..=260];
+    (
+        cin,
+        1usize..=48,
+        1usize..=2,
+        1usize..=13,
+        1usize..=13,
+        [0usize..=3, 0usize..=3, 0usize..=3, 0usize..=3],
+    )
+        .prop_flat_map(|(cin, cout, n, oh, ow, p)| {
+            let pad = Padding {
+                top: p[0],
+                bottom: p[1],
+                left: p[2],
+                right: p[3],
+            };
+            // Output oh × ow where the padding allows it (at least one input row and column).
+            let h = (oh + 2).saturating_sub(p[0] + p[1]).max(1);
+            let w = (ow + 2).saturating_sub(p[2] + p[3]).max(1);
+            let params = conv::Conv2dParams {
+                padding: pad,
+                ..conv::Conv2dParams::default()
+            };
+            (
+                Just(params),
+                Just(Shape4::new(n, h, w, cin)),
+                Just(Shape4::new(cout, 3, 3, cin)),
+                any::<i8>(),
+                bytes(n * h * w * cin),
+                bytes(cout * 9 * cin),
+                prop::collection::vec(-100_000i32..100_000, cout),
+                requant(cout),
+            )
+        })
+        .prop_map(|(params, input, filter, zp, x, w, bias, rq)| ConvCase {
+            params,
+            input,
+            filter,
+            zp: zp as i32,
+            x,
+            w,
+            bias,
+            rq,
+        })
+}
+
+simd_matches_reference!(
+    winograd_conv_equals_reference,
+    128,
+    winograd_case(),
+    |c: ConvCase| {
+        for i16_out in [false, true] {
+            let rq = Requant {
+                multipliers: &c.rq.0,
+                shifts: &c.rq.1,
+                output_zero_point: if i16_out { 0 } else { c.rq.2 },
+                act_min: if i16_out { -32768 } else { c.rq.3 },
+                act_max: if i16_out { 32767 } else { c.rq.4 },
+            };
+            let (p, s, f, b) = (c.params, c.input, c.filter, Some(&c.bias[..]));
+            if i16_out {
+                let plan = conv::Conv2dPlan::new_i16(p, s, c.zp, f, &c.w, b, rq).unwrap();
+                let o = plan.output;
+                let n = o.n * o.h * o.w * o.c;
+                let (mut a, mut r) = (vec![0i16; n], vec![1i16; n]);
+                let mut scratch = vec![0u8; plan.scratch_bytes];
+                conv::reference::eval_i16(&plan, &c.x, &mut a).unwrap();
+                conv::eval_i16(&plan, &c.x, &mut r, &mut scratch).unwrap();
+                prop_assert_eq!(a, r);
+            } else {
+                let plan = conv::Conv2dPlan::new(p, s, c.zp, f, &c.w, b, rq).unwrap();
+                let o = plan.output;
+                let n = o.n * o.h * o.w * o.c;
+                let (mut a, mut r) = (vec![0i8; n], vec![1i8; n]);
+                let mut scratch = vec![0u8; plan.scratch_bytes];
+                conv::reference::eval(&plan, &c.x, &mut a).unwrap();
+                conv::simd::eval(&plan, &c.x, &mut r, &mut scratch).unwrap();
+                prop_assert_eq!(a, r);
+            }
+        }
+        Ok(())
+    }
+);
+
 simd_matches_reference!(
     conv_i16_simd_equals_reference_and_int8_is_its_clamp,
     96,
@@ -682,6 +771,11 @@ fn conv_fast_path_edges_equal_reference() {
 #[test]
 fn depthwise_edges_equal_reference() {
     conv_cases::depthwise_edges_equal_reference();
+}
+
+#[test]
+fn winograd_edges_equal_reference() {
+    conv_cases::winograd_edges_equal_reference();
 }
 
 #[test]

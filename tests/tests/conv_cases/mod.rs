@@ -63,6 +63,22 @@ fn check_conv_epilogue(
     let seed = (input.w * 1000 + input.c * 10 + cout) as u64 * 256 + (zp + 128) as u64;
     let x = noise(input.n * input.h * input.w * input.c, seed);
     let wts = noise(filter.n * filter.h * filter.w * filter.c, seed + 1);
+    check_conv_data(params, input, filter, zp, &x, &wts, ep, scratch, what);
+}
+
+/// [`check_conv_epilogue`] on the given input `x` and weights `wts`.
+#[allow(clippy::too_many_arguments)]
+fn check_conv_data(
+    params: conv::Conv2dParams,
+    input: Shape4,
+    filter: Shape4,
+    zp: i32,
+    x: &[i8],
+    wts: &[i8],
+    ep: &ConvEpilogue,
+    scratch: impl Fn(&conv::Conv2dPlan<'_>) -> Vec<usize>,
+    what: &str,
+) {
     let bias = &ep.bias;
     let rq = Requant {
         multipliers: &ep.mult,
@@ -71,18 +87,18 @@ fn check_conv_epilogue(
         act_min: -128,
         act_max: 127,
     };
-    let plan = conv::Conv2dPlan::new(params, input, zp, filter, &wts, Some(bias), rq).unwrap();
+    let plan = conv::Conv2dPlan::new(params, input, zp, filter, wts, Some(bias), rq).unwrap();
     let o = plan.output;
     let n = o.n * o.h * o.w * o.c;
     let mut a = vec![0i8; n];
-    conv::reference::eval(&plan, &x, &mut a).unwrap();
+    conv::reference::eval(&plan, x, &mut a).unwrap();
     for bytes in scratch(&plan) {
         // Garbage in the scratch: no path may depend on its contents. Also from an odd
         // address: nothing may depend on where the scratch lies (the packed weights placed in
         // it find their own cache-line boundary).
         for skip in [0, 1] {
             let (mut b, mut sc) = (vec![1i8; n], vec![0x5Au8; bytes + skip]);
-            conv::simd::eval(&plan, &x, &mut b, &mut sc[skip..]).unwrap();
+            conv::simd::eval(&plan, x, &mut b, &mut sc[skip..]).unwrap();
             assert_eq!(a, b, "{what}, zp {zp}, scratch {bytes} from +{skip}");
         }
     }
@@ -150,6 +166,95 @@ pub fn conv_fast_path_edges_equal_reference() {
         }
     }
     assert_eq!(cases, 64);
+}
+
+/// The AVX2 builds' Winograd F(2×2, 3×3) path (`conv/winograd.rs`: dense 3×3, stride 1,
+/// dilation 1, at most 256 input channels; every other build runs the same cases on its own
+/// tile). Output rows and columns odd (the last tiles hang over) and of one pixel; no padding,
+/// asymmetric padding, and padding of 2 and 3 (windows, whole tiles and the first and last
+/// columns outside the input); input channels below, at and past sixteen-lane chunks and odd
+/// (1, 3, 16, 17, 33, 64), at the limit (256: segments of eight tiles, 20 tiles a row here)
+/// and past it (257: the direct tile); output channels on each tile shape (8 and fewer: 8
+/// lanes; 24 and 40: 24; 17, 33, 256: 16, with 256 over 130 channels in 16 passes). Each at
+/// the extreme zero points, on noise and on the largest sums the format allows: `x − zp` =
+/// ±255 or a checkerboard of 0 and 255 against weights of −128 and 127, which reach the
+/// transforms' bounds (|U| = 1152) and sums of 9·C·255·128.
+pub fn winograd_edges_equal_reference() {
+    let mut cases = 0;
+    // (h, w, cin, cout, [top, bottom, left, right])
+    for (h, w, cin, cout, pad) in [
+        (5, 7, 16, 17, [1, 1, 1, 1]),
+        (6, 9, 3, 8, [0, 0, 0, 0]),
+        (1, 1, 17, 24, [1, 1, 1, 1]),
+        (4, 1, 33, 5, [2, 0, 1, 1]),
+        (3, 6, 1, 40, [3, 3, 3, 3]),
+        (7, 4, 64, 33, [0, 2, 2, 0]),
+        (3, 40, 256, 24, [1, 1, 1, 1]),
+        (2, 5, 130, 256, [1, 1, 1, 1]),
+        (3, 9, 257, 9, [1, 1, 1, 1]),
+    ] {
+        let params = conv::Conv2dParams {
+            padding: Padding {
+                top: pad[0],
+                bottom: pad[1],
+                left: pad[2],
+                right: pad[3],
+            },
+            ..conv::Conv2dParams::default()
+        };
+        let (input, filter) = (Shape4::new(2, h, w, cin), Shape4::new(cout, 3, 3, cin));
+        for zp in [-128, 127] {
+            let what = format!("winograd {h}x{w}, {cin} -> {cout}, pad {pad:?}, noise");
+            check_conv_case(params, input, filter, zp, |p| vec![p.scratch_bytes], &what);
+            cases += 1;
+        }
+        // Extremes: input at one end of int8 against its zero point at the other (`x − zp` =
+        // ±255, or 0 / 255 on a checkerboard), weights −128 or 127 by channel and tap.
+        let c = cout as i32;
+        let ep = ConvEpilogue {
+            bias: (0..c).map(|c| c * 7 - 50).collect(),
+            mult: (0..c).map(|c| (1 << 30) + c * 4_321).collect(),
+            shift: (0..c).map(|c| -20 - c % 4).collect(),
+            output_zero_point: 3,
+        };
+        let wts: Vec<i8> = (0..cout * 9 * cin)
+            .map(|i| {
+                if (i / (9 * cin) + i % 9) % 3 == 0 {
+                    127
+                } else {
+                    -128
+                }
+            })
+            .collect();
+        for (zp, pattern) in [(-128, 0), (127, 1), (-128, 2)] {
+            let x: Vec<i8> = (0..2 * h * w * cin)
+                .map(|i| {
+                    let (px, c) = (i / cin, i % cin);
+                    match pattern {
+                        0 => 127,
+                        1 => -128,
+                        _ if (px % w + px / w + c) % 2 == 0 => 127,
+                        _ => -128,
+                    }
+                })
+                .collect();
+            let what =
+                format!("winograd {h}x{w}, {cin} -> {cout}, pad {pad:?}, extremes {pattern}");
+            check_conv_data(
+                params,
+                input,
+                filter,
+                zp,
+                &x,
+                &wts,
+                &ep,
+                |p| vec![p.scratch_bytes],
+                &what,
+            );
+            cases += 1;
+        }
+    }
+    assert_eq!(cases, 45);
 }
 
 /// Depthwise convolutions with channel multiplier 1 (AVX-512 builds run them sixteen channels

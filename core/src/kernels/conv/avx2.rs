@@ -41,23 +41,23 @@ use core::arch::x86_64::*;
 
 /// Packed-weight dwords on the stack: 128 KiB (a 16-channel block of the fuser's `k = 3024`
 /// is 94.5 KiB).
-const PACK_DWORDS: usize = 32 * 1024;
+pub(super) const PACK_DWORDS: usize = 32 * 1024;
 /// Patches of a row segment, `x − zp` as i16, two per dword: 64 KiB. Each block's weights
 /// are then read once per segment's tiles instead of every block once per four pixels, meant
 /// to keep a block in L1; alternated against the per-four-pixel order (three rounds) it
 /// measured the same within the noise on 48→48, 24→24, 64→64, 1×1 256 and the fuser.
-const PATCH_DWORDS: usize = 16 * 1024;
+pub(super) const PATCH_DWORDS: usize = 16 * 1024;
 /// Longest patch in dwords (k-pairs): one 16-channel block's packed weights fit
 /// [`PACK_DWORDS`] and a segment holds at least eight patches, so `k` up to 4 096
 /// (3×3 over 455 channels). Longer rows run on the portable path.
 const MAX_PAIRS: usize = PACK_DWORDS / 16;
 /// Largest output channel count (the per-channel epilogue tables live on the stack, 12 KiB).
-const MAX_CHANNELS: usize = 1024;
+pub(super) const MAX_CHANNELS: usize = 1024;
 /// Table length: the channels and a last block's lanes past them.
 const TABLE: usize = MAX_CHANNELS + 24;
 
 #[repr(C, align(32))]
-struct Patches([i32; PATCH_DWORDS]);
+pub(super) struct Patches(pub(super) [i32; PATCH_DWORDS]);
 
 /// Runs a dense convolution on the AVX2 tile into `output` (int8 or i16). Returns `false`,
 /// having written nothing, where the plan is outside the tile's limits (several groups, rows
@@ -77,6 +77,10 @@ pub(super) fn eval<T: ConvOut>(plan: &Conv2dPlan<'_>, input: &[i8], output: &mut
         || output.len() != os.n * os.h * os.w * n
     {
         return false;
+    }
+    // 3×3 stride-1 convs: 2.25× fewer products (`winograd.rs`).
+    if super::winograd::eval(plan, input, output) {
+        return true;
     }
     if n <= 8 {
         run::<T, 1, 4>(plan, input, output);
@@ -198,7 +202,7 @@ fn pair(lo: i8, hi: i8) -> i32 {
 /// The `P` pixels' sums of one block of `8·V` channels: `[pixel][vector]`, channels in order.
 /// `P` is 4, or 3 with `V` = 3 (nine accumulators; twelve spilled).
 #[inline(always)]
-fn tile<const V: usize, const P: usize>(
+pub(super) fn tile<const V: usize, const P: usize>(
     patches: [&[i32]; P],
     weights: &[i32],
 ) -> [[__m256i; V]; P] {
@@ -223,13 +227,14 @@ fn tile<const V: usize, const P: usize>(
 
 /// A zero vector outside a `target_feature` function.
 #[inline(always)]
-fn zero_vector() -> __m256i {
+pub(super) fn zero_vector() -> __m256i {
     bytemuck::cast([0i32; 8])
 }
 
 // Zipped iterators, not indices, in both tiles: every access is then free of bounds checks (an
 // indexed form of this loop ran the 1×1 256→256 bench at 32 ms instead of 20).
 
+#[inline]
 #[target_feature(enable = "avx2")]
 fn tile4_avx2<const V: usize>(patches: [&[i32]; 4], weights: &[i32]) -> [[__m256i; V]; 4] {
     let mut acc = [[_mm256_setzero_si256(); V]; 4];
@@ -247,6 +252,7 @@ fn tile4_avx2<const V: usize>(patches: [&[i32]; 4], weights: &[i32]) -> [[__m256
     acc
 }
 
+#[inline]
 #[target_feature(enable = "avx2")]
 fn tile3_avx2<const V: usize>(patches: [&[i32]; 3], weights: &[i32]) -> [[__m256i; V]; 3] {
     let mut acc = [[_mm256_setzero_si256(); V]; 3];
@@ -266,14 +272,14 @@ fn tile3_avx2<const V: usize>(patches: [&[i32]; 3], weights: &[i32]) -> [[__m256
 
 /// Per-channel bias, multiplier and shift, contiguous, so that a block's eight lanes are one
 /// slice each (0 past the last channel).
-struct EpilogueTables {
+pub(super) struct EpilogueTables {
     bias: [i32; TABLE],
     mult: [i32; TABLE],
     shift: [i32; TABLE],
 }
 
 impl EpilogueTables {
-    fn new(plan: &Conv2dPlan<'_>) -> Self {
+    pub(super) fn new(plan: &Conv2dPlan<'_>) -> Self {
         let mut t = EpilogueTables {
             bias: [0; TABLE],
             mult: [0; TABLE],
@@ -293,7 +299,7 @@ impl EpilogueTables {
 /// Bias (wrapping, as the reference's add), requantization and clamp of one pixel's block of
 /// sums into `out` (its first `out.len()` ≤ `8·V` channels, from channel `c0`).
 #[inline(always)]
-fn finish<T: ConvOut, const V: usize>(
+pub(super) fn finish<T: ConvOut, const V: usize>(
     plan: &Conv2dPlan<'_>,
     tables: &EpilogueTables,
     c0: usize,

@@ -55,6 +55,9 @@ pub mod simd;
 #[cfg(vnni_conv)]
 #[allow(unsafe_code)]
 pub(crate) mod vnni;
+#[cfg(avx2_conv)]
+#[allow(unsafe_code)]
+mod winograd;
 
 use super::simd_util::scratch_bytes_for;
 use super::MAX_ACCUMULATION_DEPTH;
