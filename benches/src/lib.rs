@@ -56,6 +56,26 @@ pub fn conv_shapes() -> Vec<ConvShape> {
             groups: 1,
             stride: 1,
         },
+        // The shipped model's heaviest conv (node 32, the BEV decoder's 3×3 64→48 after the
+        // fuser) and the BEV encoders' 3×3 32→32 (nodes 17 and 18).
+        ConvShape {
+            id: "3x3_64to48_100x100",
+            hw: (100, 100),
+            cin: 64,
+            cout: 48,
+            k: 3,
+            groups: 1,
+            stride: 1,
+        },
+        ConvShape {
+            id: "3x3_32to32_100x100",
+            hw: (100, 100),
+            cin: 32,
+            cout: 32,
+            k: 3,
+            groups: 1,
+            stride: 1,
+        },
         // The shipped model's first camera conv (one camera, RGB in): k = 27, the epilogue and
         // the gather dominate.
         ConvShape {

@@ -169,13 +169,14 @@ pub fn conv_fast_path_edges_equal_reference() {
 }
 
 /// The AVX2 builds' Winograd F(2×2, 3×3) path (`conv/winograd.rs`: dense 3×3, stride 1,
-/// dilation 1, at most 256 input channels; every other build runs the same cases on its own
+/// dilation 1, 32 to 256 input channels; every other build runs the same cases on its own
 /// tile). Output rows and columns odd (the last tiles hang over) and of one pixel; no padding,
 /// asymmetric padding, and padding of 2 and 3 (windows, whole tiles and the first and last
-/// columns outside the input); input channels below, at and past sixteen-lane chunks and odd
-/// (1, 3, 16, 17, 33, 64), at the limit (256: segments of eight tiles, 20 tiles a row here)
-/// and past it (257: the direct tile); output channels on each tile shape (8 and fewer: 8
-/// lanes; 24 and 40: 24; 17, 33, 256: 16, with 256 over 130 channels in 16 passes). Each at
+/// columns outside the input); input channels at and past sixteen-lane chunks and odd (32,
+/// 33, 47, 48, 64, 130), at the limits (256: segments of eight tiles, 20 tiles a row here)
+/// and past them (257 and 31: the direct tile); output channels on each tile shape (8 and
+/// fewer: 8 lanes; 24 and 40: 24; 16, 17, 33, 256: 16, with 256 over 130 channels in 16
+/// passes). Each at
 /// the extreme zero points, on noise and on the largest sums the format allows: `x − zp` =
 /// ±255 or a checkerboard of 0 and 255 against weights of −128 and 127, which reach the
 /// transforms' bounds (|U| = 1152) and sums of 9·C·255·128.
@@ -183,15 +184,16 @@ pub fn winograd_edges_equal_reference() {
     let mut cases = 0;
     // (h, w, cin, cout, [top, bottom, left, right])
     for (h, w, cin, cout, pad) in [
-        (5, 7, 16, 17, [1, 1, 1, 1]),
-        (6, 9, 3, 8, [0, 0, 0, 0]),
-        (1, 1, 17, 24, [1, 1, 1, 1]),
+        (5, 7, 32, 17, [1, 1, 1, 1]),
+        (6, 9, 47, 8, [0, 0, 0, 0]),
+        (1, 1, 33, 24, [1, 1, 1, 1]),
         (4, 1, 33, 5, [2, 0, 1, 1]),
-        (3, 6, 1, 40, [3, 3, 3, 3]),
+        (3, 6, 48, 40, [3, 3, 3, 3]),
         (7, 4, 64, 33, [0, 2, 2, 0]),
         (3, 40, 256, 24, [1, 1, 1, 1]),
         (2, 5, 130, 256, [1, 1, 1, 1]),
         (3, 9, 257, 9, [1, 1, 1, 1]),
+        (5, 6, 31, 16, [1, 1, 1, 1]),
     ] {
         let params = conv::Conv2dParams {
             padding: Padding {
@@ -254,7 +256,7 @@ pub fn winograd_edges_equal_reference() {
             cases += 1;
         }
     }
-    assert_eq!(cases, 45);
+    assert_eq!(cases, 50);
 }
 
 /// Depthwise convolutions with channel multiplier 1 (AVX-512 builds run them sixteen channels
@@ -364,6 +366,8 @@ pub fn conv_epilogue_extremes_equal_reference() {
         (24, 40, 1, 3, true),
         (16, 27, 1, 1, false),
         (12, 22, 2, 3, false),
+        // AVX2 builds: the Winograd path (3×3 over at least 32 channels).
+        (32, 40, 1, 3, false),
     ] {
         for out_zp in [-128, 127] {
             let c = cout as i32;
@@ -405,7 +409,7 @@ pub fn conv_epilogue_extremes_equal_reference() {
             cases += 1;
         }
     }
-    assert_eq!(cases, 8);
+    assert_eq!(cases, 10);
 }
 
 /// The AVX-512 broadcast tile (and the AMX tile) reading patches in place from row windows (one

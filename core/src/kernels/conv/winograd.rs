@@ -1,6 +1,7 @@
 //! Exact integer Winograd F(2×2, 3×3) for the AVX2 conv (`cfg(avx2_conv)`): dense 3×3 convs of
-//! stride 1 and dilation 1 over at most [`MAX_INPUT_CHANNELS`] channels. Bit-identical to
-//! [`super::reference`]: every step is integer arithmetic whose result is exact.
+//! stride 1 and dilation 1 over [`MIN_INPUT_CHANNELS`]..=[`MAX_INPUT_CHANNELS`] channels.
+//! Bit-identical to [`super::reference`]: every step is integer arithmetic whose result is
+//! exact.
 //!
 //! Why: on a CPU without VNNI the exact int8 product is `vpmaddwd` (`avx2.rs`), whose tile
 //! already runs near its ceiling; the only way left to go faster is fewer products. Winograd's
@@ -47,6 +48,11 @@ use wide::{i16x16, i32x8, i8x16};
 /// Largest input channel count: one 16-channel block's 16 transformed matrices fit
 /// [`PACK_DWORDS`] (16·128 pairs·16 lanes), and it keeps `4·S` below 2^31 (module docs).
 pub(super) const MAX_INPUT_CHANNELS: usize = 256;
+/// Smallest input channel count that runs faster here than on the direct tile: with fewer,
+/// the per-position loops are too short and the transforms and the epilogue dominate
+/// (`ab.sh`, three rounds: 3×3 24→24 at 48×88 523 → 663 µs, 32→32 at 100×100 1 841 → 1 597,
+/// 48→48 3 600 → 2 640, 64→48 4 787 → 3 114, 64→64 at 64×176 6 684 → 5 173).
+const MIN_INPUT_CHANNELS: usize = 32;
 /// Largest output channel count (the direct tile's epilogue tables).
 const MAX_CHANNELS: usize = super::avx2::MAX_CHANNELS;
 /// Winograd positions per tile (4×4).
@@ -67,7 +73,7 @@ pub(super) fn eval<T: ConvOut>(plan: &Conv2dPlan<'_>, input: &[i8], output: &mut
     if p.groups != 1
         || (fs.h, fs.w) != (3, 3)
         || (p.stride_h, p.stride_w, p.dilation_h, p.dilation_w) != (1, 1, 1, 1)
-        || fs.c == 0
+        || fs.c < MIN_INPUT_CHANNELS
         || fs.c > MAX_INPUT_CHANNELS
         || fs.c != is.c
         || fs.n == 0
