@@ -41,7 +41,7 @@
 
 use super::avx2::{finish, tile, zero_vector, EpilogueTables, Patches, PACK_DWORDS, PATCH_DWORDS};
 use super::{Conv2dPlan, ConvOut};
-use crate::kernels::simd_util::{chunk_at, part, part_mut};
+use crate::kernels::simd_util::{part, part_mut};
 use core::arch::x86_64::__m256i;
 use wide::{i16x16, i32x8, i8x16};
 
@@ -229,6 +229,10 @@ fn output_transform<const V: usize>(m: &[[__m256i; V]; POSITIONS]) -> [[__m256i;
 /// `Bᵀ d` of `count` input columns from `x0` (negative or past the input: zeros) down the
 /// four input rows from `y0` of image `b`, into `dst`: per column, 4 rows of `⌈C/16⌉` chunks
 /// of sixteen channels (lanes past `C` hold `−zp` and are never stored into a tile).
+///
+/// Whole chunks go through fixed-size arrays (`as_chunks`): the first form, through offset
+/// helpers with a length per access, spent about 1 100 cycles per tile in the two transforms
+/// (a quarter of 3×3 64→48).
 fn transform_columns(
     plan: &Conv2dPlan<'_>,
     input: &[i8],
@@ -242,23 +246,42 @@ fn transform_columns(
     let cin = is.c;
     let chunks = cin.div_ceil(16);
     let zp = i16x16::splat(plan.input_zero_point as i16);
+    // Each input row's start, or `None` above or below the input.
     let rows: [Option<usize>; 4] = core::array::from_fn(|r| {
         let iy = y0 + r as isize;
         (iy >= 0 && (iy as usize) < is.h).then(|| is.offset(b, iy as usize, 0, 0))
     });
+    let widen = |x: &[i8; 16]| i16x16::from_i8x16(i8x16::from(*x)) - zp;
     for (i, col) in dst.chunks_exact_mut(4 * chunks).take(count).enumerate() {
         let ix = x0 + i as isize;
         if ix < 0 || ix as usize >= is.w {
             col.fill([0; 16]);
             continue;
         }
-        let pixel = rows.map(|r| r.map(|o| o + ix as usize * cin));
+        // The column's four pixels (empty outside the input: their taps are 0).
+        let pixel: [&[i8]; 4] =
+            rows.map(|r| r.map_or(&[][..], |o| part(input, o + ix as usize * cin, cin)));
+        let whole: [&[[i8; 16]]; 4] = pixel.map(|p| p.as_chunks::<16>().0);
         for c in 0..chunks {
-            let (c0, live) = (16 * c, 16.min(cin - 16 * c));
-            let d = pixel.map(|p| window(input, p, c0, live, zp));
+            let d: [i16x16; 4] = if c < cin / 16 {
+                whole.map(|w| w.get(c).map_or(i16x16::ZERO, widen))
+            } else {
+                // The partial last chunk (`C` not a multiple of 16).
+                pixel.map(|p| {
+                    let mut x = [0i8; 16];
+                    for (d, &s) in x.iter_mut().zip(p.get(16 * c..).unwrap_or(&[])) {
+                        *d = s;
+                    }
+                    if p.is_empty() {
+                        i16x16::ZERO
+                    } else {
+                        widen(&x)
+                    }
+                })
+            };
             for (r, x) in bt(d).iter().enumerate() {
-                if let Some(out) = col.get_mut(r * chunks + c) {
-                    *out = x.to_array();
+                if let Some(o) = col.get_mut(r * chunks + c) {
+                    *o = x.to_array();
                 }
             }
         }
@@ -275,6 +298,21 @@ fn transform_tile(columns: &[[i16; 16]], chunks: usize, row: usize, v: &mut [i16
             .get((4 * j + i) * chunks + c)
             .map_or(i16x16::ZERO, |x| i16x16::from(*x))
     };
+    if row == 16 * chunks {
+        // Rows of whole chunks (`C` a multiple of 16): the tile as chunks too.
+        let (v, _) = v.as_chunks_mut::<16>();
+        for i in 0..4 {
+            for c in 0..chunks {
+                let y = bt([at(0, i, c), at(1, i, c), at(2, i, c), at(3, i, c)]);
+                for (j, y) in y.iter().enumerate() {
+                    if let Some(o) = v.get_mut((4 * i + j) * chunks + c) {
+                        *o = y.to_array();
+                    }
+                }
+            }
+        }
+        return;
+    }
     for i in 0..4 {
         for c in 0..chunks {
             let y = bt([at(0, i, c), at(1, i, c), at(2, i, c), at(3, i, c)]);
@@ -297,27 +335,6 @@ fn store16(s: &mut [i16], at: usize, live: usize, x: i16x16) {
             }
         }
     }
-}
-
-/// `x − zp` of the sixteen channels from `c0` of the input pixel at offset `pixel` (0 for
-/// `None`, outside the input). Whole chunks as one 16-byte load; a last partial one (`live` <
-/// 16) through a copy, its lanes past `live` never stored.
-#[inline(always)]
-fn window(input: &[i8], pixel: Option<usize>, c0: usize, live: usize, zp: i16x16) -> i16x16 {
-    let Some(o) = pixel else {
-        return i16x16::ZERO;
-    };
-    let bytes = match chunk_at::<16, i8>(input, o + c0) {
-        Some(whole) if live == 16 => *whole,
-        _ => {
-            let mut bytes = [0i8; 16];
-            for (d, &s) in bytes.iter_mut().zip(part(input, o + c0, live)) {
-                *d = s;
-            }
-            bytes
-        }
-    };
-    i16x16::from_i8x16(i8x16::from(bytes)) - zp
 }
 
 /// `Bᵀ x` of one column of four (i16; |result| ≤ 2·max|x|).
