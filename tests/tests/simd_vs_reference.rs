@@ -165,12 +165,12 @@ simd_matches_reference!(
 );
 
 /// Dense 3×3 convs of stride 1 and dilation 1, the geometry AVX2 builds run with Winograd
-/// F(2×2, 3×3) (`conv/winograd.rs`; [`conv_case`] draws it about once in 12 000): input
-/// channels 28..=80 (the path takes 32 and more) and, one case in four, up to its limit of
-/// 256 and past it; outputs
+/// F(2×2, 3×3) (`conv/winograd.rs`; [`conv_case`] draws the geometry about once in 12 000):
+/// input channels 28..=80 (the path takes 32 and more), 100..=124 (around 114, where a larger
+/// tile's exact recovery would end) and 200..=260 (either side of its limit of 256); outputs
 /// 1..=48 channels, 1..=13 rows and columns, padding 0..=3 on each side, batches of 1 or 2.
 fn winograd_case() -> impl Strategy<Value = ConvCase> {
-    let cin = prop_oneof![3 => 28usize..=80, 1 => 200usize..=260];
+    let cin = prop_oneof![3 => 28usize..=80, 1 => 100usize..=124, 1 => 200usize..=260];
     (
         cin,
         1usize..=48,
@@ -218,7 +218,7 @@ fn winograd_case() -> impl Strategy<Value = ConvCase> {
 
 simd_matches_reference!(
     winograd_conv_equals_reference,
-    128,
+    160,
     winograd_case(),
     |c: ConvCase| {
         for i16_out in [false, true] {

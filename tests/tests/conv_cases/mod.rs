@@ -173,13 +173,13 @@ pub fn conv_fast_path_edges_equal_reference() {
 /// tile). Output rows and columns odd (the last tiles hang over) and of one pixel; no padding,
 /// asymmetric padding, and padding of 2 and 3 (windows, whole tiles and the first and last
 /// columns outside the input); input channels at and past sixteen-lane chunks and odd (32,
-/// 33, 47, 48, 64, 130), at the limits (256: segments of eight tiles, 20 tiles a row here)
-/// and past them (257 and 31: the direct tile); output channels on each tile shape (8 and
-/// fewer: 8 lanes; 24 and 40: 24; 16, 17, 33, 256: 16, with 256 over 130 channels in 16
-/// passes). Each at
-/// the extreme zero points, on noise and on the largest sums the format allows: `x − zp` =
-/// ±255 or a checkerboard of 0 and 255 against weights of −128 and 127, which reach the
-/// transforms' bounds (|U| = 1152) and sums of 9·C·255·128.
+/// 33, 47, 48, 64, 96, 112, 113, 120, 130), at the limits (256: segments of eight tiles, 20
+/// tiles a row here) and past them (257 and 31: the direct tile); output channels on each
+/// tile shape (8 and fewer: 8 lanes; 24, 40 and 48: 24; 16, 17, 20, 33, 256: 16, with 256 over
+/// 130 channels in 16 passes). Each at the extreme zero points, on noise and on the largest
+/// sums the format allows: `x − zp` = ±255 or a checkerboard of 0 and 255 against output
+/// channels whose weights are all −128 or all 127, which reach the transforms' bounds
+/// (|U| = 1152) and interior sums of ±9·C·255·128.
 pub fn winograd_edges_equal_reference() {
     let mut cases = 0;
     // (h, w, cin, cout, [top, bottom, left, right])
@@ -194,6 +194,12 @@ pub fn winograd_edges_equal_reference() {
         (2, 5, 130, 256, [1, 1, 1, 1]),
         (3, 9, 257, 9, [1, 1, 1, 1]),
         (5, 6, 31, 16, [1, 1, 1, 1]),
+        // Channel counts either side of 2^25 / (9·255·128) ≈ 114, where exact recovery from
+        // a larger Winograd tile's 576·S would end (docs/performance.md, twelfth session).
+        (9, 10, 112, 20, [1, 1, 1, 1]),
+        (7, 5, 113, 16, [1, 1, 1, 1]),
+        (4, 5, 120, 16, [1, 1, 1, 1]),
+        (6, 11, 96, 48, [1, 0, 0, 1]),
     ] {
         let params = conv::Conv2dParams {
             padding: Padding {
@@ -211,7 +217,8 @@ pub fn winograd_edges_equal_reference() {
             cases += 1;
         }
         // Extremes: input at one end of int8 against its zero point at the other (`x − zp` =
-        // ±255, or 0 / 255 on a checkerboard), weights −128 or 127 by channel and tap.
+        // ±255, or 0 / 255 on a checkerboard), every weight of an output channel −128 or 127
+        // (by channel), so that the interior sums reach ±9·C·255·128.
         let c = cout as i32;
         let ep = ConvEpilogue {
             bias: (0..c).map(|c| c * 7 - 50).collect(),
@@ -220,13 +227,7 @@ pub fn winograd_edges_equal_reference() {
             output_zero_point: 3,
         };
         let wts: Vec<i8> = (0..cout * 9 * cin)
-            .map(|i| {
-                if (i / (9 * cin) + i % 9) % 3 == 0 {
-                    127
-                } else {
-                    -128
-                }
-            })
+            .map(|i| if (i / (9 * cin)) % 3 == 0 { 127 } else { -128 })
             .collect();
         for (zp, pattern) in [(-128, 0), (127, 1), (-128, 2)] {
             let x: Vec<i8> = (0..2 * h * w * cin)
@@ -256,7 +257,7 @@ pub fn winograd_edges_equal_reference() {
             cases += 1;
         }
     }
-    assert_eq!(cases, 50);
+    assert_eq!(cases, 70);
 }
 
 /// Depthwise convolutions with channel multiplier 1 (AVX-512 builds run them sixteen channels
