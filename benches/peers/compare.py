@@ -79,8 +79,8 @@ def main():
     ap.add_argument("--reps", type=int, default=11)
     ap.add_argument("--ghz", type=float, default=0.0,
                     help="clock for the roofline (default: /proc/cpuinfo's 'cpu MHz', which a VM may "
-                         "report as the nominal clock: the AMD EPYC here says 2.45 while a dependent "
-                         "add chain runs at 3.2 GHz)")
+                         "report as the nominal clock: the AMD EPYC Zen 3 said 2.45 while a dependent "
+                         "add chain ran at 3.2 GHz; the Zen 5 says 2.60, its add chain 3.3-3.6)")
     a = ap.parse_args()
     ours = run_ours(a.rustflags, a.paths)
     out = subprocess.run([sys.executable, os.path.join(os.path.dirname(__file__), "ort_conv.py"), str(a.reps)],

@@ -5,7 +5,7 @@ int8 QDQ from `quantize_static`, per channel), with the view transform and the p
 has no op for done in numpy between them. Latency (median over frames) and peak RSS
 (`/usr/bin/time -v`, each engine in its own process), in one run.
 
-    pip install -r benches/peers/requirements.txt pillow
+    pip install -r benches/peers/requirements.txt torch pillow   # torch: the LSS view transform between the segments
     cargo build --release -p xalign-cli
     python3 benches/peers/ort_whole_model.py --model-dir weights/all --frames 10 --threads 1
 
