@@ -86,16 +86,18 @@ pub(super) fn eval<T: ConvOut>(plan: &Conv2dPlan<'_>, input: &[i8], output: &mut
     }
     let (n, pairs) = (fs.n, fs.c.div_ceil(2));
     // The tile shapes of the direct path, chosen the same way (`avx2::eval`).
-    // SAFETY (all three): this module is compiled only under `cfg(avx2_conv)`, which
-    // core/build.rs sets only when the whole build enables avx2: the target CPU has it.
-    if n <= 8 {
-        unsafe { run::<T, 1, 4>(plan, input, output) };
-    } else if n.next_multiple_of(24) <= n.next_multiple_of(16)
-        && POSITIONS * pairs * 24 <= PACK_DWORDS
-    {
-        unsafe { run::<T, 3, 3>(plan, input, output) };
-    } else {
-        unsafe { run::<T, 2, 4>(plan, input, output) };
+    let wide =
+        n.next_multiple_of(24) <= n.next_multiple_of(16) && POSITIONS * pairs * 24 <= PACK_DWORDS;
+    // SAFETY: this module is compiled only under `cfg(avx2_conv)`, which core/build.rs sets
+    // only when the whole build enables avx2: the target CPU has it.
+    unsafe {
+        if n <= 8 {
+            run::<T, 1, 4>(plan, input, output);
+        } else if wide {
+            run::<T, 3, 3>(plan, input, output);
+        } else {
+            run::<T, 2, 4>(plan, input, output);
+        }
     }
     true
 }
