@@ -175,8 +175,9 @@ pub fn conv_fast_path_edges_equal_reference() {
 /// columns outside the input); input channels at and past sixteen-lane chunks and odd (32,
 /// 33, 47, 48, 64, 96, 112, 113, 120, 130), at the limits (256: segments of eight tiles, 20
 /// tiles a row here) and past them (257 and 31: the direct tile); output channels on each
-/// tile shape (8 and fewer: 8 lanes; 24, 40 and 48: 24; 16, 17, 20, 33, 256: 16, with 256 over
-/// 130 channels in 16 passes). Each at the extreme zero points, on noise and on the largest
+/// tile shape (8 and fewer: 8 lanes; 17, 20, 24, 33, 40 and 48 over at most 170 input
+/// channels: 24; 16, 256, and 24 over 256 input channels, whose 24-channel packing would pass
+/// the buffer: 16, with 256 over 130 channels in 16 passes). Each at the extreme zero points, on noise and on the largest
 /// sums the format allows: `x − zp` = ±255 or a checkerboard of 0 and 255 against output
 /// channels whose weights are all −128 or all 127, which reach the transforms' bounds
 /// (|U| = 1152) and interior sums of ±9·C·255·128.
