@@ -419,8 +419,10 @@ pub fn conv_epilogue_extremes_equal_reference() {
 /// one and a pixel tail, stride 2, vertical dilation, a single kernel row of 9 bytes (no whole
 /// dwords), several rows of 9 and 15 bytes (padded to whole dwords in the packed weights), 5×5,
 /// and padding so wide that whole segments lie outside the input, at the extreme zero points;
-/// with the windows' optional scratch and at the plan's minimum. Every build runs it (the
-/// windows are AVX-512 only; elsewhere the same cases test the gather).
+/// with the windows' optional scratch and at the plan's minimum. Every build runs it: AVX2
+/// builds read the same cases from their i16 row windows (`conv/avx2.rs`, on the stack: rows
+/// too wide for it run in segments, the 2100-channel 1×1 in two; odd `stride_w·cin`, the
+/// 3-channel stride-1 rows, gather per pixel), builds without either test the gather.
 pub fn conv_row_windows_equal_reference() {
     let mut cases = 0;
     // (w, cin, cout, kh, kw, stride, dilation_h, [top, bottom, left, right])

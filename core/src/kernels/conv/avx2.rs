@@ -27,8 +27,16 @@
 //! - `V` = 1, `P` = 4 for convs of at most eight channels (1×1 48→6: 377 → 269 µs).
 //!
 //! Weights are packed on the stack ([`PACK_DWORDS`]), as many blocks per pass as fit; each pass
-//! runs every pixel (patches gathered again per pass: a few % where one block's weights are
+//! runs every pixel (patches built again per pass: a few % where one block's weights are
 //! tens of KiB, as on the paper's 336→256 fuser).
+//!
+//! Patches come from **row windows** where the geometry allows (one group, no horizontal
+//! dilation, `stride_w·cin` even: [`WindowGeometry`]): per output row, each kernel row's input
+//! row is converted to `x − zp` once, and every pixel's kernel rows are read in place from it,
+//! one tile call per kernel row with the sums carried. The per-pixel gather converted every
+//! input value once per tap (9× for a 3×3); it was a quarter of 3×3 24→24 and half the first
+//! conv (cut out: 503 → 379 and 250 → 129 µs). Elsewhere (odd `stride_w·cin`, several groups)
+//! a segment's patches are gathered per pixel.
 //!
 //! Throughput on the AMD EPYC (Zen 3) this was written on: a `vpmaddwd` + `vpaddd` stream
 //! with four broadcasts per eight multiplies runs about 80 GMAC/s (1.6 multiplies per cycle
@@ -82,14 +90,29 @@ pub(super) fn eval<T: ConvOut>(plan: &Conv2dPlan<'_>, input: &[i8], output: &mut
     if super::winograd::eval(plan, input, output) {
         return true;
     }
+    let row_pairs = fs.h * (fs.w * fs.c).div_ceil(2);
     if n <= 8 {
-        run::<T, 1, 4>(plan, input, output);
-    } else if n.next_multiple_of(24) <= n.next_multiple_of(16) && pairs * 24 <= PACK_DWORDS {
-        run::<T, 3, 3>(plan, input, output);
+        run_either::<T, 1, 4>(plan, input, output);
+    } else if n.next_multiple_of(24) <= n.next_multiple_of(16)
+        && pairs.max(row_pairs) * 24 <= PACK_DWORDS
+    {
+        run_either::<T, 3, 3>(plan, input, output);
     } else {
-        run::<T, 2, 4>(plan, input, output);
+        run_either::<T, 2, 4>(plan, input, output);
     }
     true
+}
+
+/// [`run_windows`] where the geometry allows row windows, else [`run`] (per-pixel patches).
+fn run_either<T: ConvOut, const V: usize, const P: usize>(
+    plan: &Conv2dPlan<'_>,
+    input: &[i8],
+    output: &mut [T],
+) {
+    match WindowGeometry::new::<V, P>(plan) {
+        Some(g) => run_windows::<T, V, P>(plan, input, output, g),
+        None => run::<T, V, P>(plan, input, output),
+    }
 }
 
 /// [`eval`] with `V` vectors per block and `P` pixels per tile (checks done).
@@ -123,7 +146,7 @@ fn run<T: ConvOut, const V: usize, const P: usize>(
     while first < blocks {
         let count = per_pass.min(blocks - first);
         let pass = part_mut(&mut packed, 0, count * block_dwords);
-        pack(plan.weights, k, pairs, n, first * width, width, pass);
+        pack(plan.weights, k, 1, pairs, n, first * width, width, pass);
         for (r, out_row) in output.chunks_exact_mut(row_len).enumerate() {
             let (b, oy) = (r / os.h, r % os.h);
             let mut s0 = 0;
@@ -153,41 +176,205 @@ fn run<T: ConvOut, const V: usize, const P: usize>(
     }
 }
 
+/// The row windows of the AVX2 tile (as `conv::RowWindows` for the VNNI tiles, in i16): for
+/// one output row and a segment of `pixels` output pixels, kernel row `ky`'s input row holds
+/// `x − zp` as i16 from `ky·stride` over the `cols` padded columns the segment reads (zero in
+/// the padding and for rows outside the input), then zeros up to `stride`. Pixel `ox` of the
+/// segment reads kernel row `ky` as `row_pairs` dwords from `ky·stride + ox·stride_w·cin`: the
+/// tile's patch without a gather, each input row converted once per output row reading it
+/// instead of once per tap. Needs one group, no horizontal dilation and `stride_w·cin` even (so
+/// every pixel's run starts on a dword); a kernel row of odd length reads one i16 past its end,
+/// against a zero weight (`pack`'s row padding), which the slack keeps inside the window.
+#[derive(Clone, Copy, Debug)]
+struct WindowGeometry {
+    /// Output pixels per segment (a multiple of `P`, or the whole row).
+    pixels: usize,
+    /// Padded input columns a full segment reads.
+    cols: usize,
+    /// i16 per kernel row's window: `cols·cin` and at least two of slack, even.
+    stride: usize,
+    /// Pairs per kernel row: `⌈kw·cin / 2⌉`.
+    row_pairs: usize,
+}
+
+impl WindowGeometry {
+    fn new<const V: usize, const P: usize>(plan: &Conv2dPlan<'_>) -> Option<Self> {
+        let (is, fs, os, p) = (plan.input, plan.filter, plan.output, plan.params);
+        if p.groups != 1 || p.dilation_w != 1 || (p.stride_w * is.c) % 2 != 0 || fs.h == 0 {
+            return None;
+        }
+        let row_pairs = (fs.w * is.c).div_ceil(2);
+        if fs.h * row_pairs * 8 * V > PACK_DWORDS {
+            return None;
+        }
+        let budget = 2 * PATCH_DWORDS / fs.h;
+        let stride_of = |pixels: usize| -> Option<usize> {
+            let cols = (pixels - 1).checked_mul(p.stride_w)?.checked_add(fs.w)?;
+            Some((cols.checked_mul(is.c)? + 2).next_multiple_of(2))
+        };
+        // As many whole tiles as the buffer holds, no more than the row.
+        let mut pixels = os.w.next_multiple_of(P);
+        while pixels > P && stride_of(pixels).is_none_or(|s| s > budget) {
+            pixels -= P;
+        }
+        let stride = stride_of(pixels).filter(|&s| s <= budget)?;
+        let cols = (pixels - 1) * p.stride_w + fs.w;
+        Some(WindowGeometry {
+            pixels,
+            cols,
+            stride,
+            row_pairs,
+        })
+    }
+}
+
+/// [`run`] with patches read in place from row windows ([`WindowGeometry`]).
+fn run_windows<T: ConvOut, const V: usize, const P: usize>(
+    plan: &Conv2dPlan<'_>,
+    input: &[i8],
+    output: &mut [T],
+    geo: WindowGeometry,
+) {
+    let (fs, os, p) = (plan.filter, plan.output, plan.params);
+    let k = fs.h * fs.w * fs.c;
+    let n = fs.n;
+    let width = 8 * V;
+    let rp = geo.row_pairs;
+    let block_dwords = fs.h * rp * width;
+    let blocks = n.div_ceil(width);
+    let per_pass = (PACK_DWORDS / block_dwords).clamp(1, blocks);
+    let tables = EpilogueTables::new(plan);
+    let mut packed = [0i32; PACK_DWORDS];
+    let mut windows = Patches([0; PATCH_DWORDS]);
+    // A pixel's run in dwords: `stride_w·cin` is even, so every run starts on one.
+    let step = p.stride_w * fs.c / 2;
+    let stride = geo.stride / 2;
+    let row_len = os.w * n;
+    let mut first = 0;
+    while first < blocks {
+        let count = per_pass.min(blocks - first);
+        let pass = part_mut(&mut packed, 0, count * block_dwords);
+        pack(plan.weights, k, fs.h, rp, n, first * width, width, pass);
+        for (r, out_row) in output.chunks_exact_mut(row_len).enumerate() {
+            let (b, oy) = (r / os.h, r % os.h);
+            let mut s0 = 0;
+            while s0 < os.w {
+                let len = geo.pixels.min(os.w - s0);
+                let halves: &mut [i16] = bytemuck::cast_slice_mut(&mut windows.0);
+                build_windows(plan, input, b, oy, s0 * p.stride_w, geo, halves);
+                for (q, weights) in pass.chunks_exact(block_dwords).enumerate() {
+                    let c0 = (first + q) * width;
+                    let live = width.min(n - c0);
+                    for g in (0..len).step_by(P) {
+                        // A last tile's missing pixels repeat its last one (computed, not
+                        // stored), so every run is whole and inside the windows.
+                        let at = |i: usize| (g + i).min(len - 1) * step;
+                        let mut sums = [[zero_vector(); V]; P];
+                        for ky in 0..fs.h {
+                            let group: [&[i32]; P] =
+                                core::array::from_fn(|i| part(&windows.0, ky * stride + at(i), rp));
+                            let w = part(weights, ky * rp * width, rp * width);
+                            sums = tile_from::<V, P>(sums, group, w);
+                        }
+                        for (i, s) in sums.iter().enumerate().take(len - g) {
+                            let out = part_mut(out_row, (s0 + g + i) * n + c0, live);
+                            finish(plan, &tables, c0, s, out);
+                        }
+                    }
+                }
+                s0 += len;
+            }
+        }
+        first += count;
+    }
+}
+
+/// Fills the row windows ([`WindowGeometry`]) of output row (b, oy) for the segment whose
+/// first padded input column is `x0`: `geo.cols` columns per kernel row (fewer past the
+/// padded row's end, left zero), the rest of each stride zero.
+fn build_windows(
+    plan: &Conv2dPlan<'_>,
+    input: &[i8],
+    b: usize,
+    oy: usize,
+    x0: usize,
+    geo: WindowGeometry,
+    win: &mut [i16],
+) {
+    let (is, fs, p) = (plan.input, plan.filter, plan.params);
+    let zp = plan.input_zero_point;
+    let c = is.c;
+    // The input proper is padded columns `left .. left + w`; the window's columns inside it
+    // are `lo .. hi` (`x0 ≤ lo ≤ hi ≤ x0 + cols`; empty in the padding, and then the source
+    // offset is not read).
+    let (left, end) = (p.padding.left, p.padding.left + is.w);
+    let lo = x0.max(left).min(x0 + geo.cols);
+    let hi = (x0 + geo.cols).min(end).max(lo);
+    for ky in 0..fs.h {
+        let buf = part_mut(win, ky * geo.stride, geo.stride);
+        let iy = (oy * p.stride_h + ky * p.dilation_h) as isize - p.padding.top as isize;
+        if iy < 0 || iy >= is.h as isize {
+            buf.fill(0);
+            continue;
+        }
+        let (pad_left, rest) = buf.split_at_mut(((lo - x0) * c).min(buf.len()));
+        pad_left.fill(0);
+        let (mid, pad_right) = rest.split_at_mut(((hi - lo) * c).min(rest.len()));
+        let src = part(
+            input,
+            is.offset(b, iy as usize, lo.saturating_sub(left), 0),
+            mid.len(),
+        );
+        for (d, &x) in mid.iter_mut().zip(src) {
+            *d = (x as i32 - zp) as i16;
+        }
+        pad_right.fill(0);
+    }
+}
+
 /// Packs output channels `c0..c0 + width·blocks` (zero past `n`) of the OHWI `weights` into
-/// k-pair blocks of `width` channels (module docs), filling all of `dst`.
+/// k-pair blocks of `width` channels (module docs), filling all of `dst`: as one row of `k`
+/// (`rows` = 1) or as `rows` kernel rows of `k / rows` weights, each padded to `row_pairs`
+/// pairs (row windows: a pixel's kernel rows are separate runs, so no pair may span two).
+#[allow(clippy::too_many_arguments)]
 fn pack(
     weights: &[i8],
     k: usize,
-    pairs: usize,
+    rows: usize,
+    row_pairs: usize,
     n: usize,
     c0: usize,
     width: usize,
     dst: &mut [i32],
 ) {
-    for (q, block) in dst.chunks_exact_mut(pairs * width).enumerate() {
+    let row_len = k / rows.max(1);
+    for (q, block) in dst.chunks_exact_mut(rows * row_pairs * width).enumerate() {
         for (lane, c) in (c0 + q * width..c0 + (q + 1) * width).enumerate() {
-            let row = if c < n { part(weights, c * k, k) } else { &[] };
-            let (whole, odd) = row.as_chunks::<2>();
+            let filter = if c < n { part(weights, c * k, k) } else { &[] };
             let mut at = lane;
-            for &[lo, hi] in whole {
-                if let Some(d) = block.get_mut(at) {
-                    *d = pair(lo, hi);
+            for r in 0..rows {
+                let row = part(filter, r * row_len, row_len);
+                let (whole, odd) = row.as_chunks::<2>();
+                for &[lo, hi] in whole {
+                    if let Some(d) = block.get_mut(at) {
+                        *d = pair(lo, hi);
+                    }
+                    at += width;
                 }
-                at += width;
-            }
-            let filled = whole.len() + odd.len();
-            if let Some(&lo) = odd.first() {
-                if let Some(d) = block.get_mut(at) {
-                    *d = pair(lo, 0);
+                let filled = whole.len() + odd.len();
+                if let Some(&lo) = odd.first() {
+                    if let Some(d) = block.get_mut(at) {
+                        *d = pair(lo, 0);
+                    }
+                    at += width;
                 }
-                at += width;
-            }
-            // Past the row (channels past `n`, or nothing left of `k`): zero weights.
-            for _ in filled..pairs {
-                if let Some(d) = block.get_mut(at) {
-                    *d = 0;
+                // Past the row (channels past `n`, or nothing left of it): zero weights.
+                for _ in filled..row_pairs {
+                    if let Some(d) = block.get_mut(at) {
+                        *d = 0;
+                    }
+                    at += width;
                 }
-                at += width;
             }
         }
     }
@@ -206,18 +393,31 @@ pub(super) fn tile<const V: usize, const P: usize>(
     patches: [&[i32]; P],
     weights: &[i32],
 ) -> [[__m256i; V]; P] {
+    tile_from::<V, P>([[zero_vector(); V]; P], patches, weights)
+}
+
+/// [`tile`] adding to the sums `acc` (a row-window pixel's kernel rows, one call each).
+#[inline(always)]
+pub(super) fn tile_from<const V: usize, const P: usize>(
+    acc: [[__m256i; V]; P],
+    patches: [&[i32]; P],
+    weights: &[i32],
+) -> [[__m256i; V]; P] {
     let at = |i: usize| patches.get(i).copied().unwrap_or(&[]);
+    let start = |i: usize| acc.get(i).copied().unwrap_or([zero_vector(); V]);
     let mut out = [[zero_vector(); V]; P];
     if P == 3 {
         // SAFETY: this module is compiled only under `cfg(avx2_conv)`, which core/build.rs sets
         // only when the whole build enables avx2: the target CPU has it.
-        let sums = unsafe { tile3_avx2::<V>([at(0), at(1), at(2)], weights) };
+        let acc = [start(0), start(1), start(2)];
+        let sums = unsafe { tile3_avx2::<V>(acc, [at(0), at(1), at(2)], weights) };
         for (o, s) in out.iter_mut().zip(sums) {
             *o = s;
         }
     } else {
+        let acc = [start(0), start(1), start(2), start(3)];
         // SAFETY: as above.
-        let sums = unsafe { tile4_avx2::<V>([at(0), at(1), at(2), at(3)], weights) };
+        let sums = unsafe { tile4_avx2::<V>(acc, [at(0), at(1), at(2), at(3)], weights) };
         for (o, s) in out.iter_mut().zip(sums) {
             *o = s;
         }
@@ -236,8 +436,11 @@ pub(super) fn zero_vector() -> __m256i {
 
 #[inline]
 #[target_feature(enable = "avx2")]
-fn tile4_avx2<const V: usize>(patches: [&[i32]; 4], weights: &[i32]) -> [[__m256i; V]; 4] {
-    let mut acc = [[_mm256_setzero_si256(); V]; 4];
+fn tile4_avx2<const V: usize>(
+    mut acc: [[__m256i; V]; 4],
+    patches: [&[i32]; 4],
+    weights: &[i32],
+) -> [[__m256i; V]; 4] {
     let (w, _) = weights.as_chunks::<8>();
     let [p0, p1, p2, p3] = patches;
     for ((((w, &a), &b), &c), &d) in w.chunks_exact(V).zip(p0).zip(p1).zip(p2).zip(p3) {
@@ -254,8 +457,11 @@ fn tile4_avx2<const V: usize>(patches: [&[i32]; 4], weights: &[i32]) -> [[__m256
 
 #[inline]
 #[target_feature(enable = "avx2")]
-fn tile3_avx2<const V: usize>(patches: [&[i32]; 3], weights: &[i32]) -> [[__m256i; V]; 3] {
-    let mut acc = [[_mm256_setzero_si256(); V]; 3];
+fn tile3_avx2<const V: usize>(
+    mut acc: [[__m256i; V]; 3],
+    patches: [&[i32]; 3],
+    weights: &[i32],
+) -> [[__m256i; V]; 3] {
     let (w, _) = weights.as_chunks::<8>();
     let [p0, p1, p2] = patches;
     for (((w, &a), &b), &c) in w.chunks_exact(V).zip(p0).zip(p1).zip(p2) {
