@@ -867,14 +867,15 @@ fn resize_hostile_scale_stays_exact() {
     }
 }
 
-/// Concat along channels of requantized inputs whose runs straddle the 64- and 16-byte look-up
-/// widths (1, 15–17, 48, 63–65, 80, 130 bytes per pixel), next to a copied input, over every
-/// byte value, and along the batch axis (one long run per input).
+/// Concat along channels of requantized inputs whose runs straddle the 64-, 32- and 16-byte
+/// look-up widths of the AVX-512 and AVX2 paths (1, 15–17, 31–33, 48, 63–65, 80, 130 bytes per
+/// pixel), next to a copied input, over every byte value, and along the batch axis (one long
+/// run per input).
 #[test]
 fn concat_table_runs_equal_reference() {
     let q = |scale: f32, zero_point: i32| QuantParams { scale, zero_point };
     let out_q = q(0.5, 3);
-    let widths = [1usize, 15, 16, 17, 48, 63, 64, 65, 80, 130];
+    let widths = [1usize, 15, 16, 17, 31, 32, 33, 48, 63, 64, 65, 80, 130];
     for (k, &w) in widths.iter().enumerate() {
         let pixels = 37;
         for axis in [Axis::C, Axis::N] {

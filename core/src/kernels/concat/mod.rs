@@ -16,6 +16,11 @@ pub mod simd;
 #[allow(unsafe_code)]
 mod avx512;
 
+/// 32-byte table look-ups (module docs there).
+#[cfg(all(target_arch = "x86_64", target_feature = "avx2", not(avx512_vbmi)))]
+#[allow(unsafe_code)]
+mod avx2;
+
 use crate::error::{Error, Result};
 use crate::fixed::round_half_away;
 use crate::tensor::{check_len, QuantParams, Shape4};
