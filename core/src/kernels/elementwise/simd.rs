@@ -184,15 +184,26 @@ mod wide_full {
     impl ChunkOp for LookedUpAdd<'_> {
         #[inline(always)]
         fn lanes(&self, a: &[i8; 16], b: &[i8; 16]) -> [i32x8; 2] {
-            let look_up = |table: &[i32; 256], v: [i8; 8]| {
-                i32x8::from(v.map(|x| table[usize::from(x as u8 ^ 0x80)]))
-            };
+            // Written out, not `[0, 1].map(..)` or `v.map(..)`: LLVM left those closures calls
+            // (61 % of the add bench's samples in `call_mut`, 759 µs for 480 000 values).
+            #[inline(always)]
+            fn look_up(table: &[i32; 256], v: &[i8]) -> i32x8 {
+                let mut lanes = [0i32; 8];
+                for (d, &x) in lanes.iter_mut().zip(v) {
+                    *d = table[usize::from(x as u8 ^ 0x80)];
+                }
+                i32x8::from(lanes)
+            }
             let (p, t) = (&self.p, self.table);
-            let (a, b): ([[i8; 8]; 2], [[i8; 8]; 2]) = (bytemuck::cast(*a), bytemuck::cast(*b));
-            [0, 1].map(|h| {
-                let sum = look_up(&t.a, a[h & 1]) + look_up(&t.b, b[h & 1]);
+            let (a_lo, a_hi) = a.split_at(8);
+            let (b_lo, b_hi) = b.split_at(8);
+            let out = |sum: i32x8| {
                 mbqm_x8(sum, p.output_multiplier, p.output_shift) + i32x8::splat(p.output_offset)
-            })
+            };
+            [
+                out(look_up(&t.a, a_lo) + look_up(&t.b, b_lo)),
+                out(look_up(&t.a, a_hi) + look_up(&t.b, b_hi)),
+            ]
         }
     }
 
