@@ -262,9 +262,10 @@ pub fn winograd_edges_equal_reference() {
 }
 
 /// Depthwise convolutions with channel multiplier 1 (AVX-512 builds run them sixteen channels
-/// per vector, `conv/depthwise512.rs`; elsewhere the portable path): channel counts below,
-/// at and past one 16-lane block and with a tail (1, 15, 16, 17, 40, 256), and past the
-/// AVX-512 path's tables (1025: the portable path); 3×3 and 5×5, stride 2, dilation 2, one-sided
+/// per vector, `conv/depthwise512.rs`; AVX2 builds eight, `conv/depthwise_avx2.rs`; elsewhere
+/// the portable path): channel counts below, at and past one 16-lane block and with a tail
+/// (1, 15, 16, 17, 40, 256), around the AVX2 path's blocks and quads of blocks (7, 8, 33, 72),
+/// and past both paths' tables (1025: the portable path); 3×3 and 5×5, stride 2, dilation 2, one-sided
 /// padding (border pixels with fewer taps), the extreme input zero points, and the epilogue's
 /// extremes (multipliers 0 to i32::MAX, shifts −31 to +30, wrapping biases).
 pub fn depthwise_edges_equal_reference() {
@@ -276,6 +277,12 @@ pub fn depthwise_edges_equal_reference() {
         (16, 3, 2, 1, [1, 1, 1, 1], 10),
         (17, 5, 1, 1, [2, 2, 2, 2], 8),
         (40, 3, 1, 2, [2, 0, 0, 2], 9),
+        // The AVX2 path's eight-lane blocks, four at a time: one block short, one, a quad
+        // and a tail, two quads and a block.
+        (7, 3, 1, 1, [1, 1, 1, 1], 9),
+        (8, 3, 2, 1, [0, 1, 0, 1], 8),
+        (33, 3, 1, 1, [1, 1, 1, 1], 7),
+        (72, 3, 1, 1, [1, 1, 1, 1], 5),
         (256, 3, 1, 1, [1, 1, 1, 1], 6),
         (1025, 3, 1, 1, [1, 1, 1, 1], 3),
     ] {
@@ -338,7 +345,7 @@ pub fn depthwise_edges_equal_reference() {
         );
         cases += 1;
     }
-    assert_eq!(cases, 28);
+    assert_eq!(cases, 44);
 }
 
 /// The epilogue at the edges of what a plan accepts, on every tile (the AVX-512 broadcast tile

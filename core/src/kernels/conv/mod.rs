@@ -50,6 +50,9 @@ mod avx2;
 #[cfg(all(vnni512, not(feature = "single-rounding")))]
 #[allow(unsafe_code)]
 mod depthwise512;
+#[cfg(avx2_conv)]
+#[allow(unsafe_code)]
+mod depthwise_avx2;
 pub mod reference;
 pub mod simd;
 #[cfg(vnni_conv)]

@@ -61,6 +61,11 @@ pub fn eval(
         if super::depthwise512::eval(plan, input, output, scratch) {
             return Ok(());
         }
+        // AVX2 builds: eight channels per `vpmaddwd` (`depthwise_avx2.rs`).
+        #[cfg(avx2_conv)]
+        if super::depthwise_avx2::eval(plan, input, output, scratch) {
+            return Ok(());
+        }
         depthwise_m1(plan, input, output, scratch)
     } else if plan.is_depthwise() {
         depthwise(plan, input, output, scratch)

@@ -1,0 +1,162 @@
+//! AVX2 form of the depthwise convolution with channel multiplier 1 (`simd::depthwise_m1`'s
+//! shape: `groups = in = out` channels, int8 out), compiled with the AVX2 conv tile
+//! (`cfg(avx2_conv)`). Bit-identical to [`super::reference`].
+//!
+//! Eight channels per vector of i32 lanes, all of a pixel's in-bounds taps accumulated in one
+//! register, four registers (32 channels) at a time for independent chains: `x − zp`
+//! (sign-extended bytes, |x − zp| ≤ 255, so its lane's upper i16 half is its sign) against the
+//! weight as an i32 lane whose upper half is zero, so one `vpmaddwd` gives `(x − zp)·w + sign·0`,
+//! the exact product, per lane and tap. At most 64 taps of 255·128 (`MAX_DW_TAPS`), so the sum
+//! plus the bias is the reference's wrapping accumulator exactly. The epilogue is the AVX2
+//! tile's (`avx2::finish`, its per-call channel tables). The last `c mod 8` channels take the
+//! portable path's per-channel arithmetic.
+//!
+//! Why: the portable path ran the 3×3 256-channel bench layer at 128×128 in 15.2 ms on an AMD
+//! EPYC Zen 3, 0.40× ONNX Runtime's u8 × s8 (per-lane channel look-ups in its requantization,
+//! i16 products widened per tap).
+
+use super::avx2::{finish, EpilogueTables, MAX_CHANNELS};
+use super::Conv2dPlan;
+use crate::kernels::simd_util::{part_mut, take_scratch};
+use core::arch::x86_64::*;
+
+/// Most taps (the tap list lives on the stack).
+const MAX_TAPS: usize = super::simd::MAX_DW_TAPS;
+
+/// The whole call (`true`), or `false` (nothing written) where this path does not take the plan:
+/// more than [`MAX_CHANNELS`] channels or [`MAX_TAPS`] taps, or a scratch too small for the
+/// `[tap][channel]` i32 weights (the plan's `scratch_bytes` holds them).
+pub(super) fn eval(
+    plan: &Conv2dPlan<'_>,
+    input: &[i8],
+    output: &mut [i8],
+    scratch: &mut [u8],
+) -> bool {
+    let (fs, c) = (plan.filter, plan.filter.n);
+    let taps = fs.h * fs.w;
+    if c > MAX_CHANNELS || taps > MAX_TAPS || taps == 0 || c == 0 {
+        return false;
+    }
+    let Some((wt, _)) = take_scratch::<i32>(scratch, taps * c) else {
+        return false;
+    };
+    // `[tap][channel]`, each weight's lane with a zero upper half (`w as u16`): the `vpmaddwd`
+    // pair (w, 0).
+    for (co, taps_of_co) in plan.weights.chunks_exact(taps).enumerate() {
+        for (t, &w) in taps_of_co.iter().enumerate() {
+            if let Some(d) = wt.get_mut(t * c + co) {
+                *d = (w as i16 as u16) as i32;
+            }
+        }
+    }
+    let tables = EpilogueTables::new(plan);
+    // SAFETY: this module is compiled only under `cfg(avx2_conv)`, which core/build.rs sets only
+    // when the whole build enables avx2: the CPU has it. `pixels` reads and writes through
+    // bounds-checked slices only.
+    unsafe { pixels(plan, input, output, wt, &tables) };
+    true
+}
+
+/// Every output pixel: its in-bounds taps, then eight channels at a time ([`blocks_of`]).
+#[target_feature(enable = "avx2")]
+fn pixels(plan: &Conv2dPlan<'_>, input: &[i8], output: &mut [i8], wt: &[i32], t: &EpilogueTables) {
+    let (is, fs, os, p) = (plan.input, plan.filter, plan.output, plan.params);
+    let c = fs.n;
+    let (zp, rq) = (plan.input_zero_point, &plan.requant);
+    let blocks = c / 8;
+    // Every tap of a pixel whose window lies inside the input: (tap index, offset from the
+    // window's top-left input pixel); such pixels take this list as it is.
+    let mut all_taps = [(0usize, 0usize); MAX_TAPS];
+    for (tap, slot) in all_taps.iter_mut().enumerate().take(fs.h * fs.w) {
+        let (ky, kx) = (tap / fs.w.max(1), tap % fs.w.max(1));
+        *slot = (tap, (ky * p.dilation_h * is.w + kx * p.dilation_w) * is.c);
+    }
+    let all_taps = all_taps.get(..fs.h * fs.w).unwrap_or(&[]);
+    let span = |k: usize, d: usize| (k - 1) * d + 1;
+    let (span_h, span_w) = (span(fs.h, p.dilation_h), span(fs.w, p.dilation_w));
+    let mut tap_list = [(0usize, 0usize); MAX_TAPS];
+    for b in 0..os.n {
+        for oy in 0..os.h {
+            let iy0 = (oy * p.stride_h) as isize - p.padding.top as isize;
+            for ox in 0..os.w {
+                let ix0 = (ox * p.stride_w) as isize - p.padding.left as isize;
+                let inside = iy0 >= 0
+                    && ix0 >= 0
+                    && iy0 as usize + span_h <= is.h
+                    && ix0 as usize + span_w <= is.w;
+                let (taps_here, origin) = if inside {
+                    (all_taps, is.offset(b, iy0 as usize, ix0 as usize, 0))
+                } else {
+                    (
+                        super::simd::in_bounds_taps(plan, b, (iy0, ix0), &mut tap_list),
+                        0,
+                    )
+                };
+                let out = part_mut(output, os.offset(b, oy, ox, 0), c);
+                let (whole, tail) = out.split_at_mut((8 * blocks).min(out.len()));
+                // Four blocks at a time (four independent chains), then one at a time.
+                let mut quads = whole.chunks_exact_mut(32);
+                let mut co = 0;
+                for o in quads.by_ref() {
+                    let sums = blocks_of::<4>(plan, input, wt, (taps_here, origin), co);
+                    finish(plan, t, co, &sums, o);
+                    co += 32;
+                }
+                for o in quads.into_remainder().chunks_exact_mut(8) {
+                    let sums = blocks_of::<1>(plan, input, wt, (taps_here, origin), co);
+                    finish(plan, t, co, &sums, o);
+                    co += 8;
+                }
+                // The last c mod 8 channels one by one (the reference's arithmetic).
+                let c0 = 8 * blocks;
+                for (i, o) in tail.iter_mut().enumerate() {
+                    let co = c0 + i;
+                    let mut acc = 0i32;
+                    for &(tap, rel) in taps_here {
+                        let x = input.get(origin + rel + co);
+                        if let (Some(&x), Some(&w)) = (x, wt.get(tap * c + co)) {
+                            // (`w` is the weight's zero-extended i16: back to its value.)
+                            acc += (x as i32 - zp) * (w as u16 as i16) as i32;
+                        }
+                    }
+                    *o = rq.apply_biased(acc, plan.bias, co);
+                }
+            }
+        }
+    }
+}
+
+/// The sums (bias not added) of channels `co .. co + 8·B` of one pixel from its in-bounds taps
+/// (`(tap, input offset from origin)`): `B` accumulators, each tap's `B` input and weight
+/// vectors.
+#[inline]
+#[target_feature(enable = "avx2")]
+fn blocks_of<const B: usize>(
+    plan: &Conv2dPlan<'_>,
+    input: &[i8],
+    wt: &[i32],
+    (taps, origin): (&[(usize, usize)], usize),
+    co: usize,
+) -> [__m256i; B] {
+    let c = plan.filter.n;
+    let zp = _mm256_set1_epi32(plan.input_zero_point);
+    let mut acc = [_mm256_setzero_si256(); B];
+    for &(tap, rel) in taps {
+        let base = origin + rel;
+        // The pixel's `8·B` channels and the tap's weights, checked once per tap.
+        let (Some(x), Some(w)) = (
+            input.get(base + co..base + co + 8 * B),
+            wt.get(tap * c + co..tap * c + co + 8 * B),
+        ) else {
+            continue;
+        };
+        let (x, _) = x.as_chunks::<8>();
+        let (w, _) = w.as_chunks::<8>();
+        for ((a, x), w) in acc.iter_mut().zip(x).zip(w) {
+            let bytes = _mm_cvtsi64_si128(i64::from_le_bytes(bytemuck::cast(*x)));
+            let x = _mm256_sub_epi32(_mm256_cvtepi8_epi32(bytes), zp);
+            *a = _mm256_add_epi32(*a, _mm256_madd_epi16(x, bytemuck::cast(*w)));
+        }
+    }
+    acc
+}
