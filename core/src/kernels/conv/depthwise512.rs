@@ -17,7 +17,7 @@
 
 use super::Conv2dPlan;
 use crate::kernels::avx512_util::{requantize, splat};
-use crate::kernels::simd_util::{part_mut, take_scratch};
+use crate::kernels::simd_util::take_scratch;
 use core::arch::x86_64::*;
 
 /// Most channels the per-call tables (on the stack) hold.
@@ -86,77 +86,32 @@ pub(super) fn eval(
     true
 }
 
-/// Every output pixel: its in-bounds taps, then sixteen channels at a time ([`blocks_of`]).
+/// Every output pixel ([`super::simd::depthwise_walk`]): sixteen channels at a time
+/// ([`blocks_of`]), then the last `c mod 16`.
 #[target_feature(enable = "avx512f,avx512bw,avx512vnni")]
 fn pixels(plan: &Conv2dPlan<'_>, input: &[i8], output: &mut [i8], wt: &[i32], t: &Tables) {
-    let (is, fs, os, p) = (plan.input, plan.filter, plan.output, plan.params);
-    let c = fs.n;
-    let (zp, rq) = (plan.input_zero_point, &plan.requant);
-    let blocks = c / 16;
-    // Every tap of a pixel whose window lies inside the input: (tap index, offset from the
-    // window's top-left input pixel). Such pixels take this list as it is; building each
-    // pixel's list tap by tap was a third of the samples.
-    let mut all_taps = [(0usize, 0usize); MAX_TAPS];
-    for (t, slot) in all_taps.iter_mut().enumerate().take(fs.h * fs.w) {
-        let (ky, kx) = (t / fs.w.max(1), t % fs.w.max(1));
-        *slot = (t, (ky * p.dilation_h * is.w + kx * p.dilation_w) * is.c);
-    }
-    let all_taps = all_taps.get(..fs.h * fs.w).unwrap_or(&[]);
-    let span = |k: usize, d: usize| (k - 1) * d + 1;
-    let (span_h, span_w) = (span(fs.h, p.dilation_h), span(fs.w, p.dilation_w));
-    let mut tap_list = [(0usize, 0usize); MAX_TAPS];
-    for b in 0..os.n {
-        for oy in 0..os.h {
-            let iy0 = (oy * p.stride_h) as isize - p.padding.top as isize;
-            for ox in 0..os.w {
-                let ix0 = (ox * p.stride_w) as isize - p.padding.left as isize;
-                let inside = iy0 >= 0
-                    && ix0 >= 0
-                    && iy0 as usize + span_h <= is.h
-                    && ix0 as usize + span_w <= is.w;
-                let (taps_here, origin) = if inside {
-                    (all_taps, is.offset(b, iy0 as usize, ix0 as usize, 0))
-                } else {
-                    (
-                        super::simd::in_bounds_taps(plan, b, (iy0, ix0), &mut tap_list),
-                        0,
-                    )
-                };
-                let out = part_mut(output, os.offset(b, oy, ox, 0), c);
-                let (o16, tail) = out.as_chunks_mut::<16>();
-                // Four blocks at a time (four independent `vpdpwssd` chains: one chain per
-                // block left the loop waiting on the instruction's latency, 11.5 ms for 3×3
-                // 256 at 128×128), then one at a time.
-                let mut quads = o16.chunks_exact_mut(4);
-                let mut j = 0;
-                for o in quads.by_ref() {
-                    if let Ok(o) = <&mut [[i8; 16]; 4]>::try_from(o) {
-                        *o = blocks_of::<4>(plan, input, wt, t, (taps_here, origin), 16 * j);
-                    }
-                    j += 4;
-                }
-                for o in quads.into_remainder() {
-                    let [y] = blocks_of::<1>(plan, input, wt, t, (taps_here, origin), 16 * j);
-                    *o = y;
-                    j += 1;
-                }
-                // The last c mod 16 channels one by one (the reference's arithmetic).
-                let c0 = 16 * blocks;
-                for (i, o) in tail.iter_mut().enumerate() {
-                    let co = c0 + i;
-                    let mut acc = 0i32;
-                    for &(tap, rel) in taps_here {
-                        let x = input.get(origin + rel + co);
-                        if let (Some(&x), Some(&w)) = (x, wt.get(tap * c + co)) {
-                            // (`w` is the weight's zero-extended i16: back to its value.)
-                            acc += (x as i32 - zp) * (w as u16 as i16) as i32;
-                        }
-                    }
-                    *o = rq.apply_biased(acc, plan.bias, co);
-                }
+    let blocks = plan.filter.n / 16;
+    super::simd::depthwise_walk(plan, output, |taps_here, origin, out| {
+        let (o16, tail) = out.as_chunks_mut::<16>();
+        // Four blocks at a time (four independent `vpdpwssd` chains: one chain per block left
+        // the loop waiting on the instruction's latency, 11.5 ms for 3×3 256 at 128×128), then
+        // one at a time.
+        let mut quads = o16.chunks_exact_mut(4);
+        let mut j = 0;
+        for o in quads.by_ref() {
+            if let Ok(o) = <&mut [[i8; 16]; 4]>::try_from(o) {
+                *o = blocks_of::<4>(plan, input, wt, t, (taps_here, origin), 16 * j);
             }
+            j += 4;
         }
-    }
+        for o in quads.into_remainder() {
+            let [y] = blocks_of::<1>(plan, input, wt, t, (taps_here, origin), 16 * j);
+            *o = y;
+            j += 1;
+        }
+        // The last c mod 16 channels one by one (the reference's arithmetic).
+        super::simd::depthwise_tail(plan, input, wt, (taps_here, origin), 16 * blocks, tail);
+    });
 }
 
 /// Channels `co .. co + 16·B` of one pixel from its in-bounds taps (`(tap, input offset from

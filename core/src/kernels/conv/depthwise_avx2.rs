@@ -17,7 +17,7 @@
 
 use super::avx2::{finish, EpilogueTables, MAX_CHANNELS};
 use super::Conv2dPlan;
-use crate::kernels::simd_util::{part_mut, take_scratch};
+use crate::kernels::simd_util::take_scratch;
 use core::arch::x86_64::*;
 
 /// Most taps (the tap list lives on the stack).
@@ -57,73 +57,27 @@ pub(super) fn eval(
     true
 }
 
-/// Every output pixel: its in-bounds taps, then eight channels at a time ([`blocks_of`]).
+/// Every output pixel ([`super::simd::depthwise_walk`]): eight channels at a time
+/// ([`blocks_of`]), four blocks at a time for independent chains, then the last `c mod 8`.
 #[target_feature(enable = "avx2")]
 fn pixels(plan: &Conv2dPlan<'_>, input: &[i8], output: &mut [i8], wt: &[i32], t: &EpilogueTables) {
-    let (is, fs, os, p) = (plan.input, plan.filter, plan.output, plan.params);
-    let c = fs.n;
-    let (zp, rq) = (plan.input_zero_point, &plan.requant);
-    let blocks = c / 8;
-    // Every tap of a pixel whose window lies inside the input: (tap index, offset from the
-    // window's top-left input pixel); such pixels take this list as it is.
-    let mut all_taps = [(0usize, 0usize); MAX_TAPS];
-    for (tap, slot) in all_taps.iter_mut().enumerate().take(fs.h * fs.w) {
-        let (ky, kx) = (tap / fs.w.max(1), tap % fs.w.max(1));
-        *slot = (tap, (ky * p.dilation_h * is.w + kx * p.dilation_w) * is.c);
-    }
-    let all_taps = all_taps.get(..fs.h * fs.w).unwrap_or(&[]);
-    let span = |k: usize, d: usize| (k - 1) * d + 1;
-    let (span_h, span_w) = (span(fs.h, p.dilation_h), span(fs.w, p.dilation_w));
-    let mut tap_list = [(0usize, 0usize); MAX_TAPS];
-    for b in 0..os.n {
-        for oy in 0..os.h {
-            let iy0 = (oy * p.stride_h) as isize - p.padding.top as isize;
-            for ox in 0..os.w {
-                let ix0 = (ox * p.stride_w) as isize - p.padding.left as isize;
-                let inside = iy0 >= 0
-                    && ix0 >= 0
-                    && iy0 as usize + span_h <= is.h
-                    && ix0 as usize + span_w <= is.w;
-                let (taps_here, origin) = if inside {
-                    (all_taps, is.offset(b, iy0 as usize, ix0 as usize, 0))
-                } else {
-                    (
-                        super::simd::in_bounds_taps(plan, b, (iy0, ix0), &mut tap_list),
-                        0,
-                    )
-                };
-                let out = part_mut(output, os.offset(b, oy, ox, 0), c);
-                let (whole, tail) = out.split_at_mut((8 * blocks).min(out.len()));
-                // Four blocks at a time (four independent chains), then one at a time.
-                let mut quads = whole.chunks_exact_mut(32);
-                let mut co = 0;
-                for o in quads.by_ref() {
-                    let sums = blocks_of::<4>(plan, input, wt, (taps_here, origin), co);
-                    finish(plan, t, co, &sums, o);
-                    co += 32;
-                }
-                for o in quads.into_remainder().chunks_exact_mut(8) {
-                    let sums = blocks_of::<1>(plan, input, wt, (taps_here, origin), co);
-                    finish(plan, t, co, &sums, o);
-                    co += 8;
-                }
-                // The last c mod 8 channels one by one (the reference's arithmetic).
-                let c0 = 8 * blocks;
-                for (i, o) in tail.iter_mut().enumerate() {
-                    let co = c0 + i;
-                    let mut acc = 0i32;
-                    for &(tap, rel) in taps_here {
-                        let x = input.get(origin + rel + co);
-                        if let (Some(&x), Some(&w)) = (x, wt.get(tap * c + co)) {
-                            // (`w` is the weight's zero-extended i16: back to its value.)
-                            acc += (x as i32 - zp) * (w as u16 as i16) as i32;
-                        }
-                    }
-                    *o = rq.apply_biased(acc, plan.bias, co);
-                }
-            }
+    let blocks = plan.filter.n / 8;
+    super::simd::depthwise_walk(plan, output, |taps, origin, out| {
+        let (whole, tail) = out.split_at_mut((8 * blocks).min(out.len()));
+        let mut quads = whole.chunks_exact_mut(32);
+        let mut co = 0;
+        for o in quads.by_ref() {
+            let sums = blocks_of::<4>(plan, input, wt, (taps, origin), co);
+            finish(plan, t, co, &sums, o);
+            co += 32;
         }
-    }
+        for o in quads.into_remainder().chunks_exact_mut(8) {
+            let sums = blocks_of::<1>(plan, input, wt, (taps, origin), co);
+            finish(plan, t, co, &sums, o);
+            co += 8;
+        }
+        super::simd::depthwise_tail(plan, input, wt, (taps, origin), 8 * blocks, tail);
+    });
 }
 
 /// The sums (bias not added) of channels `co .. co + 8·B` of one pixel from its in-bounds taps

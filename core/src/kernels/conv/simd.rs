@@ -479,6 +479,88 @@ pub(super) fn in_bounds_taps<'l>(
     list.get(..n_taps).unwrap_or(&[])
 }
 
+/// The pixel walk of the register-resident depthwise paths (`depthwise512.rs`,
+/// `depthwise_avx2.rs`): for every output pixel, `per_pixel(taps, origin, out)` with its
+/// in-bounds taps as `(tap index, input offset from origin)` and its `c` output channels. A
+/// pixel whose window lies inside the input takes one list built for the call (building each
+/// pixel's list tap by tap was a third of the AVX-512 path's samples); a border pixel's list
+/// holds absolute offsets, with origin 0.
+#[cfg_attr(
+    not(any(all(vnni512, not(feature = "single-rounding")), avx2_conv)),
+    allow(dead_code)
+)]
+#[inline(always)]
+pub(super) fn depthwise_walk(
+    plan: &Conv2dPlan<'_>,
+    output: &mut [i8],
+    mut per_pixel: impl FnMut(&[(usize, usize)], usize, &mut [i8]),
+) {
+    let (is, fs, os, p) = (plan.input, plan.filter, plan.output, plan.params);
+    let c = fs.n;
+    let mut all_taps = [(0usize, 0usize); MAX_DW_TAPS];
+    for (t, slot) in all_taps.iter_mut().enumerate().take(fs.h * fs.w) {
+        let (ky, kx) = (t / fs.w.max(1), t % fs.w.max(1));
+        *slot = (t, (ky * p.dilation_h * is.w + kx * p.dilation_w) * is.c);
+    }
+    let all_taps = all_taps.get(..fs.h * fs.w).unwrap_or(&[]);
+    let span = |k: usize, d: usize| (k - 1) * d + 1;
+    let (span_h, span_w) = (span(fs.h, p.dilation_h), span(fs.w, p.dilation_w));
+    let mut tap_list = [(0usize, 0usize); MAX_DW_TAPS];
+    for b in 0..os.n {
+        for oy in 0..os.h {
+            let iy0 = (oy * p.stride_h) as isize - p.padding.top as isize;
+            for ox in 0..os.w {
+                let ix0 = (ox * p.stride_w) as isize - p.padding.left as isize;
+                let inside = iy0 >= 0
+                    && ix0 >= 0
+                    && iy0 as usize + span_h <= is.h
+                    && ix0 as usize + span_w <= is.w;
+                let (taps_here, origin) = if inside {
+                    (all_taps, is.offset(b, iy0 as usize, ix0 as usize, 0))
+                } else {
+                    (in_bounds_taps(plan, b, (iy0, ix0), &mut tap_list), 0)
+                };
+                per_pixel(
+                    taps_here,
+                    origin,
+                    part_mut(output, os.offset(b, oy, ox, 0), c),
+                );
+            }
+        }
+    }
+}
+
+/// Channels `c0 .. c0 + out.len()` of one pixel one by one, the reference's arithmetic: the
+/// register-resident depthwise paths' last channels past their vectors. `wt` is their
+/// `[tap][channel]` i32 weights, each the weight's zero-extended i16.
+#[cfg_attr(
+    not(any(all(vnni512, not(feature = "single-rounding")), avx2_conv)),
+    allow(dead_code)
+)]
+#[inline(always)]
+pub(super) fn depthwise_tail(
+    plan: &Conv2dPlan<'_>,
+    input: &[i8],
+    wt: &[i32],
+    (taps, origin): (&[(usize, usize)], usize),
+    c0: usize,
+    out: &mut [i8],
+) {
+    let (c, zp) = (plan.filter.n, plan.input_zero_point);
+    for (i, o) in out.iter_mut().enumerate() {
+        let co = c0 + i;
+        let mut acc = 0i32;
+        for &(tap, rel) in taps {
+            let x = input.get(origin + rel + co);
+            if let (Some(&x), Some(&w)) = (x, wt.get(tap * c + co)) {
+                // (`w` is the weight's zero-extended i16: back to its value.)
+                acc += (x as i32 - zp) * (w as u16 as i16) as i32;
+            }
+        }
+        *o = plan.requant.apply_biased(acc, plan.bias, co);
+    }
+}
+
 /// Depthwise with channel multiplier 1: eight channels stay in one register across all taps;
 /// `(x − zp)` and the weights are i16 (|x − zp| ≤ 255, |w| ≤ 128) and multiply with a widening
 /// i16 → i32 product, exact.
