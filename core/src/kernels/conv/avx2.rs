@@ -200,7 +200,10 @@ struct WindowGeometry {
 impl WindowGeometry {
     fn new<const V: usize, const P: usize>(plan: &Conv2dPlan<'_>) -> Option<Self> {
         let (is, fs, os, p) = (plan.input, plan.filter, plan.output, plan.params);
-        if p.groups != 1 || p.dilation_w != 1 || (p.stride_w * is.c) % 2 != 0 || fs.h == 0 {
+        // (Plans have no zero dimension; `os.w == 0` keeps `pixels − 1` below from wrapping
+        // for a hand-built one.)
+        let unsupported = p.groups != 1 || p.dilation_w != 1 || (p.stride_w * is.c) % 2 != 0;
+        if unsupported || fs.h == 0 || os.w == 0 {
             return None;
         }
         let row_pairs = (fs.w * is.c).div_ceil(2);
@@ -407,9 +410,9 @@ pub(super) fn tile_from<const V: usize, const P: usize>(
     let start = |i: usize| acc.get(i).copied().unwrap_or([zero_vector(); V]);
     let mut out = [[zero_vector(); V]; P];
     if P == 3 {
+        let acc = [start(0), start(1), start(2)];
         // SAFETY: this module is compiled only under `cfg(avx2_conv)`, which core/build.rs sets
         // only when the whole build enables avx2: the target CPU has it.
-        let acc = [start(0), start(1), start(2)];
         let sums = unsafe { tile3_avx2::<V>(acc, [at(0), at(1), at(2)], weights) };
         for (o, s) in out.iter_mut().zip(sums) {
             *o = s;
