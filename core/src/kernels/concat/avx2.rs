@@ -10,7 +10,7 @@
 //! among the sixteen results in a tree of fifteen `vpblendvb` (bit 4 between neighbours, then
 //! bit 5, 6, 7; each bit is brought to its byte's sign bit by a 16-bit shift, which moves no bit
 //! across a byte boundary into the sign position). 35 vector operations per 32 bytes. Runs of
-//! 32 bytes take whole registers, then one run of 16 the 128-bit forms; fewer than 16 left go
+//! 32 bytes take whole registers, then one run of 16 the low lanes of one; fewer than 16 left go
 //! byte by byte. One call takes all of an input's runs (one per pixel along channels), so that
 //! the sixteen rows are set up once: per 48-byte run, setting them up cost more than the
 //! look-ups.
@@ -51,24 +51,11 @@ fn look_up32(rows: &Rows, x: __m256i) -> __m256i {
     pick(lower, upper, x)
 }
 
-/// [`look_up32`] for 16 bytes.
+/// [`look_up32`] for 16 bytes, in the low lane (the high lane's results are dropped).
 #[inline]
 #[target_feature(enable = "avx2")]
 fn look_up16(rows: &Rows, x: __m128i) -> __m128i {
-    let low = _mm_and_si128(x, _mm_set1_epi8(0x0F));
-    let row = |j: usize| -> __m128i { _mm_shuffle_epi8(bytemuck::cast(rows[j & 15]), low) };
-    let bit4 = _mm_slli_epi16::<3>(x);
-    let bit5 = _mm_slli_epi16::<2>(x);
-    let bit6 = _mm_slli_epi16::<1>(x);
-    let pick = |a: __m128i, b: __m128i, m: __m128i| _mm_blendv_epi8(a, b, m);
-    let quarter = |q: usize| {
-        let a = pick(row(4 * q), row(4 * q + 1), bit4);
-        let b = pick(row(4 * q + 2), row(4 * q + 3), bit4);
-        pick(a, b, bit5)
-    };
-    let lower = pick(quarter(0), quarter(1), bit6);
-    let upper = pick(quarter(2), quarter(3), bit6);
-    pick(lower, upper, x)
+    _mm256_castsi256_si128(look_up32(rows, _mm256_castsi128_si256(x)))
 }
 
 /// `dst[i] = table[src[i] as u8]` over the shorter of the two, `rows` being `table`'s.

@@ -17,14 +17,10 @@
 
 use super::Conv2dPlan;
 use crate::kernels::avx512_util::{requantize, splat};
-use crate::kernels::simd_util::take_scratch;
 use core::arch::x86_64::*;
 
 /// Most channels the per-call tables (on the stack) hold.
 const MAX_CHANNELS: usize = 1024;
-
-/// Most taps (the tap list lives on the stack).
-const MAX_TAPS: usize = super::simd::MAX_DW_TAPS;
 
 /// The channel tables of one call: bias, multiplier and shift, as vectors of sixteen channels.
 /// (As i32 arrays read through `bytemuck::cast` of a copied chunk, every read went through two
@@ -36,7 +32,7 @@ struct Tables {
 }
 
 /// The whole call (`true`), or `false` (nothing written) where this path does not take the plan:
-/// more than [`MAX_CHANNELS`] channels or [`MAX_TAPS`] taps, or a scratch too small for the
+/// more than [`MAX_CHANNELS`] channels or [`super::simd::MAX_DW_TAPS`] taps, or a scratch too small for the
 /// `[tap][channel]` i32 weights (the plan's `scratch_bytes` holds them).
 pub(super) fn eval(
     plan: &Conv2dPlan<'_>,
@@ -44,23 +40,10 @@ pub(super) fn eval(
     output: &mut [i8],
     scratch: &mut [u8],
 ) -> bool {
-    let (fs, c) = (plan.filter, plan.filter.n);
-    let taps = fs.h * fs.w;
-    if c > MAX_CHANNELS || taps > MAX_TAPS || taps == 0 || c == 0 {
-        return false;
-    }
-    let Some((wt, _)) = take_scratch::<i32>(scratch, taps * c) else {
+    let Some(wt) = super::simd::depthwise_weights_i32(plan, MAX_CHANNELS, scratch) else {
         return false;
     };
-    // `[tap][channel]`, each weight's lane with a zero upper half (`w as u16`): the `vpdpwssd`
-    // pair (w, 0).
-    for (co, taps_of_co) in plan.weights.chunks_exact(taps).enumerate() {
-        for (t, &w) in taps_of_co.iter().enumerate() {
-            if let Some(d) = wt.get_mut(t * c + co) {
-                *d = (w as i16 as u16) as i32;
-            }
-        }
-    }
+    let c = plan.filter.n;
     let zero: __m512i = bytemuck::Zeroable::zeroed();
     let mut tables = Tables {
         bias: [zero; MAX_CHANNELS / 16],

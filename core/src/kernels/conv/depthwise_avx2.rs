@@ -17,14 +17,10 @@
 
 use super::avx2::{finish, EpilogueTables, MAX_CHANNELS};
 use super::Conv2dPlan;
-use crate::kernels::simd_util::take_scratch;
 use core::arch::x86_64::*;
 
-/// Most taps (the tap list lives on the stack).
-const MAX_TAPS: usize = super::simd::MAX_DW_TAPS;
-
 /// The whole call (`true`), or `false` (nothing written) where this path does not take the plan:
-/// more than [`MAX_CHANNELS`] channels or [`MAX_TAPS`] taps, or a scratch too small for the
+/// more than [`MAX_CHANNELS`] channels or [`super::simd::MAX_DW_TAPS`] taps, or a scratch too small for the
 /// `[tap][channel]` i32 weights (the plan's `scratch_bytes` holds them).
 pub(super) fn eval(
     plan: &Conv2dPlan<'_>,
@@ -32,23 +28,9 @@ pub(super) fn eval(
     output: &mut [i8],
     scratch: &mut [u8],
 ) -> bool {
-    let (fs, c) = (plan.filter, plan.filter.n);
-    let taps = fs.h * fs.w;
-    if c > MAX_CHANNELS || taps > MAX_TAPS || taps == 0 || c == 0 {
-        return false;
-    }
-    let Some((wt, _)) = take_scratch::<i32>(scratch, taps * c) else {
+    let Some(wt) = super::simd::depthwise_weights_i32(plan, MAX_CHANNELS, scratch) else {
         return false;
     };
-    // `[tap][channel]`, each weight's lane with a zero upper half (`w as u16`): the `vpmaddwd`
-    // pair (w, 0).
-    for (co, taps_of_co) in plan.weights.chunks_exact(taps).enumerate() {
-        for (t, &w) in taps_of_co.iter().enumerate() {
-            if let Some(d) = wt.get_mut(t * c + co) {
-                *d = (w as i16 as u16) as i32;
-            }
-        }
-    }
     let tables = EpilogueTables::new(plan);
     // SAFETY: this module is compiled only under `cfg(avx2_conv)`, which core/build.rs sets only
     // when the whole build enables avx2: the CPU has it. `pixels` reads and writes through

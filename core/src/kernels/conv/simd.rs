@@ -530,6 +530,36 @@ pub(super) fn depthwise_walk(
     }
 }
 
+/// The register-resident depthwise paths' weights, `[tap][channel]` i32 taken off the front of
+/// `scratch` (the plan's `scratch_bytes` holds them), each lane the weight's zero-extended i16
+/// (`w as u16`: the `vpdpwssd` / `vpmaddwd` pair `(w, 0)`); `None` where the path does not
+/// take the plan: more than `max_channels` channels or [`MAX_DW_TAPS`] taps, or a scratch too
+/// small.
+#[cfg_attr(
+    not(any(all(vnni512, not(feature = "single-rounding")), avx2_conv)),
+    allow(dead_code)
+)]
+pub(super) fn depthwise_weights_i32<'s>(
+    plan: &Conv2dPlan<'_>,
+    max_channels: usize,
+    scratch: &'s mut [u8],
+) -> Option<&'s mut [i32]> {
+    let (fs, c) = (plan.filter, plan.filter.n);
+    let taps = fs.h * fs.w;
+    if c > max_channels || taps > MAX_DW_TAPS || taps == 0 || c == 0 {
+        return None;
+    }
+    let (wt, _) = take_scratch::<i32>(scratch, taps * c)?;
+    for (co, taps_of_co) in plan.weights.chunks_exact(taps).enumerate() {
+        for (t, &w) in taps_of_co.iter().enumerate() {
+            if let Some(d) = wt.get_mut(t * c + co) {
+                *d = (w as i16 as u16) as i32;
+            }
+        }
+    }
+    Some(wt)
+}
+
 /// Channels `c0 .. c0 + out.len()` of one pixel one by one, the reference's arithmetic: the
 /// register-resident depthwise paths' last channels past their vectors. `wt` is their
 /// `[tap][channel]` i32 weights, each the weight's zero-extended i16.
