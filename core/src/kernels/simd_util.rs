@@ -38,10 +38,16 @@ pub fn widen_i8x16_to_i32(chunk: &[i8; 16]) -> [i32x8; 2] {
     [half(0), half(1)]
 }
 
-/// Sign-extends 8 int8 values to i32 lanes.
+/// Sign-extends 8 int8 values to i32 lanes, through [`widen_i8x16`] of the chunk with eight
+/// zero bytes above it: with AVX2 that is one `vpmovsxbw` and one `vpmovsxwd`, where the
+/// lane-by-lane `chunk.map(i32::from)` compiled to a chain of about fifteen shifts, broadcasts
+/// and blends (most of the deformable conv's sampling: eight channels a step, four corners).
 #[inline(always)]
 pub fn widen_i8x8_to_i32(chunk: &[i8; 8]) -> i32x8 {
-    i32x8::from(chunk.map(i32::from))
+    let mut both = [0i8; 16];
+    both[..8].copy_from_slice(chunk);
+    let [low, _]: [i16x8; 2] = bytemuck::cast(widen_i8x16(&both));
+    i32x8::from_i16x8(low)
 }
 
 /// Sixteen i32 lanes to int8 by saturating packs (i32 → i16 → i8): for lanes already in
