@@ -20,6 +20,9 @@
 //! requantizes to −128 or 127 and the saturation changes nothing. With the nuScenes setup the
 //! fullest cell holds a few hundred points.
 
+#[cfg(all(target_arch = "x86_64", target_feature = "avx2", not(vnni512)))]
+#[allow(unsafe_code)]
+mod avx2;
 pub mod geometry;
 pub mod reference;
 pub mod simd;
@@ -74,7 +77,8 @@ pub struct VoxelPoolPlan {
     pub max_interval: usize,
     /// `M = s_d·s_c/s_o`.
     pub multiplier: QuantizedMultiplier,
-    /// Scratch bytes the fast path needs.
+    /// Scratch bytes the fast path needs: the gathered (row, weight) list of one cell, and i64
+    /// sums for long cells.
     pub scratch_bytes: usize,
 }
 

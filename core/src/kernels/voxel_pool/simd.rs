@@ -5,6 +5,9 @@
 //! `Σ p·(x − z_c) = Σ p·x − z_c·Σ p`. Both partial sums are below `33 025 · 32 640 < 2^31`, so
 //! for intervals up to [`MAX_I32_INTERVAL`] every i32 value equals the reference's i64 sum;
 //! longer intervals take the reference's scalar i64 loop.
+//!
+//! x86-64 builds gather the depth weights and sum the channels two points at a time in
+//! `core::arch` forms of these loops: `vnni.rs` with AVX-512 VNNI, `avx2.rs` with AVX2.
 
 use super::{VoxelPoolPlan, MAX_I32_INTERVAL};
 use crate::error::{Error, Result};
@@ -14,6 +17,13 @@ use crate::kernels::simd_util::{
 use crate::kernels::voxel_pool::geometry::GeometryTable;
 use crate::tensor::check_scratch;
 use wide::i32x8;
+
+#[cfg(all(target_arch = "x86_64", target_feature = "avx2", not(vnni512)))]
+use super::avx2 as lanes;
+/// The build's `core::arch` forms of the two passes over a cell (`gather_weights`, `sums32`,
+/// `sums16`), where it has them.
+#[cfg(vnni512)]
+use super::vnni as lanes;
 
 /// Fast-path voxel pooling.
 pub fn eval(
@@ -40,21 +50,23 @@ pub fn eval(
     let entries = table.entries();
     for iv in table.intervals() {
         // The table was validated against the plan (`GeometryTable::new`), so these runs are
-        // in bounds; `run` turns a bad one into an empty run instead of a panic.
+        // in bounds; `part` turns a bad one into an empty run instead of a panic.
         let points = part(entries, iv.start as usize, iv.len as usize);
         let out = part_mut(output, iv.cell as usize * ch, ch);
         if points.len() > MAX_I32_INTERVAL {
             long_interval(plan, points, depth, context, wide_acc, out);
         } else {
-            short_interval(plan, points, depth, context, rows, weights, out);
+            let (n, weight_sum) = gather_cell(plan, points, depth, rows, weights);
+            let (r, w) = (part(rows, 0, n), part(weights, 0, n));
+            sum_cell(plan, r, w, weight_sum, context, out);
         }
     }
     Ok(())
 }
 
 /// Requantizes `N` (a multiple of 16) cell sums into `out`: sixteen lanes at a time on AVX-512
-/// (double rounding), eight with `single-rounding`.
-#[cfg(vnni512)]
+/// (double rounding), eight with `single-rounding` and on AVX2.
+#[cfg(all(target_arch = "x86_64", target_feature = "avx2"))]
 #[inline(always)]
 fn finish<const N: usize>(
     plan: &VoxelPoolPlan,
@@ -62,13 +74,13 @@ fn finish<const N: usize>(
     correction: i32,
     out: &mut [i8; N],
 ) {
-    #[cfg(not(feature = "single-rounding"))]
+    #[cfg(all(vnni512, not(feature = "single-rounding")))]
     {
         let q = plan.multiplier;
         let zp = plan.params.output.zero_point;
         super::vnni::requantize_into(sums, correction, q.multiplier, q.shift, zp, out);
     }
-    #[cfg(feature = "single-rounding")]
+    #[cfg(any(not(vnni512), feature = "single-rounding"))]
     for (o, s) in out
         .as_chunks_mut::<8>()
         .0
@@ -88,36 +100,35 @@ fn requant8(plan: &VoxelPoolPlan, acc: i32x8, correction: i32) -> [i8; 8] {
     narrow_i8x8(v.max(i32x8::splat(-128)).min(i32x8::splat(127)))
 }
 
-/// A cell of at most [`MAX_I32_INTERVAL`] points. First the points with a non-zero depth weight
-/// are gathered (context row offset, weight as i16 — |p| ≤ 255), so the depth is read once per
-/// point; then 32 channels at a time, four i32x8 sums stay in registers across all points.
-fn short_interval(
+/// The first pass over a cell of at most [`MAX_I32_INTERVAL`] points: the points with a non-zero
+/// depth weight are listed (context row offset, weight as i16 — |p| ≤ 255) at the front of
+/// `rows` and `weights`, which hold at least `points.len()` entries, so the depth is read once
+/// per point. Returns (points listed, Σ p).
+fn gather_cell(
     plan: &VoxelPoolPlan,
     points: &[u32],
     depth: &[u8],
-    context: &[i8],
     rows: &mut [u32],
     weights: &mut [i16],
-    out: &mut [i8],
-) {
+) -> (usize, i32) {
     let ch = plan.params.channels;
     let d_bins = plan.shape.depth_bins;
     let zd = plan.params.depth.zero_point;
     let bits = plan.shape.depth_bits();
     let mask = (1u32 << bits) - 1;
-    // AVX-512 builds decode and gather sixteen points at a time first.
-    #[cfg(vnni512)]
+    // AVX-512 and AVX2 builds decode and gather sixteen or eight points at a time first.
+    #[cfg(all(target_arch = "x86_64", target_feature = "avx2"))]
     let (points, mut n, mut weight_sum) = {
-        let decode = super::vnni::Decode {
+        let decode = Decode {
             bits,
             depth_bins: d_bins,
             channels: ch,
             depth_zero_point: zd,
         };
-        let (used, n, sum) = super::vnni::gather_weights(points, depth, decode, rows, weights);
+        let (used, n, sum) = lanes::gather_weights(points, depth, decode, rows, weights);
         (points.get(used..).unwrap_or(&[]), n, sum)
     };
-    #[cfg(not(vnni512))]
+    #[cfg(not(all(target_arch = "x86_64", target_feature = "avx2")))]
     let (mut n, mut weight_sum) = (0, 0i32);
     // Branch-free: every point is written at `n`, which advances only past a non-zero weight
     // (about one bin in five of a peaked softmax, so a branch would mispredict often). The
@@ -135,20 +146,32 @@ fn short_interval(
         weight_sum += p;
         n += (p != 0) as usize;
     }
-    let n = n.min(rows.len()).min(weights.len());
-    let (rows, weights) = (&rows[..n], &weights[..n]);
+    (n.min(rows.len()).min(weights.len()), weight_sum)
+}
+
+/// The second pass over a cell: its listed points' channel sums, 32 channels at a time (four
+/// i32x8 sums stay in registers across all points), the context zero point taken out once
+/// (`Σ p·(x − z_c) = Σ p·x − z_c·Σ p`), requantized into `out`.
+fn sum_cell(
+    plan: &VoxelPoolPlan,
+    rows: &[u32],
+    weights: &[i16],
+    weight_sum: i32,
+    context: &[i8],
+    out: &mut [i8],
+) {
     let correction = plan.params.context.zero_point * weight_sum;
     let (o32, tail32) = out.as_chunks_mut::<32>();
     for (q, o) in o32.iter_mut().enumerate() {
         let c0 = 32 * q;
-        #[cfg(vnni512)]
+        #[cfg(all(target_arch = "x86_64", target_feature = "avx2"))]
         finish(
             plan,
-            &super::vnni::sums32(context, rows, weights, c0),
+            &lanes::sums32(context, rows, weights, c0),
             correction,
             o,
         );
-        #[cfg(not(vnni512))]
+        #[cfg(not(all(target_arch = "x86_64", target_feature = "avx2")))]
         {
             let acc = sums32(context, rows, weights, c0);
             let parts: &mut [[i8; 8]; 4] = bytemuck::cast_mut(o);
@@ -158,13 +181,14 @@ fn short_interval(
         }
     }
     let c32 = 32 * o32.len();
-    // AVX-512 builds take a 16-channel chunk next (80 = 32 + 32 + 16 channels in BEVFusion).
-    #[cfg(vnni512)]
+    // AVX-512 and AVX2 builds take a 16-channel chunk next (80 = 32 + 32 + 16 channels in
+    // BEVFusion).
+    #[cfg(all(target_arch = "x86_64", target_feature = "avx2"))]
     let (tail32, c32) = match tail32.split_first_chunk_mut::<16>() {
         Some((o, rest)) => {
             finish(
                 plan,
-                &super::vnni::sums16(context, rows, weights, c32),
+                &lanes::sums16(context, rows, weights, c32),
                 correction,
                 o,
             );
@@ -191,9 +215,9 @@ fn short_interval(
     }
 }
 
-/// The portable form of `vnni::sums32`: `Σ_j weights[j] · context[rows[j] + c0 + c]` for `c`
+/// The portable form of `lanes::sums32`: `Σ_j weights[j] · context[rows[j] + c0 + c]` for `c`
 /// in `0..32`, four i32x8 sums kept in registers across all points.
-#[cfg(not(vnni512))]
+#[cfg(not(all(target_arch = "x86_64", target_feature = "avx2")))]
 #[inline(always)]
 fn sums32(context: &[i8], rows: &[u32], weights: &[i16], c0: usize) -> [i32x8; 4] {
     use crate::kernels::simd_util::{chunk_at, widen_i8x16};
@@ -241,4 +265,33 @@ fn long_interval(
     for (o, &a) in out.iter_mut().zip(acc.iter()) {
         *o = plan.requantize(a);
     }
+}
+
+/// The points two at a time (row offsets, weights); an odd last point is paired with itself at
+/// weight 0, which adds nothing.
+#[cfg(all(target_arch = "x86_64", target_feature = "avx2"))]
+#[inline(always)]
+pub(super) fn pairs<'a>(
+    rows: &'a [u32],
+    weights: &'a [i16],
+) -> impl Iterator<Item = ([u32; 2], [i16; 2])> + 'a {
+    let (rp, r_odd) = rows.as_chunks::<2>();
+    let (wp, w_odd) = weights.as_chunks::<2>();
+    let last = match (r_odd.first(), w_odd.first()) {
+        (Some(&r), Some(&w)) if rp.len() == wp.len() => Some(([r, r], [w, 0])),
+        _ => None,
+    };
+    rp.iter().copied().zip(wp.iter().copied()).chain(last)
+}
+
+/// How a cell's table entries decode: `entry >> bits` is the pixel, the low `bits` the depth
+/// bin; the depth weight is `depth[pixel · depth_bins + bin] − depth_zero_point`, the context
+/// row starts at `pixel · channels`.
+#[cfg(all(target_arch = "x86_64", target_feature = "avx2"))]
+#[derive(Debug, Clone, Copy)]
+pub(super) struct Decode {
+    pub bits: u32,
+    pub depth_bins: usize,
+    pub channels: usize,
+    pub depth_zero_point: i32,
 }

@@ -6,6 +6,7 @@
 //! the module docs of `simd.rs`: `MAX_I32_INTERVAL · 32 640 < 2^31`, and `vpdpwssd` wraps, it
 //! does not saturate), so the result is bit-identical.
 
+use super::simd::{pairs, Decode};
 use crate::kernels::simd_util::chunk_at;
 use core::arch::x86_64::*;
 
@@ -23,22 +24,6 @@ pub(super) fn sums32(context: &[i8], rows: &[u32], weights: &[i16], c0: usize) -
 pub(super) fn sums16(context: &[i8], rows: &[u32], weights: &[i16], c0: usize) -> [i32; 16] {
     // SAFETY: as in `sums32`.
     unsafe { sums16_avx512(context, rows, weights, c0) }
-}
-
-/// The points two at a time (row offsets, weights); an odd last point is paired with itself at
-/// weight 0, which adds nothing.
-#[inline(always)]
-fn pairs<'a>(
-    rows: &'a [u32],
-    weights: &'a [i16],
-) -> impl Iterator<Item = ([u32; 2], [i16; 2])> + 'a {
-    let (rp, r_odd) = rows.as_chunks::<2>();
-    let (wp, w_odd) = weights.as_chunks::<2>();
-    let last = match (r_odd.first(), w_odd.first()) {
-        (Some(&r), Some(&w)) if rp.len() == wp.len() => Some(([r, r], [w, 0])),
-        _ => None,
-    };
-    rp.iter().copied().zip(wp.iter().copied()).chain(last)
 }
 
 /// The weight pair `(a, b)` in every dword: `a` in the low half, as `vpdpwssd` pairs words.
@@ -142,17 +127,6 @@ pub(super) fn gather_weights(
 ) -> (usize, usize, i32) {
     // SAFETY: as in `sums32`.
     unsafe { gather_avx512(points, depth, decode, rows, weights) }
-}
-
-/// How a cell's table entries decode: `entry >> bits` is the pixel, the low `bits` the depth
-/// bin; the depth weight is `depth[pixel · depth_bins + bin] − depth_zero_point`, the context
-/// row starts at `pixel · channels`.
-#[derive(Debug, Clone, Copy)]
-pub(super) struct Decode {
-    pub bits: u32,
-    pub depth_bins: usize,
-    pub channels: usize,
-    pub depth_zero_point: i32,
 }
 
 #[target_feature(enable = "avx512f,avx512bw,avx512vnni")]
