@@ -25,10 +25,13 @@
 
 use super::AttentionPlan;
 use crate::error::{Error, Result};
-use crate::kernels::simd_util::{part, part_mut, scratch_bytes_for, take_scratch};
+use crate::kernels::simd_util::{
+    mbqm_x8, narrow_i8x16, part, part_mut, scratch_bytes_for, take_scratch,
+};
 use crate::kernels::softmax;
 #[cfg(not(vnni512))]
-use wide::{i16x16, i32x8};
+use wide::i16x16;
+use wide::i32x8;
 
 /// Query rows per block (four rows × two eight-lane accumulators fit the 16 AVX2 registers).
 pub const ROWS: usize = 4;
@@ -134,7 +137,6 @@ pub(super) fn eval_with(
         None => exp_table(plan, rest)?,
     };
     let (zq, zk, zv) = (plan.q.zero_point, plan.k.zero_point, plan.v.zero_point);
-    let bias = 32_768i32;
 
     for h in 0..plan.heads {
         let head = |rows, j| head_row(rows, width, h * dh, dh, j);
@@ -174,14 +176,44 @@ pub(super) fn eval_with(
                 for (r, lanes) in acc.iter().enumerate().take(rows) {
                     let dims = (dh - (b * 16).min(dh)).min(16);
                     let dst = part_mut(out, (i0 + r) * width + h * dh + b * 16, dims);
+                    // A whole block of sixteen dims on lanes, a head's last partial one (`dh`
+                    // not a multiple of 16) dim by dim.
+                    if let (16, Some(d), Some(c)) =
+                        (dims, dst.first_chunk_mut::<16>(), sums.first_chunk::<16>())
+                    {
+                        *d = requant16(plan, lanes, c);
+                        continue;
+                    }
                     for ((o, &a), &c) in dst.iter_mut().zip(lanes).zip(sums) {
-                        *o = plan.requant.apply(a.wrapping_add(c.wrapping_mul(bias)), 0);
+                        *o = plan.requant.apply(a.wrapping_add(c.wrapping_mul(BIAS)), 0);
                     }
                 }
             }
         }
     }
     Ok(())
+}
+
+/// `32768`: the probabilities' offset in the `P·V` product (module docs).
+const BIAS: i32 = 32_768;
+
+/// Sixteen dims of one query row: `Σ_j (p[j] − 32768)·(v[j,d] − zv) + 32768·Σ_j (v[j,d] − zv)`
+/// (wrapping, as the scalar form: `·32768` is `<< 15`), requantized on eight lanes
+/// (per-tensor: the plan validated one multiplier) — `Requant::apply` lane by lane,
+/// bit-identical; the scalar loop was about a twentieth of the 625-token bench.
+#[inline(always)]
+fn requant16(plan: &AttentionPlan<'_>, acc: &[i32; 16], sums: &[i32; 16]) -> [i8; 16] {
+    let (m, shift) = plan.requant.channel(0);
+    let rq = &plan.requant;
+    let half = |h: usize| {
+        let a: &[i32; 8] = part(acc, 8 * h, 8).try_into().unwrap_or(&[0; 8]);
+        let c: &[i32; 8] = part(sums, 8 * h, 8).try_into().unwrap_or(&[0; 8]);
+        let x = i32x8::from(*a) + (i32x8::from(*c) << 15);
+        let v = mbqm_x8(x, m, shift) + i32x8::splat(rq.output_zero_point);
+        v.max(i32x8::splat(rq.act_min))
+            .min(i32x8::splat(rq.act_max))
+    };
+    narrow_i8x16(half(0), half(1))
 }
 
 /// The exponential table from the front of `rest`, where the plan asks for one and `rest`
