@@ -375,6 +375,54 @@ pub fn dot4x2(p0: &[i16], p1: &[i16], row_zp: i32, rows: [&[i8]; 4]) -> [[i32; 4
     out
 }
 
+/// Four patches against two rows at once: `out[p][r] = Σ_k p[k]·rows[r][k]` over the rows'
+/// length (both equal, at most the patches' length). Each weight chunk is widened once and used
+/// four times — [`dot4x2`] uses each twice — so a chunk costs two widenings, eight multiplies and
+/// eight adds instead of four, eight and eight (the deformable conv's tile on builds without
+/// AVX-512 VNNI: four pixels, two channels a pass).
+#[cfg_attr(vnni512, allow(dead_code))]
+#[inline(always)]
+pub fn dot2x4(p: [&[i16]; 4], rows: [&[i8]; 2]) -> [[i32; 2]; 4] {
+    let [(c0, _), (c1, _), (c2, _), (c3, _)] = p.map(|x| x.as_chunks::<16>());
+    let [(r0, t0), (r1, t1)] = rows.map(|r| r.as_chunks::<16>());
+    // Written out pixel by pixel, as `dot4x2`: loops over arrays of accumulators spilled them.
+    let (mut a0, mut a1, mut a2, mut a3) = (
+        [i32x8::ZERO; 2],
+        [i32x8::ZERO; 2],
+        [i32x8::ZERO; 2],
+        [i32x8::ZERO; 2],
+    );
+    let chunks = c0.iter().zip(c1).zip(c2).zip(c3).zip(r0).zip(r1);
+    for (((((x0, x1), x2), x3), w0), w1) in chunks {
+        let v = [
+            load_i16x16(x0),
+            load_i16x16(x1),
+            load_i16x16(x2),
+            load_i16x16(x3),
+        ];
+        let w = widen_i8x16(w0);
+        a0[0] += v[0].dot(w);
+        a1[0] += v[1].dot(w);
+        a2[0] += v[2].dot(w);
+        a3[0] += v[3].dot(w);
+        let w = widen_i8x16(w1);
+        a0[1] += v[0].dot(w);
+        a1[1] += v[1].dot(w);
+        a2[1] += v[2].dot(w);
+        a3[1] += v[3].dot(w);
+    }
+    let full = r0.len().min(r1.len());
+    let mut out = [[0i32; 2]; 4];
+    for ((o, a), c) in out.iter_mut().zip([a0, a1, a2, a3]).zip([c0, c1, c2, c3]) {
+        // The rows' last `k mod 16` against the same patch positions.
+        let tail = c.get(full).map_or(&[][..], |c| &c[..]);
+        for ((d, acc), t) in o.iter_mut().zip(a).zip([t0, t1]) {
+            *d = acc.reduce_add() + tail_dot(tail, 0, t);
+        }
+    }
+    out
+}
+
 /// [`mbqm_x8`] with a multiplier and shift per lane (per-channel requantization).
 #[inline(always)]
 pub fn mbqm_x8_lanes(x: i32x8, multiplier: [i32; 8], shift: [i32; 8]) -> i32x8 {

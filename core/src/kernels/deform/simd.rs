@@ -128,16 +128,16 @@ pub fn eval(
     Ok(())
 }
 
-/// Output pixels per tile: four on AVX-512 VNNI builds (sixteen `zmm` accumulators; every
-/// weight vector is read once per four pixels, which keeps the weight stream from L2 below
-/// the `vpdpwssd` rate), two with the portable dot.
-#[cfg(vnni512)]
+/// Output pixels per tile: four (the plan's scratch holds four patches on every build). On
+/// AVX-512 VNNI builds sixteen `zmm` accumulators, every weight vector read once per four
+/// pixels, which keeps the weight stream from L2 below the `vpdpwssd` rate; elsewhere two
+/// passes of four pixels × two rows ([`dot2x4`](crate::kernels::simd_util::dot2x4)), each
+/// widened weight chunk used four times (two pixels × four rows used it twice; on the Zen 3
+/// 32→16 140 → 129 µs, 128→128 14.2 → 14.0 ms, 336→256 247 → 244 ms).
 pub(super) const PIXELS: usize = 4;
-#[cfg(not(vnni512))]
-pub(super) const PIXELS: usize = 2;
 
 /// The tile's patches against four rows (`out[p][r]`): `vpdpwssd` on AVX-512 VNNI builds, the
-/// portable `pmaddwd` dot elsewhere; the same exact integer sums.
+/// portable `pmaddwd` dots elsewhere; the same exact integer sums.
 #[inline(always)]
 fn dot_tile(p: [&[i16]; PIXELS], rows: [&[i8]; 4]) -> [[i32; 4]; PIXELS] {
     #[cfg(vnni512)]
@@ -146,7 +146,13 @@ fn dot_tile(p: [&[i16]; PIXELS], rows: [&[i8]; 4]) -> [[i32; 4]; PIXELS] {
     }
     #[cfg(not(vnni512))]
     {
-        crate::kernels::simd_util::dot4x2(p[0], p[1], 0, rows)
+        use crate::kernels::simd_util::dot2x4;
+        let (lo, hi) = (dot2x4(p, [rows[0], rows[1]]), dot2x4(p, [rows[2], rows[3]]));
+        let mut out = [[0i32; 4]; PIXELS];
+        for ((o, l), h) in out.iter_mut().zip(lo).zip(hi) {
+            *o = [l[0], l[1], h[0], h[1]];
+        }
+        out
     }
 }
 
