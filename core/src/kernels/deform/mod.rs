@@ -33,6 +33,9 @@
 #[cfg(all(vnni512, not(feature = "single-rounding")))]
 #[allow(unsafe_code)]
 mod amx;
+#[cfg(all(target_arch = "x86_64", target_feature = "avx2", not(vnni512)))]
+#[allow(unsafe_code)]
+mod avx2;
 pub mod reference;
 pub mod simd;
 #[cfg(vnni512)]

@@ -269,7 +269,8 @@ pub(super) fn build_patch_with<T>(
 
 /// The portable sampler: step 4 for channels `c..c + run.len()` of image `b`, eight channels
 /// at a time on i32 lanes over the corners that count, the last `len mod 8` by
-/// [`DeformPlan::sample`].
+/// [`DeformPlan::sample`]. AVX2 builds take whole sixteen-channel steps first in `avx2.rs`
+/// (a tap with a corner weight of 32 768, a whole pixel, stays here: no i16 holds it).
 #[cfg(not(vnni512))]
 #[inline(always)]
 fn sample_run(plan: &DeformPlan<'_>, input: &[i8], b: usize, tap: &Tap, c: usize, run: &mut [i16]) {
@@ -287,18 +288,32 @@ fn sample_run(plan: &DeformPlan<'_>, input: &[i8], b: usize, tap: &Tap, c: usize
             n += 1;
         }
     }
+    #[cfg(all(target_arch = "x86_64", target_feature = "avx2"))]
+    let done = match n {
+        1..=4 if tap.weight.iter().all(|&w| w < 1 << 15) => {
+            // Every corner's row: one that does not count reads the first live row at weight 0.
+            let rows =
+                core::array::from_fn(|i| live.get(i).filter(|_| i < n).unwrap_or(&live[0]).0);
+            let weights = core::array::from_fn(|i| if i < n { live[i].1 } else { 0 });
+            super::avx2::sample16(rows, weights, plan.input_zero_point, run)
+        }
+        _ => 0,
+    };
+    #[cfg(not(all(target_arch = "x86_64", target_feature = "avx2")))]
+    let done = 0;
     let live = live.get(..n).unwrap_or(&[]);
-    let (chunks, tail) = run.as_chunks_mut::<8>();
+    let rest = run.get_mut(done..).unwrap_or_default();
+    let (chunks, tail) = rest.as_chunks_mut::<8>();
     for (i, out) in chunks.iter_mut().enumerate() {
         let mut s = i32x8::ZERO;
         for &(row, wt) in live {
-            s += (widen_i8x8_at(row, 8 * i) - zp) * i32x8::splat(wt);
+            s += (widen_i8x8_at(row, done + 8 * i) - zp) * i32x8::splat(wt);
         }
         // |v| ≤ 4080 (module docs), so the narrowing keeps every value.
         *out = i16x8::from_i32x8_truncate((s + half) >> 11).to_array();
     }
-    let done = c + 8 * chunks.len();
+    let at = c + done + 8 * chunks.len();
     for (j, d) in tail.iter_mut().enumerate() {
-        *d = plan.sample(input, b, tap, done + j) as i16;
+        *d = plan.sample(input, b, tap, at + j) as i16;
     }
 }
