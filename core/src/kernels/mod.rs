@@ -3,6 +3,8 @@
 //! `force-scalar`), `reference::eval` (the specification) and `simd::eval`.
 
 pub mod attention;
+#[cfg(all(target_arch = "x86_64", target_feature = "avx2", not(vnni512)))]
+mod avx2_util;
 // Also under `vnni512` alone: rustdoc sees build.rs's cfg but not RUSTFLAGS' target features.
 #[cfg(any(vnni512, all(target_arch = "x86_64", target_feature = "avx512f")))]
 mod avx512_util;

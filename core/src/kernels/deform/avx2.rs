@@ -11,7 +11,7 @@
 //! 2^23 and `Σ w·x`, `zp·Σ w` below 2^23 too: every i32 is exact, and the rounding shift is the
 //! scalar one.
 
-use crate::kernels::simd_util::chunk_at;
+use crate::kernels::avx2_util::{pair_dword, widen16_at};
 use core::arch::x86_64::*;
 
 /// Samples of `run.len()` channels from four corner rows (`rows[i]` holds at least that many
@@ -30,31 +30,28 @@ pub(super) fn sample16(
     unsafe { sample16_avx2(rows, weights, zero_point, run) }
 }
 
-/// Sixteen bytes of `row` from `at`, sign-extended to i16 (zero if they are not all inside).
-#[inline]
-#[target_feature(enable = "avx2")]
-fn row16(row: &[i8], at: usize) -> __m256i {
-    match chunk_at::<16, i8>(row, at) {
-        Some(c) => _mm256_cvtepi8_epi16(bytemuck::cast::<[i8; 16], __m128i>(*c)),
-        None => _mm256_setzero_si256(),
-    }
-}
-
 #[target_feature(enable = "avx2")]
 fn sample16_avx2(rows: [&[i8]; 4], w: [i32; 4], zero_point: i32, run: &mut [i16]) -> usize {
     if rows.iter().any(|r| r.len() < run.len()) {
         return 0;
     }
-    // The weight pairs `(w0, w1)` and `(w2, w3)` in every dword, the first in the low half.
-    let pair = |a: i32, b: i32| _mm256_set1_epi32((b << 16) | (a & 0xFFFF));
-    let (w01, w23) = (pair(w[0], w[1]), pair(w[2], w[3]));
+    // The weight pairs `(w0, w1)` and `(w2, w3)` in every dword (each weight below 2^15).
+    let (w01, w23) = (
+        pair_dword(w[0] as i16, w[1] as i16),
+        pair_dword(w[2] as i16, w[3] as i16),
+    );
     // `zp·Σ w − 2^10`: subtracted, it takes the zero point out and adds the rounding half.
     let offset = _mm256_set1_epi32(zero_point * (w[0] + w[1] + w[2] + w[3]) - (1 << 10));
     let [r0, r1, r2, r3] = rows;
     let (chunks, _) = run.as_chunks_mut::<16>();
     for (i, out) in chunks.iter_mut().enumerate() {
         let at = 16 * i;
-        let (a, b, c, d) = (row16(r0, at), row16(r1, at), row16(r2, at), row16(r3, at));
+        let (a, b, c, d) = (
+            widen16_at(r0, at),
+            widen16_at(r1, at),
+            widen16_at(r2, at),
+            widen16_at(r3, at),
+        );
         // Per 128-bit lane, `unpacklo` pairs channels 0..4 (8..12 in the high lane), `unpackhi`
         // channels 4..8 (12..16).
         let lo = _mm256_add_epi32(

@@ -15,7 +15,7 @@
 //!   sums are the same integers.
 
 use super::simd::{pairs, Decode};
-use crate::kernels::simd_util::chunk_at;
+use crate::kernels::avx2_util::{pair_dword, widen16_at};
 use core::arch::x86_64::*;
 
 /// Lane indices that move the set lanes of an 8-bit mask to the front, in order (the rest
@@ -151,16 +151,6 @@ pub(super) fn sums16(context: &[i8], rows: &[u32], weights: &[i16], c0: usize) -
     a
 }
 
-/// 16 context bytes from `at`, sign-extended to i16; zero if they are not all inside.
-#[inline]
-#[target_feature(enable = "avx2")]
-fn row16(context: &[i8], at: usize) -> __m256i {
-    match chunk_at::<16, i8>(context, at) {
-        Some(c) => _mm256_cvtepi8_epi16(bytemuck::cast::<[i8; 16], __m128i>(*c)),
-        None => _mm256_setzero_si256(),
-    }
-}
-
 /// The sums of `H` blocks of 16 channels from `c0`, in channel order.
 #[inline]
 #[target_feature(enable = "avx2")]
@@ -176,11 +166,10 @@ fn sums_avx2<const H: usize>(
     let mut lo = [_mm256_setzero_si256(); H];
     let mut hi = [_mm256_setzero_si256(); H];
     for ([ra, rb], [wa, wb]) in pairs(rows, weights) {
-        // The weight pair `(a, b)` in every dword: `a` in the low half, as `vpmaddwd` pairs.
-        let wp = _mm256_set1_epi32(((wb as i32) << 16) | (wa as u16 as i32));
+        let wp = pair_dword(wa, wb);
         for (h, (l, u)) in lo.iter_mut().zip(hi.iter_mut()).enumerate() {
-            let a = row16(context, ra as usize + c0 + 16 * h);
-            let b = row16(context, rb as usize + c0 + 16 * h);
+            let a = widen16_at(context, ra as usize + c0 + 16 * h);
+            let b = widen16_at(context, rb as usize + c0 + 16 * h);
             *l = _mm256_add_epi32(*l, _mm256_madd_epi16(_mm256_unpacklo_epi16(a, b), wp));
             *u = _mm256_add_epi32(*u, _mm256_madd_epi16(_mm256_unpackhi_epi16(a, b), wp));
         }
