@@ -72,34 +72,41 @@ def peak_macs_per_cycle(rustflags, flags):
     return 16, "SSE2 pmaddwd"
 
 
-def main():
-    ap = argparse.ArgumentParser()
-    ap.add_argument("--rustflags", default="")
-    ap.add_argument("--paths", default="simd,reference")
-    ap.add_argument("--reps", type=int, default=11)
-    ap.add_argument("--ghz", type=float, default=0.0,
-                    help="clock for the roofline (default: /proc/cpuinfo's 'cpu MHz', which a VM may "
-                         "report as the nominal clock: the AMD EPYC Zen 3 said 2.45 while a dependent "
-                         "add chain ran at 3.2 GHz; the Zen 5 says 2.60, its add chain 3.3-3.6)")
-    a = ap.parse_args()
-    ours = run_ours(a.rustflags, a.paths)
-    out = subprocess.run([sys.executable, os.path.join(os.path.dirname(__file__), "ort_conv.py"), str(a.reps)],
+def measure(rustflags="", paths="simd,reference", reps=11, ghz=0.0):
+    """Both engines on the conv shapes: {"ours": {(id, path): ms}, "ort": {(id, variant, threads): row},
+    "order": [id], "peak": GMAC/s, "inst": str, "ghz": float}."""
+    ours = run_ours(rustflags, paths)
+    out = subprocess.run([sys.executable, os.path.join(os.path.dirname(__file__), "ort_conv.py"), str(reps)],
                          check=True, capture_output=True, text=True).stdout
-    ort = {}
+    ort, order = {}, []
     for line in out.splitlines():
         r = json.loads(line)
         ort[(r["id"], r["variant"], r["threads"])] = r
-    flags, ghz = cpu_flags_and_ghz()
-    ghz = a.ghz or ghz
-    per_cycle, inst = peak_macs_per_cycle(a.rustflags, flags)
-    peak = per_cycle * ghz
-    print(f"xalign build: RUSTFLAGS={a.rustflags or '(none)'}; medians in ms, GMAC/s in brackets; ratio = ORT time / xalign time")
-    print(f"roofline: {inst}, {per_cycle} MAC/cycle x {ghz:.2f} GHz = {peak:.0f} GMAC/s per core")
+        if r["id"] not in order:
+            order.append(r["id"])
+    flags, cpu_ghz = cpu_flags_and_ghz()
+    ghz = ghz or cpu_ghz
+    per_cycle, inst = peak_macs_per_cycle(rustflags, flags)
+    return {"ours": ours, "ort": ort, "order": order, "peak": per_cycle * ghz, "per_cycle": per_cycle,
+            "inst": inst, "ghz": ghz}
+
+
+def gmac(m, sid):
+    """The shape's MACs in G (GMAC/s × ms of ORT's f32 row, as ort_conv.py reports them) per ms."""
+    r = m["ort"][(sid, "f32", 1)]
+    return r["gmacs"] * r["median_ms"]
+
+
+def print_table(m, rustflags):
+    ours, ort, peak = m["ours"], m["ort"], m["peak"]
+    print(f"xalign build: RUSTFLAGS={rustflags or '(none)'}; medians in ms, GMAC/s in brackets; ratio = ORT time / xalign time")
+    print(f"roofline: {m['inst']}, {m['per_cycle']} MAC/cycle x {m['ghz']:.2f} GHz = {peak:.0f} GMAC/s per core")
     print()
     print("| shape | xalign simd | % peak | xalign reference | ORT s8×s8 1T | ratio | ORT u8×s8 1T | ratio | ORT f32 1T | ratio | ORT s8×s8 2T | ORT u8×s8 2T |")
     print("|---|---|---|---|---|---|---|---|---|---|---|---|")
-    for sid in sorted({k[0] for k in ort}, key=lambda s: [k[0] for k in ort].index(s)):
-        gm = ort[(sid, "f32", 1)]["gmacs"] * ort[(sid, "f32", 1)]["median_ms"]  # GMAC·ms
+    for sid in m["order"]:
+        gm = gmac(m, sid)
+
         def cell(ms):
             return f"{ms:.2f} ({gm / ms:.1f})" if ms else "–"
         s = ours.get((sid, "simd"))
@@ -111,6 +118,19 @@ def main():
             row += [cell(t), f"{t / s:.2f}×" if s else "–"]
         row += [cell(ort[(sid, "s8s8", 2)]["median_ms"]), cell(ort[(sid, "u8s8", 2)]["median_ms"])]
         print("| " + " | ".join(row) + " |")
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--rustflags", default="")
+    ap.add_argument("--paths", default="simd,reference")
+    ap.add_argument("--reps", type=int, default=11)
+    ap.add_argument("--ghz", type=float, default=0.0,
+                    help="clock for the roofline (default: /proc/cpuinfo's 'cpu MHz', which a VM may "
+                         "report as the nominal clock: the AMD EPYC Zen 3 said 2.45 while a dependent "
+                         "add chain ran at 3.2 GHz; the Zen 5 says 2.60, its add chain 3.3-3.6)")
+    a = ap.parse_args()
+    print_table(measure(a.rustflags, a.paths, a.reps, a.ghz), a.rustflags)
 
 
 if __name__ == "__main__":

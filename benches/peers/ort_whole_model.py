@@ -149,28 +149,40 @@ def main():
     a = ap.parse_args()
     if a.worker:
         return worker(a)
-    xalign = a.xalign
-    tmp = tempfile.mkdtemp(prefix="xalign-whole-")
-    fdir, qdir, out = os.path.join(tmp, "frames"), os.path.join(tmp, "q"), os.path.join(tmp, "out")
-    os.makedirs(qdir)
-    subprocess.run([xalign, "synth", "--out", fdir, "--frames", str(a.frames), "--seed", "99"], check=True,
-                   stdout=subprocess.DEVNULL)
-    quantize(a.model_dir, qdir, fdir)
-    rows = {}
-    _, rss = timed([xalign, "run", "--model", os.path.join(a.model_dir, "model.xam"), fdir, "--out", out])
-    ms = [json.loads(l)["timing_ms"]["invoke"] for l in open(os.path.join(out, "results.jsonl"))]
-    rows["xalign int8 (whole frame)"] = (median(ms), None, rss)
-    for variant in ("f32", "int8"):
-        o, rss = timed([sys.executable, __file__, "--worker", variant, "--model-dir", a.model_dir, "--frames-dir", fdir,
-                        "--qdir", qdir, "--threads", str(a.threads)])
-        r = json.loads(o.strip().splitlines()[-1])
-        rows[f"ORT {variant} {a.threads}T"] = (median(r["total_ms"]), median(r["ort_ms"]), rss)
+    print_rows(measure(a.model_dir, a.frames, a.threads, a.xalign), a.model_dir, a.frames, a.threads)
+
+
+def print_rows(rows, model_dir, frames, threads):
+    """`measure`'s rows as a table; the ratios are against xalign's row (speed: engine time / xalign
+    time, RSS: xalign / engine)."""
     ours = rows["xalign int8 (whole frame)"]
-    print(f"whole model {os.path.basename(a.model_dir)}, {a.frames} frames, medians; ORT threads {a.threads}")
+    print(f"whole model {os.path.basename(model_dir)}, {frames} frames, medians; ORT threads {threads}")
     print(f"{'engine':<28} {'frame ms':>9} {'ORT segs ms':>12} {'peak RSS MiB':>13} {'speed ratio':>12} {'RSS ratio':>10}")
     for k, (t, seg, rss) in rows.items():
         ratio = t / ours[0]
         print(f"{k:<28} {t:>9.1f} {('-' if seg is None else f'{seg:.1f}'):>12} {rss:>13.0f} {ratio:>11.2f}x {ours[2] / rss:>9.2f}x")
+
+
+def measure(model_dir, frames, threads, xalign):
+    """One run of both engines: {engine: (frame ms, ORT-segments ms or None, peak RSS MiB)}, medians over
+    `frames` synthesized frames; the keys are "xalign int8 (whole frame)", "ORT f32 {threads}T" and
+    "ORT int8 {threads}T"."""
+    tmp = tempfile.mkdtemp(prefix="xalign-whole-")
+    fdir, qdir, out = os.path.join(tmp, "frames"), os.path.join(tmp, "q"), os.path.join(tmp, "out")
+    os.makedirs(qdir)
+    subprocess.run([xalign, "synth", "--out", fdir, "--frames", str(frames), "--seed", "99"], check=True,
+                   stdout=subprocess.DEVNULL)
+    quantize(model_dir, qdir, fdir)
+    rows = {}
+    _, rss = timed([xalign, "run", "--model", os.path.join(model_dir, "model.xam"), fdir, "--out", out])
+    ms = [json.loads(l)["timing_ms"]["invoke"] for l in open(os.path.join(out, "results.jsonl"))]
+    rows["xalign int8 (whole frame)"] = (median(ms), None, rss)
+    for variant in ("f32", "int8"):
+        o, rss = timed([sys.executable, __file__, "--worker", variant, "--model-dir", model_dir, "--frames-dir", fdir,
+                        "--qdir", qdir, "--threads", str(threads)])
+        r = json.loads(o.strip().splitlines()[-1])
+        rows[f"ORT {variant} {threads}T"] = (median(r["total_ms"]), median(r["ort_ms"]), rss)
+    return rows
 
 
 if __name__ == "__main__":
