@@ -71,20 +71,42 @@ def span(values):
     return f"{lo:.2f}×" if abs(hi - lo) < 0.005 else f"{lo:.2f}–{hi:.2f}×"
 
 
+# The conv bench shapes that are the shipped model's own (benches/src/lib.rs, `xalign inspect
+# weights/all/model.xam`): the goal is "on the model's shapes"; the others (issue #2's paper-size
+# 64→64, 1×1 256, depthwise and fuser) are reported beside the verdict.
+MODEL_CONV_SHAPES = ("3x3_48to48_100x100", "3x3_24to24_48x88", "3x3_64to48_100x100", "3x3_32to32_100x100",
+                     "3x3s2_3to24_96x176", "1x1_112to48_100x100", "1x1_48to6_100x100")
+
+
+def judged_and_other(order):
+    """(the shapes the conv verdicts are over, the rest): the model's shapes where the run has any."""
+    judged = [sid for sid in order if sid in MODEL_CONV_SHAPES] or list(order)
+    return judged, [sid for sid in order if sid not in judged]
+
+
+def conv_row(goal, values, judged, other, ok, fmt, summary=""):
+    """One conv goal's row: how many of the judged shapes pass `ok`, `summary`, the judged shapes
+    that do not, then the other shapes' figures."""
+    short = [f"{sid} {fmt(values[sid])}" for sid in judged if not ok(values[sid])]
+    text = (f"the model's {sum(ok(values[sid]) for sid in judged)} of {len(judged)} shapes{summary}"
+            + (f"; short: {', '.join(short)}" if short else ""))
+    if other:
+        text += "; other bench shapes: " + ", ".join(f"{sid} {fmt(values[sid])}" for sid in other)
+    return (goal, verdict(not short), text)
+
+
 def goal_conv(m):
-    """int8 conv ≥ 1.0× ORT int8 on the shapes (both of ORT's int8 schemes), and ≥ 50 % of peak."""
+    """int8 conv ≥ 1.0× ORT int8 on the model's shapes (both of ORT's int8 schemes), and ≥ 50 % of
+    peak; the other bench shapes' figures beside them."""
+    judged, other = judged_and_other(m["order"])
     rows = []
     for variant, label in (("s8s8", "ORT s8×s8 (exact)"), ("u8s8", "ORT u8×s8 (inexact without VNNI)")):
         ratios = {sid: m["ort"][(sid, variant, 1)]["median_ms"] / m["ours"][(sid, "simd")] for sid in m["order"]}
-        short = [f"{sid} {r:.2f}×" for sid, r in ratios.items() if r < 1.0]
-        rows.append((f"int8 conv ≥ 1.0× {label}", verdict(not short),
-                     f"{sum(r >= 1.0 for r in ratios.values())} of {len(ratios)} shapes, {span(ratios.values())}"
-                     + (f"; short: {', '.join(short)}" if short else "")))
+        rows.append(conv_row(f"int8 conv ≥ 1.0× {label}", ratios, judged, other, lambda r: r >= 1.0,
+                             lambda r: f"{r:.2f}×", f", {span([ratios[sid] for sid in judged])}"))
     pct = {sid: 100 * compare.gmac(m, sid) / m["ours"][(sid, "simd")] / m["peak"] for sid in m["order"]}
-    short = [f"{sid} {p:.0f} %" for sid, p in pct.items() if p < 50]
-    rows.append((f"≥ 50 % of int8 peak per core ({m['peak']:.0f} GMAC/s, {m['inst']})", verdict(not short),
-                 f"{sum(p >= 50 for p in pct.values())} of {len(pct)} shapes"
-                 + (f"; under: {', '.join(short)}" if short else "")))
+    rows.append(conv_row(f"≥ 50 % of int8 peak per core ({m['peak']:.0f} GMAC/s, {m['inst']})", pct, judged, other,
+                         lambda p: p >= 50, lambda p: f"{p:.0f} %"))
     return rows
 
 

@@ -11,9 +11,10 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 import goals  # noqa: E402
 
 
-def conv_measure(ours_ms, s8s8_ms, u8s8_ms, gmacs=100.0, peak=100.0):
-    """compare.measure's shape for one shape per entry; ORT f32 at 1 ms so GMAC = gmacs."""
-    order = [f"shape{i}" for i in range(len(ours_ms))]
+def conv_measure(ours_ms, s8s8_ms, u8s8_ms, gmacs=100.0, peak=100.0, ids=None):
+    """compare.measure's shape for one shape per entry (named `ids`, else shape0, shape1, … which
+    are none of the model's, so every shape is judged); ORT f32 at 1 ms so GMAC = gmacs."""
+    order = ids or [f"shape{i}" for i in range(len(ours_ms))]
     ort = {}
     for sid, s, u in zip(order, s8s8_ms, u8s8_ms):
         ort[(sid, "s8s8", 1)] = {"median_ms": s}
@@ -38,17 +39,28 @@ class Verdicts(unittest.TestCase):
     def test_conv_ratio_threshold_is_inclusive(self):
         rows = goals.goal_conv(conv_measure([2.0, 1.0], [2.0, 1.0], [1.99, 5.0]))
         self.assertEqual(self.status(rows, 0), "**met**")  # exactly 1.0× on both shapes
-        self.assertIn("2 of 2 shapes, 1.00×", rows[0][2])
+        self.assertIn("the model's 2 of 2 shapes, 1.00×", rows[0][2])
         self.assertEqual(self.status(rows, 1), "**missed**")  # 0.995× on the first
         self.assertIn("shape0 0.99×", rows[1][2])
-        self.assertIn("1 of 2 shapes", rows[1][2])
+        self.assertIn("1 of 2 shapes, 0.99–5.00×", rows[1][2])
 
     def test_conv_peak(self):
         # 100 GMAC in 2 ms = 50 GMAC/s = 50 % of a 100 GMAC/s peak: met; 2.01 ms: under.
         self.assertEqual(self.status(goals.goal_conv(conv_measure([2.0], [9], [9])), 2), "**met**")
         rows = goals.goal_conv(conv_measure([2.01], [9], [9]))
         self.assertEqual(self.status(rows, 2), "**missed**")
-        self.assertIn("under: shape0 50 %", rows[2][2])
+        self.assertIn("short: shape0 50 %", rows[2][2])
+
+    def test_conv_verdict_over_the_models_shapes(self):
+        m = conv_measure([1.0, 1.0, 1.0], [2.0, 1.5, 0.5], [2.0, 1.5, 0.5],
+                         ids=["3x3_24to24_48x88", "1x1_48to6_100x100", "dw3x3_256_128x128"])
+        rows = goals.goal_conv(m)
+        self.assertEqual(self.status(rows, 0), "**met**")  # the depthwise's 0.5× is not a model shape
+        self.assertIn("other bench shapes: dw3x3_256_128x128 0.50×", rows[0][2])
+        m["ort"][("1x1_48to6_100x100", "s8s8", 1)]["median_ms"] = 0.9
+        rows = goals.goal_conv(m)
+        self.assertEqual(self.status(rows, 0), "**missed**")
+        self.assertIn("short: 1x1_48to6_100x100 0.90×", rows[0][2])
 
     def test_dcn_needs_every_shape(self):
         m = f32_measure({"a": 1.0, "b": 1.0}, {"a": 4.0, "b": 3.9})
