@@ -39,11 +39,11 @@ const fn left_pack_table() -> [[u32; 8]; 256] {
     t
 }
 
-/// The first pass of a cell eight points at a time (see `simd::short_interval`): returns
+/// The first pass of a cell eight points at a time (see `simd::gather_cell`): returns
 /// (points consumed, entries written to `rows` / `weights`, Σ p over the consumed points); the
 /// caller's scalar loop takes the rest. Stops early — never reads or writes out of bounds —
 /// where fewer than eight slots are left in `rows` or `weights`, or a lane's dword would reach
-/// past `depth`.
+/// past `decode.last_dword` (`Decode::for_gather` checked it against `depth`).
 #[inline(always)]
 pub(super) fn gather_weights(
     points: &[u32],
@@ -70,13 +70,11 @@ fn gather_avx2(
         depth_bins,
         channels: ch,
         depth_zero_point: zd,
+        last_dword,
     } = decode;
-    // Byte indices are gathered as signed i32 dwords: the depth tensor must be below 2^31
-    // bytes, and lane `i`'s dword `idx..idx + 4` inside it (`idx ≤ len − 4`).
-    let Some(last) = depth.len().checked_sub(4) else {
-        return (0, 0, 0);
-    };
-    if last > i32::MAX as usize || depth_bins > i32::MAX as usize || ch > u32::MAX as usize {
+    // `Decode::for_gather` made `last_dword` for this tensor; checked again here (once per
+    // cell) so that the gathers' SAFETY rests on this function alone.
+    if last_dword < 0 || last_dword as usize + 4 > depth.len() {
         return (0, 0, 0);
     }
     let count = _mm_cvtsi32_si128(bits as i32);
@@ -86,7 +84,7 @@ fn gather_avx2(
         _mm256_set1_epi32(ch as i32),
     );
     let (low_byte, zero_point) = (_mm256_set1_epi32(0xFF), _mm256_set1_epi32(zd));
-    let last = _mm256_set1_epi32(last as i32);
+    let last = _mm256_set1_epi32(last_dword);
     let mut sum = _mm256_setzero_si256();
     let (mut used, mut n) = (0, 0);
     for block in points.as_chunks::<8>().0 {
@@ -109,7 +107,8 @@ fn gather_avx2(
         if _mm256_movemask_ps(_mm256_castsi256_ps(inside)) != 0xFF {
             break;
         }
-        // SAFETY: every lane's dword `depth[idx..idx + 4]` is inside `depth` (checked above,
+        // SAFETY: every lane's dword `depth[idx..idx + 4]` is inside `depth` (`idx ≤
+        // last_dword` and `last_dword + 4 ≤ depth.len()`, both checked above,
         // unsigned, so no negative index passes), and `idx ≤ i32::MAX` keeps the gather's signed
         // offsets exact.
         let d = unsafe { _mm256_i32gather_epi32::<1>(depth.as_ptr().cast(), idx) };

@@ -118,15 +118,12 @@ fn gather_cell(
     let mask = (1u32 << bits) - 1;
     // AVX-512 and AVX2 builds decode and gather sixteen or eight points at a time first.
     #[cfg(all(target_arch = "x86_64", target_feature = "avx2"))]
-    let (points, mut n, mut weight_sum) = {
-        let decode = Decode {
-            bits,
-            depth_bins: d_bins,
-            channels: ch,
-            depth_zero_point: zd,
-        };
-        let (used, n, sum) = lanes::gather_weights(points, depth, decode, rows, weights);
-        (points.get(used..).unwrap_or(&[]), n, sum)
+    let (points, mut n, mut weight_sum) = match Decode::for_gather(plan, depth.len()) {
+        Some(decode) => {
+            let (used, n, sum) = lanes::gather_weights(points, depth, decode, rows, weights);
+            (points.get(used..).unwrap_or(&[]), n, sum)
+        }
+        None => (points, 0, 0),
     };
     #[cfg(not(all(target_arch = "x86_64", target_feature = "avx2")))]
     let (mut n, mut weight_sum) = (0, 0i32);
@@ -287,6 +284,8 @@ pub(super) fn pairs<'a>(
 /// How a cell's table entries decode: `entry >> bits` is the pixel, the low `bits` the depth
 /// bin; the depth weight is `depth[pixel · depth_bins + bin] − depth_zero_point`, the context
 /// row starts at `pixel · channels`.
+///
+/// Made by [`Decode::for_gather`], which also checks once what the lanes' gathers need.
 #[cfg(all(target_arch = "x86_64", target_feature = "avx2"))]
 #[derive(Debug, Clone, Copy)]
 pub(super) struct Decode {
@@ -294,4 +293,34 @@ pub(super) struct Decode {
     pub depth_bins: usize,
     pub channels: usize,
     pub depth_zero_point: i32,
+    /// The last byte index whose dword `idx..idx + 4` lies inside the depth tensor: a lane
+    /// gathers only at `idx ≤ last_dword` (below `i32::MAX`, so `last_dword + 1` is an i32 too).
+    pub last_dword: i32,
+}
+
+#[cfg(all(target_arch = "x86_64", target_feature = "avx2"))]
+impl Decode {
+    /// The decode of `plan`'s table entries for gathering from a depth tensor of `depth_len`
+    /// bytes, or `None` where the lanes' arithmetic would not be exact (the caller then runs
+    /// the scalar loop on every point): the gathers index bytes as signed i32 dwords, so the
+    /// tensor must hold a dword and end below 2^31 bytes, and the bins and channels must fit
+    /// the i32 and u32 lane multiplies (`pixel · bins`, and `pixel · channels` wrapping as the
+    /// scalar `as u32`).
+    pub(super) fn for_gather(plan: &VoxelPoolPlan, depth_len: usize) -> Option<Self> {
+        let (depth_bins, channels) = (plan.shape.depth_bins, plan.params.channels);
+        let last = depth_len.checked_sub(4)?;
+        if last >= i32::MAX as usize
+            || depth_bins > i32::MAX as usize
+            || channels > u32::MAX as usize
+        {
+            return None;
+        }
+        Some(Decode {
+            bits: plan.shape.depth_bits(),
+            depth_bins,
+            channels,
+            depth_zero_point: plan.params.depth.zero_point,
+            last_dword: last as i32,
+        })
+    }
 }

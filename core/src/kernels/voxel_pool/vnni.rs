@@ -110,13 +110,14 @@ fn pair16(interleave: __m512i, a: __m128i, b: __m128i, wp: __m512i, acc: __m512i
     _mm512_dpwssd_epi32(acc, _mm512_permutexvar_epi16(interleave, ab), wp)
 }
 
-/// The first pass of a cell (see `short_interval`) sixteen points at a time: decode the table
+/// The first pass of a cell (see `simd::gather_cell`) sixteen points at a time: decode the table
 /// entries, gather their depth bytes (`vpgatherdd` of the dword at each byte index, low byte
 /// kept), and compress the points with a non-zero weight `p = d − zd` into `rows` (context
 /// row offset `pixel · ch`, wrapping as the scalar `as u32`) and `weights`. Returns (points
 /// consumed, entries written, Σ p over the consumed points); the caller runs its scalar loop
 /// on the rest. Stops early — never reads or writes out of bounds — where fewer than sixteen
-/// slots are left in `rows` or `weights`, or a lane's dword would reach past `depth`.
+/// slots are left in `rows` or `weights`, or a lane's dword would reach past
+/// `decode.last_dword` (`Decode::for_gather` checked it against `depth`).
 #[inline(always)]
 pub(super) fn gather_weights(
     points: &[u32],
@@ -142,13 +143,16 @@ fn gather_avx512(
         depth_bins,
         channels: ch,
         depth_zero_point: zd,
+        last_dword,
     } = decode;
-    // Byte indices are gathered as signed i32 dwords: the whole depth tensor must be below
-    // 2^31 bytes, and lane `i`'s dword `idx..idx + 4` inside it (`idx < len − 3`).
-    let limit = depth.len().saturating_sub(3);
-    if limit > i32::MAX as usize || depth_bins > i32::MAX as usize || ch > u32::MAX as usize {
+    // `Decode::for_gather` made `last_dword` for this tensor; checked again here (once per
+    // cell) so that the gathers' SAFETY rests on this function alone.
+    if last_dword < 0 || last_dword as usize + 4 > depth.len() {
         return (0, 0, 0);
     }
+    // Lane `i` gathers only where `idx < last_dword + 1` (below `i32::MAX` from
+    // `Decode::for_gather`; saturating keeps a hand-made one conservative).
+    let limit = _mm512_set1_epi32(last_dword.saturating_add(1));
     let count = _mm_cvtsi32_si128(bits as i32);
     let mask = _mm512_set1_epi32(((1u64 << bits) - 1) as i32);
     let (bins, chans) = (
@@ -166,10 +170,11 @@ fn gather_avx512(
         let e = unsafe { _mm512_loadu_si512(block.as_ptr().cast()) };
         let pixel = _mm512_srl_epi32(e, count);
         let idx = _mm512_add_epi32(_mm512_mullo_epi32(pixel, bins), _mm512_and_si512(e, mask));
-        if _mm512_cmplt_epu32_mask(idx, _mm512_set1_epi32(limit as i32)) != u16::MAX {
+        if _mm512_cmplt_epu32_mask(idx, limit) != u16::MAX {
             break;
         }
-        // SAFETY: every lane's dword `depth[idx..idx + 4]` is inside `depth` (checked above,
+        // SAFETY: every lane's dword `depth[idx..idx + 4]` is inside `depth` (`idx ≤
+        // last_dword` and `last_dword + 4 ≤ depth.len()`, both checked above,
         // unsigned, so no negative index passes).
         let d = unsafe { _mm512_i32gather_epi32::<1>(idx, depth.as_ptr().cast()) };
         let p = _mm512_sub_epi32(_mm512_and_si512(d, low_byte), zero_point);
