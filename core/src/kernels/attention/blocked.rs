@@ -205,15 +205,15 @@ const BIAS: i32 = 32_768;
 fn requant16(plan: &AttentionPlan<'_>, acc: &[i32; 16], sums: &[i32; 16]) -> [i8; 16] {
     let (m, shift) = plan.requant.channel(0);
     let rq = &plan.requant;
-    let half = |h: usize| {
-        let a: &[i32; 8] = part(acc, 8 * h, 8).try_into().unwrap_or(&[0; 8]);
-        let c: &[i32; 8] = part(sums, 8 * h, 8).try_into().unwrap_or(&[0; 8]);
-        let x = i32x8::from(*a) + (i32x8::from(*c) << 15);
+    let half = |a: [i32; 8], c: [i32; 8]| {
+        let x = i32x8::from(a) + (i32x8::from(c) << 15);
         let v = mbqm_x8(x, m, shift) + i32x8::splat(rq.output_zero_point);
         v.max(i32x8::splat(rq.act_min))
             .min(i32x8::splat(rq.act_max))
     };
-    narrow_i8x16(half(0), half(1))
+    let ([a0, a1], [c0, c1]): ([[i32; 8]; 2], [[i32; 8]; 2]) =
+        (bytemuck::cast(*acc), bytemuck::cast(*sums));
+    narrow_i8x16(half(a0, c0), half(a1, c1))
 }
 
 /// The exponential table from the front of `rest`, where the plan asks for one and `rest`
