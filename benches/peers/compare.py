@@ -20,13 +20,21 @@ import sys
 ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 
-def run_ours(rustflags, paths):
-    env = dict(os.environ, XALIGN_BENCH_PATHS=paths)
+def cargo_env(rustflags, **extra):
+    """(environment, target directory) of a cargo build with `rustflags`: one target directory
+    per flag set (`target/peers-<flags>`), so builds for different CPUs do not overwrite each
+    other; `extra` adds variables. The peer scripts' one place for it."""
+    env = dict(os.environ, **extra)
     target = os.path.join(ROOT, "target")
     if rustflags:
         env["RUSTFLAGS"] = rustflags
         target = os.path.join(ROOT, "target", "peers-" + "".join(c if c.isalnum() else "_" for c in rustflags))
     env["CARGO_TARGET_DIR"] = target
+    return env, target
+
+
+def run_ours(rustflags, paths):
+    env, target = cargo_env(rustflags, XALIGN_BENCH_PATHS=paths)
     subprocess.run(["cargo", "bench", "-p", "xalign-bench", "--bench", "conv"], cwd=ROOT, env=env, check=True,
                    stdout=sys.stderr)
     res = {}
@@ -39,17 +47,22 @@ def run_ours(rustflags, paths):
     return res
 
 
-def cpu_flags_and_ghz():
-    flags, mhz = set(), 0.0
+def cpu_info():
+    """(model name, flags, GHz of 'cpu MHz') of the first CPU in /proc/cpuinfo ("?", empty, 0
+    where it cannot be read)."""
+    model, flags, mhz = "?", set(), 0.0
     try:
-        for line in open("/proc/cpuinfo"):
-            if line.startswith("flags") and not flags:
-                flags = set(line.split(":", 1)[1].split())
-            elif line.startswith("cpu MHz") and not mhz:
-                mhz = float(line.split(":", 1)[1])
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                if line.startswith("model name") and model == "?":
+                    model = line.split(":", 1)[1].strip()
+                elif line.startswith("flags") and not flags:
+                    flags = set(line.split(":", 1)[1].split())
+                elif line.startswith("cpu MHz") and not mhz:
+                    mhz = float(line.split(":", 1)[1])
     except OSError:
         pass
-    return flags, mhz / 1000.0
+    return model, flags, mhz / 1000.0
 
 
 def peak_macs_per_cycle(rustflags, flags):
@@ -84,7 +97,7 @@ def measure(rustflags="", paths="simd,reference", reps=11, ghz=0.0):
         ort[(r["id"], r["variant"], r["threads"])] = r
         if r["id"] not in order:
             order.append(r["id"])
-    flags, cpu_ghz = cpu_flags_and_ghz()
+    _, flags, cpu_ghz = cpu_info()
     ghz = ghz or cpu_ghz
     per_cycle, inst = peak_macs_per_cycle(rustflags, flags)
     return {"ours": ours, "ort": ort, "order": order, "peak": per_cycle * ghz, "per_cycle": per_cycle,

@@ -14,6 +14,9 @@ import os
 import subprocess
 import sys
 
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+import compare  # noqa: E402
+
 ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 
@@ -25,12 +28,7 @@ def measure(rustflags="", reps=7, bench="deform", peer="ort_deform.py", group=No
     """Both engines: {"ours": {(id, path): ms}, "ort": {(id, threads): row}, "order": [id]} (ORT's
     shape IDs, in its order; only those are read from criterion's directory, which keeps older
     runs' estimates too)."""
-    env = dict(os.environ)
-    target = os.path.join(ROOT, "target")
-    if rustflags:
-        env["RUSTFLAGS"] = rustflags
-        target = os.path.join(ROOT, "target", "peers-" + "".join(c if c.isalnum() else "_" for c in rustflags))
-    env["CARGO_TARGET_DIR"] = target
+    env, target = compare.cargo_env(rustflags)
     subprocess.run(["cargo", "bench", "-p", "xalign-bench", "--bench", bench], cwd=ROOT, env=env, check=True,
                    stdout=sys.stderr)
     out = subprocess.run([sys.executable, os.path.join(os.path.dirname(__file__), peer), str(reps)],

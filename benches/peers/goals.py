@@ -30,33 +30,17 @@ ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__)
 ALL = ("conv", "dcn", "attention", "voxel", "whole", "arena")
 
 
-def target_dir(rustflags):
-    """The target directory compare.py and compare_f32.py use for these flags."""
-    if not rustflags:
-        return os.path.join(ROOT, "target")
-    return os.path.join(ROOT, "target", "peers-" + "".join(c if c.isalnum() else "_" for c in rustflags))
-
-
 def build_cli(rustflags):
-    env = dict(os.environ, CARGO_TARGET_DIR=target_dir(rustflags))
-    if rustflags:
-        env["RUSTFLAGS"] = rustflags
+    """Builds the CLI in the benches' target directory for these flags (their dependencies are
+    shared); its path."""
+    env, target = compare.cargo_env(rustflags)
     subprocess.run(["cargo", "build", "--release", "-p", "xalign-cli"], cwd=ROOT, env=env, check=True,
                    stdout=sys.stderr)
-    return os.path.join(target_dir(rustflags), "release", "xalign")
+    return os.path.join(target, "release", "xalign")
 
 
 def machine_line():
-    model, flags = "?", set()
-    try:
-        with open("/proc/cpuinfo") as f:
-            for line in f:
-                if line.startswith("model name") and model == "?":
-                    model = line.split(":", 1)[1].strip()
-                elif line.startswith("flags") and not flags:
-                    flags = set(line.split(":", 1)[1].split())
-    except OSError:
-        pass
+    model, flags, _ = compare.cpu_info()
     wanted = ("avx2", "fma", "avx512f", "avx512bw", "avx512_vnni", "avx_vnni", "amx_int8", "asimddp")
     return f"{model} ({platform.machine()}, {os.cpu_count()} CPUs), flags: {' '.join(f for f in wanted if f in flags) or 'none of ' + ' '.join(wanted)}"
 
