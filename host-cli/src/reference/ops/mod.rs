@@ -5,6 +5,7 @@
 mod conv;
 mod einsum;
 mod elementwise;
+pub mod gemm;
 mod grid_sample;
 mod indexing;
 mod matmul;
