@@ -1,10 +1,16 @@
 //! Conv, ConvTranspose (any number of spatial axes) and DeformConv (2-D), NCHW as ONNX defines
-//! them, accumulating in f64.
+//! them: the input gathered into columns (im2col, or sampled columns for DeformConv) in bounded
+//! tiles, then one f64 GEMM per image and group ([`super::gemm`]), rounded once to the output.
 
+use super::gemm::{product, Form, RowMajor};
 use super::{float_tensor, Ctx};
 use crate::onnx::Error;
 use crate::reference::ops::shape::for_each_index;
-use crate::tensor::{element_count, strides, Tensor};
+use crate::tensor::{strides, Tensor};
+
+/// The most f64 values one tile of gathered columns holds (4 MiB): the tile shrinks to fit, down
+/// to one output position, so a conv's scratch is bounded whatever its size.
+const IM2COL_VALUES: usize = 1 << 19;
 
 /// Spatial geometry of a convolution-like op after resolving `auto_pad`.
 pub struct Geometry {
@@ -119,22 +125,38 @@ pub fn forward_geometry(
 /// the padding).
 pub fn tap_maps(g: &Geometry, in_spatial: &[usize]) -> Vec<Vec<Option<usize>>> {
     let in_st = strides(in_spatial);
+    let osz: usize = g.out.iter().product();
+    let rank = g.out.len();
     let mut maps = Vec::new();
     for_each_index(&g.kernel, |k| {
-        let mut map = Vec::with_capacity(element_count(&g.out).unwrap_or(0));
-        for_each_index(&g.out, |o| {
-            let mut flat = 0usize;
-            for a in 0..o.len() {
-                let p =
-                    (o[a] * g.strides[a] + k[a] * g.dilations[a]) as i64 - g.pad_begin[a] as i64;
-                if p < 0 || p >= in_spatial[a] as i64 {
-                    map.push(None);
-                    return;
-                }
-                flat += p as usize * in_st[a];
+        // Per axis, the input offset each output coordinate reads for this tap (None: padding).
+        let axes: Vec<Vec<Option<usize>>> = (0..rank)
+            .map(|a| {
+                (0..g.out[a])
+                    .map(|o| {
+                        let p = (o * g.strides[a] + k[a] * g.dilations[a]) as i64
+                            - g.pad_begin[a] as i64;
+                        (p >= 0 && p < in_spatial[a] as i64).then(|| p as usize * in_st[a])
+                    })
+                    .collect()
+            })
+            .collect();
+        let mut map = Vec::with_capacity(osz);
+        let mut o = vec![0usize; rank];
+        for _ in 0..osz {
+            let mut flat = Some(0usize);
+            for (a, &oa) in o.iter().enumerate() {
+                flat = flat.zip(axes[a][oa]).map(|(f, p)| f + p);
             }
-            map.push(Some(flat));
-        });
+            map.push(flat);
+            for a in (0..rank).rev() {
+                o[a] += 1;
+                if o[a] < g.out[a] {
+                    break;
+                }
+                o[a] = 0;
+            }
+        }
         maps.push(map);
     });
     maps
@@ -211,25 +233,52 @@ pub fn conv(cx: &Ctx) -> Result<Tensor, Error> {
         g.out.iter().product::<usize>(),
     );
     let (cg, mg, taps) = (c / groups, m / groups, maps.len());
+    // Per image and group: out[mg × osz] = W[mg × cg·taps] · cols[cg·taps × osz] + bias, the
+    // columns gathered (im2col) a bounded tile of output positions at a time. A 1×1 kernel with
+    // stride 1 and no padding reads the input itself as the columns.
+    let depth = cg * taps;
+    let direct =
+        osz == isz && maps.len() == 1 && maps[0].iter().enumerate().all(|(i, p)| *p == Some(i));
+    let tile = (IM2COL_VALUES / depth.max(1)).clamp(1, osz.max(1));
+    let mut cols = if direct {
+        Vec::new()
+    } else {
+        vec![0.0f64; depth * tile]
+    };
     let mut out = vec![0.0f64; n * m * osz];
     for b in 0..n {
-        for oc in 0..m {
-            let grp = oc / mg;
-            let dst = &mut out[(b * m + oc) * osz..][..osz];
-            dst.fill(bias[oc]);
-            for ic in 0..cg {
-                let src = &xv[(b * c + grp * cg + ic) * isz..][..isz];
-                for (t, map) in maps.iter().enumerate() {
-                    let wt = wv[(oc * cg + ic) * taps + t];
-                    if wt == 0.0 {
-                        continue;
-                    }
-                    for (d, p) in dst.iter_mut().zip(map) {
-                        if let Some(p) = p {
-                            *d += wt * src[*p];
+        for grp in 0..groups {
+            let w_g = RowMajor::dense(&wv[grp * mg * depth..][..mg * depth], mg, depth);
+            let x_g = &xv[(b * c + grp * cg) * isz..][..cg * isz];
+            let out_g = &mut out[(b * m + grp * mg) * osz..][..mg * osz];
+            for (row, &bv) in out_g.chunks_mut(osz.max(1)).zip(&bias[grp * mg..]) {
+                row.fill(bv);
+            }
+            if direct {
+                let x = RowMajor::dense(x_g, cg, isz);
+                product(out_g, osz, w_g, x, (Form::AsIs, Form::AsIs), true)?;
+                continue;
+            }
+            for p0 in (0..osz).step_by(tile) {
+                let len = tile.min(osz - p0);
+                for ic in 0..cg {
+                    let src = &x_g[ic * isz..][..isz];
+                    for (t, map) in maps.iter().enumerate() {
+                        let row = &mut cols[(ic * taps + t) * len..][..len];
+                        for (d, p) in row.iter_mut().zip(&map[p0..p0 + len]) {
+                            *d = p.map_or(0.0, |q| src[q]);
                         }
                     }
                 }
+                let x = RowMajor::dense(&cols[..depth * len], depth, len);
+                product(
+                    &mut out_g[p0..],
+                    osz,
+                    w_g,
+                    x,
+                    (Form::AsIs, Form::AsIs),
+                    true,
+                )?;
             }
         }
     }
@@ -375,21 +424,40 @@ pub fn conv_transpose(cx: &Ctx) -> Result<Tensor, Error> {
         });
         maps.push(map);
     });
+    // Per image and group: cols[mg·taps × isz] = Wᵀ[mg·taps × cg] · X[cg × isz] (a bounded
+    // tile of input positions at a time), then each column scatter-adds into the output
+    // positions its taps reach (col2im).
     let (cg, taps) = (c / groups, maps.len());
+    let rows = mg * taps;
+    let tile = (IM2COL_VALUES / rows.max(1)).clamp(1, isz.max(1));
+    let mut cols = vec![0.0f64; rows * tile];
     let mut out = vec![0.0f64; n * m * osz];
     for b in 0..n {
-        for oc in 0..m {
-            let grp = oc / mg;
-            let dst = &mut out[(b * m + oc) * osz..][..osz];
-            dst.fill(bias[oc]);
-            for ic in 0..cg {
-                let cin = grp * cg + ic;
-                let src = &xv[(b * c + cin) * isz..][..isz];
-                for (t, map) in maps.iter().enumerate() {
-                    let wt = wv[(cin * mg + (oc - grp * mg)) * taps + t];
-                    for (s, p) in src.iter().zip(map) {
-                        if let Some(p) = p {
-                            dst[*p] += wt * s;
+        for grp in 0..groups {
+            let w_g = RowMajor::dense(&wv[grp * cg * rows..][..cg * rows], cg, rows);
+            let x_g = &xv[(b * c + grp * cg) * isz..][..cg * isz];
+            let out_g = &mut out[(b * m + grp * mg) * osz..][..mg * osz];
+            for (row, &bv) in out_g.chunks_mut(osz.max(1)).zip(&bias[grp * mg..]) {
+                row.fill(bv);
+            }
+            for p0 in (0..isz).step_by(tile) {
+                let len = tile.min(isz - p0);
+                let x = RowMajor {
+                    data: &x_g[p0..],
+                    rows: cg,
+                    cols: len,
+                    stride: isz,
+                };
+                let cols = &mut cols[..rows * len];
+                product(cols, len, w_g, x, (Form::Transposed, Form::AsIs), false)?;
+                for ocl in 0..mg {
+                    let dst = &mut out_g[ocl * osz..][..osz];
+                    for (t, map) in maps.iter().enumerate() {
+                        let col = &cols[(ocl * taps + t) * len..][..len];
+                        for (v, p) in col.iter().zip(&map[p0..p0 + len]) {
+                            if let Some(p) = p {
+                                dst[*p] += v;
+                            }
                         }
                     }
                 }
@@ -482,51 +550,325 @@ pub fn deform_conv(cx: &Ctx) -> Result<Tensor, Error> {
     let ov = cx.floats(2)?;
     let osz = oh * ow;
     let (cg, mg, cpo) = (c / groups, m / groups, c / og);
-    // Sampled columns: cols[(ic * taps + t) * osz + p] for one batch image.
-    let mut cols = vec![0.0f64; c * taps * osz];
+    // Sampled columns of a tile of output positions: cols[(ic·taps + t)·len + p − p0]; then per
+    // group out[mg × len] = W[mg × cg·taps] · cols[cg·taps rows of the group × len].
+    let depth = cg * taps;
+    let tile = (IM2COL_VALUES / (c * taps).max(1)).clamp(1, osz.max(1));
+    let mut cols = vec![0.0f64; c * taps * tile];
     let mut out = vec![0.0f64; n * m * osz];
     for b in 0..n {
-        for ic in 0..c {
-            let ogi = ic / cpo;
-            let img = &xv[(b * c + ic) * h * wd..][..h * wd];
-            for i in 0..kh {
-                for j in 0..kw {
-                    let t = i * kw + j;
-                    let oy_ch = (b * og * taps * 2 + (ogi * taps + t) * 2) * osz;
-                    for p in 0..osz {
-                        let (py, px) = (p / ow, p % ow);
-                        let dy = ov[oy_ch + p];
-                        let dx = ov[oy_ch + osz + p];
-                        let y = (py * g.strides[0] + i * g.dilations[0]) as f64
-                            - g.pad_begin[0] as f64
-                            + dy;
-                        let xx = (px * g.strides[1] + j * g.dilations[1]) as f64
-                            - g.pad_begin[1] as f64
-                            + dx;
-                        let mut v = bilinear_zero(img, h, wd, y, xx);
-                        if let Some(mk) = &mask {
-                            v *= mk[(b * og * taps + ogi * taps + t) * osz + p];
+        for (row, &bv) in out[b * m * osz..][..m * osz]
+            .chunks_mut(osz.max(1))
+            .zip(&bias)
+        {
+            row.fill(bv);
+        }
+        for p0 in (0..osz).step_by(tile) {
+            let len = tile.min(osz - p0);
+            for ic in 0..c {
+                let ogi = ic / cpo;
+                let img = &xv[(b * c + ic) * h * wd..][..h * wd];
+                for i in 0..kh {
+                    for j in 0..kw {
+                        let t = i * kw + j;
+                        let oy_ch = (b * og * taps * 2 + (ogi * taps + t) * 2) * osz;
+                        let row = &mut cols[(ic * taps + t) * len..][..len];
+                        for (p, dst) in (p0..p0 + len).zip(row.iter_mut()) {
+                            let (py, px) = (p / ow, p % ow);
+                            let dy = ov[oy_ch + p];
+                            let dx = ov[oy_ch + osz + p];
+                            let y = (py * g.strides[0] + i * g.dilations[0]) as f64
+                                - g.pad_begin[0] as f64
+                                + dy;
+                            let xx = (px * g.strides[1] + j * g.dilations[1]) as f64
+                                - g.pad_begin[1] as f64
+                                + dx;
+                            let mut v = bilinear_zero(img, h, wd, y, xx);
+                            if let Some(mk) = &mask {
+                                v *= mk[(b * og * taps + ogi * taps + t) * osz + p];
+                            }
+                            *dst = v;
                         }
-                        cols[(ic * taps + t) * osz + p] = v;
                     }
                 }
             }
-        }
-        for oc in 0..m {
-            let grp = oc / mg;
-            let dst = &mut out[(b * m + oc) * osz..][..osz];
-            dst.fill(bias[oc]);
-            for icl in 0..cg {
-                let ic = grp * cg + icl;
-                for t in 0..taps {
-                    let wt = wv[(oc * cg + icl) * taps + t];
-                    let col = &cols[(ic * taps + t) * osz..][..osz];
-                    for (d, v) in dst.iter_mut().zip(col) {
-                        *d += wt * v;
-                    }
-                }
+            for grp in 0..groups {
+                let w_g = RowMajor::dense(&wv[grp * mg * depth..][..mg * depth], mg, depth);
+                let x = RowMajor::dense(&cols[grp * depth * len..][..depth * len], depth, len);
+                let dst = &mut out[(b * m + grp * mg) * osz + p0..];
+                product(dst, osz, w_g, x, (Form::AsIs, Form::AsIs), true)?;
             }
         }
     }
     Ok(float_tensor(x.dtype(), vec![n, m, oh, ow], &out))
+}
+
+#[cfg(test)]
+mod tests {
+    //! The GEMM forms against the definitions (direct sums over every tap, in f64), on shapes
+    //! large enough that the gathered columns take several tiles, with groups, strides,
+    //! dilations and asymmetric padding.
+    use super::*;
+    use crate::onnx::{Attr, Node};
+
+    fn node(op: &str, attrs: Vec<(&str, Attr)>) -> Node {
+        Node {
+            name: "n".into(),
+            op: op.into(),
+            domain: String::new(),
+            inputs: vec![],
+            outputs: vec!["y".into()],
+            attrs: attrs.into_iter().map(|(k, v)| (k.to_string(), v)).collect(),
+        }
+    }
+
+    fn values(n: usize, seed: u64) -> Vec<f32> {
+        let mut s = seed;
+        (0..n)
+            .map(|_| {
+                s = s
+                    .wrapping_mul(6364136223846793005)
+                    .wrapping_add(1442695040888963407);
+                ((s >> 40) as f32 / (1u64 << 24) as f32) * 2.0 - 1.0
+            })
+            .collect()
+    }
+
+    fn run(op: &str, attrs: Vec<(&str, Attr)>, ins: &[&Tensor]) -> Tensor {
+        let n = node(op, attrs);
+        let inputs: Vec<Option<&Tensor>> = ins.iter().map(|t| Some(*t)).collect();
+        let cx = Ctx {
+            node: &n,
+            opset: 19,
+            inputs: &inputs,
+        };
+        match op {
+            "Conv" => conv(&cx),
+            "ConvTranspose" => conv_transpose(&cx),
+            _ => deform_conv(&cx),
+        }
+        .unwrap()
+    }
+
+    /// Largest |got − want| over the largest |want|.
+    fn error_to_peak(got: &Tensor, want: &[f64]) -> f64 {
+        let g = got.as_f32().unwrap();
+        assert_eq!(g.len(), want.len());
+        let peak = want.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+        let err = g
+            .iter()
+            .zip(want)
+            .fold(0.0f64, |m, (a, b)| m.max((*a as f64 - b).abs()));
+        err / peak
+    }
+
+    /// 2-D conv by its definition: `y[b, m, oy, ox] = bias[m] + Σ x[b, c, iy, ix] · w[m, c, ky, kx]`.
+    #[allow(clippy::too_many_arguments)]
+    fn conv2d_definition(
+        x: &[f32],
+        xs: [usize; 4],
+        w: &[f32],
+        ws: [usize; 4],
+        bias: &[f32],
+        groups: usize,
+        stride: [usize; 2],
+        dil: [usize; 2],
+        pads: [usize; 4],
+    ) -> (Vec<usize>, Vec<f64>) {
+        let [n, c, h, wd] = xs;
+        let [m, cg, kh, kw] = ws;
+        let oh = (h + pads[0] + pads[2] - dil[0] * (kh - 1) - 1) / stride[0] + 1;
+        let ow = (wd + pads[1] + pads[3] - dil[1] * (kw - 1) - 1) / stride[1] + 1;
+        let mg = m / groups;
+        let mut out = vec![0.0f64; n * m * oh * ow];
+        for b in 0..n {
+            for oc in 0..m {
+                let g = oc / mg;
+                for oy in 0..oh {
+                    for ox in 0..ow {
+                        let mut acc = bias[oc] as f64;
+                        for icl in 0..cg {
+                            let ic = g * cg + icl;
+                            for ky in 0..kh {
+                                for kx in 0..kw {
+                                    let iy = (oy * stride[0] + ky * dil[0]) as i64 - pads[0] as i64;
+                                    let ix = (ox * stride[1] + kx * dil[1]) as i64 - pads[1] as i64;
+                                    if iy < 0 || ix < 0 || iy >= h as i64 || ix >= wd as i64 {
+                                        continue;
+                                    }
+                                    let xv = x[((b * c + ic) * h + iy as usize) * wd + ix as usize];
+                                    let wv = w[((oc * cg + icl) * kh + ky) * kw + kx];
+                                    acc += xv as f64 * wv as f64;
+                                }
+                            }
+                        }
+                        out[((b * m + oc) * oh + oy) * ow + ox] = acc;
+                    }
+                }
+            }
+        }
+        (vec![n, m, oh, ow], out)
+    }
+
+    #[test]
+    fn conv_over_several_tiles_with_groups_strides_dilations_and_padding() {
+        // 64 channels per group × 9 taps × 30·34 outputs: 0.59 M column values, two tiles.
+        let (xs, ws) = ([2, 128, 32, 68], [24, 64, 3, 3]);
+        let x = Tensor::f32(xs.to_vec(), values(xs.iter().product(), 1));
+        let w = Tensor::f32(ws.to_vec(), values(ws.iter().product(), 2));
+        let b = Tensor::f32(vec![24], values(24, 3));
+        let (stride, dil, pads) = ([1, 2], [2, 1], [1, 0, 2, 1]);
+        let attrs = vec![
+            ("group", Attr::Int(2)),
+            ("strides", Attr::Ints(vec![1, 2])),
+            ("dilations", Attr::Ints(vec![2, 1])),
+            ("pads", Attr::Ints(pads.iter().map(|&p| p as i64).collect())),
+        ];
+        let got = run("Conv", attrs, &[&x, &w, &b]);
+        let xv = x.as_f32().unwrap();
+        let (shape, want) = conv2d_definition(
+            xv,
+            xs,
+            w.as_f32().unwrap(),
+            ws,
+            b.as_f32().unwrap(),
+            2,
+            stride,
+            dil,
+            pads,
+        );
+        assert!(shape[2] * shape[3] * 64 * 9 > IM2COL_VALUES, "several tiles");
+        assert_eq!(got.shape, shape);
+        assert!(error_to_peak(&got, &want) < 1e-6);
+    }
+
+    #[test]
+    fn pointwise_convs_direct_and_strided() {
+        let (xs, ws) = ([1, 7, 9, 11], [5, 7, 1, 1]);
+        let x = Tensor::f32(xs.to_vec(), values(63 * 11, 4));
+        let w = Tensor::f32(ws.to_vec(), values(35, 5));
+        let b = Tensor::f32(vec![5], values(5, 6));
+        for (stride, pads) in [([1, 1], [0, 0, 0, 0]), ([2, 3], [0, 0, 0, 0]), ([1, 1], [1, 0, 0, 2])] {
+            let attrs = vec![
+                ("strides", Attr::Ints(stride.iter().map(|&s| s as i64).collect())),
+                ("pads", Attr::Ints(pads.iter().map(|&p| p as i64).collect())),
+            ];
+            let got = run("Conv", attrs, &[&x, &w, &b]);
+            let (shape, want) = conv2d_definition(
+                x.as_f32().unwrap(),
+                xs,
+                w.as_f32().unwrap(),
+                ws,
+                b.as_f32().unwrap(),
+                1,
+                stride,
+                [1, 1],
+                pads,
+            );
+            assert_eq!(got.shape, shape, "{stride:?} {pads:?}");
+            assert!(error_to_peak(&got, &want) < 1e-6, "{stride:?} {pads:?}");
+        }
+    }
+
+    #[test]
+    fn conv_transpose_over_several_tiles_with_groups_and_output_padding() {
+        // 32 outputs per group × 9 taps × 40·48 inputs: 0.55 M column values, two tiles.
+        let (n, c, h, wd, mg, groups) = (1, 12, 40, 48, 32, 2);
+        let (s, pads, op) = ([2, 2], [1, 0, 0, 1], [1, 0]);
+        let x = Tensor::f32(vec![n, c, h, wd], values(n * c * h * wd, 7));
+        let w = Tensor::f32(vec![c, mg, 3, 3], values(c * mg * 9, 8));
+        let b = Tensor::f32(vec![mg * groups], values(mg * groups, 9));
+        let attrs = vec![
+            ("group", Attr::Int(groups as i64)),
+            ("strides", Attr::Ints(vec![2, 2])),
+            ("pads", Attr::Ints(pads.iter().map(|&p| p as i64).collect())),
+            ("output_padding", Attr::Ints(vec![1, 0])),
+        ];
+        let got = run("ConvTranspose", attrs, &[&x, &w, &b]);
+        assert!(mg * 9 * h * wd > IM2COL_VALUES, "several tiles");
+        // The definition: every input pixel scatters its weighted kernel into the output.
+        let m = mg * groups;
+        let oh = s[0] * (h - 1) + op[0] + 3 - pads[0] - pads[2];
+        let ow = s[1] * (wd - 1) + op[1] + 3 - pads[1] - pads[3];
+        let (xv, wv, bv) = (x.as_f32().unwrap(), w.as_f32().unwrap(), b.as_f32().unwrap());
+        let mut want = vec![0.0f64; m * oh * ow];
+        for oc in 0..m {
+            want[oc * oh * ow..][..oh * ow].fill(bv[oc] as f64);
+        }
+        let cg = c / groups;
+        for ic in 0..c {
+            let g = ic / cg;
+            for ocl in 0..mg {
+                let oc = g * mg + ocl;
+                for iy in 0..h {
+                    for ix in 0..wd {
+                        for ky in 0..3 {
+                            for kx in 0..3 {
+                                let oy = (iy * s[0] + ky) as i64 - pads[0] as i64;
+                                let ox = (ix * s[1] + kx) as i64 - pads[1] as i64;
+                                if oy < 0 || ox < 0 || oy >= oh as i64 || ox >= ow as i64 {
+                                    continue;
+                                }
+                                want[(oc * oh + oy as usize) * ow + ox as usize] += xv
+                                    [(ic * h + iy) * wd + ix]
+                                    as f64
+                                    * wv[((ic * mg + ocl) * 3 + ky) * 3 + kx] as f64;
+                            }
+                        }
+                    }
+                }
+            }
+        }
+        assert_eq!(got.shape, vec![n, m, oh, ow]);
+        assert!(error_to_peak(&got, &want) < 1e-6);
+    }
+
+    #[test]
+    fn deform_conv_over_several_tiles_with_groups_and_offset_groups() {
+        // 64 channels × 9 taps × 32·32 outputs: 0.59 M sampled values, two tiles.
+        let (c, h, wd, m, groups, og) = (64, 32, 32, 8, 2, 2);
+        let x = Tensor::f32(vec![1, c, h, wd], values(c * h * wd, 10));
+        let w = Tensor::f32(vec![m, c / groups, 3, 3], values(m * c / groups * 9, 11));
+        let b = Tensor::f32(vec![m], values(m, 12));
+        let osz = h * wd;
+        let off: Vec<f32> = values(og * 18 * osz, 13).iter().map(|v| v * 3.0).collect();
+        let off = Tensor::f32(vec![1, og * 18, h, wd], off);
+        let mask: Vec<f32> = values(og * 9 * osz, 14).iter().map(|v| 0.5 + 0.5 * v).collect();
+        let mask = Tensor::f32(vec![1, og * 9, h, wd], mask);
+        let attrs = vec![
+            ("group", Attr::Int(groups as i64)),
+            ("offset_group", Attr::Int(og as i64)),
+            ("pads", Attr::Ints(vec![1, 1, 1, 1])),
+        ];
+        let got = run("DeformConv", attrs, &[&x, &w, &off, &b, &mask]);
+        assert!(c * 9 * osz > IM2COL_VALUES, "several tiles");
+        let xv: Vec<f64> = x.as_f32().unwrap().iter().map(|&v| v as f64).collect();
+        let (wv, bv) = (w.as_f32().unwrap(), b.as_f32().unwrap());
+        let (ov, mv) = (off.as_f32().unwrap(), mask.as_f32().unwrap());
+        let (cg, mg, cpo) = (c / groups, m / groups, c / og);
+        let mut want = vec![0.0f64; m * osz];
+        for oc in 0..m {
+            let g = oc / mg;
+            for p in 0..osz {
+                let (py, px) = (p / wd, p % wd);
+                let mut acc = bv[oc] as f64;
+                for icl in 0..cg {
+                    let ic = g * cg + icl;
+                    let o = ic / cpo;
+                    for t in 0..9 {
+                        let dy = ov[(o * 18 + 2 * t) * osz + p] as f64;
+                        let dx = ov[(o * 18 + 2 * t + 1) * osz + p] as f64;
+                        let y = (py + t / 3) as f64 - 1.0 + dy;
+                        let xx = (px + t % 3) as f64 - 1.0 + dx;
+                        let v = bilinear_zero(&xv[ic * osz..][..osz], h, wd, y, xx)
+                            * mv[(o * 9 + t) * osz + p] as f64;
+                        acc += v * wv[(oc * cg + icl) * 9 + t] as f64;
+                    }
+                }
+                want[oc * osz + p] = acc;
+            }
+        }
+        assert_eq!(got.shape, vec![1, m, h, wd]);
+        assert!(error_to_peak(&got, &want) < 1e-6);
+    }
 }
