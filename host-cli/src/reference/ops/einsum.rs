@@ -1,6 +1,9 @@
 //! Einsum: explicit (`->`) and implicit output, repeated labels (diagonals), `...` with numpy
-//! broadcasting. Evaluated as one loop over every label's range — the definition itself, in f64.
+//! broadcasting. A two-operand contraction (every summed label in both operands) is gathered
+//! into batched matrices and run as f64 GEMMs; anything else is one loop over every label's
+//! range, the definition itself, in f64.
 
+use super::gemm::{product, Form, RowMajor};
 use super::shape::checked_count;
 use super::{float_tensor, Ctx};
 use crate::onnx::Error;
@@ -166,6 +169,9 @@ pub fn einsum(cx: &Ctx) -> Result<crate::tensor::Tensor, Error> {
                 .collect()
         })
         .collect();
+    if let Some(out) = contraction(&all, &dims, output.len(), &inputs, &vals, &steps)? {
+        return Ok(float_tensor(dtype, out_shape, &out));
+    }
     let mut out = vec![0.0; out_n];
     let total: usize = dims.iter().product();
     let mut idx = vec![0usize; dims.len()];
@@ -191,4 +197,90 @@ pub fn einsum(cx: &Ctx) -> Result<crate::tensor::Tensor, Error> {
         out.clear();
     }
     Ok(float_tensor(dtype, out_shape, &out))
+}
+
+/// Every flat offset of the multi-index over the labels at `positions` (row-major in that
+/// order), with `step[pos]` per label.
+fn offsets(positions: &[usize], dims: &[usize], step: &[usize]) -> Vec<usize> {
+    let mut offs = vec![0usize];
+    for &pos in positions {
+        offs = offs
+            .iter()
+            .flat_map(|&o| (0..dims[pos]).map(move |i| o + i * step[pos]))
+            .collect();
+    }
+    offs
+}
+
+/// `A · B` as batched GEMMs when the equation is a two-operand contraction: each label is a
+/// batch label (output, both operands), a row label (output, A only), a column label (output, B
+/// only) or a summed label (both operands, not the output). `None` for any other equation (a
+/// label summed inside one operand, more or fewer operands), which the definition loop runs.
+/// Broadcast and repeated labels need nothing special: `steps` already maps them (stride 0,
+/// summed strides).
+fn contraction(
+    all: &[char],
+    dims: &[usize],
+    n_out: usize,
+    inputs: &[Vec<char>],
+    vals: &[Vec<f64>],
+    steps: &[Vec<usize>],
+) -> Result<Option<Vec<f64>>, Error> {
+    let [la, lb] = inputs else {
+        return Ok(None);
+    };
+    let (mut batch, mut rows, mut cols, mut sum) = (vec![], vec![], vec![], vec![]);
+    for (pos, l) in all.iter().enumerate() {
+        match (pos < n_out, la.contains(l), lb.contains(l)) {
+            (true, true, true) => batch.push(pos),
+            (true, true, false) => rows.push(pos),
+            (true, false, true) => cols.push(pos),
+            (false, true, true) => sum.push(pos),
+            _ => return Ok(None),
+        }
+    }
+    let out_st = strides(&dims[..n_out]);
+    let mut out_step = vec![0usize; dims.len()];
+    out_step[..n_out].copy_from_slice(&out_st);
+    let (sa, sb) = (&steps[0], &steps[1]);
+    let (ba, bb, bo) = (
+        offsets(&batch, dims, sa),
+        offsets(&batch, dims, sb),
+        offsets(&batch, dims, &out_step),
+    );
+    let (ra, ro) = (offsets(&rows, dims, sa), offsets(&rows, dims, &out_step));
+    let (cb, co) = (offsets(&cols, dims, sb), offsets(&cols, dims, &out_step));
+    let (ka, kb) = (offsets(&sum, dims, sa), offsets(&sum, dims, sb));
+    let (m, n, k) = (ra.len(), cb.len(), ka.len());
+    let out_n: usize = dims[..n_out].iter().product();
+    let mut out = vec![0.0; out_n];
+    let mut a = vec![0.0; m * k];
+    let mut b = vec![0.0; k * n];
+    let mut c = vec![0.0; m * n];
+    for z in 0..ba.len() {
+        for (i, &r) in ra.iter().enumerate() {
+            for (p, &q) in ka.iter().enumerate() {
+                a[i * k + p] = vals[0][ba[z] + r + q];
+            }
+        }
+        for (p, &q) in kb.iter().enumerate() {
+            for (j, &cc) in cb.iter().enumerate() {
+                b[p * n + j] = vals[1][bb[z] + q + cc];
+            }
+        }
+        product(
+            &mut c,
+            n,
+            RowMajor::dense(&a, m, k),
+            RowMajor::dense(&b, k, n),
+            (Form::AsIs, Form::AsIs),
+            false,
+        )?;
+        for (i, &r) in ro.iter().enumerate() {
+            for (j, &cc) in co.iter().enumerate() {
+                out[bo[z] + r + cc] = c[i * n + j];
+            }
+        }
+    }
+    Ok(Some(out))
 }

@@ -1,24 +1,10 @@
-//! Gemm and MatMul (numpy semantics: 1-D promotion, broadcast batch dims), f64 accumulation.
+//! Gemm and MatMul (numpy semantics: 1-D promotion, broadcast batch dims): one f64 GEMM per
+//! batch element ([`super::gemm`]), rounded once to the output type.
 
+use super::gemm::{product, Form, RowMajor};
 use super::{float_tensor, Ctx};
 use crate::onnx::Error;
 use crate::tensor::{broadcast_index, broadcast_shapes, Tensor};
-
-/// `a[m×k] · b[k×n]` into `out[m×n]` (row-major), f64.
-fn matmul_into(a: &[f64], b: &[f64], out: &mut [f64], m: usize, k: usize, n: usize) {
-    for i in 0..m {
-        let row = &mut out[i * n..][..n];
-        for p in 0..k {
-            let av = a[i * k + p];
-            if av == 0.0 {
-                continue;
-            }
-            for (o, bv) in row.iter_mut().zip(&b[p * n..][..n]) {
-                *o += av * bv;
-            }
-        }
-    }
-}
 
 pub fn gemm(cx: &Ctx) -> Result<Tensor, Error> {
     cx.node
@@ -48,27 +34,17 @@ pub fn gemm(cx: &Ctx) -> Result<Tensor, Error> {
             a.shape, b.shape
         )));
     }
-    let transpose = |v: Vec<f64>, r: usize, c: usize| {
-        let mut t = vec![0.0; v.len()];
-        for i in 0..r {
-            for j in 0..c {
-                t[j * r + i] = v[i * c + j];
-            }
-        }
-        t
-    };
-    let av = if ta {
-        transpose(cx.floats(0)?, a.shape[0], a.shape[1])
-    } else {
-        cx.floats(0)?
-    };
-    let bv = if tb {
-        transpose(cx.floats(1)?, b.shape[0], b.shape[1])
-    } else {
-        cx.floats(1)?
-    };
+    let forms = |t: bool| if t { Form::Transposed } else { Form::AsIs };
+    let (av, bv) = (cx.floats(0)?, cx.floats(1)?);
     let mut out = vec![0.0; m * n];
-    matmul_into(&av, &bv, &mut out, m, k, n);
+    product(
+        &mut out,
+        n,
+        RowMajor::dense(&av, a.shape[0], a.shape[1]),
+        RowMajor::dense(&bv, b.shape[0], b.shape[1]),
+        (forms(ta), forms(tb)),
+        false,
+    )?;
     out.iter_mut().for_each(|o| *o *= alpha);
     if let Some(c) = cx.opt(2) {
         let shape = broadcast_shapes(&c.shape, &[m, n]);
@@ -122,14 +98,14 @@ pub fn matmul(cx: &Ctx) -> Result<Tensor, Error> {
     let nb = ia.len();
     let mut out = vec![0.0; nb * m * n];
     for (z, (&i, &j)) in ia.iter().zip(&ib).enumerate() {
-        matmul_into(
-            &av[i * m * k..][..m * k],
-            &bv[j * k * n..][..k * n],
+        product(
             &mut out[z * m * n..][..m * n],
-            m,
-            k,
             n,
-        );
+            RowMajor::dense(&av[i * m * k..][..m * k], m, k),
+            RowMajor::dense(&bv[j * k * n..][..k * n], k, n),
+            (Form::AsIs, Form::AsIs),
+            false,
+        )?;
     }
     let mut shape = batch;
     if a.rank() > 1 {
