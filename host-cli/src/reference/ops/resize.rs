@@ -9,7 +9,6 @@
 
 use super::{float_tensor, norm_axis, Ctx};
 use crate::onnx::Error;
-use crate::reference::ops::shape::for_each_index;
 use crate::tensor::strides;
 
 /// One input tap of one output coordinate along one axis.
@@ -218,36 +217,63 @@ pub fn resize(cx: &Ctx) -> Result<crate::tensor::Tensor, Error> {
     }
     let xv = cx.floats(0)?;
     let in_st = strides(&x.shape);
-    let mut out = Vec::with_capacity(out_shape.iter().product());
-    for_each_index(&out_shape, |idx| {
-        let mut per_axis: Vec<&Taps> = Vec::with_capacity(r);
-        for a in 0..r {
-            match &taps[a][idx[a]] {
-                Some(t) => per_axis.push(t),
-                None => {
-                    out.push(extrapolation);
-                    return;
+    // One walk over the output in row-major order, with one reused list of per-axis taps (no
+    // allocation per element).
+    let n_out: usize = out_shape.iter().product();
+    let mut out = Vec::with_capacity(n_out);
+    let mut idx = vec![0usize; r];
+    let mut per_axis: Vec<&Taps> = Vec::with_capacity(r);
+    for _ in 0..n_out {
+        per_axis.clear();
+        per_axis.extend((0..r).map_while(|a| taps[a][idx[a]].as_ref()));
+        if per_axis.len() < r {
+            out.push(extrapolation);
+        } else if let [t0, t1, t2, t3] = per_axis[..] {
+            // The 4-D case of the loop below as nested loops: the same combinations in the
+            // same order (the last axis fastest), the same products `w3·w2·w1·w0`, so the same
+            // bits, without the mixed-radix divisions.
+            let mut acc = 0.0;
+            for &(i0, w0) in t0 {
+                for &(i1, w1) in t1 {
+                    for &(i2, w2) in t2 {
+                        for &(i3, w3) in t3 {
+                            let w = w3 * w2 * w1 * w0;
+                            if w != 0.0 {
+                                acc += w * xv
+                                    [i0 * in_st[0] + i1 * in_st[1] + i2 * in_st[2] + i3 * in_st[3]];
+                            }
+                        }
+                    }
                 }
             }
-        }
-        // Sum over the product of every axis's taps.
-        let mut acc = 0.0;
-        let combos: usize = per_axis.iter().map(|t| t.len()).product();
-        for mut c in 0..combos {
-            let (mut flat, mut w) = (0usize, 1.0f64);
-            for a in (0..r).rev() {
-                let t = per_axis[a];
-                let (i, wt) = t[c % t.len()];
-                c /= t.len();
-                flat += i * in_st[a];
-                w *= wt;
+            out.push(acc);
+        } else {
+            // Sum over the product of every axis's taps.
+            let mut acc = 0.0;
+            let combos: usize = per_axis.iter().map(|t| t.len()).product();
+            for mut c in 0..combos {
+                let (mut flat, mut w) = (0usize, 1.0f64);
+                for a in (0..r).rev() {
+                    let t = per_axis[a];
+                    let (i, wt) = t[c % t.len()];
+                    c /= t.len();
+                    flat += i * in_st[a];
+                    w *= wt;
+                }
+                if w != 0.0 {
+                    acc += w * xv[flat];
+                }
             }
-            if w != 0.0 {
-                acc += w * xv[flat];
-            }
+            out.push(acc);
         }
-        out.push(acc);
-    });
+        for a in (0..r).rev() {
+            idx[a] += 1;
+            if idx[a] < out_shape[a] {
+                break;
+            }
+            idx[a] = 0;
+        }
+    }
     Ok(float_tensor(x.dtype(), out_shape, &out))
 }
 
