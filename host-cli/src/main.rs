@@ -16,6 +16,10 @@ use xalign_cli::{onnx_test, pipeline};
 struct Cli {
     #[command(subcommand)]
     command: Option<Command>,
+    /// Threads of the f32 reference engine's GEMMs (calibration in `compile`, the f32 column
+    /// of `eval`, `check`, `onnx-test`); 0 = one per core. Every count gives the same bytes.
+    #[arg(long, global = true, default_value_t = 1)]
+    threads: usize,
 }
 
 #[derive(Subcommand)]
@@ -201,6 +205,7 @@ enum Command {
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
+    xalign_cli::reference::set_threads(cli.threads);
     // The core's AMX conv tile, where the CPU and OS have it (`XALIGN_NO_AMX=1`: off).
     xalign_cli::amx::request();
     match cli.command.unwrap_or(Command::Demo {

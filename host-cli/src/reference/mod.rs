@@ -1,12 +1,17 @@
 //! The f32 reference engine: runs a [`Graph`] node by node on host tensors. It is the referee of
-//! the int8 kernels and the engine that calibrates them, so it is written for exactness, not
-//! speed: every float op computes in f64 and rounds once to the tensor's type; naive loops.
+//! the int8 kernels and the engine that calibrates them, so it is written for exactness first:
+//! every float op computes in f64 and rounds once to the tensor's type. Its dense products (conv,
+//! transposed and deformable conv, MatMul, Gemm, Einsum contractions) are f64 GEMMs through faer
+//! ([`ops::gemm`]), so that calibration and every f32 column run at GEMM speed; everything else
+//! is plain loops. It shares no code with the int8 core it judges.
 //!
 //! Values are dropped after their last reader, so peak memory is the live set, not the graph.
 
 pub mod lss;
 pub mod ops;
 pub mod pillars;
+
+pub use ops::gemm::{set_threads, threads};
 
 use crate::onnx::{Error, Graph};
 use crate::tensor::Tensor;
