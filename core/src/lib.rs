@@ -2,7 +2,7 @@
 //!
 //! `no_std`, no `alloc`: every kernel takes caller-provided slices, plans check shapes and
 //! quantization once, and evaluation allocates nothing. See `docs/quantization.md` for the number
-//! formats and rounding rules, and `../shared/DESIGN.md` for the architecture.
+//! formats and rounding rules, and `docs/architecture.md` for the architecture.
 //!
 //! Every kernel family lives in `kernels/<op>/`: `mod.rs` is the plan and the public entry,
 //! `reference.rs` the plain scalar specification, `simd.rs` the `wide` fast path, bit-identical to
