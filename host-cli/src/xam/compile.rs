@@ -111,22 +111,33 @@ pub fn calibrate_with(
 ) -> Result<HashMap<String, (f32, f32)>, Error> {
     let mut ranges: HashMap<String, (f32, f32)> = HashMap::new();
     for (k, s) in samples.iter().enumerate() {
-        let mut values = reference::run_all(graph, s)?;
-        for (name, t) in s {
-            values.insert(name.clone(), t.clone());
-        }
-        for (name, t) in values {
-            if let Some((lo, hi)) = t.as_f32().and_then(|v| value_range(v, rule)) {
-                let e = ranges
-                    .entry(name)
-                    .or_insert((f32::INFINITY, f32::NEG_INFINITY));
-                e.0 = e.0.min(lo);
-                e.1 = e.1.max(hi);
-            }
-        }
+        let values = reference::run_all(graph, s)?;
+        add_ranges(&mut ranges, values, s, rule);
         progress(k + 1);
     }
     Ok(ranges)
+}
+
+/// Widens `ranges` by one sample's computed `values` and its graph inputs `sample`, under
+/// `rule` (f32 values only).
+pub fn add_ranges(
+    ranges: &mut HashMap<String, (f32, f32)>,
+    mut values: HashMap<String, Tensor>,
+    sample: &[(String, Tensor)],
+    rule: RangeRule,
+) {
+    for (name, t) in sample {
+        values.insert(name.clone(), t.clone());
+    }
+    for (name, t) in values {
+        if let Some((lo, hi)) = t.as_f32().and_then(|v| value_range(v, rule)) {
+            let e = ranges
+                .entry(name)
+                .or_insert((f32::INFINITY, f32::NEG_INFINITY));
+            e.0 = e.0.min(lo);
+            e.1 = e.1.max(hi);
+        }
+    }
 }
 
 struct Ctx<'g> {

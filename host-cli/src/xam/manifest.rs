@@ -14,8 +14,8 @@
 
 use super::builder::{ModelSpec, QuantSpec, TensorSpec};
 use super::compile::{
-    calibrate_with, from_model_layout, lower_into, prepare, to_model_layout, CompileError,
-    Prepared, RangeRule,
+    add_ranges, from_model_layout, lower_into, prepare, to_model_layout, CompileError, Prepared,
+    RangeRule,
 };
 use crate::frames::RecordedFrame;
 use crate::int8::bev_pool::OwnedGeometry;
@@ -367,6 +367,39 @@ impl F32Pipeline {
         let [depth, context] = &outs[..] else {
             return Err("the camera segment must have two outputs (depth, context)".into());
         };
+        let (camera_bev, lidar_bev, stats) = self.sensors(depth, context, lidar)?;
+        let probs = self.run_bev(&self.bev, &camera_bev, &lidar_bev)?;
+        Ok(F32Frame {
+            images,
+            camera_bev,
+            lidar_bev,
+            probs,
+            stats,
+        })
+    }
+
+    /// The BEV segment `graph` (this pipeline's, or its prepared form) on the two BEV maps.
+    fn run_bev(
+        &self,
+        graph: &Graph,
+        camera_bev: &Tensor,
+        lidar_bev: &Tensor,
+    ) -> Result<Tensor, String> {
+        let outs =
+            reference::run(graph, &bev_inputs(camera_bev, lidar_bev)).map_err(|e| e.to_string())?;
+        outs.into_iter()
+            .next()
+            .ok_or_else(|| "the BEV segment has no output".to_string())
+    }
+
+    /// Between the segments: BEVFusion's LSS pooling of the camera outputs and the PointPillars
+    /// stage on the sweep bytes, as the BEV segment's inputs `(camera_bev, lidar_bev)`.
+    pub fn sensors(
+        &self,
+        depth: &Tensor,
+        context: &Tensor,
+        lidar: &[u8],
+    ) -> Result<(Tensor, Tensor, PillarStats), String> {
         let (ds, cs) = (&depth.shape, &context.shape);
         if ds.len() != 4 || cs.len() != 4 || ds[0] != cs[0] || ds[2..] != cs[2..] {
             return Err(format!("camera outputs {ds:?} and {cs:?} do not line up"));
@@ -399,26 +432,15 @@ impl F32Pipeline {
             .map_err(|e| e.to_string())?,
         );
         let lidar_bev = from_model_layout(&canvas, &[1, px, py, self.pfn.channels]);
-        let outs = reference::run(
-            &self.bev,
-            &[
-                ("camera_bev".to_string(), camera_bev.clone()),
-                ("lidar_bev".to_string(), lidar_bev.clone()),
-            ],
-        )
-        .map_err(|e| e.to_string())?;
-        let probs = outs
-            .into_iter()
-            .next()
-            .ok_or("the BEV segment has no output")?;
-        Ok(F32Frame {
-            images,
-            camera_bev,
-            lidar_bev,
-            probs,
-            stats,
-        })
+        Ok((camera_bev, lidar_bev, stats))
     }
+}
+
+fn bev_inputs(camera_bev: &Tensor, lidar_bev: &Tensor) -> Vec<(String, Tensor)> {
+    vec![
+        ("camera_bev".to_string(), camera_bev.clone()),
+        ("lidar_bev".to_string(), lidar_bev.clone()),
+    ]
 }
 
 /// Compiles the manifest's model, calibrated on `frames` (min/max over them); `progress` is
@@ -434,21 +456,48 @@ pub fn compile_manifest(
             "compile needs at least one calibration frame".into(),
         ));
     }
-    let mut cam_samples = Vec::new();
-    let mut bev_samples = Vec::new();
+    // One f32 pass per frame, on the prepared (folded) segments, whose every value is
+    // calibrated as it is computed: the camera segment, the view transform and pillars between
+    // the segments, then the BEV segment. Each segment is prepared on the first frame's shapes.
+    let mut cam: Option<Prepared> = None;
+    let mut bev: Option<Prepared> = None;
+    let mut cam_ranges = HashMap::new();
+    let mut bev_ranges = HashMap::new();
     for (k, f) in frames.iter().enumerate() {
-        let out = pipeline.run(pipeline.images(f, None, &[]), &f.lidar)?;
-        cam_samples.push(vec![("images".to_string(), out.images)]);
-        bev_samples.push(vec![
-            ("camera_bev".to_string(), out.camera_bev),
-            ("lidar_bev".to_string(), out.lidar_bev),
-        ]);
+        let cam_in = vec![("images".to_string(), pipeline.images(f, None, &[]))];
+        let cam_p = match cam {
+            Some(ref p) => p,
+            None => cam.insert(prepare(&pipeline.camera, &cam_in)?),
+        };
+        let values = reference::run_all(&cam_p.graph, &cam_in)?;
+        let out = |i: usize| {
+            cam_p
+                .graph
+                .outputs
+                .get(i)
+                .and_then(|o| values.get(&o.name))
+                .ok_or_else(|| {
+                    CompileError::Failed(
+                        "the camera segment must have two outputs (depth, context)".into(),
+                    )
+                })
+        };
+        let (camera_bev, lidar_bev, _) = pipeline.sensors(out(0)?, out(1)?, &f.lidar)?;
+        add_ranges(&mut cam_ranges, values, &cam_in, rule);
+        let bev_in = bev_inputs(&camera_bev, &lidar_bev);
+        let bev_p = match bev {
+            Some(ref p) => p,
+            None => bev.insert(prepare(&pipeline.bev, &bev_in)?),
+        };
+        let values = reference::run_all(&bev_p.graph, &bev_in)?;
+        add_ranges(&mut bev_ranges, values, &bev_in, rule);
         progress(k + 1);
     }
-    let cam: Prepared = prepare(&pipeline.camera, &cam_samples[0])?;
-    let bev: Prepared = prepare(&pipeline.bev, &bev_samples[0])?;
-    let cam_ranges = calibrate_with(&cam.graph, &cam_samples, rule, |_| {})?;
-    let bev_ranges = calibrate_with(&bev.graph, &bev_samples, rule, |_| {})?;
+    let (Some(cam), Some(bev)) = (cam, bev) else {
+        return Err(CompileError::Failed(
+            "compile needs at least one calibration frame".into(),
+        ));
+    };
     let range = |name: &str| bev_ranges.get(name).copied().unwrap_or((0.0, 0.0));
 
     // Camera encoder.
