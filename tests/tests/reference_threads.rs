@@ -23,6 +23,9 @@ fn inputs_of(case: &Path, graph: &xalign_cli::onnx::Graph) -> Vec<(String, Tenso
         .collect()
 }
 
+/// A case: its name, graph and inputs.
+type Run = (String, xalign_cli::onnx::Graph, Vec<(String, Tensor)>);
+
 fn bits(outs: &[Tensor]) -> Vec<Vec<u32>> {
     outs.iter()
         .map(|t| t.as_f32().unwrap().iter().map(|v| v.to_bits()).collect())
@@ -34,7 +37,7 @@ fn every_thread_count_gives_the_same_bytes() {
     let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("golden/onnx");
     let cases = onnx_test::collect_cases(&[root.join("cases"), root.join("deform")]).unwrap();
     assert!(cases.len() >= 10);
-    let mut runs: Vec<(String, xalign_cli::onnx::Graph, Vec<(String, Tensor)>)> = cases
+    let mut runs: Vec<Run> = cases
         .iter()
         .map(|c| {
             let g = load::load_file(&c.join("model.onnx")).unwrap();
