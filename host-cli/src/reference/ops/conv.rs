@@ -737,7 +737,10 @@ mod tests {
             dil,
             pads,
         );
-        assert!(shape[2] * shape[3] * 64 * 9 > IM2COL_VALUES, "several tiles");
+        assert!(
+            shape[2] * shape[3] * 64 * 9 > IM2COL_VALUES,
+            "several tiles"
+        );
         assert_eq!(got.shape, shape);
         assert!(error_to_peak(&got, &want) < 1e-6);
     }
@@ -748,9 +751,16 @@ mod tests {
         let x = Tensor::f32(xs.to_vec(), values(63 * 11, 4));
         let w = Tensor::f32(ws.to_vec(), values(35, 5));
         let b = Tensor::f32(vec![5], values(5, 6));
-        for (stride, pads) in [([1, 1], [0, 0, 0, 0]), ([2, 3], [0, 0, 0, 0]), ([1, 1], [1, 0, 0, 2])] {
+        for (stride, pads) in [
+            ([1, 1], [0, 0, 0, 0]),
+            ([2, 3], [0, 0, 0, 0]),
+            ([1, 1], [1, 0, 0, 2]),
+        ] {
             let attrs = vec![
-                ("strides", Attr::Ints(stride.iter().map(|&s| s as i64).collect())),
+                (
+                    "strides",
+                    Attr::Ints(stride.iter().map(|&s| s as i64).collect()),
+                ),
                 ("pads", Attr::Ints(pads.iter().map(|&p| p as i64).collect())),
             ];
             let got = run("Conv", attrs, &[&x, &w, &b]);
@@ -790,7 +800,11 @@ mod tests {
         let m = mg * groups;
         let oh = s[0] * (h - 1) + op[0] + 3 - pads[0] - pads[2];
         let ow = s[1] * (wd - 1) + op[1] + 3 - pads[1] - pads[3];
-        let (xv, wv, bv) = (x.as_f32().unwrap(), w.as_f32().unwrap(), b.as_f32().unwrap());
+        let (xv, wv, bv) = (
+            x.as_f32().unwrap(),
+            w.as_f32().unwrap(),
+            b.as_f32().unwrap(),
+        );
         let mut want = vec![0.0f64; m * oh * ow];
         for oc in 0..m {
             want[oc * oh * ow..][..oh * ow].fill(bv[oc] as f64);
@@ -809,10 +823,9 @@ mod tests {
                                 if oy < 0 || ox < 0 || oy >= oh as i64 || ox >= ow as i64 {
                                     continue;
                                 }
-                                want[(oc * oh + oy as usize) * ow + ox as usize] += xv
-                                    [(ic * h + iy) * wd + ix]
-                                    as f64
-                                    * wv[((ic * mg + ocl) * 3 + ky) * 3 + kx] as f64;
+                                want[(oc * oh + oy as usize) * ow + ox as usize] +=
+                                    xv[(ic * h + iy) * wd + ix] as f64
+                                        * wv[((ic * mg + ocl) * 3 + ky) * 3 + kx] as f64;
                             }
                         }
                     }
@@ -833,7 +846,10 @@ mod tests {
         let osz = h * wd;
         let off: Vec<f32> = values(og * 18 * osz, 13).iter().map(|v| v * 3.0).collect();
         let off = Tensor::f32(vec![1, og * 18, h, wd], off);
-        let mask: Vec<f32> = values(og * 9 * osz, 14).iter().map(|v| 0.5 + 0.5 * v).collect();
+        let mask: Vec<f32> = values(og * 9 * osz, 14)
+            .iter()
+            .map(|v| 0.5 + 0.5 * v)
+            .collect();
         let mask = Tensor::f32(vec![1, og * 9, h, wd], mask);
         let attrs = vec![
             ("group", Attr::Int(groups as i64)),
