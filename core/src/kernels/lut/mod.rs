@@ -60,13 +60,36 @@ pub struct LutPlan {
 impl LutPlan {
     /// Builds the table for `f` between the given quantizations.
     pub fn new(f: LutFunction, input: QuantParams, output: QuantParams) -> Result<Self> {
+        let x = Self::inputs(input)?;
+        let mut y = [0f64; 256];
+        for (y, &x) in y.iter_mut().zip(&x) {
+            *y = f.apply(x);
+        }
+        Self::from_reals(&y, output)
+    }
+
+    /// The real value each table entry stands for: entry `i` is the int8 `q = i as i8`, the real
+    /// `s_in · (q − zp_in)` in f64.
+    pub fn inputs(input: QuantParams) -> Result<[f64; 256]> {
         let input = QuantParams::new(input.scale, input.zero_point)?;
+        let mut x = [0f64; 256];
+        for (i, e) in x.iter_mut().enumerate() {
+            let q = i as u8 as i8 as i32;
+            *e = input.scale as f64 * (q - input.zero_point) as f64;
+        }
+        Ok(x)
+    }
+
+    /// The table whose entry `i` quantizes the real `y[i]` (the function's value at
+    /// `inputs(..)[i]`, computed anywhere: a [`LutFunction`], or the host's f32 reference engine
+    /// on a chain of elementwise ops). The rule is the one of the module doc: round half away
+    /// from zero, then clamp to int8. A NaN becomes the real 0 (the output zero point), and ±∞
+    /// saturates.
+    pub fn from_reals(y: &[f64; 256], output: QuantParams) -> Result<Self> {
         let output = QuantParams::new(output.scale, output.zero_point)?;
         let mut table = [0i8; 256];
-        for (i, e) in table.iter_mut().enumerate() {
-            let q = i as u8 as i8 as i32;
-            let y =
-                f.apply(input.scale as f64 * (q - input.zero_point) as f64) / output.scale as f64;
+        for (e, &y) in table.iter_mut().zip(y) {
+            let y = y / output.scale as f64;
             let y = if y.is_nan() { 0.0 } else { y.clamp(-1e6, 1e6) };
             *e = (round_half_away(y) as i32 + output.zero_point).clamp(-128, 127) as i8;
         }
