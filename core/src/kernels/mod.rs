@@ -20,6 +20,7 @@ pub mod lut;
 pub mod pillars;
 pub mod pool;
 pub mod resize;
+pub mod slice;
 pub mod softmax;
 pub mod transpose_conv;
 pub mod voxel_pool;
