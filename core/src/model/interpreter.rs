@@ -18,7 +18,7 @@ use super::Model;
 use crate::kernels::concat::MAX_INPUTS;
 use crate::kernels::{
     attention, concat, conv, elementwise, fully_connected, grid_sample, layer_norm, lut, pillars,
-    pool, resize, softmax, transpose_conv, voxel_pool,
+    pool, resize, slice, softmax, transpose_conv, voxel_pool,
 };
 
 /// Most attention nodes whose exponential tables an interpreter keeps (the rest fill one in
@@ -281,6 +281,7 @@ impl<'m, 'a> Interpreter<'m, 'a> {
             Kind::TransposeConv(p) => transpose_conv::eval(p, ins[0], out, scratch),
             Kind::LayerNorm(p) => layer_norm::eval(p, ins[0], out),
             Kind::GridSample(p) => grid_sample::eval(p, ins[0], out),
+            Kind::Slice(p) => slice::eval(p, ins[0], out),
             Kind::Attention(p) => {
                 let kept = self.tables.get_mut(..self.table_count).unwrap_or(&mut []);
                 let slot = kept.iter_mut().find(|t| t.node as usize == n);

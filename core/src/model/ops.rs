@@ -19,6 +19,7 @@ use crate::kernels::lut::LutPlan;
 use crate::kernels::pillars::{PaddedPoints, PillarAxis, PillarNet, PillarParams, PillarPlan};
 use crate::kernels::pool::{PoolKind, PoolParams, PoolPlan};
 use crate::kernels::resize::{ResizeMethod, ResizePlan};
+use crate::kernels::slice::SlicePlan;
 use crate::kernels::softmax::SoftmaxPlan;
 use crate::kernels::transpose_conv::{TransposeConvParams, TransposeConvPlan};
 use crate::kernels::voxel_pool::geometry::{GeometryTable, Interval, TableShape};
@@ -74,6 +75,9 @@ pub enum Op {
     /// shift (i32 [1])] → y [.., E]`: multi-head scaled dot-product attention (u16 softmax
     /// probabilities, O(tokens) scratch); 2 words: heads, β (the score scale) as f32 bits.
     Attention = 16,
+    /// `[x] → y`: the box of `x` starting at `begin` with `y`'s dims (step 1), same quantization
+    /// as `x` (Slice, Split, chunk); 4 words: begin n, h, w, c of the NHWC view. Version 1.2.
+    Slice = 17,
 }
 
 impl Op {
@@ -96,6 +100,7 @@ impl Op {
             14 => Op::VoxelPool,
             15 => Op::Pillars,
             16 => Op::Attention,
+            17 => Op::Slice,
             _ => return None,
         })
     }
@@ -111,6 +116,7 @@ impl Op {
             Op::Lut | Op::GridSample | Op::VoxelPool => 0,
             Op::TransposeConv2d | Op::Pillars => 12,
             Op::LayerNorm | Op::Attention => 2,
+            Op::Slice => 4,
         }
     }
 
@@ -122,7 +128,7 @@ impl Op {
             Op::LayerNorm => (3, 3),
             Op::VoxelPool => (4, 4),
             Op::Add | Op::Mul | Op::Lut | Op::GridSample => (2, 2),
-            Op::MaxPool | Op::AveragePool | Op::Resize | Op::Softmax => (1, 1),
+            Op::MaxPool | Op::AveragePool | Op::Resize | Op::Softmax | Op::Slice => (1, 1),
             Op::Concat => (1, MAX_INPUTS),
         }
     }
@@ -146,6 +152,7 @@ impl Op {
             Op::VoxelPool => "voxel_pool",
             Op::Pillars => "pillars",
             Op::Attention => "attention",
+            Op::Slice => "slice",
         }
     }
 
@@ -189,6 +196,7 @@ pub(crate) enum Kind<'m> {
     VoxelPool(VoxelPoolPlan, GeometryTable<'m>),
     Pillars(PillarPlan<'m>),
     Attention(AttentionPlan<'m>),
+    Slice(SlicePlan),
 }
 
 impl Bound<'_> {
@@ -455,6 +463,17 @@ pub(crate) fn bind<'m>(
             let plan =
                 ResizePlan::new(xs, os.h, os.w, method, flag(1)?, flag(2)?).map_err(kernel)?;
             Kind::Resize(plan)
+        }
+        Op::Slice => {
+            let x = typed_input(0, DType::I8)?;
+            // A copy: the output must read the same real values.
+            if activation(&x) != Some((so, zo)) {
+                return Err(fault(Fault::Quant));
+            }
+            let u = |k| uword(p, k, fault(Fault::Params));
+            let plan = SlicePlan::new(x.shape4(), [u(0)?, u(1)?, u(2)?, u(3)?], out.shape4())
+                .map_err(kernel)?;
+            Kind::Slice(plan)
         }
         Op::Concat => {
             let axis = match word(p, 0) {

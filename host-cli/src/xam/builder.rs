@@ -77,6 +77,14 @@ pub struct ModelSpec {
 }
 
 impl ModelSpec {
+    /// The lowest minor version that holds this model: 1.2 for the slice op, 1.1 otherwise (so
+    /// a 1.1 reader still reads every model that does not need 1.2). Never above the reader's
+    /// own [`VERSION_MINOR`].
+    pub fn minor_version(&self) -> u16 {
+        let needs_1_2 = self.nodes.iter().any(|n| n.op == Op::Slice);
+        if needs_1_2 { 2 } else { 1 }.min(VERSION_MINOR)
+    }
+
     /// Adds a tensor, returns its id.
     pub fn add(&mut self, t: TensorSpec) -> usize {
         self.tensors.push(t);
@@ -238,7 +246,7 @@ impl ModelSpec {
         }
         file[0..4].copy_from_slice(&MAGIC);
         file[4..6].copy_from_slice(&VERSION_MAJOR.to_le_bytes());
-        file[6..8].copy_from_slice(&VERSION_MINOR.to_le_bytes());
+        file[6..8].copy_from_slice(&self.minor_version().to_le_bytes());
         let len = file.len() as u32;
         file[8..12].copy_from_slice(&len.to_le_bytes());
         file[16..20].copy_from_slice(&(p.arena_bytes as u32).to_le_bytes());

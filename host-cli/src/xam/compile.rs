@@ -20,6 +20,9 @@
 //! however the exporter splits them, onto the core's attention op with Q, K, V as separate
 //! int8 projections ([`super::views`]).
 
+mod pointwise;
+mod slice;
+
 use super::builder::{ModelSpec, NodeSpec, QuantSpec, TensorSpec};
 use crate::int8::{int8_params, quantize_bias, quantize_weights};
 use crate::onnx::{passes, Error, Graph, Node};
@@ -29,7 +32,6 @@ use std::collections::HashMap;
 use xalign_core::fixed::quantize_multiplier;
 use xalign_core::kernels::conv::{Conv2dParams, Conv2dPlan};
 use xalign_core::kernels::fully_connected::MatMulPlan;
-use xalign_core::kernels::lut::{LutFunction, LutPlan};
 use xalign_core::model::{DType, Op};
 use xalign_core::tensor::{QuantParams, Requant};
 use xalign_core::{Padding, Shape4};
@@ -608,6 +610,9 @@ fn no_auto_pad(node: &Node) -> Result<(), Error> {
 }
 
 fn lower(cx: &mut Ctx<'_>, i: usize, node: &Node, skip: &mut [bool]) -> Result<(), Error> {
+    if pointwise::lower(cx, i, skip)? {
+        return Ok(());
+    }
     let out = node.outputs[0].clone();
     match node.op.as_str() {
         "Identity" => {
@@ -615,6 +620,8 @@ fn lower(cx: &mut Ctx<'_>, i: usize, node: &Node, skip: &mut [bool]) -> Result<(
             cx.ids.insert(out, id);
         }
         "Conv" | "Gemm" | "MatMul" | "ConvTranspose" => lower_linear(cx, i, node, skip)?,
+        "Slice" => slice::lower_slice(cx, node)?,
+        "Split" => slice::lower_split(cx, node)?,
         "GridSample" => {
             node.check_attrs(&["align_corners", "mode", "padding_mode"])?;
             if node.string("padding_mode", "zeros")? != "zeros" {
@@ -728,55 +735,10 @@ fn lower(cx: &mut Ctx<'_>, i: usize, node: &Node, skip: &mut [bool]) -> Result<(
             });
         }
         "Relu" | "Clip" | "Sigmoid" | "Tanh" => {
-            let x = cx.input(node, 0)?;
-            let f = match node.op.as_str() {
-                "Relu" => LutFunction::Clamp(0.0, f32::INFINITY),
-                "Sigmoid" => LutFunction::Sigmoid,
-                "Tanh" => LutFunction::Tanh,
-                _ => {
-                    let lo = node
-                        .inputs
-                        .get(1)
-                        .and_then(|n| cx.const_scalar(n))
-                        .unwrap_or(f32::NEG_INFINITY);
-                    let hi = node
-                        .inputs
-                        .get(2)
-                        .and_then(|n| cx.const_scalar(n))
-                        .unwrap_or(f32::INFINITY);
-                    LutFunction::Clamp(lo, hi)
-                }
-            };
-            let qx = cx.tensor_quant(x);
-            let qo = cx.quant(&out);
-            let plan = LutPlan::new(
-                f,
-                QuantParams {
-                    scale: qx.0,
-                    zero_point: qx.1,
-                },
-                QuantParams {
-                    scale: qo.0,
-                    zero_point: qo.1,
-                },
-            )
-            .map_err(|e| err(node, e.to_string()))?;
-            let table = cx.constant(
-                &format!("{out}/table"),
-                DType::I8,
-                vec![256],
-                plan.table.iter().map(|&v| v as u8).collect(),
-                QuantSpec::None,
-            );
-            let y = cx.arena(&out, qo).map_err(|e| err(node, e))?;
-            cx.spec.nodes.push(NodeSpec {
-                second_output: None,
-                op: Op::Lut,
-                inputs: vec![x, table],
-                output: y,
-                params: vec![],
-                scratch: 0,
-            });
+            return Err(unsupported(
+                node,
+                "an activation function needs one int8 input and constant bounds",
+            ))
         }
         "Add" | "Mul" => {
             let a = cx.input(node, 0)?;

@@ -6,8 +6,18 @@ small_bev   conv 3x3 + ReLU, strided conv + ReLU6 (Clip), 1x1 conv, residual add
 small_head  conv + ReLU, global average pool, flatten, linear, softmax.
 small_tokens  linear + ReLU, LayerNorm, linear, softmax over tokens' features.
 small_depth   two outputs: depth softmax over a map's channels; conv + ReLU, stride-2 ConvTranspose.
+small_stem    a camera stem as timm/torchvision write one: (x − 0.45) / 0.226, stride-2 conv + GELU
+              (erf), conv + GELU (tanh), conv + SiLU, conv + hard-swish, a scaled residual
+              (0.5 · y + y), each activation a chain of elementwise ops in the export.
+small_split   channel split (Split), torch.chunk, x[:, 2:7] and a cut along H (Slice), each branch
+              its own conv, concatenated: SDTA's and the pose-DCN head's channel plumbing.
+small_split_legacy  the same through torch.onnx.export(dynamo=False).
+small_stem_legacy  the same module through torch.onnx.export(dynamo=False), opset 17 (GELU as
+              Div/Erf/Add/Mul/Mul, hard-swish as HardSwish).
 
-Usage: python tests/golden/xam/generate.py   (torch, onnx, numpy; CPU, seconds)."""
+Usage: python tests/golden/xam/generate.py [NAME ...]   (torch, onnx, numpy; CPU, seconds; no
+names: every case)."""
+import sys
 import os
 import shutil
 
@@ -79,6 +89,45 @@ class SmallDepth(nn.Module):
         return torch.softmax(self.d(x), 1), self.up(F.relu(self.c(x)))
 
 
+class SmallStem(nn.Module):
+    """A camera stem whose activations the exporters write as elementwise chains."""
+
+    def __init__(self):
+        super().__init__()
+        self.a = nn.Conv2d(3, 16, 3, stride=2, padding=1)
+        self.b = nn.Conv2d(16, 16, 3, padding=1)
+        self.c = nn.Conv2d(16, 24, 1)
+        self.d = nn.Conv2d(24, 8, 3, padding=1)
+
+    def forward(self, x):
+        x = (x - 0.45) / 0.226
+        a = F.gelu(self.a(x))
+        b = F.gelu(self.b(a), approximate="tanh")
+        c = F.silu(self.c(b))
+        d = F.hardswish(self.d(c))
+        return 0.5 * d + d
+
+
+class SmallSplit(nn.Module):
+    """Channel split, chunk and slices, each part through its own layer, then concatenated."""
+
+    def __init__(self):
+        super().__init__()
+        self.stem = nn.Conv2d(4, 15, 3, padding=1)
+        self.a = nn.Conv2d(6, 8, 3, padding=1, groups=2)
+        self.b = nn.Conv2d(9, 8, 1)
+        self.c = nn.Conv2d(5, 8, 1)
+
+    def forward(self, x):
+        x = F.relu(self.stem(x))
+        p, q = torch.split(x, [6, 9], dim=1)
+        r, s = torch.chunk(q, 2, dim=1)
+        t = x[:, 2:7]
+        u = F.relu(self.a(p)) + torch.cat([r[:, 1:], s], 1)
+        top = x[:, :, : x.shape[2] // 2]
+        return torch.cat([u, self.b(q), self.c(t)], 1), torch.sigmoid(top)
+
+
 def smooth(rng, shape):
     if len(shape) != 4:
         return torch.tensor(rng.normal(0, 1, shape), dtype=torch.float32)
@@ -86,7 +135,7 @@ def smooth(rng, shape):
     return F.avg_pool2d(x, 3, stride=1, padding=1) * 2.0
 
 
-def export(name, model, shape, sets=6):
+def export(name, model, shape, sets=6, dynamo=True):
     path = os.path.join(OUT, name)
     shutil.rmtree(path, ignore_errors=True)
     os.makedirs(path)
@@ -96,8 +145,12 @@ def export(name, model, shape, sets=6):
     x0 = smooth(rng, shape)
     outs = model(x0)
     names = ["y"] if isinstance(outs, torch.Tensor) else [f"y{k}" for k in range(len(outs))]
-    torch.onnx.export(model, (x0,), os.path.join(path, "model.onnx"), dynamo=True, opset_version=19,
-                      input_names=["x"], output_names=names, external_data=False)
+    if dynamo:
+        torch.onnx.export(model, (x0,), os.path.join(path, "model.onnx"), dynamo=True, opset_version=19,
+                          input_names=["x"], output_names=names, external_data=False)
+    else:
+        torch.onnx.export(model, (x0,), os.path.join(path, "model.onnx"), dynamo=False, opset_version=17,
+                          input_names=["x"], output_names=names)
     for k in range(sets):
         d = os.path.join(path, f"test_data_set_{k}")
         os.makedirs(d)
@@ -110,16 +163,24 @@ def export(name, model, shape, sets=6):
             open(os.path.join(d, f"output_{j}.pb"), "wb").write(numpy_helper.from_array(y.numpy(), n).SerializeToString())
 
 
-def main():
-    torch.manual_seed(1)
-    export("small_bev", SmallBev(), (1, 8, 16, 16))
-    torch.manual_seed(2)
-    export("small_head", SmallHead(), (1, 4, 8, 8))
-    torch.manual_seed(4)
-    export("small_tokens", SmallTokens(), (1, 16, 24))
-    torch.manual_seed(5)
-    export("small_depth", SmallDepth(), (1, 8, 8, 8))
+CASES = {
+    "small_bev": (1, SmallBev, (1, 8, 16, 16), True),
+    "small_head": (2, SmallHead, (1, 4, 8, 8), True),
+    "small_tokens": (4, SmallTokens, (1, 16, 24), True),
+    "small_depth": (5, SmallDepth, (1, 8, 8, 8), True),
+    "small_split": (7, SmallSplit, (1, 4, 12, 10), True),
+    "small_split_legacy": (7, SmallSplit, (1, 4, 12, 10), False),
+    "small_stem": (6, SmallStem, (1, 3, 32, 48), True),
+    "small_stem_legacy": (6, SmallStem, (1, 3, 32, 48), False),
+}
+
+
+def main(names):
+    for name in names or CASES:
+        seed, module, shape, dynamo = CASES[name]
+        torch.manual_seed(seed)
+        export(name, module(), shape, dynamo=dynamo)
 
 
 if __name__ == "__main__":
-    main()
+    main(sys.argv[1:])

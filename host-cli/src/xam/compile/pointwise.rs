@@ -79,10 +79,7 @@ fn closed_form(cx: &Ctx<'_>, node: &Node) -> Option<LutFunction> {
                 Some(n) if n.is_empty() => Some(none),
                 Some(n) => cx.const_scalar(n),
             };
-            LutFunction::Clamp(
-                bound(1, f32::NEG_INFINITY)?,
-                bound(2, f32::INFINITY)?,
-            )
+            LutFunction::Clamp(bound(1, f32::NEG_INFINITY)?, bound(2, f32::INFINITY)?)
         }
         _ => return None,
     })
@@ -114,7 +111,11 @@ fn is_constant(cx: &Ctx<'_>, name: &str) -> bool {
 
 /// The activation inputs of `node` if it can join a region: a pointwise op, one output of the
 /// root's shape and f32 type, every non-activation input a one-element constant.
-fn activation_inputs<'n>(cx: &Ctx<'_>, node: &'n Node, root_shape: &[usize]) -> Option<Vec<&'n str>> {
+fn activation_inputs<'n>(
+    cx: &Ctx<'_>,
+    node: &'n Node,
+    root_shape: &[usize],
+) -> Option<Vec<&'n str>> {
     if !POINTWISE.contains(&node.op.as_str()) || node.outputs.len() != 1 {
         return None;
     }
@@ -140,7 +141,10 @@ fn activation_inputs<'n>(cx: &Ctx<'_>, node: &'n Node, root_shape: &[usize]) -> 
 /// root or values of the region.
 fn region(cx: &Ctx<'_>, i: usize, skip: &[bool]) -> Option<Region> {
     let start = &cx.graph.nodes[i];
-    let first = start.inputs.iter().find(|n| !n.is_empty() && !is_constant(cx, n))?;
+    let first = start
+        .inputs
+        .iter()
+        .find(|n| !n.is_empty() && !is_constant(cx, n))?;
     let root_shape = cx.shape(first)?.to_vec();
     if cx.shapes.get(first.as_str())?.dtype != HostType::F32 {
         return None;
@@ -189,8 +193,11 @@ fn region(cx: &Ctx<'_>, i: usize, skip: &[bool]) -> Option<Region> {
 /// they are.
 fn widened(t: &Tensor) -> Tensor {
     if t.dtype().is_float() {
-        Tensor::new(t.shape.clone(), Data::from_f64(HostType::F64, &t.data.to_f64()))
-            .unwrap_or_else(|| t.clone())
+        Tensor::new(
+            t.shape.clone(),
+            Data::from_f64(HostType::F64, &t.data.to_f64()),
+        )
+        .unwrap_or_else(|| t.clone())
     } else {
         t.clone()
     }
@@ -258,7 +265,13 @@ pub(super) fn lower(cx: &mut Ctx<'_>, i: usize, skip: &mut [bool]) -> Result<boo
         return Ok(false);
     };
     let node = &cx.graph.nodes[i];
-    let x = cx.input(node, node.inputs.iter().position(|n| *n == region.root).unwrap_or(0))?;
+    let x = cx.input(
+        node,
+        node.inputs
+            .iter()
+            .position(|n| *n == region.root)
+            .unwrap_or(0),
+    )?;
     let qx = cx.tensor_quant(x);
     let qx = QuantParams {
         scale: qx.0,
@@ -270,7 +283,11 @@ pub(super) fn lower(cx: &mut Ctx<'_>, i: usize, skip: &mut [bool]) -> Result<boo
     };
     let reals = match lone {
         Some(_) => HashMap::new(),
-        None => evaluate(cx, &region, &LutPlan::inputs(qx).map_err(|e| err(node, e.to_string()))?)?,
+        None => evaluate(
+            cx,
+            &region,
+            &LutPlan::inputs(qx).map_err(|e| err(node, e.to_string()))?,
+        )?,
     };
     for escape in &region.escapes {
         let qo = cx.quant(escape);
