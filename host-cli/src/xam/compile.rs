@@ -8,10 +8,12 @@
 //! covering the calibrated `[min, max]` widened to include 0 (`int8::int8_params`); pools and
 //! resizes keep their input's quantization (TFLite's rule); softmax writes 1/256, −128.
 //!
-//! Supported ONNX ops (anything else is an error naming the node): Conv, Gemm / MatMul with a
-//! constant right-hand side, ConvTranspose (group 1), LayerNormalization (last axis), GridSample
-//! (a constant grid, zero padding), Relu, Clip,
-//! Sigmoid, Tanh, Add, Mul, MaxPool, AveragePool,
+//! Supported ONNX ops (anything else is an error naming the node; the table is in docs/onnx.md,
+//! "int8"): Conv, Gemm / MatMul with a constant right-hand side, ConvTranspose (group 1),
+//! LayerNormalization (last axis), GridSample (a constant grid, zero padding), any pointwise
+//! chain of one activation (GELU, SiLU, hard-swish, Sub/Div/Mul/Add with scalar constants…: one
+//! table each, `compile/pointwise.rs`), Slice and Split (`compile/slice.rs`), Add, Mul, MaxPool,
+//! AveragePool,
 //! GlobalAveragePool, ReduceMean over H and W, Resize, Concat, Softmax (last axis), Flatten / Reshape
 //! of an N×C×1×1 map to N×C, Identity; chains of Reshape / Transpose / Squeeze / Unsqueeze /
 //! Flatten / Gather that are views of the NHWC layout (e.g. a patch grid read as tokens: no
@@ -1435,6 +1437,15 @@ fn lower_linear_part(
 /// Runs compiled `bytes` on f32 inputs in the ONNX layout (NCHW for 4-D), returning f32 outputs
 /// in the ONNX layout: quantize, invoke the core interpreter, dequantize.
 pub fn run_f32(bytes: &[u8], inputs: &[Tensor]) -> Result<Vec<Tensor>, String> {
+    run_f32_timed(bytes, inputs).map(|(outs, _)| outs)
+}
+
+/// [`run_f32`], with the wall time of the interpreter's `invoke` alone (no quantization, layout
+/// or parsing).
+pub fn run_f32_timed(
+    bytes: &[u8],
+    inputs: &[Tensor],
+) -> Result<(Vec<Tensor>, std::time::Duration), String> {
     use super::builder::AlignedBytes;
     use xalign_core::model::{Interpreter, Model};
     let model_bytes = AlignedBytes::new(bytes);
@@ -1458,7 +1469,9 @@ pub fn run_f32(bytes: &[u8], inputs: &[Tensor]) -> Result<Vec<Tensor>, String> {
             *d = ((x / s).round() as i32 + z).clamp(-128, 127) as i8 as u8;
         }
     }
+    let t0 = std::time::Instant::now();
     it.invoke().map_err(|e| e.to_string())?;
+    let elapsed = t0.elapsed();
     let mut outs = Vec::new();
     for o in 0..model.header().output_count {
         let info = it.output_info(o).map_err(|e| e.to_string())?;
@@ -1468,7 +1481,7 @@ pub fn run_f32(bytes: &[u8], inputs: &[Tensor]) -> Result<Vec<Tensor>, String> {
         let dims = info.dims[..info.rank].to_vec();
         outs.push(from_model_layout(&v, &dims));
     }
-    Ok(outs)
+    Ok((outs, elapsed))
 }
 
 /// NCHW → NHWC for rank 4; other ranks unchanged.

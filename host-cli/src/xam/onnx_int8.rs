@@ -2,11 +2,12 @@
 //! own test inputs), compiled to `.xam`, run in the core interpreter and compared with the
 //! case's expected outputs: SQNR in dB and max error in output LSB next to PASS / FAIL
 //! (PASS: SQNR ≥ the threshold on every output of every data set), UNSUPPORTED when the graph
-//! has an op without an int8 kernel. `--save DIR` writes the dequantized outputs as f32
+//! has an op without an int8 kernel, and the median time of the interpreter's `invoke` over the
+//! data sets (one thread, the build's kernels). `--save DIR` writes the dequantized outputs as f32
 //! TensorProto files in the ONNX layout, as in f32 mode.
 
 use super::check::output_sqnr;
-use super::compile::{compile, run_f32, CompileError};
+use super::compile::{compile, run_f32_timed, CompileError};
 use super::samples::load_samples;
 use crate::onnx::load;
 use crate::tensor::Tensor;
@@ -35,6 +36,8 @@ pub struct Int8Result {
     pub sqnr_db: f64,
     /// Largest error in output LSB.
     pub max_lsb: f64,
+    /// Median wall time of one `invoke` over the data sets, in ms (NaN if none ran).
+    pub invoke_ms: f64,
 }
 
 fn sets(dir: &Path) -> Vec<PathBuf> {
@@ -56,6 +59,7 @@ pub fn run_case(dir: &Path, save: Option<&Path>, min_sqnr: f64) -> Int8Result {
         status: Int8Status::Pass,
         sqnr_db: f64::INFINITY,
         max_lsb: 0.0,
+        invoke_ms: f64::NAN,
     };
     if let Err(e) = run_inner(dir, save, &name, min_sqnr, &mut r) {
         r.status = match e {
@@ -77,9 +81,13 @@ fn run_inner(
     let set_dirs = sets(dir);
     let samples = load_samples(&graph, &set_dirs)?;
     let compiled = compile(&graph, &samples)?;
+    let mut times = Vec::new();
     for (si, (set, sample)) in set_dirs.iter().zip(&samples).enumerate() {
         let inputs: Vec<Tensor> = sample.iter().map(|(_, t)| t.clone()).collect();
-        let outs = run_f32(&compiled.bytes, &inputs)?;
+        let (outs, took) = run_f32_timed(&compiled.bytes, &inputs)?;
+        times.push(took.as_secs_f64() * 1e3);
+        times.sort_by(f64::total_cmp);
+        r.invoke_ms = times[times.len() / 2];
         if let Some(root) = save {
             let d = root.join(name).join(format!("test_data_set_{si}"));
             std::fs::create_dir_all(&d).map_err(|e| format!("{}: {e}", d.display()))?;
@@ -136,7 +144,10 @@ pub fn run_all(
     let (mut p, mut f, mut u) = (0, 0, 0);
     for c in cases {
         let r = run_case(c, save, min_sqnr);
-        let figures = format!("SQNR {:6.1} dB  max err {:7.2} LSB", r.sqnr_db, r.max_lsb);
+        let figures = format!(
+            "SQNR {:6.1} dB  max err {:7.2} LSB  invoke {:8.3} ms",
+            r.sqnr_db, r.max_lsb, r.invoke_ms
+        );
         let _ = match &r.status {
             Int8Status::Pass => {
                 p += 1;
