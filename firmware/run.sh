@@ -39,5 +39,5 @@ run() { # name, expected-files..., -- qemu command...
 }
 run m7 "$cases"/small_{bev,head,tokens,depth,split,stem}/expected.txt -- \
   qemu-system-arm -M mps2-an500 -nographic -semihosting -kernel target/firmware/thumbv7em-none-eabihf/release/m7
-run a72 "$cases"/reference/expected.txt -- \
+run a72 "$cases"/{reference,small_split,small_stem}/expected.txt -- \
   qemu-system-aarch64 -M virt -cpu cortex-a72 -m 256M -nographic -semihosting -kernel target/firmware/aarch64-unknown-none/release/a72

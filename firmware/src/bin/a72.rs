@@ -1,6 +1,7 @@
 //! Application-core ECU image: Cortex-A72 on QEMU `virt` (aarch64-unknown-none, EL1, MMU off,
 //! strict alignment as the target requires). Runs the shipped whole reference model on one
-//! recorded frame; prints each output's checksum, the generic-timer ticks of `invoke` and the
+//! recorded frame and the small models that hold the slice op and table chains; prints each
+//! output's checksum, the generic-timer ticks of `invoke` and the
 //! stack it used; exits through semihosting.
 //!
 //! Run: `qemu-system-aarch64 -M virt -cpu cortex-a72 -m 256M -nographic -semihosting -kernel a72`
@@ -39,13 +40,14 @@ _start:
 );
 
 macro_rules! case {
-    ($file:literal) => {
-        include_bytes!(concat!(env!("XALIGN_FW_CASES"), "/reference/", $file))
+    ($name:literal, $file:literal) => {
+        include_bytes!(concat!(env!("XALIGN_FW_CASES"), "/", $name, "/", $file))
     };
 }
 
-static MODEL: &Aligned16<[u8]> = &Aligned16(*case!("model.xam"));
-static INPUT: &[u8] = case!("input.bin");
+static MODEL: &Aligned16<[u8]> = &Aligned16(*case!("reference", "model.xam"));
+static SMALL_SPLIT: &Aligned16<[u8]> = &Aligned16(*case!("small_split", "model.xam"));
+static SMALL_STEM: &Aligned16<[u8]> = &Aligned16(*case!("small_stem", "model.xam"));
 
 const ARENA_BYTES: usize = 16 << 20;
 #[repr(C, align(16))]
@@ -107,15 +109,20 @@ extern "C" fn main() -> ! {
     let bottom = core::ptr::addr_of!(__stack_bottom) as usize;
     // Leave 4 KiB under this frame for the calls that paint and measure.
     let words = (here - bottom - 4096) / 4 - 1024;
-    let mut elapsed = 0;
-    let mut used = 0;
-    let result = run_case(
-        "reference",
-        &MODEL.0,
-        INPUT,
-        arena,
-        &mut print,
-        &mut |invoke| {
+    let cases: [(&str, &[u8], &[u8]); 3] = [
+        ("reference", &MODEL.0, case!("reference", "input.bin")),
+        (
+            "small_split",
+            &SMALL_SPLIT.0,
+            case!("small_split", "input.bin"),
+        ),
+        ("small_stem", &SMALL_STEM.0, case!("small_stem", "input.bin")),
+    ];
+    let mut failed = false;
+    for (name, model, input) in cases {
+        let mut elapsed = 0;
+        let mut used = 0;
+        let result = run_case(name, model, input, arena, &mut print, &mut |invoke| {
             let start_sp = sp();
             // SAFETY: the window ends 4 KiB below this frame and starts above the stack's bottom.
             unsafe { paint_stack(start_sp - 4096, words) };
@@ -125,26 +132,25 @@ extern "C" fn main() -> ! {
             // SAFETY: the same window.
             used = unsafe { stack_used(start_sp - 4096, words) } + 4096;
             r
-        },
-    );
-    let mut line = Line::new();
-    match result {
-        Ok(_) => {
-            let f = frequency().max(1);
-            let _ = write!(
-                line,
-                "a72 invoke: {elapsed} ticks at {f} Hz ({} us QEMU virtual time); stack <= {used} bytes",
-                elapsed * 1_000_000 / f
-            );
-            print(&mut line);
-            exit(0)
+        });
+        let mut line = Line::new();
+        match result {
+            Ok(_) => {
+                let f = frequency().max(1);
+                let _ = write!(
+                    line,
+                    "a72 {name} invoke: {elapsed} ticks at {f} Hz ({} us QEMU virtual time); stack <= {used} bytes",
+                    elapsed * 1_000_000 / f
+                );
+            }
+            Err(e) => {
+                let _ = write!(line, "a72 {name} error: {e}");
+                failed = true;
+            }
         }
-        Err(e) => {
-            let _ = write!(line, "a72 error: {e}");
-            print(&mut line);
-            exit(1)
-        }
+        print(&mut line);
     }
+    exit(failed as u64)
 }
 
 #[panic_handler]
