@@ -31,13 +31,14 @@ use xalign_core::model::{Interpreter, Model, ModelError, Op};
 use xalign_core::tensor::{QuantParams, Requant};
 use xalign_core::{Padding, Shape4};
 
-const CASES: [&str; 6] = [
+const CASES: [&str; 7] = [
     "small_bev",
     "small_head",
     "small_tokens",
     "small_depth",
     "small_split",
     "small_stem",
+    "small_convnext",
 ];
 
 fn dir(case: &str) -> PathBuf {
@@ -88,6 +89,10 @@ fn int8_models_track_pytorch_on_held_out_inputs() {
         ("small_split_legacy", 35.0),
         ("small_stem", 29.0),
         ("small_stem_legacy", 29.0),
+        // Channels-last LayerNorm and Linear (timm's LayerNorm2d, a ConvNeXt block) and
+        // per-channel affine ops as depthwise 1×1 convs (both exporters).
+        ("small_convnext", 31.0),
+        ("small_convnext_legacy", 31.0),
     ] {
         let (c, g) = compiled(case);
         for k in [4, 5] {
@@ -536,8 +541,14 @@ fn survive(bytes: &[u8]) -> Result<(), TestCaseError> {
 
 #[test]
 fn mutated_models_never_panic() {
-    // Models that hold every op kind but FC-on-a-map between them (~12 000 mutants).
-    for case in ["small_bev", "small_depth", "small_tokens", "small_split"] {
+    // Models that hold every op kind between them (~13 500 mutants).
+    for case in [
+        "small_bev",
+        "small_depth",
+        "small_tokens",
+        "small_split",
+        "small_convnext",
+    ] {
         let (c, _) = compiled(case);
         let base = c.bytes.clone();
         let mut runner = TestRunner::new_with_rng(
@@ -988,4 +999,94 @@ fn elementwise_chains_become_the_tables_of_their_closed_forms() {
     let ops: Vec<Op> = c.spec.nodes.iter().map(|n| n.op).collect();
     assert_eq!(ops.iter().filter(|&&o| o == Op::Lut).count(), 5, "{ops:?}");
     assert_eq!(ops.len(), 9, "{ops:?}");
+}
+
+/// A graph `x [1, 4, 6, 6] → Transpose(0, 2, 3, 1) → OP → y`, for the layout checks.
+fn channels_last_graph(
+    op: &str,
+    attrs: Vec<(String, xalign_cli::onnx::Attr)>,
+) -> xalign_cli::onnx::Graph {
+    use xalign_cli::onnx::{Attr, Graph, Node, ValueInfo};
+    let node = |name: &str, op: &str, i: &str, o: &str, attrs: Vec<(String, Attr)>| Node {
+        name: name.into(),
+        op: op.into(),
+        domain: String::new(),
+        inputs: vec![i.into()],
+        outputs: vec![o.into()],
+        attrs,
+    };
+    let value = |n: &str| ValueInfo {
+        name: n.into(),
+        dtype: Some(xalign_cli::tensor::DType::F32),
+        shape: None,
+    };
+    Graph {
+        name: "channels_last".into(),
+        opset: 19,
+        inputs: vec![value("x")],
+        outputs: vec![value("y")],
+        initializers: Default::default(),
+        nodes: vec![
+            node(
+                "to_nhwc",
+                "Transpose",
+                "x",
+                "t",
+                vec![("perm".into(), Attr::Ints(vec![0, 2, 3, 1]))],
+            ),
+            node("reader", op, "t", "y", attrs),
+        ],
+    }
+}
+
+#[test]
+fn channels_last_values_are_read_only_by_ops_over_their_last_axis() {
+    use xalign_cli::onnx::Attr;
+    use xalign_cli::xam::compile::CompileError;
+    let x: Vec<f32> = (0..144)
+        .map(|k| ((k * 7 % 23) as f32 - 11.0) / 5.0)
+        .collect();
+    let sample = vec![("x".to_string(), Tensor::f32(vec![1, 4, 6, 6], x))];
+    // A max pool would take the permuted value's axes as NCHW (pooling over W and C): refused,
+    // naming the node.
+    let pool = channels_last_graph(
+        "MaxPool",
+        vec![("kernel_shape".into(), Attr::Ints(vec![2, 2]))],
+    );
+    match compile(&pool, std::slice::from_ref(&sample)) {
+        Err(CompileError::Unsupported(why)) => {
+            assert!(
+                why.contains("reader") && why.contains("channels-last"),
+                "{why}"
+            )
+        }
+        other => panic!(
+            "expected a refusal, got {:?}",
+            other.map(|c| c.spec.nodes.len())
+        ),
+    }
+    // A pointwise op keeps the layout: one table over the map's bytes, output dims NHWC.
+    let c = compile(
+        &channels_last_graph("Sigmoid", vec![]),
+        std::slice::from_ref(&sample),
+    )
+    .unwrap();
+    assert_eq!(c.spec.nodes.len(), 1);
+    assert_eq!(c.spec.nodes[0].op, Op::Lut);
+    assert_eq!(c.spec.tensors[c.spec.outputs[0]].dims, vec![1, 6, 6, 4]);
+    // And the int8 result is the sigmoid of the permuted input.
+    assert_eq!(c.output_channels_last, vec![true]);
+    let (got, _) = xalign_cli::xam::compile::run_f32_layouts(
+        &c.bytes,
+        &[sample[0].1.clone()],
+        &c.output_channels_last,
+    )
+    .unwrap();
+    assert_eq!(got[0].shape, vec![1, 6, 6, 4]);
+    let xs = sample[0].1.as_f32().unwrap();
+    for (k, &g) in got[0].as_f32().unwrap().iter().enumerate() {
+        let (h, w, ch) = (k / 24, k / 4 % 6, k % 4);
+        let want = 1.0 / (1.0 + (-xs[(ch * 6 + h) * 6 + w]).exp());
+        assert!((g - want).abs() < 0.02, "{k}: {g} vs {want}");
+    }
 }

@@ -92,7 +92,26 @@ pub fn check(
             let Some(w) = want.as_f32() else {
                 return;
             };
-            let w = to_model_layout(w, &want.shape);
+            // A channels-last ONNX value ([N, H, W, C], the model's own dims) is already in the
+            // model's layout; an NCHW one has model dims [N, H, W, C] ≠ its own. Where both
+            // readings fit the dims (C = H = W) the value is compared in the one it matches
+            // better: the other is a permutation of it, far off.
+            let dims = &info.dims[..info.rank];
+            let ws = &want.shape;
+            let own = ws.len() == 4 && dims == ws.as_slice();
+            let nchw = ws.len() == 4 && [ws[0], ws[2], ws[3], ws[1]] == dims;
+            let w = match (own, nchw) {
+                (true, false) => w.to_vec(),
+                (true, true) => {
+                    let t = to_model_layout(w, ws);
+                    if w.len() == v.len() && sqnr_db(w, &v) > sqnr_db(&t, &v) {
+                        w.to_vec()
+                    } else {
+                        t
+                    }
+                }
+                _ => to_model_layout(w, ws),
+            };
             if w.len() != v.len() {
                 failure = Some(format!(
                     "node {n}: {} values vs {} in f32",

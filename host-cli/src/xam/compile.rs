@@ -12,7 +12,8 @@
 //! "int8"): Conv, Gemm / MatMul with a constant right-hand side, ConvTranspose (group 1),
 //! LayerNormalization (last axis), GridSample (a constant grid, zero padding), any pointwise
 //! chain of one activation (GELU, SiLU, hard-swish, Sub/Div/Mul/Add with scalar constants…: one
-//! table each, `compile/pointwise.rs`), Slice and Split (`compile/slice.rs`), Add, Mul, MaxPool,
+//! table each, `compile/pointwise.rs`), per-channel constant Mul / Add / Sub / Div as depthwise
+//! 1×1 convs (`compile/affine.rs`), Slice and Split (`compile/slice.rs`), Add, Mul, MaxPool,
 //! AveragePool,
 //! GlobalAveragePool, ReduceMean over H and W, Resize, Concat, Softmax (last axis), Flatten / Reshape
 //! of an N×C×1×1 map to N×C, Identity; chains of Reshape / Transpose / Squeeze / Unsqueeze /
@@ -21,7 +22,12 @@
 //! `MatMul(Softmax(MatMul(Q·a, Kᵀ·b)), V)` with Q, K, V head blocks of constant projections
 //! however the exporter splits them, onto the core's attention op with Q, K, V as separate
 //! int8 projections ([`super::views`]).
+//!
+//! A map permuted channels-last (`[N, H, W, C]`, timm's `LayerNorm2d`, ConvNeXt blocks) keeps its
+//! NHWC tensor: ops over its last axis (LayerNormalization, MatMul, pointwise, per-channel
+//! constants) read its channels; any op that would take its axes as NCHW is refused.
 
+mod affine;
 mod pointwise;
 mod slice;
 
@@ -49,6 +55,9 @@ pub struct Compiled {
     pub plan: super::planner::Plan,
     /// Calibrated `[min, max]` per ONNX value.
     pub ranges: HashMap<String, (f32, f32)>,
+    /// Per graph output: its ONNX layout is the model's (a channels-last `[N, H, W, C]` value),
+    /// so reading it back must not transpose it ([`run_f32_layouts`]).
+    pub output_channels_last: Vec<bool>,
 }
 
 fn err(node: &Node, detail: impl Into<String>) -> Error {
@@ -164,6 +173,10 @@ struct Ctx<'g> {
     part_ids: HashMap<(usize, usize), usize>,
     /// Values whose tensor is a 4-D map while ONNX sees `[.., tokens, C]`.
     token_views: std::cell::RefCell<std::collections::HashSet<String>>,
+    /// Rank-4 ONNX values laid out `[N, H, W, C]` (a map permuted channels-last, as timm's
+    /// `LayerNorm2d` and ConvNeXt blocks do): their row-major order is the model's NHWC, so the
+    /// model tensor has their ONNX dims and ops over their last axis work on the channels.
+    channel_last: std::cell::RefCell<std::collections::HashSet<String>>,
 }
 
 impl Ctx<'_> {
@@ -180,6 +193,9 @@ impl Ctx<'_> {
     /// The model dims of an ONNX value: NCHW → NHWC for rank 4.
     fn dims(&self, name: &str) -> Option<Vec<usize>> {
         let s = self.shape(name)?;
+        if self.channel_last.borrow().contains(name) {
+            return Some(s.to_vec());
+        }
         if let (Some(like), true) = (&self.like, s.len() != 4 && !s.is_empty()) {
             let lead: usize = s[..s.len() - 1].iter().product();
             if lead == like.iter().product::<usize>() {
@@ -255,7 +271,30 @@ impl Ctx<'_> {
                     return Ok(id);
                 }
             } else if let (Some(&id), Some(vs), Some(ss)) = (self.ids.get(&o.source), vs, ss) {
-                if super::views::is_view(o, &vs, &ss) {
+                // The source's model order: NHWC of an NCHW map, or its own row-major order if
+                // it is channels-last already.
+                let source_last = self.channel_last.borrow().contains(&o.source);
+                let source_order = if source_last {
+                    (0..ss.iter().product()).collect()
+                } else {
+                    super::views::model_order(&ss)
+                };
+                // A map permuted channels-last: its row-major order is the source's NHWC and its
+                // dims are the model tensor's. Tried first: where both readings hold (a
+                // `[N, C, 1, 1]` map permuted to `[N, 1, 1, C]`) the ONNX value has its
+                // channels last.
+                let identity: Vec<usize> = (0..vs.iter().product()).collect();
+                if vs.len() == 4
+                    && !source_last
+                    && self.spec.tensors[id].dims == vs
+                    && vs[3] > 1
+                    && super::views::is_view_of(o, &identity, &source_order)
+                {
+                    self.channel_last.borrow_mut().insert(name.clone());
+                    self.ids.insert(name, id);
+                    return Ok(id);
+                }
+                if super::views::is_view_of(o, &super::views::model_order(&vs), &source_order) {
                     if self.spec.tensors[id].dims.len() == 4 && vs.len() != 4 {
                         self.token_views.borrow_mut().insert(name.clone());
                     }
@@ -274,6 +313,13 @@ impl Ctx<'_> {
                 "input '{name}' is not an int8 activation (constant operands are not supported)"
             ),
         ))
+    }
+
+    /// `to` is laid out as `from` (a fused op's output replacing its producer's).
+    fn inherit_channel_last(&self, from: &str, to: &str) {
+        if self.channel_last.borrow().contains(from) {
+            self.channel_last.borrow_mut().insert(to.to_string());
+        }
     }
 
     fn tensor_quant(&self, id: usize) -> (f32, i32) {
@@ -441,6 +487,7 @@ pub fn compile_with(
         spec,
         plan,
         ranges: lowered.ranges,
+        output_channels_last: lowered.output_channels_last,
     })
 }
 
@@ -474,6 +521,8 @@ pub struct Lowered {
     pub outputs: Vec<usize>,
     /// The ranges the lowering used.
     pub ranges: HashMap<String, (f32, f32)>,
+    /// Per graph output: channels-last in ONNX, the model's own layout.
+    pub output_channels_last: Vec<bool>,
 }
 
 /// Lowers a prepared graph into `spec` with calibrated `ranges`. A graph input named in `bound`
@@ -506,6 +555,7 @@ pub fn lower_into(
         like: None,
         part_ids: HashMap::new(),
         token_views: Default::default(),
+        channel_last: Default::default(),
     };
     for v in &g.inputs {
         if let Some(&id) = bound.get(&v.name) {
@@ -543,6 +593,7 @@ pub fn lower_into(
                 break;
             }
         }
+        channel_last_outputs(&mut cx, node)?;
         if let Some(m) = cx.attention.iter().position(|m| m.pv == i) {
             lower_attention(&mut cx, m, node)?;
             continue;
@@ -578,6 +629,11 @@ pub fn lower_into(
     Ok((
         cx.spec,
         Lowered {
+            output_channels_last: g
+                .outputs
+                .iter()
+                .map(|o| cx.channel_last.borrow().contains(&o.name))
+                .collect(),
             ids: cx.ids,
             outputs,
             ranges: cx.ranges,
@@ -612,7 +668,7 @@ fn no_auto_pad(node: &Node) -> Result<(), Error> {
 }
 
 fn lower(cx: &mut Ctx<'_>, i: usize, node: &Node, skip: &mut [bool]) -> Result<(), Error> {
-    if pointwise::lower(cx, i, skip)? {
+    if pointwise::lower(cx, i, skip)? || affine::lower(cx, i, node, skip)? {
         return Ok(());
     }
     let out = node.outputs[0].clone();
@@ -689,7 +745,8 @@ fn lower(cx: &mut Ctx<'_>, i: usize, node: &Node, skip: &mut [bool]) -> Result<(
             node.check_attrs(&["axis", "epsilon", "stash_type"])?;
             let rank = cx.shape(&node.inputs[0]).map_or(0, |s| s.len());
             let axis = node.int("axis", -1)?;
-            if rank == 4 || !(axis == -1 || axis == rank as i64 - 1) {
+            let channel_last = cx.channel_last.borrow().contains(&node.inputs[0]);
+            if (rank == 4 && !channel_last) || !(axis == -1 || axis == rank as i64 - 1) {
                 return Err(unsupported(
                     node,
                     "LayerNormalization only over the last axis of a token tensor",
@@ -977,6 +1034,48 @@ fn lower(cx: &mut Ctx<'_>, i: usize, node: &Node, skip: &mut [bool]) -> Result<(
     Ok(())
 }
 
+/// Ops that keep a channels-last `[N, H, W, C]` value channels-last and read it correctly:
+/// elementwise ops and those over the last axis.
+fn keeps_channel_last(op: &str) -> bool {
+    pointwise::POINTWISE.contains(&op) || matches!(op, "LayerNormalization" | "MatMul")
+}
+
+/// Marks `node`'s rank-4 outputs channels-last when it reads a channels-last value, and refuses
+/// an op that would read one as NCHW (a conv, pool, resize, concat or slice takes its axes as
+/// `[N, C, H, W]`), or that mixes one with an NCHW map.
+fn channel_last_outputs(cx: &mut Ctx<'_>, node: &Node) -> Result<(), Error> {
+    // Resolving the inputs records which are channels-last views; an input that does not
+    // resolve is the lowering's to report.
+    for k in 0..node.inputs.len() {
+        let _ = cx.input(node, k);
+    }
+    let last = cx.channel_last.borrow();
+    let (mut cl, mut nchw) = (false, false);
+    for n in node.inputs.iter().filter(|n| !n.is_empty()) {
+        if last.contains(n) {
+            cl = true;
+        } else if cx.ids.contains_key(n) && cx.shape(n).is_some_and(|s| s.len() == 4) {
+            nchw = true;
+        }
+    }
+    if !cl {
+        return Ok(());
+    }
+    if !keeps_channel_last(&node.op) || nchw {
+        return Err(unsupported(
+            node,
+            "reads a map permuted channels-last ([N, H, W, C]) with an op that takes NCHW axes",
+        ));
+    }
+    drop(last);
+    for o in &node.outputs {
+        if cx.shape(o).is_some_and(|s| s.len() == 4) {
+            cx.channel_last.borrow_mut().insert(o.clone());
+        }
+    }
+    Ok(())
+}
+
 /// Conv, Gemm and MatMul with constant weights, with a following Relu / Clip(0, ·) fused.
 /// The N×C×1×1 → N×C Flatten / Reshape that has its own lowering (a copy into 2-D dims).
 fn is_flatten_nc11(cx: &Ctx<'_>, node: &Node) -> bool {
@@ -1144,6 +1243,7 @@ fn lower_linear_part(
     if node.op == "MatMul" {
         if let Some((j, o, b)) = cx.fused_bias(&out, i) {
             skip[j] = true;
+            cx.inherit_channel_last(&out, &o);
             out = o;
             matmul_bias = Some(b);
             last = j;
@@ -1153,6 +1253,7 @@ fn lower_linear_part(
     if part.is_none() {
         if let Some((j, o, a, b)) = cx.fused_activation(&out, last) {
             skip[j] = true;
+            cx.inherit_channel_last(&out, &o);
             out = o;
             lo = a;
             hi = b;
@@ -1446,6 +1547,17 @@ pub fn run_f32_timed(
     bytes: &[u8],
     inputs: &[Tensor],
 ) -> Result<(Vec<Tensor>, std::time::Duration), String> {
+    run_f32_layouts(bytes, inputs, &[])
+}
+
+/// [`run_f32_timed`] where output `k` is read in the model's own layout if
+/// `channels_last[k]` (a channels-last ONNX value, [`Compiled::output_channels_last`]); the
+/// others are NHWC → NCHW for rank 4, as [`run_f32`] reads them.
+pub fn run_f32_layouts(
+    bytes: &[u8],
+    inputs: &[Tensor],
+    channels_last: &[bool],
+) -> Result<(Vec<Tensor>, std::time::Duration), String> {
     use super::builder::AlignedBytes;
     use xalign_core::model::{Interpreter, Model};
     let model_bytes = AlignedBytes::new(bytes);
@@ -1479,7 +1591,11 @@ pub fn run_f32_timed(
         let q = it.output(o).map_err(|e| e.to_string())?;
         let v: Vec<f32> = q.iter().map(|&b| s * (b as i8 as i32 - z) as f32).collect();
         let dims = info.dims[..info.rank].to_vec();
-        outs.push(from_model_layout(&v, &dims));
+        outs.push(if channels_last.get(o).copied().unwrap_or(false) {
+            Tensor::f32(dims, v)
+        } else {
+            from_model_layout(&v, &dims)
+        });
     }
     Ok((outs, elapsed))
 }

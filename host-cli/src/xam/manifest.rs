@@ -605,11 +605,15 @@ pub fn compile_manifest(
     let mut ranges = cam_low.ranges;
     ranges.extend(bev_low.ranges);
     let (bytes, plan) = spec.write()?;
+    // The class probabilities and the pillar statistics, both in the model's layout as the
+    // runner reads them.
+    let output_channels_last = vec![false; spec.outputs.len()];
     Ok(super::compile::Compiled {
         bytes,
         spec,
         plan,
         ranges,
+        output_channels_last,
     })
 }
 

@@ -7,7 +7,7 @@
 //! TensorProto files in the ONNX layout, as in f32 mode.
 
 use super::check::output_sqnr;
-use super::compile::{compile, run_f32_timed, CompileError};
+use super::compile::{compile, run_f32_layouts, CompileError};
 use super::samples::load_samples;
 use crate::onnx::load;
 use crate::tensor::Tensor;
@@ -84,7 +84,8 @@ fn run_inner(
     let mut times = Vec::new();
     for (si, (set, sample)) in set_dirs.iter().zip(&samples).enumerate() {
         let inputs: Vec<Tensor> = sample.iter().map(|(_, t)| t.clone()).collect();
-        let (outs, took) = run_f32_timed(&compiled.bytes, &inputs)?;
+        let (outs, took) =
+            run_f32_layouts(&compiled.bytes, &inputs, &compiled.output_channels_last)?;
         times.push(took.as_secs_f64() * 1e3);
         times.sort_by(f64::total_cmp);
         r.invoke_ms = times[times.len() / 2];

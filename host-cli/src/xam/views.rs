@@ -135,6 +135,17 @@ pub fn is_view(o: &Origin, value_shape: &[usize], source_shape: &[usize]) -> boo
         && vm.iter().zip(&sm).all(|(&v, &s)| o.index[v] == s as i64)
 }
 
+/// [`is_view`] with the two model orders given: `value_order[k]` is the ONNX row-major index of
+/// the value's `k`-th byte in the model, `source_order[k]` the source's.
+pub fn is_view_of(o: &Origin, value_order: &[usize], source_order: &[usize]) -> bool {
+    value_order.len() == source_order.len()
+        && value_order.len() == o.index.len()
+        && value_order
+            .iter()
+            .zip(source_order)
+            .all(|(&v, &s)| o.index[v] == s as i64)
+}
+
 /// One of Q, K, V: a column block of a token-major value.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Part {

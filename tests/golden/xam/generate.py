@@ -12,6 +12,11 @@ small_stem    a camera stem as timm/torchvision write one: (x − 0.45) / 0.226,
 small_split   channel split (Split), torch.chunk, x[:, 2:7] and a cut along H (Slice), each branch
               its own conv, concatenated: SDTA's and the pose-DCN head's channel plumbing.
 small_split_legacy  the same through torch.onnx.export(dynamo=False).
+small_convnext  timm's LayerNorm2d (permute → LayerNorm → permute) after a per-channel
+              normalisation (x − mean[c]) / std[c], then a ConvNeXt block: depthwise 7×7 conv,
+              channels-last LayerNorm, Linear → GELU → Linear on [N, H, W, C], layer scale γ[c],
+              permute back, residual.
+small_convnext_legacy  the same through torch.onnx.export(dynamo=False).
 small_stem_legacy  the same module through torch.onnx.export(dynamo=False), opset 17 (GELU as
               Div/Erf/Add/Mul/Mul, hard-swish as HardSwish).
 
@@ -128,6 +133,41 @@ class SmallSplit(nn.Module):
         return torch.cat([u, self.b(q), self.c(t)], 1), torch.sigmoid(top)
 
 
+class LayerNorm2d(nn.LayerNorm):
+    """timm's LayerNorm2d: a LayerNorm over the channels of an NCHW map."""
+
+    def forward(self, x):
+        x = x.permute(0, 2, 3, 1)
+        x = F.layer_norm(x, self.normalized_shape, self.weight, self.bias, self.eps)
+        return x.permute(0, 3, 1, 2)
+
+
+class SmallConvNeXt(nn.Module):
+    """A ConvNeXt stem and block, the layouts timm writes."""
+
+    def __init__(self):
+        super().__init__()
+        self.register_buffer("mean", torch.tensor([0.485, 0.456, 0.406]).view(1, 3, 1, 1))
+        self.register_buffer("std", torch.tensor([0.229, 0.224, 0.225]).view(1, 3, 1, 1))
+        self.stem = nn.Conv2d(3, 16, 2, stride=2)
+        self.stem_norm = LayerNorm2d(16)
+        self.dw = nn.Conv2d(16, 16, 7, padding=3, groups=16)
+        self.norm = nn.LayerNorm(16)
+        self.fc1 = nn.Linear(16, 64)
+        self.fc2 = nn.Linear(64, 16)
+        self.gamma = nn.Parameter(torch.linspace(0.5, 1.5, 16))
+        with torch.no_grad():
+            for n in (self.stem_norm, self.norm):
+                n.weight.uniform_(0.5, 1.5)
+                n.bias.normal_(0, 0.2)
+
+    def forward(self, x):
+        x = self.stem_norm(self.stem((x - self.mean) / self.std))
+        y = self.dw(x).permute(0, 2, 3, 1)
+        y = self.fc2(F.gelu(self.fc1(self.norm(y))))
+        return x + (self.gamma * y).permute(0, 3, 1, 2)
+
+
 def smooth(rng, shape):
     if len(shape) != 4:
         return torch.tensor(rng.normal(0, 1, shape), dtype=torch.float32)
@@ -170,6 +210,8 @@ CASES = {
     "small_depth": (5, SmallDepth, (1, 8, 8, 8), True),
     "small_split": (7, SmallSplit, (1, 4, 12, 10), True),
     "small_split_legacy": (7, SmallSplit, (1, 4, 12, 10), False),
+    "small_convnext": (8, SmallConvNeXt, (1, 3, 32, 32), True),
+    "small_convnext_legacy": (8, SmallConvNeXt, (1, 3, 32, 32), False),
     "small_stem": (6, SmallStem, (1, 3, 32, 48), True),
     "small_stem_legacy": (6, SmallStem, (1, 3, 32, 48), False),
 }

@@ -28,7 +28,7 @@ use xalign_core::tensor::QuantParams;
 
 /// Elementwise ops a region may hold: each output element depends only on the same element of
 /// its inputs (constants broadcast).
-const POINTWISE: [&str; 36] = [
+pub(super) const POINTWISE: [&str; 36] = [
     "Abs",
     "Add",
     "Celu",
@@ -290,6 +290,7 @@ pub(super) fn lower(cx: &mut Ctx<'_>, i: usize, skip: &mut [bool]) -> Result<boo
         )?,
     };
     for escape in &region.escapes {
+        cx.inherit_channel_last(&region.root, escape);
         let qo = cx.quant(escape);
         let qo_params = QuantParams {
             scale: qo.0,
