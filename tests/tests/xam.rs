@@ -19,6 +19,7 @@ use xalign_core::kernels::concat::{self, ConcatPlan};
 use xalign_core::kernels::conv::{self, Conv2dParams, Conv2dPlan};
 use xalign_core::kernels::elementwise::{self, AddParams, BinaryOp, BinaryPlan};
 use xalign_core::kernels::fully_connected::{self, MatMulPlan};
+use xalign_core::kernels::l2_norm::{self, L2NormPlan};
 use xalign_core::kernels::layer_norm::{self, LayerNormPlan};
 use xalign_core::kernels::lut::{self, LutPlan};
 use xalign_core::kernels::pool::{self, PoolKind, PoolParams, PoolPlan};
@@ -31,7 +32,7 @@ use xalign_core::model::{Interpreter, Model, ModelError, Op};
 use xalign_core::tensor::{QuantParams, Requant};
 use xalign_core::{Padding, Shape4};
 
-const CASES: [&str; 7] = [
+const CASES: [&str; 8] = [
     "small_bev",
     "small_head",
     "small_tokens",
@@ -39,6 +40,7 @@ const CASES: [&str; 7] = [
     "small_split",
     "small_stem",
     "small_convnext",
+    "small_normalize",
 ];
 
 fn dir(case: &str) -> PathBuf {
@@ -93,11 +95,20 @@ fn int8_models_track_pytorch_on_held_out_inputs() {
         // per-channel affine ops as depthwise 1×1 convs (both exporters).
         ("small_convnext", 31.0),
         ("small_convnext_legacy", 31.0),
+        // F.normalize (ReduceL2 / Clip / Expand / Div) onto the L2-norm op, over a map's
+        // channels and over tokens' features (both exporters).
+        ("small_normalize", 31.0),
+        ("small_normalize_legacy", 31.0),
     ] {
         let (c, g) = compiled(case);
         for k in [4, 5] {
             let input = load_samples(&g, &sets(case, &[k])).unwrap().remove(0);
-            let got = run_f32(&c.bytes, &[input[0].1.clone()]).unwrap();
+            let (got, _) = xalign_cli::xam::compile::run_f32_layouts(
+                &c.bytes,
+                &[input[0].1.clone()],
+                &c.output_shapes,
+            )
+            .unwrap();
             for (j, got) in got.iter().enumerate() {
                 let want = expected_output(case, k, j);
                 assert_eq!(got.shape, want.shape, "{case}");
@@ -400,6 +411,19 @@ fn run_direct(spec: &ModelSpec, input: &[i8]) -> Vec<Vec<i8>> {
                 let plan = SlicePlan::new(s4(n.inputs[0]), begin, s4(o)).unwrap();
                 slice::reference::eval(&plan, &x, &mut out).unwrap();
             }
+            Op::L2Norm => {
+                let s = s4(n.inputs[0]);
+                let d = [s.n, s.h, s.w, s.c];
+                let a = p[0] as usize;
+                let plan = L2NormPlan::new(
+                    d[..a].iter().product(),
+                    d[a],
+                    d[a + 1..].iter().product(),
+                    q(n.inputs[0]).1,
+                )
+                .unwrap();
+                l2_norm::reference::eval(&plan, &x, &mut out).unwrap();
+            }
             Op::Mul | Op::GridSample | Op::VoxelPool | Op::Pillars | Op::Attention => {
                 unreachable!("not in the small test models")
             }
@@ -548,6 +572,7 @@ fn mutated_models_never_panic() {
         "small_tokens",
         "small_split",
         "small_convnext",
+        "small_normalize",
     ] {
         let (c, _) = compiled(case);
         let base = c.bytes.clone();
@@ -1075,11 +1100,11 @@ fn channels_last_values_are_read_only_by_ops_over_their_last_axis() {
     assert_eq!(c.spec.nodes[0].op, Op::Lut);
     assert_eq!(c.spec.tensors[c.spec.outputs[0]].dims, vec![1, 6, 6, 4]);
     // And the int8 result is the sigmoid of the permuted input.
-    assert_eq!(c.output_channels_last, vec![true]);
+    assert_eq!(c.output_shapes, vec![Some(vec![1, 6, 6, 4])]);
     let (got, _) = xalign_cli::xam::compile::run_f32_layouts(
         &c.bytes,
         &[sample[0].1.clone()],
-        &c.output_channels_last,
+        &c.output_shapes,
     )
     .unwrap();
     assert_eq!(got[0].shape, vec![1, 6, 6, 4]);
@@ -1088,5 +1113,41 @@ fn channels_last_values_are_read_only_by_ops_over_their_last_axis() {
         let (h, w, ch) = (k / 24, k / 4 % 6, k % 4);
         let want = 1.0 / (1.0 + (-xs[(ch * 6 + h) * 6 + w]).exp());
         assert!((g - want).abs() < 0.02, "{k}: {g} vs {want}");
+    }
+}
+
+#[test]
+fn l2_norm_nodes_are_validated_at_parse() {
+    // small_normalize holds two l2_norm nodes (format 1.2). An axis word outside 0..=3 is
+    // refused at parse with the node and the fault.
+    use xalign_core::model::error::Fault;
+    let (c, _) = compiled("small_normalize");
+    assert_eq!(u16::from_le_bytes([c.bytes[6], c.bytes[7]]), 2);
+    let bytes = AlignedBytes::new(&c.bytes);
+    let m = Model::parse(bytes.as_slice()).unwrap();
+    let n = (0..m.header().node_count)
+        .find(|&n| m.node(n).unwrap().op == Op::L2Norm as u16)
+        .unwrap();
+    let node = m.node(n).unwrap();
+    let at = m.header().sections[4].0 + node.params_offset;
+    for axis in [4u32, u32::MAX] {
+        let mut bad = c.bytes.clone();
+        bad[at..at + 4].copy_from_slice(&axis.to_le_bytes());
+        repair_crc(&mut bad);
+        assert_eq!(
+            Model::parse(AlignedBytes::new(&bad).as_slice()).unwrap_err(),
+            ModelError::Node {
+                node: n as u16,
+                fault: Fault::Params
+            },
+            "axis {axis}"
+        );
+    }
+    // Every axis in range parses (the kernel normalizes along any of them).
+    for axis in 0u32..4 {
+        let mut ok = c.bytes.clone();
+        ok[at..at + 4].copy_from_slice(&axis.to_le_bytes());
+        repair_crc(&mut ok);
+        Model::parse(AlignedBytes::new(&ok).as_slice()).unwrap();
     }
 }

@@ -17,8 +17,8 @@ use super::ops::{bind, Kind};
 use super::Model;
 use crate::kernels::concat::MAX_INPUTS;
 use crate::kernels::{
-    attention, concat, conv, elementwise, fully_connected, grid_sample, layer_norm, lut, pillars,
-    pool, resize, slice, softmax, transpose_conv, voxel_pool,
+    attention, concat, conv, elementwise, fully_connected, grid_sample, l2_norm, layer_norm, lut,
+    pillars, pool, resize, slice, softmax, transpose_conv, voxel_pool,
 };
 
 /// Most attention nodes whose exponential tables an interpreter keeps (the rest fill one in
@@ -282,6 +282,7 @@ impl<'m, 'a> Interpreter<'m, 'a> {
             Kind::LayerNorm(p) => layer_norm::eval(p, ins[0], out),
             Kind::GridSample(p) => grid_sample::eval(p, ins[0], out),
             Kind::Slice(p) => slice::eval(p, ins[0], out),
+            Kind::L2Norm(p) => l2_norm::eval(p, ins[0], out),
             Kind::Attention(p) => {
                 let kept = self.tables.get_mut(..self.table_count).unwrap_or(&mut []);
                 let slot = kept.iter_mut().find(|t| t.node as usize == n);

@@ -14,6 +14,7 @@ use crate::kernels::conv::{Conv2dParams, Conv2dPlan};
 use crate::kernels::elementwise::{AddParams, BinaryOp, BinaryPlan, MulParams};
 use crate::kernels::fully_connected::MatMulPlan;
 use crate::kernels::grid_sample::{GridSamplePlan, GridTap};
+use crate::kernels::l2_norm::L2NormPlan;
 use crate::kernels::layer_norm::LayerNormPlan;
 use crate::kernels::lut::LutPlan;
 use crate::kernels::pillars::{PaddedPoints, PillarAxis, PillarNet, PillarParams, PillarPlan};
@@ -78,6 +79,10 @@ pub enum Op {
     /// `[x] → y`: the box of `x` starting at `begin` with `y`'s dims (step 1), same quantization
     /// as `x` (Slice, Split, chunk); 4 words: begin n, h, w, c of the NHWC view. Version 1.2.
     Slice = 17,
+    /// `[x] → y`: L2 normalization along one axis of the NHWC view, y at scale 1/127, zero
+    /// point 0, same dims (`F.normalize`, LpNormalization p = 2); 1 word: the axis (0..=3).
+    /// Version 1.2.
+    L2Norm = 18,
 }
 
 impl Op {
@@ -101,6 +106,7 @@ impl Op {
             15 => Op::Pillars,
             16 => Op::Attention,
             17 => Op::Slice,
+            18 => Op::L2Norm,
             _ => return None,
         })
     }
@@ -112,7 +118,7 @@ impl Op {
             Op::FullyConnected | Op::Add | Op::Mul => 2,
             Op::MaxPool | Op::AveragePool => 10,
             Op::Resize => 3,
-            Op::Concat | Op::Softmax => 1,
+            Op::Concat | Op::Softmax | Op::L2Norm => 1,
             Op::Lut | Op::GridSample | Op::VoxelPool => 0,
             Op::TransposeConv2d | Op::Pillars => 12,
             Op::LayerNorm | Op::Attention => 2,
@@ -128,7 +134,9 @@ impl Op {
             Op::LayerNorm => (3, 3),
             Op::VoxelPool => (4, 4),
             Op::Add | Op::Mul | Op::Lut | Op::GridSample => (2, 2),
-            Op::MaxPool | Op::AveragePool | Op::Resize | Op::Softmax | Op::Slice => (1, 1),
+            Op::MaxPool | Op::AveragePool | Op::Resize | Op::Softmax | Op::Slice | Op::L2Norm => {
+                (1, 1)
+            }
             Op::Concat => (1, MAX_INPUTS),
         }
     }
@@ -153,6 +161,7 @@ impl Op {
             Op::Pillars => "pillars",
             Op::Attention => "attention",
             Op::Slice => "slice",
+            Op::L2Norm => "l2_norm",
         }
     }
 
@@ -197,6 +206,7 @@ pub(crate) enum Kind<'m> {
     Pillars(PillarPlan<'m>),
     Attention(AttentionPlan<'m>),
     Slice(SlicePlan),
+    L2Norm(L2NormPlan),
 }
 
 impl Bound<'_> {
@@ -474,6 +484,24 @@ pub(crate) fn bind<'m>(
             let plan = SlicePlan::new(x.shape4(), [u(0)?, u(1)?, u(2)?, u(3)?], out.shape4())
                 .map_err(kernel)?;
             Kind::Slice(plan)
+        }
+        Op::L2Norm => {
+            let x = typed_input(0, DType::I8)?;
+            let (_, zx) = activation(&x).ok_or(fault(Fault::Quant))?;
+            // The kernel's output quantization: normalized values in [−1, 1] at 1/127.
+            if (so, zo) != (1.0 / 127.0, 0) {
+                return Err(fault(Fault::Quant));
+            }
+            let xs = x.shape4();
+            let d = [xs.n, xs.h, xs.w, xs.c];
+            let axis = uword(p, 0, fault(Fault::Params))?;
+            if axis > 3 || out.shape4() != xs {
+                return Err(fault(Fault::Params));
+            }
+            let outer = d[..axis].iter().product();
+            let inner = d[axis + 1..].iter().product();
+            let plan = L2NormPlan::new(outer, d[axis], inner, zx).map_err(kernel)?;
+            Kind::L2Norm(plan)
         }
         Op::Concat => {
             let axis = match word(p, 0) {

@@ -1,6 +1,7 @@
 //! Application-core ECU image: Cortex-A72 on QEMU `virt` (aarch64-unknown-none, EL1, MMU off,
 //! strict alignment as the target requires). Runs the shipped whole reference model on one
-//! recorded frame and the small models that hold the slice op and table chains; prints each
+//! recorded frame and the small models that hold the slice and L2-norm ops and table chains;
+//! prints each
 //! output's checksum, the generic-timer ticks of `invoke` and the
 //! stack it used; exits through semihosting.
 //!
@@ -48,6 +49,7 @@ macro_rules! case {
 static MODEL: &Aligned16<[u8]> = &Aligned16(*case!("reference", "model.xam"));
 static SMALL_SPLIT: &Aligned16<[u8]> = &Aligned16(*case!("small_split", "model.xam"));
 static SMALL_STEM: &Aligned16<[u8]> = &Aligned16(*case!("small_stem", "model.xam"));
+static SMALL_NORMALIZE: &Aligned16<[u8]> = &Aligned16(*case!("small_normalize", "model.xam"));
 
 const ARENA_BYTES: usize = 16 << 20;
 #[repr(C, align(16))]
@@ -109,7 +111,7 @@ extern "C" fn main() -> ! {
     let bottom = core::ptr::addr_of!(__stack_bottom) as usize;
     // Leave 4 KiB under this frame for the calls that paint and measure.
     let words = (here - bottom - 4096) / 4 - 1024;
-    let cases: [(&str, &[u8], &[u8]); 3] = [
+    let cases: [(&str, &[u8], &[u8]); 4] = [
         ("reference", &MODEL.0, case!("reference", "input.bin")),
         (
             "small_split",
@@ -117,6 +119,11 @@ extern "C" fn main() -> ! {
             case!("small_split", "input.bin"),
         ),
         ("small_stem", &SMALL_STEM.0, case!("small_stem", "input.bin")),
+        (
+            "small_normalize",
+            &SMALL_NORMALIZE.0,
+            case!("small_normalize", "input.bin"),
+        ),
     ];
     let mut failed = false;
     for (name, model, input) in cases {

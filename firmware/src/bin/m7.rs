@@ -1,6 +1,6 @@
 //! Safety-MCU image: Cortex-M7 on QEMU `mps2-an500` (thumbv7em-none-eabihf). Runs the small
 //! committed PyTorch-export models (BEV block, segmentation head, tokens, depth, channel split
-//! and slices, a GELU / SiLU / hard-swish stem) from flash over
+//! and slices, a GELU / SiLU / hard-swish stem, L2 normalization) from flash over
 //! an arena in PSRAM; prints each output's checksum, the SysTick cycles of `invoke` and the
 //! stack it used; exits through semihosting.
 //!
@@ -27,6 +27,7 @@ static SMALL_TOKENS: &Aligned16<[u8]> = &Aligned16(*case!("small_tokens", "model
 static SMALL_DEPTH: &Aligned16<[u8]> = &Aligned16(*case!("small_depth", "model.xam"));
 static SMALL_SPLIT: &Aligned16<[u8]> = &Aligned16(*case!("small_split", "model.xam"));
 static SMALL_STEM: &Aligned16<[u8]> = &Aligned16(*case!("small_stem", "model.xam"));
+static SMALL_NORMALIZE: &Aligned16<[u8]> = &Aligned16(*case!("small_normalize", "model.xam"));
 
 /// The arena: the first MiB of the board's PSRAM (0x6000_0000, 16 MiB), which the linker script
 /// leaves alone.
@@ -80,7 +81,7 @@ fn main() -> ! {
     let arena: &mut [u8] =
         unsafe { core::slice::from_raw_parts_mut(ARENA_ADDR as *mut u8, ARENA_BYTES) };
     let bottom = core::ptr::addr_of!(_stack_end) as usize;
-    let cases: [(&str, &[u8], &[u8]); 6] = [
+    let cases: [(&str, &[u8], &[u8]); 7] = [
         ("small_bev", &SMALL_BEV.0, case!("small_bev", "input.bin")),
         (
             "small_head",
@@ -106,6 +107,11 @@ fn main() -> ! {
             "small_stem",
             &SMALL_STEM.0,
             case!("small_stem", "input.bin"),
+        ),
+        (
+            "small_normalize",
+            &SMALL_NORMALIZE.0,
+            case!("small_normalize", "input.bin"),
         ),
     ];
     let mut failed = false;

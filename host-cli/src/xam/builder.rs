@@ -77,11 +77,15 @@ pub struct ModelSpec {
 }
 
 impl ModelSpec {
-    /// The lowest minor version that holds this model: 1.2 for the slice op, 1.1 otherwise (so
+    /// The lowest minor version that holds this model: 1.2 for the slice and L2-norm ops, 1.1
+    /// otherwise (so
     /// a 1.1 reader still reads every model that does not need 1.2). Never above the reader's
     /// own [`VERSION_MINOR`].
     pub fn minor_version(&self) -> u16 {
-        let needs_1_2 = self.nodes.iter().any(|n| n.op == Op::Slice);
+        let needs_1_2 = self
+            .nodes
+            .iter()
+            .any(|n| matches!(n.op, Op::Slice | Op::L2Norm));
         if needs_1_2 { 2 } else { 1 }.min(VERSION_MINOR)
     }
 

@@ -13,7 +13,8 @@
 //! LayerNormalization (last axis), GridSample (a constant grid, zero padding), any pointwise
 //! chain of one activation (GELU, SiLU, hard-swish, Sub/Div/Mul/Add with scalar constants…: one
 //! table each, `compile/pointwise.rs`), per-channel constant Mul / Add / Sub / Div as depthwise
-//! 1×1 convs (`compile/affine.rs`), Slice and Split (`compile/slice.rs`), Add, Mul, MaxPool,
+//! 1×1 convs (`compile/affine.rs`), Slice and Split (`compile/slice.rs`), `F.normalize` and
+//! LpNormalization (`compile/l2norm.rs`), Add, Mul, MaxPool,
 //! AveragePool,
 //! GlobalAveragePool, ReduceMean over H and W, Resize, Concat, Softmax (last axis), Flatten / Reshape
 //! of an N×C×1×1 map to N×C, Identity; chains of Reshape / Transpose / Squeeze / Unsqueeze /
@@ -28,6 +29,7 @@
 //! constants) read its channels; any op that would take its axes as NCHW is refused.
 
 mod affine;
+mod l2norm;
 mod pointwise;
 mod slice;
 
@@ -55,9 +57,11 @@ pub struct Compiled {
     pub plan: super::planner::Plan,
     /// Calibrated `[min, max]` per ONNX value.
     pub ranges: HashMap<String, (f32, f32)>,
-    /// Per graph output: its ONNX layout is the model's (a channels-last `[N, H, W, C]` value),
-    /// so reading it back must not transpose it ([`run_f32_layouts`]).
-    pub output_channels_last: Vec<bool>,
+    /// Per graph output: `Some(ONNX shape)` where its ONNX row-major order is the model's bytes
+    /// (a channels-last `[N, H, W, C]` value, or tokens `[.., H·W, C]` of a 4-D map), so reading
+    /// it back must reshape, not transpose ([`run_f32_layouts`]); `None` for the usual NCHW ↔
+    /// NHWC rule.
+    pub output_shapes: Vec<Option<Vec<usize>>>,
 }
 
 fn err(node: &Node, detail: impl Into<String>) -> Error {
@@ -487,7 +491,7 @@ pub fn compile_with(
         spec,
         plan,
         ranges: lowered.ranges,
-        output_channels_last: lowered.output_channels_last,
+        output_shapes: lowered.output_shapes,
     })
 }
 
@@ -521,8 +525,8 @@ pub struct Lowered {
     pub outputs: Vec<usize>,
     /// The ranges the lowering used.
     pub ranges: HashMap<String, (f32, f32)>,
-    /// Per graph output: channels-last in ONNX, the model's own layout.
-    pub output_channels_last: Vec<bool>,
+    /// Per graph output: its ONNX shape where its row-major order is the model's bytes.
+    pub output_shapes: Vec<Option<Vec<usize>>>,
 }
 
 /// Lowers a prepared graph into `spec` with calibrated `ranges`. A graph input named in `bound`
@@ -572,6 +576,12 @@ pub fn lower_into(
             skip[n] = true;
         }
     }
+    let normalize = l2norm::find(&cx);
+    for m in &normalize {
+        for &n in &m.parts {
+            skip[n] = true;
+        }
+    }
     for (i, node) in g.nodes.iter().enumerate() {
         if skip[i] {
             continue;
@@ -594,6 +604,10 @@ pub fn lower_into(
             }
         }
         channel_last_outputs(&mut cx, node)?;
+        if let Some(m) = normalize.iter().find(|m| m.div == i) {
+            l2norm::lower_normalize(&mut cx, node, m)?;
+            continue;
+        }
         if let Some(m) = cx.attention.iter().position(|m| m.pv == i) {
             lower_attention(&mut cx, m, node)?;
             continue;
@@ -626,14 +640,21 @@ pub fn lower_into(
             .map_err(|e| format!("graph output '{}' was not produced: {e}", o.name))?;
         outputs.push(id);
     }
+    let output_shapes = g
+        .outputs
+        .iter()
+        .map(|o| {
+            let model_order = cx.channel_last.borrow().contains(&o.name)
+                || cx.token_views.borrow().contains(&o.name);
+            model_order
+                .then(|| cx.shape(&o.name).map(|s| s.to_vec()))
+                .flatten()
+        })
+        .collect();
     Ok((
         cx.spec,
         Lowered {
-            output_channels_last: g
-                .outputs
-                .iter()
-                .map(|o| cx.channel_last.borrow().contains(&o.name))
-                .collect(),
+            output_shapes,
             ids: cx.ids,
             outputs,
             ranges: cx.ranges,
@@ -679,6 +700,7 @@ fn lower(cx: &mut Ctx<'_>, i: usize, node: &Node, skip: &mut [bool]) -> Result<(
         }
         "Conv" | "Gemm" | "MatMul" | "ConvTranspose" => lower_linear(cx, i, node, skip)?,
         "Slice" => slice::lower_slice(cx, node)?,
+        "LpNormalization" => l2norm::lower_lp(cx, node)?,
         "Split" => slice::lower_split(cx, node)?,
         "GridSample" => {
             node.check_attrs(&["align_corners", "mode", "padding_mode"])?;
@@ -1550,13 +1572,13 @@ pub fn run_f32_timed(
     run_f32_layouts(bytes, inputs, &[])
 }
 
-/// [`run_f32_timed`] where output `k` is read in the model's own layout if
-/// `channels_last[k]` (a channels-last ONNX value, [`Compiled::output_channels_last`]); the
-/// others are NHWC → NCHW for rank 4, as [`run_f32`] reads them.
+/// [`run_f32_timed`] where output `k` is the model's bytes in row-major order with shape
+/// `shapes[k]` when that is `Some` ([`Compiled::output_shapes`]); the others are NHWC → NCHW
+/// for rank 4, as [`run_f32`] reads them.
 pub fn run_f32_layouts(
     bytes: &[u8],
     inputs: &[Tensor],
-    channels_last: &[bool],
+    shapes: &[Option<Vec<usize>>],
 ) -> Result<(Vec<Tensor>, std::time::Duration), String> {
     use super::builder::AlignedBytes;
     use xalign_core::model::{Interpreter, Model};
@@ -1591,10 +1613,11 @@ pub fn run_f32_layouts(
         let q = it.output(o).map_err(|e| e.to_string())?;
         let v: Vec<f32> = q.iter().map(|&b| s * (b as i8 as i32 - z) as f32).collect();
         let dims = info.dims[..info.rank].to_vec();
-        outs.push(if channels_last.get(o).copied().unwrap_or(false) {
-            Tensor::f32(dims, v)
-        } else {
-            from_model_layout(&v, &dims)
+        outs.push(match shapes.get(o) {
+            Some(Some(shape)) if shape.iter().product::<usize>() == v.len() => {
+                Tensor::f32(shape.clone(), v)
+            }
+            _ => from_model_layout(&v, &dims),
         });
     }
     Ok((outs, elapsed))

@@ -607,13 +607,13 @@ pub fn compile_manifest(
     let (bytes, plan) = spec.write()?;
     // The class probabilities and the pillar statistics, both in the model's layout as the
     // runner reads them.
-    let output_channels_last = vec![false; spec.outputs.len()];
+    let output_shapes = vec![None; spec.outputs.len()];
     Ok(super::compile::Compiled {
         bytes,
         spec,
         plan,
         ranges,
-        output_channels_last,
+        output_shapes,
     })
 }
 

@@ -84,8 +84,7 @@ fn run_inner(
     let mut times = Vec::new();
     for (si, (set, sample)) in set_dirs.iter().zip(&samples).enumerate() {
         let inputs: Vec<Tensor> = sample.iter().map(|(_, t)| t.clone()).collect();
-        let (outs, took) =
-            run_f32_layouts(&compiled.bytes, &inputs, &compiled.output_channels_last)?;
+        let (outs, took) = run_f32_layouts(&compiled.bytes, &inputs, &compiled.output_shapes)?;
         times.push(took.as_secs_f64() * 1e3);
         times.sort_by(f64::total_cmp);
         r.invoke_ms = times[times.len() / 2];

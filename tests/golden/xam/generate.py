@@ -17,6 +17,10 @@ small_convnext  timm's LayerNorm2d (permute → LayerNorm → permute) after a p
               channels-last LayerNorm, Linear → GELU → Linear on [N, H, W, C], layer scale γ[c],
               permute back, residual.
 small_convnext_legacy  the same through torch.onnx.export(dynamo=False).
+small_normalize  F.normalize over a map's channels (dim=1) and over the features of tokens
+              (dim=-1, a Linear's output), each followed by a layer: the ReduceL2 / Clip /
+              Expand / Div pattern onto the core's L2-norm op.
+small_normalize_legacy  the same through torch.onnx.export(dynamo=False).
 small_stem_legacy  the same module through torch.onnx.export(dynamo=False), opset 17 (GELU as
               Div/Erf/Add/Mul/Mul, hard-swish as HardSwish).
 
@@ -168,6 +172,21 @@ class SmallConvNeXt(nn.Module):
         return x + (self.gamma * y).permute(0, 3, 1, 2)
 
 
+class SmallNormalize(nn.Module):
+    """F.normalize over channels of a map and over features of tokens."""
+
+    def __init__(self):
+        super().__init__()
+        self.a = nn.Conv2d(6, 12, 3, padding=1)
+        self.b = nn.Conv2d(12, 8, 1)
+        self.fc = nn.Linear(8, 16)
+
+    def forward(self, x):
+        m = self.b(F.normalize(self.a(x), dim=1))
+        t = m.flatten(2).transpose(1, 2)
+        return m, F.normalize(self.fc(t), dim=-1)
+
+
 def smooth(rng, shape):
     if len(shape) != 4:
         return torch.tensor(rng.normal(0, 1, shape), dtype=torch.float32)
@@ -212,6 +231,8 @@ CASES = {
     "small_split_legacy": (7, SmallSplit, (1, 4, 12, 10), False),
     "small_convnext": (8, SmallConvNeXt, (1, 3, 32, 32), True),
     "small_convnext_legacy": (8, SmallConvNeXt, (1, 3, 32, 32), False),
+    "small_normalize": (9, SmallNormalize, (1, 6, 8, 10), True),
+    "small_normalize_legacy": (9, SmallNormalize, (1, 6, 8, 10), False),
     "small_stem": (6, SmallStem, (1, 3, 32, 48), True),
     "small_stem_legacy": (6, SmallStem, (1, 3, 32, 48), False),
 }

@@ -13,7 +13,12 @@ use xalign_core::model::Op;
 
 /// The model-view axis (0..4) of ONNX axis `axis` (already non-negative) of a rank-`rank` value
 /// whose model tensor has `model_rank` dims.
-fn view_axis(node: &Node, axis: usize, rank: usize, model_rank: usize) -> Result<usize, Error> {
+pub(super) fn view_axis(
+    node: &Node,
+    axis: usize,
+    rank: usize,
+    model_rank: usize,
+) -> Result<usize, Error> {
     if rank == 4 && model_rank == 4 {
         return Ok([0, 3, 1, 2][axis]);
     }
