@@ -486,6 +486,7 @@ pub fn compile_with(
     let (mut spec, lowered) = lower_into(ModelSpec::default(), &prepared, ranges, &HashMap::new())?;
     spec.outputs = lowered.outputs;
     let (bytes, plan) = spec.write()?;
+    check_written(&bytes)?;
     Ok(Compiled {
         bytes,
         spec,
@@ -493,6 +494,16 @@ pub fn compile_with(
         ranges: lowered.ranges,
         output_shapes: lowered.output_shapes,
     })
+}
+
+/// The written model must be one the core reads: a quantization the core refuses (a scale that
+/// overflowed on a hostile graph's huge values, say) is a compile error, never a file that
+/// fails on the target.
+pub fn check_written(bytes: &[u8]) -> Result<(), CompileError> {
+    let owned = super::builder::AlignedBytes::new(bytes);
+    xalign_core::model::Model::parse(owned.as_slice())
+        .map(|_| ())
+        .map_err(|e| CompileError::Failed(format!("the compiled model does not parse: {e}")))
 }
 
 /// A graph ready to lower: constants and BatchNormalization folded, shapes inferred for the

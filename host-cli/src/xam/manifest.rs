@@ -605,6 +605,7 @@ pub fn compile_manifest(
     let mut ranges = cam_low.ranges;
     ranges.extend(bev_low.ranges);
     let (bytes, plan) = spec.write()?;
+    super::compile::check_written(&bytes)?;
     // The class probabilities and the pillar statistics, both in the model's layout as the
     // runner reads them.
     let output_shapes = vec![None; spec.outputs.len()];

@@ -145,7 +145,8 @@ pub(super) fn lower_split(cx: &mut Ctx<'_>, node: &Node) -> Result<(), Error> {
                 .collect()
         }
     };
-    if sizes.len() != parts || sizes.iter().sum::<usize>() != dim || sizes.contains(&0) {
+    let total = sizes.iter().try_fold(0usize, |a, &b| a.checked_add(b));
+    if sizes.len() != parts || total != Some(dim) || sizes.contains(&0) {
         return Err(err(
             node,
             format!("split sizes {sizes:?} do not cut an axis of {dim} into {parts} parts"),
