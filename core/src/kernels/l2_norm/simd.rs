@@ -3,7 +3,7 @@
 //! to i64 per column), then the shared per-element formula.
 
 use super::L2NormPlan;
-use crate::error::Result;
+use crate::error::{Error, Result};
 use crate::kernels::simd_util::widen_i8x8_at;
 use crate::tensor::check_len;
 use wide::i32x8;
@@ -17,6 +17,14 @@ pub fn eval(plan: &L2NormPlan, input: &[i8], output: &mut [i8]) -> Result<()> {
     }
     let (len, inner, zp) = (plan.len, plan.inner, plan.input_zero_point);
     let zp8 = i32x8::splat(zp);
+    // The plan and the length checks keep every index inside both buffers; the fallible
+    // look-ups make that visible to the panic-free build.
+    let get = |at: usize| {
+        input
+            .get(at)
+            .map(|&v| v as i32 - zp)
+            .ok_or(Error::ShapeMismatch)
+    };
     let mut inv = [0i64; 8];
     for o in 0..plan.outer {
         let base = o * len * inner;
@@ -34,19 +42,21 @@ pub fn eval(plan: &L2NormPlan, input: &[i8], output: &mut [i8]) -> Result<()> {
                 }
             } else {
                 for (l, v) in inv.iter_mut().enumerate().take(lanes) {
-                    let p: i64 = (0..len)
-                        .map(|k| {
-                            let a = (input[base + k * inner + i + l] as i32 - zp) as i64;
-                            a * a
-                        })
-                        .sum();
+                    let mut p: i64 = 0;
+                    for k in 0..len {
+                        let a = get(base + k * inner + i + l)? as i64;
+                        p += a * a;
+                    }
                     *v = L2NormPlan::inverse_norm(p);
                 }
             }
             for k in 0..len {
                 let row = base + k * inner + i;
-                for l in 0..lanes {
-                    output[row + l] = L2NormPlan::output(input[row + l] as i32 - zp, inv[l]);
+                let out = output
+                    .get_mut(row..row + lanes)
+                    .ok_or(Error::ShapeMismatch)?;
+                for ((y, l), &v) in out.iter_mut().zip(0..).zip(&inv) {
+                    *y = L2NormPlan::output(get(row + l)?, v);
                 }
             }
             i += lanes;
