@@ -392,6 +392,14 @@ impl Ctx<'_> {
         })
     }
 
+    /// The compile-time value of `name`: an initializer or a value constant folding computed.
+    fn constant_tensor(&self, name: &str) -> Option<&Tensor> {
+        self.graph
+            .initializers
+            .get(name)
+            .or_else(|| self.shapes.get(name)?.constant.as_ref())
+    }
+
     fn const_scalar(&self, name: &str) -> Option<f32> {
         let t = self
             .graph

@@ -129,10 +129,7 @@ pub fn model_order(shape: &[usize]) -> Vec<usize> {
 
 /// Whether `value` (with origin `o`) holds its source's bytes in the same model-layout order.
 pub fn is_view(o: &Origin, value_shape: &[usize], source_shape: &[usize]) -> bool {
-    let (vm, sm) = (model_order(value_shape), model_order(source_shape));
-    vm.len() == sm.len()
-        && vm.len() == o.index.len()
-        && vm.iter().zip(&sm).all(|(&v, &s)| o.index[v] == s as i64)
+    is_view_of(o, &model_order(value_shape), &model_order(source_shape))
 }
 
 /// [`is_view`] with the two model orders given: `value_order[k]` is the ONNX row-major index of

@@ -19,12 +19,7 @@ fn affine(cx: &Ctx<'_>, node: &Node) -> Option<(usize, Vec<f32>, Vec<f32>)> {
     if !matches!(node.op.as_str(), "Mul" | "Add" | "Sub" | "Div") || node.inputs.len() != 2 {
         return None;
     }
-    let constant = |n: &str| {
-        cx.graph
-            .initializers
-            .get(n)
-            .or_else(|| cx.shapes.get(n)?.constant.as_ref())
-    };
+    let constant = |n: &str| cx.constant_tensor(n);
     let (k, c) = match (constant(&node.inputs[0]), constant(&node.inputs[1])) {
         (None, Some(c)) => (0, c),
         (Some(c), None) => (1, c),

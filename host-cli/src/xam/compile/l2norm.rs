@@ -79,11 +79,7 @@ pub(super) fn find(cx: &Ctx<'_>) -> Vec<Normalize> {
                 .inputs
                 .get(1)
                 .filter(|n| !n.is_empty())
-                .and_then(|n| {
-                    g.initializers
-                        .get(n)
-                        .or_else(|| cx.shapes.get(n)?.constant.as_ref())
-                })
+                .and_then(|n| cx.constant_tensor(n))
                 .map(|t| t.data.to_i64()),
             Err(_) => None,
         };

@@ -97,16 +97,11 @@ struct Region {
 
 /// Whether `name` is a compile-time constant of one element (it broadcasts like a scalar).
 fn scalar_constant(cx: &Ctx<'_>, name: &str) -> bool {
-    cx.graph
-        .initializers
-        .get(name)
-        .or_else(|| cx.shapes.get(name)?.constant.as_ref())
-        .is_some_and(|t| t.len() == 1)
+    cx.constant_tensor(name).is_some_and(|t| t.len() == 1)
 }
 
 fn is_constant(cx: &Ctx<'_>, name: &str) -> bool {
-    cx.graph.initializers.contains_key(name)
-        || cx.shapes.get(name).is_some_and(|s| s.constant.is_some())
+    cx.constant_tensor(name).is_some()
 }
 
 /// The activation inputs of `node` if it can join a region: a pointwise op, one output of the
@@ -224,10 +219,7 @@ fn evaluate(
                 owned.push(Some(t.clone()));
             } else {
                 let t = cx
-                    .graph
-                    .initializers
-                    .get(name)
-                    .or_else(|| cx.shapes.get(name)?.constant.as_ref())
+                    .constant_tensor(name)
                     .ok_or_else(|| err(node, format!("input '{name}' has no value")))?;
                 owned.push(Some(widened(t)));
             }

@@ -63,11 +63,7 @@ fn emit(cx: &mut Ctx<'_>, node: &Node, out: &str, begin: [usize; 4]) -> Result<(
 /// A constant integer input of `node`, if it has one at `k`.
 fn const_ints(cx: &Ctx<'_>, node: &Node, k: usize) -> Option<Vec<i64>> {
     let name = node.inputs.get(k).filter(|n| !n.is_empty())?;
-    let t = cx
-        .graph
-        .initializers
-        .get(name)
-        .or_else(|| cx.shapes.get(name)?.constant.as_ref())?;
+    let t = cx.constant_tensor(name)?;
     Some(t.data.to_i64())
 }
 
