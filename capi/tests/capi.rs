@@ -140,3 +140,89 @@ fn c_abi_runs_a_model_like_the_rust_api() {
         "arena smaller than xalign_arena_needed"
     );
 }
+
+/// A PyTorch export compiled on its own data sets (the first four, or all there are).
+fn compiled(dir: &str) -> Vec<u8> {
+    let d = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("..")
+        .join(dir);
+    let g = load_file(&d.join("model.onnx")).unwrap();
+    let sets: Vec<PathBuf> = (0..4)
+        .map(|k| d.join(format!("test_data_set_{k}")))
+        .filter(|p| p.is_dir())
+        .collect();
+    compile(&g, &load_samples(&g, &sets).unwrap())
+        .unwrap()
+        .bytes
+}
+
+/// Every input filled with a pattern through the C ABI, invoked, every output compared with the
+/// Rust interpreter's on the same bytes.
+fn c_abi_equals_rust(bytes: &[u8]) {
+    let m = AlignedBytes::new(bytes);
+    let (mp, ml) = (m.as_slice().as_ptr(), m.as_slice().len());
+    // SAFETY (whole function): every pointer passed is valid for the lengths given.
+    let needed = unsafe { xalign_arena_with_tables(mp, ml) };
+    let mut arena = AlignedBytes::zeroed(needed);
+    let mut h = std::ptr::null_mut();
+    let s = unsafe {
+        xalign_init(
+            mp,
+            ml,
+            arena.as_mut_slice().as_mut_ptr(),
+            needed,
+            &mut h,
+            std::ptr::null_mut(),
+        )
+    };
+    assert_eq!(s, XalignStatus::Ok);
+    let mut t = XalignTensor {
+        data: std::ptr::null_mut(),
+        bytes: 0,
+        dtype: 0,
+        rank: 0,
+        dims: [0; 4],
+        scale: 0.0,
+        zero_point: 0,
+    };
+    let mut patterns = Vec::new();
+    for i in 0.. {
+        if unsafe { xalign_input(h, i, &mut t) } != XalignStatus::Ok {
+            break;
+        }
+        let p: Vec<u8> = (0..t.bytes)
+            .map(|k| (k * 7 + i as usize * 13) as u8)
+            .collect();
+        unsafe { std::ptr::copy_nonoverlapping(p.as_ptr(), t.data, t.bytes) };
+        patterns.push(p);
+    }
+    assert_eq!(unsafe { xalign_invoke(h) }, XalignStatus::Ok);
+    let parsed = Model::parse(m.as_slice()).unwrap();
+    let outputs = parsed.header().output_count;
+    let mut arena2 = AlignedBytes::zeroed(parsed.arena_bytes());
+    let mut it = Interpreter::new(parsed, arena2.as_mut_slice()).unwrap();
+    for (i, p) in patterns.iter().enumerate() {
+        it.input_mut(i).unwrap().copy_from_slice(p);
+    }
+    it.invoke().unwrap();
+    for o in 0..outputs {
+        assert_eq!(
+            unsafe { xalign_output(h, o as u32, &mut t) },
+            XalignStatus::Ok
+        );
+        let got = unsafe { std::slice::from_raw_parts(t.data, t.bytes) };
+        assert_eq!(it.output(o).unwrap(), got, "output {o}");
+    }
+}
+
+#[test]
+fn deformable_conv_models_run_through_the_c_abi_as_in_rust() {
+    // Op 19 with its i16 offset convs and u8 sigmoid table, and the three-input pose-DCN
+    // fuser (an FC written as a map).
+    for dir in [
+        "tests/golden/xam/small_deform",
+        "tests/golden/onnx/cases/xalign_pose_dcn_fuser",
+    ] {
+        c_abi_equals_rust(&compiled(dir));
+    }
+}

@@ -3,7 +3,6 @@
 
 use std::path::Path;
 use xalign_cli::int8::attention_fuser::AttentionFuserInt8;
-use xalign_cli::int8::pose_dcn::PoseDcnInt8;
 use xalign_cli::int8::sdta::SdtaInt8;
 use xalign_cli::int8::sdta_fuser::SdtaFuserInt8;
 use xalign_cli::onnx::load;
@@ -33,7 +32,6 @@ fn builders_fail_cleanly_on_foreign_graphs() {
         for frames in [vec![], vec![frame]] {
             let r = std::panic::catch_unwind(|| {
                 [
-                    PoseDcnInt8::from_onnx(&graph, &frames).is_ok(),
                     AttentionFuserInt8::from_onnx(&graph, &frames, 8).is_ok(),
                     SdtaInt8::from_onnx(&graph, &frames, 4).is_ok(),
                     SdtaFuserInt8::from_onnx(&graph, &frames, 4).is_ok(),
@@ -42,7 +40,7 @@ fn builders_fail_cleanly_on_foreign_graphs() {
             let oks = r.unwrap_or_else(|_| panic!("a builder panicked on {case}"));
             if frames.is_empty() {
                 assert_eq!(
-                    oks, [false; 4],
+                    oks, [false; 3],
                     "{case}: no calibration frames must be an error"
                 );
             }
@@ -51,5 +49,5 @@ fn builders_fail_cleanly_on_foreign_graphs() {
     }
     // Each builder accepts its own export (the SDTA block builder also finds the block inside
     // the SDTA fuser).
-    assert!(built >= 4, "{built}");
+    assert!(built >= 3, "{built}");
 }

@@ -17,6 +17,7 @@ use xalign_cli::xam::compile::{compile, run_f32, to_model_layout};
 use xalign_cli::xam::samples::load_samples;
 use xalign_core::kernels::concat::{self, ConcatPlan};
 use xalign_core::kernels::conv::{self, Conv2dParams, Conv2dPlan};
+use xalign_core::kernels::deform::{self, DeformParams, DeformPlan};
 use xalign_core::kernels::elementwise::{self, AddParams, BinaryOp, BinaryPlan};
 use xalign_core::kernels::fully_connected::{self, MatMulPlan};
 use xalign_core::kernels::l2_norm::{self, L2NormPlan};
@@ -28,11 +29,11 @@ use xalign_core::kernels::slice::{self, SlicePlan};
 use xalign_core::kernels::softmax::{self, SoftmaxPlan};
 use xalign_core::kernels::transpose_conv::{self, TransposeConvParams, TransposeConvPlan};
 use xalign_core::model::format::crc32;
-use xalign_core::model::{Interpreter, Model, ModelError, Op};
+use xalign_core::model::{DType, Interpreter, Model, ModelError, Op};
 use xalign_core::tensor::{QuantParams, Requant};
 use xalign_core::{Padding, Shape4};
 
-const CASES: [&str; 8] = [
+const CASES: [&str; 9] = [
     "small_bev",
     "small_head",
     "small_tokens",
@@ -41,6 +42,7 @@ const CASES: [&str; 8] = [
     "small_stem",
     "small_convnext",
     "small_normalize",
+    "small_deform",
 ];
 
 fn dir(case: &str) -> PathBuf {
@@ -99,6 +101,10 @@ fn int8_models_track_pytorch_on_held_out_inputs() {
         // channels and over tokens' features (both exporters).
         ("small_normalize", 31.0),
         ("small_normalize_legacy", 31.0),
+        // Modulated deformable convs (mmcv's chunk / cat offsets, a sigmoid mask; a stride-2
+        // one without a mask): i16 offset convs, a u8 sigmoid table, op 19 (both exporters).
+        ("small_deform", 30.0),
+        ("small_deform_legacy", 30.0),
     ] {
         let (c, g) = compiled(case);
         for k in [4, 5] {
@@ -217,16 +223,16 @@ fn run_direct(spec: &ModelSpec, input: &[i8]) -> Vec<Vec<i8>> {
                         },
                         groups: u(8),
                     };
-                    let plan = Conv2dPlan::new(
-                        cp,
-                        s4(n.inputs[0]),
-                        q(n.inputs[0]).1,
-                        s4(n.inputs[1]),
-                        &w,
-                        Some(&b),
-                        rq,
-                    )
-                    .unwrap();
+                    let (xs, ws, zx) = (s4(n.inputs[0]), s4(n.inputs[1]), q(n.inputs[0]).1);
+                    if spec.tensors[o].dtype == DType::I16 {
+                        // The deformable conv's offsets: the reference kernel, i16 out.
+                        let plan = Conv2dPlan::new_i16(cp, xs, zx, ws, &w, Some(&b), rq).unwrap();
+                        let mut y = vec![0i16; plan.output.elements().unwrap()];
+                        conv::reference::eval_i16(&plan, &x, &mut y).unwrap();
+                        vals[o] = Some(y.iter().flat_map(|v| v.to_le_bytes()).collect());
+                        continue;
+                    }
+                    let plan = Conv2dPlan::new(cp, xs, zx, ws, &w, Some(&b), rq).unwrap();
                     conv::eval(&plan, &x, &mut out, &mut scratch).unwrap();
                 } else {
                     let d = &spec.tensors[n.inputs[1]].dims;
@@ -321,11 +327,61 @@ fn run_direct(spec: &ModelSpec, input: &[i8]) -> Vec<Vec<i8>> {
                 concat::eval(&plan, &refs, &mut out).unwrap();
             }
             Op::Lut => {
+                // A u8 table (the deformable conv's mask) holds the same bytes as its int8 form.
                 let mut plan = LutPlan { table: [0; 256] };
                 for (d, s) in plan.table.iter_mut().zip(i8s(&vals[n.inputs[1]])) {
                     *d = s;
                 }
                 lut::eval(&plan, &x, &mut out).unwrap();
+            }
+            Op::DeformConv2d => {
+                let w = i8s(&vals[n.inputs[2]]);
+                let (b, m, s) = (
+                    i32s(&vals[n.inputs[3]]),
+                    i32s(&vals[n.inputs[4]]),
+                    i32s(&vals[n.inputs[5]]),
+                );
+                let offsets: Vec<i16> = vals[n.inputs[1]]
+                    .as_ref()
+                    .unwrap()
+                    .chunks_exact(2)
+                    .map(|c| i16::from_le_bytes([c[0], c[1]]))
+                    .collect();
+                let mask: Option<Vec<u8>> = n.inputs.get(6).map(|&k| vals[k].clone().unwrap());
+                let u = |k: usize| p[k] as usize;
+                let dp = DeformParams {
+                    stride_h: u(0),
+                    stride_w: u(1),
+                    dilation_h: u(2),
+                    dilation_w: u(3),
+                    padding: Padding {
+                        top: u(4),
+                        bottom: u(5),
+                        left: u(6),
+                        right: u(7),
+                    },
+                    groups: u(8),
+                    offset_groups: u(9),
+                };
+                let plan = DeformPlan::new(
+                    dp,
+                    s4(n.inputs[0]),
+                    q(n.inputs[0]).1,
+                    s4(n.inputs[2]),
+                    &w,
+                    Some(&b),
+                    q(n.inputs[1]).0,
+                    mask.is_some(),
+                    Requant {
+                        multipliers: &m,
+                        shifts: &s,
+                        output_zero_point: zo,
+                        act_min: p[10],
+                        act_max: p[11],
+                    },
+                )
+                .unwrap();
+                deform::reference::eval(&plan, &x, &offsets, mask.as_deref(), &mut out).unwrap();
             }
             Op::Softmax => {
                 let d = *spec.tensors[n.inputs[0]].dims.last().unwrap();

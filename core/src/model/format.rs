@@ -9,7 +9,7 @@ pub const MAGIC: [u8; 4] = *b"XAM\x01";
 /// Major version this reader accepts.
 pub const VERSION_MAJOR: u16 = 1;
 /// Highest minor version this reader accepts.
-pub const VERSION_MINOR: u16 = 2;
+pub const VERSION_MINOR: u16 = 3;
 /// Header bytes.
 pub const HEADER_BYTES: usize = 96;
 /// Bytes of one tensor record.

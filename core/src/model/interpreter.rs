@@ -17,8 +17,8 @@ use super::ops::{bind, Kind};
 use super::Model;
 use crate::kernels::concat::MAX_INPUTS;
 use crate::kernels::{
-    attention, concat, conv, elementwise, fully_connected, grid_sample, l2_norm, layer_norm, lut,
-    pillars, pool, resize, slice, softmax, transpose_conv, voxel_pool,
+    attention, concat, conv, deform, elementwise, fully_connected, grid_sample, l2_norm,
+    layer_norm, lut, pillars, pool, resize, slice, softmax, transpose_conv, voxel_pool,
 };
 
 /// Most attention nodes whose exponential tables an interpreter keeps (the rest fill one in
@@ -264,6 +264,17 @@ impl<'m, 'a> Interpreter<'m, 'a> {
         };
         match &bound.kind {
             Kind::Conv(p) => conv::eval(p, ins[0], out, scratch),
+            // Arena tensors are 16-byte aligned, so the i16 views hold for every parsed model.
+            Kind::ConvI16(p) => {
+                let out: &mut [i16] = bytemuck::try_cast_slice_mut(out).map_err(|_| bad)?;
+                conv::eval_i16(p, ins[0], out, scratch)
+            }
+            Kind::Deform(p) => {
+                let offsets: &[i16] = bytemuck::try_cast_slice(ins[1]).map_err(|_| bad)?;
+                let mask: Option<&[u8]> =
+                    (bound.input_count == 3).then(|| bytemuck::cast_slice(ins[2]));
+                deform::eval(p, ins[0], offsets, mask, out, scratch)
+            }
             Kind::Fc(p) => fully_connected::eval(p, ins[0], out, scratch),
             Kind::Binary(p) => elementwise::eval(p, ins[0], ins[1], out),
             Kind::Pool(p) => pool::eval(p, ins[0], out),

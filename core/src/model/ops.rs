@@ -11,6 +11,7 @@ use super::Model;
 use crate::kernels::attention::AttentionPlan;
 use crate::kernels::concat::{self, ConcatPlan, MAX_INPUTS};
 use crate::kernels::conv::{Conv2dParams, Conv2dPlan};
+use crate::kernels::deform::{DeformParams, DeformPlan};
 use crate::kernels::elementwise::{AddParams, BinaryOp, BinaryPlan, MulParams};
 use crate::kernels::fully_connected::MatMulPlan;
 use crate::kernels::grid_sample::{GridSamplePlan, GridTap};
@@ -83,6 +84,11 @@ pub enum Op {
     /// point 0, same dims (`F.normalize`, LpNormalization p = 2); 1 word: the axis (0..=3).
     /// Version 1.2.
     L2Norm = 18,
+    /// `[x, offsets (i16 arena [N, Ho, Wo, 2·G·K], zero point 0), w (int8 OHWI), bias,
+    /// multipliers, shifts, optional mask (u8 arena [N, Ho, Wo, G·K] at 1/256, zero point 0)] →
+    /// y`: modulated deformable convolution (DCNv2); 12 words: stride h, w, dilation h, w,
+    /// padding top, bottom, left, right, groups, offset groups, act min, max. Version 1.3.
+    DeformConv2d = 19,
 }
 
 impl Op {
@@ -107,6 +113,7 @@ impl Op {
             16 => Op::Attention,
             17 => Op::Slice,
             18 => Op::L2Norm,
+            19 => Op::DeformConv2d,
             _ => return None,
         })
     }
@@ -120,7 +127,7 @@ impl Op {
             Op::Resize => 3,
             Op::Concat | Op::Softmax | Op::L2Norm => 1,
             Op::Lut | Op::GridSample | Op::VoxelPool => 0,
-            Op::TransposeConv2d | Op::Pillars => 12,
+            Op::TransposeConv2d | Op::Pillars | Op::DeformConv2d => 12,
             Op::LayerNorm | Op::Attention => 2,
             Op::Slice => 4,
         }
@@ -130,6 +137,7 @@ impl Op {
     const fn arity(self) -> (usize, usize) {
         match self {
             Op::Pillars => (6, 6),
+            Op::DeformConv2d => (6, 7),
             Op::Conv2d | Op::FullyConnected | Op::TransposeConv2d | Op::Attention => (5, 5),
             Op::LayerNorm => (3, 3),
             Op::VoxelPool => (4, 4),
@@ -162,6 +170,7 @@ impl Op {
             Op::Attention => "attention",
             Op::Slice => "slice",
             Op::L2Norm => "l2_norm",
+            Op::DeformConv2d => "deform_conv2d",
         }
     }
 
@@ -191,6 +200,9 @@ pub(crate) struct Bound<'m> {
 #[allow(clippy::large_enum_variant)]
 pub(crate) enum Kind<'m> {
     Conv(Conv2dPlan<'m>),
+    /// A convolution writing i16 (the deformable conv's offsets).
+    ConvI16(Conv2dPlan<'m>),
+    Deform(DeformPlan<'m>),
     Fc(MatMulPlan<'m>),
     Binary(BinaryPlan),
     Pool(PoolPlan),
@@ -212,7 +224,8 @@ pub(crate) enum Kind<'m> {
 impl Bound<'_> {
     pub fn scratch_bytes(&self) -> usize {
         match &self.kind {
-            Kind::Conv(p) => p.scratch_bytes,
+            Kind::Conv(p) | Kind::ConvI16(p) => p.scratch_bytes,
+            Kind::Deform(p) => p.scratch_bytes,
             Kind::Fc(p) => p.scratch_bytes,
             Kind::TransposeConv(p) => p.scratch_bytes,
             Kind::VoxelPool(p, _) => p.scratch_bytes,
@@ -263,16 +276,23 @@ pub(crate) fn bind<'m>(
         .ok_or(fault(Fault::Params))?;
     let tensor = |k: usize| m.tensor(m.node_tensor(node, k));
     let out = tensor(node.inputs)?;
-    // Every op writes an int8 per-tensor arena tensor, except that a softmax may write u8
-    // (TFLite's uint8 softmax: scale 1/256, zero point 0), which is what voxel pooling reads as
-    // its depth distribution.
+    // Every op writes an int8 per-tensor arena tensor, except that a softmax or a table may
+    // write u8 (TFLite's uint8 softmax at 1/256, zero point 0, which voxel pooling reads as its
+    // depth distribution; the sigmoid table of a deformable conv's mask) and a convolution may
+    // write i16 (a deformable conv's offsets).
+    let wide_ok = match out.dtype {
+        DType::I8 => true,
+        DType::U8 => matches!(op, Op::Softmax | Op::Lut),
+        DType::I16 => op == Op::Conv2d,
+        _ => false,
+    };
     let unsigned_softmax = op == Op::Softmax && out.dtype == DType::U8;
-    let (so, zo) = if unsigned_softmax {
-        out.per_tensor()
-    } else {
-        activation(&out)
-    }
-    .ok_or(fault(Fault::Quant))?;
+    let (so, zo) = if wide_ok { out.per_tensor() } else { None }.ok_or(fault(Fault::Quant))?;
+    // The clamp's range in output steps.
+    let (out_min, out_max) = match out.dtype {
+        DType::I16 => (i16::MIN as i32, i16::MAX as i32),
+        _ => (-128, 127),
+    };
     let mut inputs = [0usize; MAX_INPUTS];
     let mut input_count = 0;
     // Records arena input `k`, of type `dtype`, per-tensor quantized unless it is raw i32.
@@ -301,7 +321,7 @@ pub(crate) fn bind<'m>(
     };
     let act = |k| -> Result<(i32, i32), ModelError> {
         let (a, b) = (word(p, k), word(p, k + 1));
-        if a > b || a < -128 || b > 127 {
+        if a > b || a < out_min || b > out_max {
             return Err(fault(Fault::Params));
         }
         Ok((a, b))
@@ -382,11 +402,17 @@ pub(crate) fn bind<'m>(
                 };
                 let xs = x.shape4();
                 let ws = w_info.shape4();
-                let plan =
-                    Conv2dPlan::new(params, xs, zx, ws, w8, Some(bias), requant).map_err(kernel)?;
                 let (ho, wo) = params.output_hw(xs, ws.h, ws.w).map_err(kernel)?;
                 shape_check(Shape4::new(xs.n, ho, wo, ws.n))?;
-                Kind::Conv(plan)
+                if out.dtype == DType::I16 {
+                    let plan = Conv2dPlan::new_i16(params, xs, zx, ws, w8, Some(bias), requant)
+                        .map_err(kernel)?;
+                    Kind::ConvI16(plan)
+                } else {
+                    let plan = Conv2dPlan::new(params, xs, zx, ws, w8, Some(bias), requant)
+                        .map_err(kernel)?;
+                    Kind::Conv(plan)
+                }
             } else {
                 if w_info.rank != 2 {
                     return Err(fault(Fault::Rank));
@@ -394,8 +420,17 @@ pub(crate) fn bind<'m>(
                 let depth = x.last_dim();
                 let units = w_info.dims[0];
                 let rows = x.elements().checked_div(depth).unwrap_or(0);
+                // y holds `rows · units` elements, each row's units its trailing dims: `[.., units]`,
+                // or (version 1.3) a row reshaped into a map, `[rows, h, w, C]` with
+                // `h·w·C = units` (a pose embedding written in NHWC order).
+                let trailing = (0..out.rank).any(|k| {
+                    out.dims
+                        .get(k..out.rank)
+                        .map(|d| d.iter().product::<usize>())
+                        == Some(units)
+                });
                 if w_info.dims[1] != depth
-                    || out.last_dim() != units
+                    || !trailing
                     || out.elements().checked_div(units).unwrap_or(0) != rows
                 {
                     return Err(fault(Fault::Shape));
@@ -544,7 +579,8 @@ pub(crate) fn bind<'m>(
         Op::Lut => {
             let x = typed_input(0, DType::I8)?;
             let t = tensor(1)?;
-            let table = constant(m, &t, DType::I8).ok_or(fault(Fault::Storage))?;
+            // The table has the output's type: int8 entries for an int8 y, uint8 for a uint8 y.
+            let table = constant(m, &t, out.dtype).ok_or(fault(Fault::Storage))?;
             if table.len() != 256 || t.rank != 1 {
                 return Err(fault(Fault::Shape));
             }
@@ -774,6 +810,84 @@ pub(crate) fn bind<'m>(
             )
             .map_err(kernel)?;
             Kind::Attention(plan)
+        }
+        Op::DeformConv2d => {
+            let x = typed_input(0, DType::I8)?;
+            let offsets = typed_input(1, DType::I16)?;
+            let w_info = tensor(2)?;
+            let w = constant(m, &w_info, DType::I8).ok_or(fault(Fault::Storage))?;
+            let bias = constant(m, &tensor(3)?, DType::I32).ok_or(fault(Fault::Storage))?;
+            let mult = constant(m, &tensor(4)?, DType::I32).ok_or(fault(Fault::Storage))?;
+            let shift = constant(m, &tensor(5)?, DType::I32).ok_or(fault(Fault::Storage))?;
+            let mask = if node.inputs == 7 {
+                Some(typed_input(6, DType::U8)?)
+            } else {
+                None
+            };
+            let cast = |b: &'m [u8]| -> Result<&'m [i32], ModelError> {
+                bytemuck::try_cast_slice(b).map_err(|_| fault(Fault::Alignment))
+            };
+            let (bias, mult, shift) = (cast(bias)?, cast(mult)?, cast(shift)?);
+            let (_, zx) = activation(&x).ok_or(fault(Fault::Quant))?;
+            // Offsets are symmetric (zero point 0); the mask holds probabilities m/256.
+            let (s_off, z_off) = offsets.per_tensor().ok_or(fault(Fault::Quant))?;
+            if z_off != 0 {
+                return Err(fault(Fault::Quant));
+            }
+            if let Some(mk) = &mask {
+                if mk.per_tensor() != Some((1.0 / 256.0, 0)) {
+                    return Err(fault(Fault::Quant));
+                }
+            }
+            if x.rank != 4 || w_info.rank != 4 || out.rank != 4 || offsets.rank != 4 {
+                return Err(fault(Fault::Rank));
+            }
+            let u = |k| uword(p, k, fault(Fault::Params));
+            let params = DeformParams {
+                stride_h: u(0)?,
+                stride_w: u(1)?,
+                dilation_h: u(2)?,
+                dilation_w: u(3)?,
+                padding: Padding {
+                    top: u(4)?,
+                    bottom: u(5)?,
+                    left: u(6)?,
+                    right: u(7)?,
+                },
+                groups: u(8)?,
+                offset_groups: u(9)?,
+            };
+            let (act_min, act_max) = act(10)?;
+            let plan = DeformPlan::new(
+                params,
+                x.shape4(),
+                zx,
+                w_info.shape4(),
+                bytemuck::cast_slice(w),
+                Some(bias),
+                s_off,
+                mask.is_some(),
+                Requant {
+                    multipliers: mult,
+                    shifts: shift,
+                    output_zero_point: zo,
+                    act_min,
+                    act_max,
+                },
+            )
+            .map_err(kernel)?;
+            shape_check(plan.output)?;
+            let o = plan.output;
+            let per_pixel = plan.params.offset_groups * plan.taps();
+            if offsets.shape4() != Shape4::new(o.n, o.h, o.w, 2 * per_pixel) {
+                return Err(fault(Fault::Shape));
+            }
+            if let Some(mk) = &mask {
+                if mk.shape4() != Shape4::new(o.n, o.h, o.w, per_pixel) {
+                    return Err(fault(Fault::Shape));
+                }
+            }
+            Kind::Deform(plan)
         }
         Op::Softmax => {
             let x = typed_input(0, DType::I8)?;

@@ -1,6 +1,7 @@
 //! Application-core ECU image: Cortex-A72 on QEMU `virt` (aarch64-unknown-none, EL1, MMU off,
 //! strict alignment as the target requires). Runs the shipped whole reference model on one
-//! recorded frame and the small models that hold the slice and L2-norm ops and table chains;
+//! recorded frame and the small models that hold the slice, L2-norm and deformable-conv ops,
+//! table chains and the pose-driven DCN fuser;
 //! prints each
 //! output's checksum, the generic-timer ticks of `invoke` and the
 //! stack it used; exits through semihosting.
@@ -50,6 +51,8 @@ static MODEL: &Aligned16<[u8]> = &Aligned16(*case!("reference", "model.xam"));
 static SMALL_SPLIT: &Aligned16<[u8]> = &Aligned16(*case!("small_split", "model.xam"));
 static SMALL_STEM: &Aligned16<[u8]> = &Aligned16(*case!("small_stem", "model.xam"));
 static SMALL_NORMALIZE: &Aligned16<[u8]> = &Aligned16(*case!("small_normalize", "model.xam"));
+static SMALL_DEFORM: &Aligned16<[u8]> = &Aligned16(*case!("small_deform", "model.xam"));
+static POSE_DCN: &Aligned16<[u8]> = &Aligned16(*case!("pose_dcn_fuser", "model.xam"));
 
 const ARENA_BYTES: usize = 16 << 20;
 #[repr(C, align(16))]
@@ -111,7 +114,7 @@ extern "C" fn main() -> ! {
     let bottom = core::ptr::addr_of!(__stack_bottom) as usize;
     // Leave 4 KiB under this frame for the calls that paint and measure.
     let words = (here - bottom - 4096) / 4 - 1024;
-    let cases: [(&str, &[u8], &[u8]); 4] = [
+    let cases: [(&str, &[u8], &[u8]); 6] = [
         ("reference", &MODEL.0, case!("reference", "input.bin")),
         (
             "small_split",
@@ -123,6 +126,16 @@ extern "C" fn main() -> ! {
             "small_normalize",
             &SMALL_NORMALIZE.0,
             case!("small_normalize", "input.bin"),
+        ),
+        (
+            "small_deform",
+            &SMALL_DEFORM.0,
+            case!("small_deform", "input.bin"),
+        ),
+        (
+            "pose_dcn_fuser",
+            &POSE_DCN.0,
+            case!("pose_dcn_fuser", "input.bin"),
         ),
     ];
     let mut failed = false;

@@ -5,7 +5,6 @@
 pub mod attention_fuser;
 pub mod bev_pool;
 pub mod pillars;
-pub mod pose_dcn;
 pub mod sdta;
 pub mod sdta_fuser;
 

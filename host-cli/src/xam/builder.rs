@@ -77,16 +77,43 @@ pub struct ModelSpec {
 }
 
 impl ModelSpec {
-    /// The lowest minor version that holds this model: 1.2 for the slice and L2-norm ops, 1.1
-    /// otherwise (so
-    /// a 1.1 reader still reads every model that does not need 1.2). Never above the reader's
-    /// own [`VERSION_MINOR`].
+    /// The lowest minor version that holds this model, never above the reader's own
+    /// [`VERSION_MINOR`]: 1.3 for the deformable conv and the i16 / u8 outputs it reads (an i16
+    /// conv, a u8 table), 1.2 for the slice and L2-norm ops, 1.1 otherwise. Every older reader
+    /// rejects what a newer minor version adds, so each file names the oldest that reads it.
     pub fn minor_version(&self) -> u16 {
+        let out_type = |n: &NodeSpec| self.tensors.get(n.output).map(|t| t.dtype);
+        let needs_1_3 = self.nodes.iter().any(|n| {
+            n.op == Op::DeformConv2d
+                || (n.op == Op::Conv2d && out_type(n) == Some(DType::I16))
+                || (n.op == Op::Lut && out_type(n) == Some(DType::U8))
+                || (n.op == Op::FullyConnected && self.reshaped_fc(n))
+        });
         let needs_1_2 = self
             .nodes
             .iter()
             .any(|n| matches!(n.op, Op::Slice | Op::L2Norm));
-        if needs_1_2 { 2 } else { 1 }.min(VERSION_MINOR)
+        let minor = if needs_1_3 {
+            3
+        } else if needs_1_2 {
+            2
+        } else {
+            1
+        };
+        minor.min(VERSION_MINOR)
+    }
+
+    /// An FC whose output's last dim is not its units (a row written as a map).
+    fn reshaped_fc(&self, n: &NodeSpec) -> bool {
+        let units = n
+            .inputs
+            .get(1)
+            .and_then(|&w| self.tensors.get(w)?.dims.first().copied());
+        let last = self
+            .tensors
+            .get(n.output)
+            .and_then(|t| t.dims.last().copied());
+        units != last
     }
 
     /// Adds a tensor, returns its id.

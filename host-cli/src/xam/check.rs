@@ -11,7 +11,7 @@ use crate::reference;
 use crate::tensor::Tensor;
 use std::collections::HashMap;
 use std::fmt::Write;
-use xalign_core::model::{Interpreter, Model, Op};
+use xalign_core::model::{DType, Interpreter, Model, Op};
 
 /// One node's error over all inputs.
 #[derive(Debug, Clone)]
@@ -83,10 +83,16 @@ pub fn check(
             let Some((s, z)) = info.per_tensor() else {
                 return;
             };
-            let v: Vec<f32> = bytes
-                .iter()
-                .map(|&b| s * (b as i8 as i32 - z) as f32)
-                .collect();
+            // Stored integers by type: int8, uint8 (a mask, a u8 softmax), int16 (offsets).
+            let q: Vec<i32> = match info.dtype {
+                DType::U8 => bytes.iter().map(|&b| b as i32).collect(),
+                DType::I16 => bytes
+                    .chunks_exact(2)
+                    .map(|b| i16::from_le_bytes([b[0], b[1]]) as i32)
+                    .collect(),
+                _ => bytes.iter().map(|&b| b as i8 as i32).collect(),
+            };
+            let v: Vec<f32> = q.iter().map(|&x| s * (x - z) as f32).collect();
             // Both sides in the model's layout (NHWC for 4-D; a token view of a 4-D map is
             // row-major in both).
             let Some(w) = want.as_f32() else {

@@ -29,6 +29,7 @@
 //! constants) read its channels; any op that would take its axes as NCHW is refused.
 
 mod affine;
+mod deform;
 mod l2norm;
 mod pointwise;
 mod slice;
@@ -558,6 +559,8 @@ pub fn lower_into(
     bound: &HashMap<String, usize>,
 ) -> Result<(ModelSpec, Lowered), CompileError> {
     let g = &prepared.graph;
+    let mut ranges = ranges;
+    share_concat_ranges(g, &mut ranges);
     let uses = g
         .use_counts()
         .into_iter()
@@ -601,6 +604,12 @@ pub fn lower_into(
             skip[n] = true;
         }
     }
+    let deforms = deform::find(&cx);
+    for m in &deforms {
+        for &n in &m.parts {
+            skip[n] = true;
+        }
+    }
     for (i, node) in g.nodes.iter().enumerate() {
         if skip[i] {
             continue;
@@ -629,6 +638,10 @@ pub fn lower_into(
         }
         if let Some(m) = cx.attention.iter().position(|m| m.pv == i) {
             lower_attention(&mut cx, m, node)?;
+            continue;
+        }
+        if let Some(m) = deforms.iter().find(|m| m.node == i) {
+            deform::lower(&mut cx, i, node, m, &mut skip)?;
             continue;
         }
         if let Some(parts) = attention_parts(&cx, i, node) {
@@ -699,6 +712,18 @@ fn conv_words(s: &[usize], d: &[usize], p: &[usize], extra: &[usize], act: (i32,
         .collect()
 }
 
+/// A fused clamp `[lo, hi]` in real units (infinite: none) as int8 output steps at `q`.
+fn fused_clamp(q: (f32, i32), (lo, hi): (f32, f32)) -> (i32, i32) {
+    let step = |v: f32, none: i32| {
+        if v.is_finite() {
+            ((v / q.0).round() as i32 + q.1).clamp(-128, 127)
+        } else {
+            none
+        }
+    };
+    (step(lo, -128), step(hi, 127))
+}
+
 fn no_auto_pad(node: &Node) -> Result<(), Error> {
     let a = node.string("auto_pad", "NOTSET")?;
     if a != "NOTSET" && a != "VALID" {
@@ -719,6 +744,12 @@ fn lower(cx: &mut Ctx<'_>, i: usize, node: &Node, skip: &mut [bool]) -> Result<(
         }
         "Conv" | "Gemm" | "MatMul" | "ConvTranspose" => lower_linear(cx, i, node, skip)?,
         "Slice" => slice::lower_slice(cx, node)?,
+        "DeformConv" => {
+            return Err(unsupported(
+                node,
+                "DeformConv needs offsets (and a sigmoid mask) computed by convolutions, directly or through a channel Slice / Split",
+            ))
+        }
         "LpNormalization" => l2norm::lower_lp(cx, node)?,
         "Split" => slice::lower_split(cx, node)?,
         "GridSample" => {
@@ -1298,8 +1329,17 @@ fn lower_linear_part(
             out = o;
             lo = a;
             hi = b;
+            last = j;
         }
     }
+    // A Linear whose output is reshaped into an NCHW map (a pose embedding `[N, C·h·w]` →
+    // `[N, C, h, w]`): its rows are permuted so that it writes the map's NHWC bytes, and its
+    // output tensor is the map.
+    let fc_map = if part.is_none() && matches!(node.op.as_str(), "Gemm" | "MatMul") {
+        fc_as_map(cx, &out, last)
+    } else {
+        None
+    };
     // An attention block: its own name and its calibrated range.
     let block = part.map(|(m, w)| {
         let a = &cx.attention[m];
@@ -1315,16 +1355,7 @@ fn lower_linear_part(
         Some((_, _, range_of, _)) => cx.quant(range_of),
         None => cx.quant(&out),
     };
-    let act_lo = if lo.is_finite() {
-        ((lo / qo.0).round() as i32 + qo.1).clamp(-128, 127)
-    } else {
-        -128
-    };
-    let act_hi = if hi.is_finite() {
-        ((hi / qo.0).round() as i32 + qo.1).clamp(-128, 127)
-    } else {
-        127
-    };
+    let (act_lo, act_hi) = fused_clamp(qo, (lo, hi));
     let w = cx.initializer(node, 1)?;
     let wshape = cx
         .graph
@@ -1443,6 +1474,23 @@ fn lower_linear_part(
         }
         None => (rows_w, ohwi, dims, bias_f),
     };
+    let (ohwi, bias_f) = match &fc_map {
+        Some((_, c, hw)) if c * hw == rows_w => {
+            let depth = dims[1];
+            let (mut w2, mut b2) = (vec![0.0; ohwi.len()], vec![0.0; rows_w]);
+            for ch in 0..*c {
+                for px in 0..*hw {
+                    let (src, dst) = (ch * hw + px, px * c + ch);
+                    w2[dst * depth..(dst + 1) * depth]
+                        .copy_from_slice(&ohwi[src * depth..(src + 1) * depth]);
+                    b2[dst] = bias_f[src];
+                }
+            }
+            (w2, b2)
+        }
+        Some(_) => return Err(err(node, "reshaped output differs from the FC's width")),
+        None => (ohwi, bias_f),
+    };
     let (wq, ws) = quantize_weights(&ohwi, rows_w);
     let bq = quantize_bias(&bias_f, sx, &ws);
     let mut mult = vec![0i32; rows_w];
@@ -1505,7 +1553,10 @@ fn lower_linear_part(
             }
             id
         }
-        None => cx.arena(&out, qo).map_err(|e| err(node, e))?,
+        None => match &fc_map {
+            Some((map, _, _)) => cx.arena(map, qo).map_err(|e| err(node, e))?,
+            None => cx.arena(&out, qo).map_err(|e| err(node, e))?,
+        },
     };
     let requant = Requant {
         multipliers: &mult,
@@ -1574,6 +1625,54 @@ fn lower_linear_part(
         scratch,
     });
     Ok(())
+}
+
+/// A value that only a Concat reads is quantized as the concat's output, TFLite's rule: the
+/// concat would requantize it to that scale anyway, so its producer writes it there directly and
+/// the concat copies bytes — one rounding instead of two, and nothing lost, since only the
+/// concat's scale is ever read. Followed back through ops whose output keeps its input's
+/// quantization (resize, max pool, slices, layout views) while each value has that one reader.
+fn share_concat_ranges(g: &Graph, ranges: &mut HashMap<String, (f32, f32)>) {
+    let uses = g.use_counts();
+    let sole = |v: &str| uses.get(v) == Some(&1) && !g.outputs.iter().any(|o| o.name == v);
+    let producer = |v: &str| g.nodes.iter().find(|n| n.outputs.iter().any(|o| o == v));
+    let keeps_quant = |op: &str| {
+        matches!(op, "Resize" | "MaxPool" | "Slice" | "Identity")
+            || super::views::LAYOUT_OPS.contains(&op)
+    };
+    for node in g.nodes.iter().filter(|n| n.op == "Concat") {
+        let Some(&r) = node.outputs.first().and_then(|o| ranges.get(o)) else {
+            continue;
+        };
+        for input in &node.inputs {
+            let mut v = input.as_str();
+            while sole(v) && ranges.contains_key(v) {
+                ranges.insert(v.to_string(), r);
+                match producer(v) {
+                    Some(p) if keeps_quant(&p.op) && p.outputs.len() == 1 => {
+                        v = p.inputs.first().map_or("", |s| s.as_str());
+                    }
+                    _ => break,
+                }
+            }
+        }
+    }
+}
+
+/// If the one reader of FC output `out` (`[N, units]`) is a Reshape to an NCHW map
+/// `[N, C, h, w]`: the map's name, `C` and `h·w`.
+fn fc_as_map(cx: &Ctx<'_>, out: &str, from: usize) -> Option<(String, usize, usize)> {
+    let (_, n) = cx.single_consumer(out, from)?;
+    if n.op != "Reshape" {
+        return None;
+    }
+    let (xs, ys) = (cx.shape(out)?, cx.shape(n.outputs.first()?)?);
+    match (xs, ys) {
+        (&[rows, units], &[n0, c, h, w]) if n0 == rows && c * h * w == units => {
+            Some((n.outputs[0].clone(), c, h * w))
+        }
+        _ => None,
+    }
 }
 
 /// Runs compiled `bytes` on f32 inputs in the ONNX layout (NCHW for 4-D), returning f32 outputs

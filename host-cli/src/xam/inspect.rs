@@ -33,6 +33,11 @@ pub fn macs(m: &Model<'_>, n: usize) -> u64 {
             (Ok(w), Ok(y)) => (y.elements() * w.dims[1] * w.dims[2] * w.dims[3]) as u64,
             _ => 0,
         },
+        // The weighted sum, as a conv's (the sampling adds 4 per input channel and tap).
+        Some(Op::DeformConv2d) => match (t(2), t(node.inputs)) {
+            (Ok(w), Ok(y)) => (y.elements() * w.dims[1] * w.dims[2] * w.dims[3]) as u64,
+            _ => 0,
+        },
         Some(Op::TransposeConv2d) => match (t(0), t(1)) {
             (Ok(x), Ok(w)) => (x.elements() * w.dims[0] * w.dims[1] * w.dims[2]) as u64,
             _ => 0,

@@ -3,7 +3,10 @@
 //! case's expected outputs: SQNR in dB and max error in output LSB next to PASS / FAIL
 //! (PASS: SQNR ≥ the threshold on every output of every data set), UNSUPPORTED when the graph
 //! has an op without an int8 kernel, and the median time of the interpreter's `invoke` over the
-//! data sets (one thread, the build's kernels). `--save DIR` writes the dequantized outputs as f32
+//! data sets (one thread, the build's kernels). A case folder may lower its own threshold with
+//! an `int8_floor.txt` (a dB figure, then why: the peer's measured figure on a case whose
+//! inputs make int8 lose more, e.g. white noise into a deformable conv's offsets); the threshold
+//! is then the lower of the two. `--save DIR` writes the dequantized outputs as f32
 //! TensorProto files in the ONNX layout, as in f32 mode.
 
 use super::check::output_sqnr;
@@ -38,6 +41,24 @@ pub struct Int8Result {
     pub max_lsb: f64,
     /// Median wall time of one `invoke` over the data sets, in ms (NaN if none ran).
     pub invoke_ms: f64,
+}
+
+/// A case's own floor (`int8_floor.txt`: a dB figure, then the reason), if it has one.
+pub fn case_floor(dir: &Path) -> Result<Option<(f64, String)>, String> {
+    let p = dir.join("int8_floor.txt");
+    let text = match std::fs::read_to_string(&p) {
+        Ok(t) => t,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(None),
+        Err(e) => return Err(format!("{}: {e}", p.display())),
+    };
+    let text = text.trim();
+    let (num, why) = text.split_once(char::is_whitespace).unwrap_or((text, ""));
+    let db: f64 = num
+        .parse()
+        .ok()
+        .filter(|v: &f64| v.is_finite())
+        .ok_or_else(|| format!("{}: '{num}' is not a dB figure", p.display()))?;
+    Ok(Some((db, why.trim().to_string())))
 }
 
 fn sets(dir: &Path) -> Vec<PathBuf> {
@@ -77,6 +98,10 @@ fn run_inner(
     min_sqnr: f64,
     r: &mut Int8Result,
 ) -> Result<(), CompileError> {
+    let min_sqnr = match case_floor(dir)? {
+        Some((floor, _)) => floor.min(min_sqnr),
+        None => min_sqnr,
+    };
     let graph = load::load_file(&dir.join("model.onnx"))?;
     let set_dirs = sets(dir);
     let samples = load_samples(&graph, &set_dirs)?;
@@ -144,10 +169,15 @@ pub fn run_all(
     let (mut p, mut f, mut u) = (0, 0, 0);
     for c in cases {
         let r = run_case(c, save, min_sqnr);
-        let figures = format!(
+        let mut figures = format!(
             "SQNR {:6.1} dB  max err {:7.2} LSB  invoke {:8.3} ms",
             r.sqnr_db, r.max_lsb, r.invoke_ms
         );
+        if let Ok(Some((floor, _))) = case_floor(c) {
+            if floor < min_sqnr {
+                figures.push_str(&format!("  (case floor {floor} dB: int8_floor.txt)"));
+            }
+        }
         let _ = match &r.status {
             Int8Status::Pass => {
                 p += 1;

@@ -21,6 +21,11 @@ small_normalize  F.normalize over a map's channels (dim=1) and over the features
               (dim=-1, a Linear's output), each followed by a layer: the ReduceL2 / Clip /
               Expand / Div pattern onto the core's L2-norm op.
 small_normalize_legacy  the same through torch.onnx.export(dynamo=False).
+small_deform  modulated deformable convs as mmcv's ModulatedDeformConv2dPack writes them: one
+              conv predicts offsets and mask logits, torch.chunk into (o1, o2, mask), cat(o1, o2)
+              the offsets, sigmoid the mask, torchvision deform_conv2d (2 offset groups) + ReLU;
+              then a stride-2 deform_conv2d without a mask whose offsets are a conv's output.
+small_deform_legacy  the same through torch.onnx.export(dynamo=False), opset 19.
 small_stem_legacy  the same module through torch.onnx.export(dynamo=False), opset 17 (GELU as
               Div/Erf/Add/Mul/Mul, hard-swish as HardSwish).
 
@@ -187,6 +192,49 @@ class SmallNormalize(nn.Module):
         return m, F.normalize(self.fc(t), dim=-1)
 
 
+class SmallDeform(nn.Module):
+    """DCNv2 blocks as mmcv and torchvision write them."""
+
+    def __init__(self):
+        super().__init__()
+        import torchvision  # noqa: F401  (registers the deform_conv2d export)
+        self.stem = nn.Conv2d(4, 8, 3, padding=1)
+        self.om = nn.Conv2d(8, 3 * 2 * 9, 3, padding=1)
+        self.off2 = nn.Conv2d(8, 18, 3, stride=2, padding=1)
+        with torch.no_grad():  # offsets of a few pixels, not ~0
+            self.om.weight.mul_(3.0)
+            self.off2.weight.mul_(3.0)
+        self.w1 = nn.Parameter(torch.randn(8, 8, 3, 3) * 0.15)
+        self.b1 = nn.Parameter(torch.randn(8) * 0.1)
+        self.w2 = nn.Parameter(torch.randn(6, 8, 3, 3) * 0.15)
+
+    def forward(self, x):
+        import torchvision
+        a = F.relu(self.stem(x))
+        o1, o2, m = torch.chunk(self.om(a), 3, dim=1)
+        h = torchvision.ops.deform_conv2d(a, torch.cat([o1, o2], 1), self.w1, self.b1, padding=1,
+                                          mask=torch.sigmoid(m))
+        h = F.relu(h)
+        return torchvision.ops.deform_conv2d(h, self.off2(h), self.w2, stride=2, padding=1)
+
+
+def register_legacy_deform_conv():
+    """torchvision has no TorchScript-exporter symbolic for deform_conv2d: the one a user of
+    torch.onnx.export(dynamo=False) registers, writing ONNX DeformConv (opset 19)."""
+    from torch.onnx import symbolic_helper as sh
+
+    def deform_conv2d(g, x, weight, offset, mask, bias, stride_h, stride_w, pad_h, pad_w, dil_h,
+                      dil_w, groups, offset_groups, use_mask):
+        i = lambda v: sh._get_const(v, "i", "int")
+        inputs = [x, weight, offset, bias] + ([mask] if sh._get_const(use_mask, "b", "bool") else [])
+        return g.op("DeformConv", *inputs, strides_i=[i(stride_h), i(stride_w)],
+                    pads_i=[i(pad_h), i(pad_w), i(pad_h), i(pad_w)],
+                    dilations_i=[i(dil_h), i(dil_w)], group_i=i(groups),
+                    offset_group_i=i(offset_groups))
+
+    torch.onnx.register_custom_op_symbolic("torchvision::deform_conv2d", deform_conv2d, 19)
+
+
 def smooth(rng, shape):
     if len(shape) != 4:
         return torch.tensor(rng.normal(0, 1, shape), dtype=torch.float32)
@@ -208,7 +256,10 @@ def export(name, model, shape, sets=6, dynamo=True):
         torch.onnx.export(model, (x0,), os.path.join(path, "model.onnx"), dynamo=True, opset_version=19,
                           input_names=["x"], output_names=names, external_data=False)
     else:
-        torch.onnx.export(model, (x0,), os.path.join(path, "model.onnx"), dynamo=False, opset_version=17,
+        if name.startswith("small_deform"):
+            register_legacy_deform_conv()
+        torch.onnx.export(model, (x0,), os.path.join(path, "model.onnx"), dynamo=False,
+                          opset_version=19 if name.startswith("small_deform") else 17,
                           input_names=["x"], output_names=names)
     for k in range(sets):
         d = os.path.join(path, f"test_data_set_{k}")
@@ -233,6 +284,8 @@ CASES = {
     "small_convnext_legacy": (8, SmallConvNeXt, (1, 3, 32, 32), False),
     "small_normalize": (9, SmallNormalize, (1, 6, 8, 10), True),
     "small_normalize_legacy": (9, SmallNormalize, (1, 6, 8, 10), False),
+    "small_deform": (10, SmallDeform, (1, 4, 12, 14), True),
+    "small_deform_legacy": (10, SmallDeform, (1, 4, 12, 14), False),
     "small_stem": (6, SmallStem, (1, 3, 32, 48), True),
     "small_stem_legacy": (6, SmallStem, (1, 3, 32, 48), False),
 }

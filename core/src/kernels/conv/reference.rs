@@ -1,7 +1,7 @@
 //! The specification: plain loops, no cleverness, never optimized.
 
 use super::{Conv2dPlan, ConvOut};
-use crate::error::Result;
+use crate::error::{Error, Result};
 
 /// Reference convolution (see the module docs for the formula), int8 output.
 pub fn eval(plan: &Conv2dPlan<'_>, input: &[i8], output: &mut [i8]) -> Result<()> {
@@ -21,12 +21,15 @@ pub fn eval_generic<T: ConvOut>(
 ) -> Result<()> {
     plan.check_io(input, output)?;
     let (is, fs, os, p) = (plan.input, plan.filter, plan.output, plan.params);
-    let out_per_group = fs.n / p.groups;
+    // Every index below is inside the buffers `check_io` and the plan checked; the look-ups are
+    // fallible anyway so that this path, which i16 outputs run, links without a panic.
+    let out_per_group = fs.n.checked_div(p.groups).ok_or(Error::InvalidGroups)?;
+    let bad = Error::ShapeMismatch;
     for b in 0..os.n {
         for oy in 0..os.h {
             for ox in 0..os.w {
                 for co in 0..os.c {
-                    let g = co / out_per_group;
+                    let g = co.checked_div(out_per_group).ok_or(bad)?;
                     let mut acc: i32 = 0;
                     for ky in 0..fs.h {
                         let iy =
@@ -41,14 +44,17 @@ pub fn eval_generic<T: ConvOut>(
                                 continue;
                             }
                             for ci in 0..fs.c {
-                                let x = input[is.offset(b, iy as usize, ix as usize, g * fs.c + ci)]
-                                    as i32;
-                                let w = plan.weights[fs.offset(co, ky, kx, ci)] as i32;
+                                let x = *input
+                                    .get(is.offset(b, iy as usize, ix as usize, g * fs.c + ci))
+                                    .ok_or(bad)? as i32;
+                                let w =
+                                    *plan.weights.get(fs.offset(co, ky, kx, ci)).ok_or(bad)? as i32;
                                 acc += (x - plan.input_zero_point) * w;
                             }
                         }
                     }
-                    output[os.offset(b, oy, ox, co)] = T::finish(plan, acc, co);
+                    *output.get_mut(os.offset(b, oy, ox, co)).ok_or(bad)? =
+                        T::finish(plan, acc, co);
                 }
             }
         }

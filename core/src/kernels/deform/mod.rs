@@ -427,7 +427,9 @@ impl<'a> DeformPlan<'a> {
         let mut s: i32 = 0;
         for n in 0..4 {
             if tap.weight[n] != 0 {
-                let x = input[(b * plane + tap.pixel[n]) * self.input.c + c] as i32;
+                // Inside the image (`tap` made it so); a miss reads as the zero point.
+                let at = (b * plane + tap.pixel[n]) * self.input.c + c;
+                let x = input.get(at).map_or(self.input_zero_point, |&v| v as i32);
                 s += tap.weight[n] * (x - self.input_zero_point);
             }
         }
@@ -438,7 +440,7 @@ impl<'a> DeformPlan<'a> {
     #[inline(always)]
     pub fn finish(&self, acc: i32, co: usize) -> i8 {
         let acc = match self.bias {
-            Some(b) => acc.wrapping_add(b[co] << SAMPLE_FRAC_BITS),
+            Some(b) => acc.wrapping_add(b.get(co).copied().unwrap_or(0) << SAMPLE_FRAC_BITS),
             None => acc,
         };
         self.requant.apply(acc, co)

@@ -50,7 +50,7 @@ pub fn eval(
     let mut tiles: [&mut [i16]; PIXELS] =
         core::array::from_fn(|_| chunks.next().unwrap_or_default());
     let mut table = TapTable::new(plan);
-    let out_per_group = fs.n / p.groups;
+    let out_per_group = fs.n.checked_div(p.groups).ok_or(Error::InvalidGroups)?;
     for b in 0..os.n {
         for oy in 0..os.h {
             let mut ox = 0;
@@ -105,8 +105,8 @@ pub fn eval(
                         let accs = dot_tile(pg, [row(co), row(co + 1), row(co + 2), row(co + 3)]);
                         for (px, acc) in accs.iter().enumerate().take(count) {
                             let dst = part_mut(output, o0 + px * os.c + co, 4);
-                            for (j, d) in dst.iter_mut().enumerate() {
-                                *d = plan.finish(acc[j], co + j);
+                            for (j, (d, &a)) in dst.iter_mut().zip(acc).enumerate() {
+                                *d = plan.finish(a, co + j);
                             }
                         }
                         co += 4;
@@ -213,7 +213,7 @@ pub(super) fn build_patch(
     {
         let (b, oy, ox) = at;
         let fill = |tab: &mut TapTable, og: usize| {
-            let fw = plan.filter.w;
+            let fw = plan.filter.w.max(1);
             for (k, t) in tab.0.iter_mut().enumerate().take(plan.taps()) {
                 plan.tap_into(offsets, mask, b, oy, ox, og, k / fw, k % fw, t);
             }
@@ -243,14 +243,20 @@ pub(super) fn build_patch_with<T>(
     let taps = plan.taps();
     let cg = fs.c;
     let k_pad = (taps * cg).div_ceil(16) * 16;
-    let cpo = is.c / p.offset_groups;
+    // The plan has non-zero groups and channels; a zero leaves the patch as it is.
+    let Some(cpo) = is.c.checked_div(p.offset_groups) else {
+        return;
+    };
+    if cg == 0 {
+        return;
+    }
     for og in 0..p.offset_groups {
         fill(table, og);
         // Channels of this offset group, split where a conv group ends.
         let mut c = og * cpo;
         let c_end = c + cpo;
         while c < c_end {
-            let g = c / cg;
+            let g = c.checked_div(cg).unwrap_or(0);
             let run_end = c_end.min((g + 1) * cg);
             for t in 0..taps {
                 // This run's samples of tap `t` (the plan sized the patch, so the range exists).

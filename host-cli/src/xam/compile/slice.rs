@@ -67,8 +67,9 @@ fn const_ints(cx: &Ctx<'_>, node: &Node, k: usize) -> Option<Vec<i64>> {
     Some(t.data.to_i64())
 }
 
-/// ONNX `Slice` (opset 1 attributes or opset ≥ 10 inputs), unit steps only.
-pub(super) fn lower_slice(cx: &mut Ctx<'_>, node: &Node) -> Result<(), Error> {
+/// The box an ONNX `Slice` (opset 1 attributes or opset ≥ 10 inputs, unit steps only) cuts:
+/// `(onnx axis, start, end)` for every axis it narrows, clamped as ONNX clamps.
+pub(super) fn slice_ranges(cx: &Ctx<'_>, node: &Node) -> Result<Vec<(usize, usize, usize)>, Error> {
     let shape = cx
         .shape(&node.inputs[0])
         .ok_or_else(|| err(node, "input has no static shape"))?
@@ -94,9 +95,7 @@ pub(super) fn lower_slice(cx: &mut Ctx<'_>, node: &Node) -> Result<(), Error> {
     if ends.len() != starts.len() || axes.len() != starts.len() || steps.len() != starts.len() {
         return Err(err(node, "starts, ends, axes and steps differ in length"));
     }
-    let x = cx.input(node, 0)?;
-    let model_rank = cx.spec.tensors[x].dims.len();
-    let mut begin = [0usize; 4];
+    let mut cuts = Vec::new();
     for k in 0..starts.len() {
         if steps[k] != 1 {
             return Err(unsupported(node, format!("step {} (only 1)", steps[k])));
@@ -112,15 +111,26 @@ pub(super) fn lower_slice(cx: &mut Ctx<'_>, node: &Node) -> Result<(), Error> {
         if s == 0 && e == dim {
             continue;
         }
-        begin[view_axis(node, a, rank, model_rank)?] = s as usize;
+        cuts.push((a, s as usize, e as usize));
+    }
+    Ok(cuts)
+}
+
+/// ONNX `Slice` as one core slice op.
+pub(super) fn lower_slice(cx: &mut Ctx<'_>, node: &Node) -> Result<(), Error> {
+    let cuts = slice_ranges(cx, node)?;
+    let rank = cx.shape(&node.inputs[0]).map_or(0, |s| s.len());
+    let x = cx.input(node, 0)?;
+    let model_rank = cx.spec.tensors[x].dims.len();
+    let mut begin = [0usize; 4];
+    for (a, s, _) in cuts {
+        begin[view_axis(node, a, rank, model_rank)?] = s;
     }
     emit(cx, node, &node.outputs[0], begin)
 }
 
-/// ONNX `Split`: the `split` sizes (input in opset ≥ 13, attribute before), or `num_outputs`
-/// (opset 18) / the output count in equal parts, the last one smaller when the axis does not
-/// divide (ONNX's rule). Outputs nothing reads are not computed.
-pub(super) fn lower_split(cx: &mut Ctx<'_>, node: &Node) -> Result<(), Error> {
+/// The axis and part sizes of an ONNX `Split`.
+pub(super) fn split_sizes(cx: &Ctx<'_>, node: &Node) -> Result<(usize, Vec<usize>), Error> {
     let shape = cx
         .shape(&node.inputs[0])
         .ok_or_else(|| err(node, "input has no static shape"))?
@@ -148,6 +158,15 @@ pub(super) fn lower_split(cx: &mut Ctx<'_>, node: &Node) -> Result<(), Error> {
             format!("split sizes {sizes:?} do not cut an axis of {dim} into {parts} parts"),
         ));
     }
+    Ok((a, sizes))
+}
+
+/// ONNX `Split`: the `split` sizes (input in opset ≥ 13, attribute before), or `num_outputs`
+/// (opset 18) / the output count in equal parts, the last one smaller when the axis does not
+/// divide (ONNX's rule). Outputs nothing reads are not computed.
+pub(super) fn lower_split(cx: &mut Ctx<'_>, node: &Node) -> Result<(), Error> {
+    let (a, sizes) = split_sizes(cx, node)?;
+    let rank = cx.shape(&node.inputs[0]).map_or(0, |s| s.len());
     let x = cx.input(node, 0)?;
     let view = view_axis(node, a, rank, cx.spec.tensors[x].dims.len())?;
     let mut start = 0;
