@@ -21,6 +21,10 @@ done
 d=tests/golden/onnx/cases/xalign_pose_dcn_fuser
 xalign compile $d/model.onnx --calib $d/test_data_set_0 -o target/pose_dcn_fuser.xam >/dev/null
 xalign firmware-case --model target/pose_dcn_fuser.xam --onnx $d/model.onnx --inputs $d/test_data_set_0 --out "$cases/pose_dcn_fuser" >/dev/null
+# The SDTA fuser (camera BEV, LiDAR BEV; channel attention, a constant positional encoding).
+d=tests/golden/onnx/cases/xalign_sdta_fuser
+xalign compile $d/model.onnx --calib $d/test_data_set_0 -o target/sdta_fuser.xam >/dev/null
+xalign firmware-case --model target/sdta_fuser.xam --onnx $d/model.onnx --inputs $d/test_data_set_0 --out "$cases/sdta_fuser" >/dev/null
 xalign synth --out target/fw-frame --frames 1 --seed 2 >/dev/null
 xalign firmware-case --model "$model" --frame target/fw-frame/frame_000000 --out "$cases/reference" >/dev/null
 
@@ -42,7 +46,7 @@ run() { # name, expected-files..., -- qemu command...
   fi
   echo "$name: every output checksum equals the host's"
 }
-run m7 "$cases"/{small_bev,small_head,small_tokens,small_depth,small_split,small_stem,small_normalize,small_deform,pose_dcn_fuser}/expected.txt -- \
+run m7 "$cases"/{small_bev,small_head,small_tokens,small_depth,small_split,small_stem,small_normalize,small_deform,pose_dcn_fuser,sdta_fuser}/expected.txt -- \
   qemu-system-arm -M mps2-an500 -nographic -semihosting -kernel target/firmware/thumbv7em-none-eabihf/release/m7
-run a72 "$cases"/{reference,small_split,small_stem,small_normalize,small_deform,pose_dcn_fuser}/expected.txt -- \
+run a72 "$cases"/{reference,small_split,small_stem,small_normalize,small_deform,pose_dcn_fuser,sdta_fuser}/expected.txt -- \
   qemu-system-aarch64 -M virt -cpu cortex-a72 -m 256M -nographic -semihosting -kernel target/firmware/aarch64-unknown-none/release/a72

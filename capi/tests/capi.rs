@@ -216,12 +216,14 @@ fn c_abi_equals_rust(bytes: &[u8]) {
 }
 
 #[test]
-fn deformable_conv_models_run_through_the_c_abi_as_in_rust() {
+fn fuser_models_run_through_the_c_abi_as_in_rust() {
     // Op 19 with its i16 offset convs and u8 sigmoid table, and the three-input pose-DCN
     // fuser (an FC written as a map).
     for dir in [
         "tests/golden/xam/small_deform",
         "tests/golden/onnx/cases/xalign_pose_dcn_fuser",
+        // Channel attention (op 20) and a constant add operand.
+        "tests/golden/onnx/cases/xalign_sdta_fuser",
     ] {
         c_abi_equals_rust(&compiled(dir));
     }

@@ -480,7 +480,12 @@ fn run_direct(spec: &ModelSpec, input: &[i8]) -> Vec<Vec<i8>> {
                 .unwrap();
                 l2_norm::reference::eval(&plan, &x, &mut out).unwrap();
             }
-            Op::Mul | Op::GridSample | Op::VoxelPool | Op::Pillars | Op::Attention => {
+            Op::Mul
+            | Op::GridSample
+            | Op::VoxelPool
+            | Op::Pillars
+            | Op::Attention
+            | Op::ChannelAttention => {
                 unreachable!("not in the small test models")
             }
         }

@@ -8,6 +8,7 @@ mod avx2_util;
 // Also under `vnni512` alone: rustdoc sees build.rs's cfg but not RUSTFLAGS' target features.
 #[cfg(any(vnni512, all(target_arch = "x86_64", target_feature = "avx512f")))]
 mod avx512_util;
+pub mod channel_attention;
 pub mod concat;
 pub mod conv;
 pub mod deform;

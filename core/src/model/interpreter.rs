@@ -12,13 +12,13 @@
 //! way; an arena without the room runs every node as before.
 
 use super::error::ModelError;
-use super::format::{TensorInfo, ALIGN};
+use super::format::{Storage, TensorInfo, ALIGN};
 use super::ops::{bind, Kind};
 use super::Model;
 use crate::kernels::concat::MAX_INPUTS;
 use crate::kernels::{
-    attention, concat, conv, deform, elementwise, fully_connected, grid_sample, l2_norm,
-    layer_norm, lut, pillars, pool, resize, slice, softmax, transpose_conv, voxel_pool,
+    attention, channel_attention, concat, conv, deform, elementwise, fully_connected, grid_sample,
+    l2_norm, layer_norm, lut, pillars, pool, resize, slice, softmax, transpose_conv, voxel_pool,
 };
 
 /// Most attention nodes whose exponential tables an interpreter keeps (the rest fill one in
@@ -256,7 +256,12 @@ impl<'m, 'a> Interpreter<'m, 'a> {
         let mut ins: [&[i8]; MAX_INPUTS] = [&[]; MAX_INPUTS];
         for (k, slot) in ins.iter_mut().enumerate().take(bound.input_count) {
             let t = self.model.tensor(bound.inputs[k])?;
-            *slot = bytemuck::cast_slice(rest.get(&t).ok_or(bad)?);
+            // An input is an arena tensor, or a constant operand (add, mul) read in place.
+            let bytes = match t.storage {
+                Storage::Constant => Some(self.model.const_bytes(&t)),
+                Storage::Arena => rest.get(&t),
+            };
+            *slot = bytemuck::cast_slice(bytes.ok_or(bad)?);
         }
         let kernel = |error| ModelError::Kernel {
             node: n as u16,
@@ -268,6 +273,9 @@ impl<'m, 'a> Interpreter<'m, 'a> {
             Kind::ConvI16(p) => {
                 let out: &mut [i16] = bytemuck::try_cast_slice_mut(out).map_err(|_| bad)?;
                 conv::eval_i16(p, ins[0], out, scratch)
+            }
+            Kind::ChannelAttention(p) => {
+                channel_attention::eval(p, ins[0], ins[1], ins[2], out, scratch)
             }
             Kind::Deform(p) => {
                 let offsets: &[i16] = bytemuck::try_cast_slice(ins[1]).map_err(|_| bad)?;

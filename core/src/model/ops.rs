@@ -9,6 +9,7 @@ use super::error::{Fault, ModelError};
 use super::format::{DType, NodeInfo, Storage, TensorInfo};
 use super::Model;
 use crate::kernels::attention::AttentionPlan;
+use crate::kernels::channel_attention::ChannelAttentionPlan;
 use crate::kernels::concat::{self, ConcatPlan, MAX_INPUTS};
 use crate::kernels::conv::{Conv2dParams, Conv2dPlan};
 use crate::kernels::deform::{DeformParams, DeformPlan};
@@ -89,6 +90,10 @@ pub enum Op {
     /// y`: modulated deformable convolution (DCNv2); 12 words: stride h, w, dilation h, w,
     /// padding top, bottom, left, right, groups, offset groups, act min, max. Version 1.3.
     DeformConv2d = 19,
+    /// `[q, k, v (int8 [.., C], token-major, head h in columns h·C/H..), betas (const i32 [H],
+    /// f32 bits), multiplier, shift (const i32 [1])] → y [.., C]`: cross-covariance attention
+    /// between the channels of each head (XCiT, EdgeNeXt's SDTA); 1 word: heads. Version 1.3.
+    ChannelAttention = 20,
 }
 
 impl Op {
@@ -114,6 +119,7 @@ impl Op {
             17 => Op::Slice,
             18 => Op::L2Norm,
             19 => Op::DeformConv2d,
+            20 => Op::ChannelAttention,
             _ => return None,
         })
     }
@@ -125,7 +131,7 @@ impl Op {
             Op::FullyConnected | Op::Add | Op::Mul => 2,
             Op::MaxPool | Op::AveragePool => 10,
             Op::Resize => 3,
-            Op::Concat | Op::Softmax | Op::L2Norm => 1,
+            Op::Concat | Op::Softmax | Op::L2Norm | Op::ChannelAttention => 1,
             Op::Lut | Op::GridSample | Op::VoxelPool => 0,
             Op::TransposeConv2d | Op::Pillars | Op::DeformConv2d => 12,
             Op::LayerNorm | Op::Attention => 2,
@@ -138,6 +144,7 @@ impl Op {
         match self {
             Op::Pillars => (6, 6),
             Op::DeformConv2d => (6, 7),
+            Op::ChannelAttention => (6, 6),
             Op::Conv2d | Op::FullyConnected | Op::TransposeConv2d | Op::Attention => (5, 5),
             Op::LayerNorm => (3, 3),
             Op::VoxelPool => (4, 4),
@@ -171,6 +178,7 @@ impl Op {
             Op::Slice => "slice",
             Op::L2Norm => "l2_norm",
             Op::DeformConv2d => "deform_conv2d",
+            Op::ChannelAttention => "channel_attention",
         }
     }
 
@@ -203,6 +211,7 @@ pub(crate) enum Kind<'m> {
     /// A convolution writing i16 (the deformable conv's offsets).
     ConvI16(Conv2dPlan<'m>),
     Deform(DeformPlan<'m>),
+    ChannelAttention(ChannelAttentionPlan<'m>),
     Fc(MatMulPlan<'m>),
     Binary(BinaryPlan),
     Pool(PoolPlan),
@@ -226,6 +235,7 @@ impl Bound<'_> {
         match &self.kind {
             Kind::Conv(p) | Kind::ConvI16(p) => p.scratch_bytes,
             Kind::Deform(p) => p.scratch_bytes,
+            Kind::ChannelAttention(p) => p.scratch_bytes,
             Kind::Fc(p) => p.scratch_bytes,
             Kind::TransposeConv(p) => p.scratch_bytes,
             Kind::VoxelPool(p, _) => p.scratch_bytes,
@@ -295,23 +305,25 @@ pub(crate) fn bind<'m>(
     };
     let mut inputs = [0usize; MAX_INPUTS];
     let mut input_count = 0;
-    // Records arena input `k`, of type `dtype`, per-tensor quantized unless it is raw i32.
-    let mut typed_input = |k: usize, dtype: DType| -> Result<TensorInfo, ModelError> {
-        let t = tensor(k)?;
-        let quant_ok = match dtype {
-            DType::I32 => t.quant == super::format::Quant::None,
-            _ => t.per_tensor().is_some(),
+    // Records input `k`, of type `dtype`, per-tensor quantized unless it is raw i32: an arena
+    // tensor, or also a constant where `constant_ok`.
+    let mut typed_input =
+        |k: usize, dtype: DType, constant_ok: bool| -> Result<TensorInfo, ModelError> {
+            let t = tensor(k)?;
+            let quant_ok = match dtype {
+                DType::I32 => t.quant == super::format::Quant::None,
+                _ => t.per_tensor().is_some(),
+            };
+            if t.dtype != dtype || !quant_ok {
+                return Err(fault(Fault::Quant));
+            }
+            if t.storage != Storage::Arena && !(constant_ok && t.storage == Storage::Constant) {
+                return Err(fault(Fault::Storage));
+            }
+            *inputs.get_mut(input_count).ok_or(fault(Fault::Arity))? = m.node_tensor(node, k);
+            input_count += 1;
+            Ok(t)
         };
-        if t.dtype != dtype || !quant_ok {
-            return Err(fault(Fault::Quant));
-        }
-        if t.storage != Storage::Arena {
-            return Err(fault(Fault::Storage));
-        }
-        *inputs.get_mut(input_count).ok_or(fault(Fault::Arity))? = m.node_tensor(node, k);
-        input_count += 1;
-        Ok(t)
-    };
     let shape_check = |want: Shape4| {
         if out.shape4() == want {
             Ok(())
@@ -329,7 +341,7 @@ pub(crate) fn bind<'m>(
     let mut second = None;
     let kind = match op {
         Op::Conv2d | Op::FullyConnected | Op::TransposeConv2d => {
-            let x = typed_input(0, DType::I8)?;
+            let x = typed_input(0, DType::I8, false)?;
             let w = constant(m, &tensor(1)?, DType::I8).ok_or(fault(Fault::Storage))?;
             let bias = constant(m, &tensor(2)?, DType::I32).ok_or(fault(Fault::Storage))?;
             let mult = constant(m, &tensor(3)?, DType::I32).ok_or(fault(Fault::Storage))?;
@@ -442,8 +454,11 @@ pub(crate) fn bind<'m>(
             }
         }
         Op::Add | Op::Mul => {
-            let a = typed_input(0, DType::I8)?;
-            let b = typed_input(1, DType::I8)?;
+            // Either operand may also be an int8 constant (version 1.3: a positional encoding
+            // or any other fixed tensor added to an activation); the interpreter reads it from
+            // the constants section.
+            let a = typed_input(0, DType::I8, true)?;
+            let b = typed_input(1, DType::I8, true)?;
             let (act_min, act_max) = act(0)?;
             let (sa, za) = activation(&a).ok_or(fault(Fault::Quant))?;
             let (sb, zb) = activation(&b).ok_or(fault(Fault::Quant))?;
@@ -458,7 +473,7 @@ pub(crate) fn bind<'m>(
             Kind::Binary(plan)
         }
         Op::MaxPool | Op::AveragePool => {
-            let x = typed_input(0, DType::I8)?;
+            let x = typed_input(0, DType::I8, false)?;
             let u = |k| uword(p, k, fault(Fault::Params));
             let (act_min, act_max) = act(8)?;
             if activation(&x) != Some((so, zo)) {
@@ -486,7 +501,7 @@ pub(crate) fn bind<'m>(
             Kind::Pool(plan)
         }
         Op::Resize => {
-            let x = typed_input(0, DType::I8)?;
+            let x = typed_input(0, DType::I8, false)?;
             if activation(&x) != Some((so, zo)) {
                 return Err(fault(Fault::Quant));
             }
@@ -510,7 +525,7 @@ pub(crate) fn bind<'m>(
             Kind::Resize(plan)
         }
         Op::Slice => {
-            let x = typed_input(0, DType::I8)?;
+            let x = typed_input(0, DType::I8, false)?;
             // A copy: the output must read the same real values.
             if activation(&x) != Some((so, zo)) {
                 return Err(fault(Fault::Quant));
@@ -521,7 +536,7 @@ pub(crate) fn bind<'m>(
             Kind::Slice(plan)
         }
         Op::L2Norm => {
-            let x = typed_input(0, DType::I8)?;
+            let x = typed_input(0, DType::I8, false)?;
             let (_, zx) = activation(&x).ok_or(fault(Fault::Quant))?;
             // The kernel's output quantization: normalized values in [−1, 1] at 1/127.
             if (so, zo) != (1.0 / 127.0, 0) {
@@ -554,7 +569,7 @@ pub(crate) fn bind<'m>(
                 },
             ); MAX_INPUTS];
             for (k, part) in parts.iter_mut().enumerate().take(node.inputs) {
-                let x = typed_input(k, DType::I8)?;
+                let x = typed_input(k, DType::I8, false)?;
                 let (s, z) = activation(&x).ok_or(fault(Fault::Quant))?;
                 *part = (
                     x.shape4(),
@@ -577,7 +592,7 @@ pub(crate) fn bind<'m>(
             Kind::Concat(plan)
         }
         Op::Lut => {
-            let x = typed_input(0, DType::I8)?;
+            let x = typed_input(0, DType::I8, false)?;
             let t = tensor(1)?;
             // The table has the output's type: int8 entries for an int8 y, uint8 for a uint8 y.
             let table = constant(m, &t, out.dtype).ok_or(fault(Fault::Storage))?;
@@ -592,7 +607,7 @@ pub(crate) fn bind<'m>(
             Kind::Lut(plan)
         }
         Op::LayerNorm => {
-            let x = typed_input(0, DType::I8)?;
+            let x = typed_input(0, DType::I8, false)?;
             let (sx, zx) = activation(&x).ok_or(fault(Fault::Quant))?;
             let g = constant(m, &tensor(1)?, DType::I32).ok_or(fault(Fault::Storage))?;
             let b = constant(m, &tensor(2)?, DType::I64).ok_or(fault(Fault::Storage))?;
@@ -619,7 +634,7 @@ pub(crate) fn bind<'m>(
             Kind::LayerNorm(plan)
         }
         Op::GridSample => {
-            let x = typed_input(0, DType::I8)?;
+            let x = typed_input(0, DType::I8, false)?;
             let (sx, zx) = activation(&x).ok_or(fault(Fault::Quant))?;
             let t = tensor(1)?;
             let raw = constant(m, &t, DType::I32).ok_or(fault(Fault::Storage))?;
@@ -649,9 +664,9 @@ pub(crate) fn bind<'m>(
         }
         Op::VoxelPool => {
             // The depth input is u8; record it by hand (arena_input wants int8).
-            let depth = typed_input(0, DType::U8)?;
+            let depth = typed_input(0, DType::U8, false)?;
             let (sd, zd) = depth.per_tensor().ok_or(fault(Fault::Quant))?;
-            let ctx = typed_input(1, DType::I8)?;
+            let ctx = typed_input(1, DType::I8, false)?;
             let (sc, zc) = activation(&ctx).ok_or(fault(Fault::Quant))?;
             let et = tensor(2)?;
             let it = tensor(3)?;
@@ -768,10 +783,51 @@ pub(crate) fn bind<'m>(
             second = Some(stats);
             Kind::Pillars(plan)
         }
+        Op::ChannelAttention => {
+            let q = typed_input(0, DType::I8, false)?;
+            let k = typed_input(1, DType::I8, false)?;
+            let v = typed_input(2, DType::I8, false)?;
+            let cast = |t: TensorInfo| -> Result<&'m [i32], ModelError> {
+                let b = constant(m, &t, DType::I32).ok_or(fault(Fault::Storage))?;
+                bytemuck::try_cast_slice(b).map_err(|_| fault(Fault::Alignment))
+            };
+            let (betas, mult, shift) = (cast(tensor(3)?)?, cast(tensor(4)?)?, cast(tensor(5)?)?);
+            let width = out.last_dim();
+            let heads = uword(p, 0, fault(Fault::Params))?;
+            for t in [&q, &k, &v] {
+                if t.elements() != out.elements() || t.last_dim() != width {
+                    return Err(fault(Fault::Shape));
+                }
+            }
+            if heads == 0 || width % heads != 0 {
+                return Err(fault(Fault::Params));
+            }
+            let qp = |t: &TensorInfo| {
+                activation(t).map(|(scale, zero_point)| QuantParams { scale, zero_point })
+            };
+            let plan = ChannelAttentionPlan::new(
+                out.elements().checked_div(width).unwrap_or(0),
+                width,
+                heads,
+                qp(&q).ok_or(fault(Fault::Quant))?,
+                qp(&k).ok_or(fault(Fault::Quant))?,
+                qp(&v).ok_or(fault(Fault::Quant))?,
+                betas,
+                Requant {
+                    multipliers: mult,
+                    shifts: shift,
+                    output_zero_point: zo,
+                    act_min: -128,
+                    act_max: 127,
+                },
+            )
+            .map_err(kernel)?;
+            Kind::ChannelAttention(plan)
+        }
         Op::Attention => {
-            let q = typed_input(0, DType::I8)?;
-            let k = typed_input(1, DType::I8)?;
-            let v = typed_input(2, DType::I8)?;
+            let q = typed_input(0, DType::I8, false)?;
+            let k = typed_input(1, DType::I8, false)?;
+            let v = typed_input(2, DType::I8, false)?;
             let mult = constant(m, &tensor(3)?, DType::I32).ok_or(fault(Fault::Storage))?;
             let shift = constant(m, &tensor(4)?, DType::I32).ok_or(fault(Fault::Storage))?;
             let mult: &'m [i32] =
@@ -812,15 +868,15 @@ pub(crate) fn bind<'m>(
             Kind::Attention(plan)
         }
         Op::DeformConv2d => {
-            let x = typed_input(0, DType::I8)?;
-            let offsets = typed_input(1, DType::I16)?;
+            let x = typed_input(0, DType::I8, false)?;
+            let offsets = typed_input(1, DType::I16, false)?;
             let w_info = tensor(2)?;
             let w = constant(m, &w_info, DType::I8).ok_or(fault(Fault::Storage))?;
             let bias = constant(m, &tensor(3)?, DType::I32).ok_or(fault(Fault::Storage))?;
             let mult = constant(m, &tensor(4)?, DType::I32).ok_or(fault(Fault::Storage))?;
             let shift = constant(m, &tensor(5)?, DType::I32).ok_or(fault(Fault::Storage))?;
             let mask = if node.inputs == 7 {
-                Some(typed_input(6, DType::U8)?)
+                Some(typed_input(6, DType::U8, false)?)
             } else {
                 None
             };
@@ -890,7 +946,7 @@ pub(crate) fn bind<'m>(
             Kind::Deform(plan)
         }
         Op::Softmax => {
-            let x = typed_input(0, DType::I8)?;
+            let x = typed_input(0, DType::I8, false)?;
             let (sx, _) = activation(&x).ok_or(fault(Fault::Quant))?;
             let want = if unsigned_softmax { 0 } else { -128 };
             if (so, zo) != (1.0 / 256.0, want) {

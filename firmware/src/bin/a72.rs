@@ -1,7 +1,7 @@
 //! Application-core ECU image: Cortex-A72 on QEMU `virt` (aarch64-unknown-none, EL1, MMU off,
 //! strict alignment as the target requires). Runs the shipped whole reference model on one
 //! recorded frame and the small models that hold the slice, L2-norm and deformable-conv ops,
-//! table chains and the pose-driven DCN fuser;
+//! table chains, and the pose-driven DCN and SDTA fusers;
 //! prints each
 //! output's checksum, the generic-timer ticks of `invoke` and the
 //! stack it used; exits through semihosting.
@@ -53,6 +53,7 @@ static SMALL_STEM: &Aligned16<[u8]> = &Aligned16(*case!("small_stem", "model.xam
 static SMALL_NORMALIZE: &Aligned16<[u8]> = &Aligned16(*case!("small_normalize", "model.xam"));
 static SMALL_DEFORM: &Aligned16<[u8]> = &Aligned16(*case!("small_deform", "model.xam"));
 static POSE_DCN: &Aligned16<[u8]> = &Aligned16(*case!("pose_dcn_fuser", "model.xam"));
+static SDTA: &Aligned16<[u8]> = &Aligned16(*case!("sdta_fuser", "model.xam"));
 
 const ARENA_BYTES: usize = 16 << 20;
 #[repr(C, align(16))]
@@ -114,7 +115,7 @@ extern "C" fn main() -> ! {
     let bottom = core::ptr::addr_of!(__stack_bottom) as usize;
     // Leave 4 KiB under this frame for the calls that paint and measure.
     let words = (here - bottom - 4096) / 4 - 1024;
-    let cases: [(&str, &[u8], &[u8]); 6] = [
+    let cases: [(&str, &[u8], &[u8]); 7] = [
         ("reference", &MODEL.0, case!("reference", "input.bin")),
         (
             "small_split",
@@ -137,6 +138,7 @@ extern "C" fn main() -> ! {
             &POSE_DCN.0,
             case!("pose_dcn_fuser", "input.bin"),
         ),
+        ("sdta_fuser", &SDTA.0, case!("sdta_fuser", "input.bin")),
     ];
     let mut failed = false;
     for (name, model, input) in cases {

@@ -1,7 +1,7 @@
 //! Safety-MCU image: Cortex-M7 on QEMU `mps2-an500` (thumbv7em-none-eabihf). Runs the small
 //! committed PyTorch-export models (BEV block, segmentation head, tokens, depth, channel split
-//! and slices, a GELU / SiLU / hard-swish stem, L2 normalization, modulated deformable convs
-//! and the pose-driven DCN fuser) from flash over
+//! and slices, a GELU / SiLU / hard-swish stem, L2 normalization, modulated deformable convs,
+//! the pose-driven DCN and SDTA fusers) from flash over
 //! an arena in PSRAM; prints each output's checksum, the SysTick cycles of `invoke` and the
 //! stack it used; exits through semihosting.
 //!
@@ -31,6 +31,7 @@ static SMALL_STEM: &Aligned16<[u8]> = &Aligned16(*case!("small_stem", "model.xam
 static SMALL_NORMALIZE: &Aligned16<[u8]> = &Aligned16(*case!("small_normalize", "model.xam"));
 static SMALL_DEFORM: &Aligned16<[u8]> = &Aligned16(*case!("small_deform", "model.xam"));
 static POSE_DCN: &Aligned16<[u8]> = &Aligned16(*case!("pose_dcn_fuser", "model.xam"));
+static SDTA: &Aligned16<[u8]> = &Aligned16(*case!("sdta_fuser", "model.xam"));
 
 /// The arena: the first MiB of the board's PSRAM (0x6000_0000, 16 MiB), which the linker script
 /// leaves alone.
@@ -84,7 +85,7 @@ fn main() -> ! {
     let arena: &mut [u8] =
         unsafe { core::slice::from_raw_parts_mut(ARENA_ADDR as *mut u8, ARENA_BYTES) };
     let bottom = core::ptr::addr_of!(_stack_end) as usize;
-    let cases: [(&str, &[u8], &[u8]); 9] = [
+    let cases: [(&str, &[u8], &[u8]); 10] = [
         ("small_bev", &SMALL_BEV.0, case!("small_bev", "input.bin")),
         (
             "small_head",
@@ -126,6 +127,7 @@ fn main() -> ! {
             &POSE_DCN.0,
             case!("pose_dcn_fuser", "input.bin"),
         ),
+        ("sdta_fuser", &SDTA.0, case!("sdta_fuser", "input.bin")),
     ];
     let mut failed = false;
     for (name, model, input) in cases {

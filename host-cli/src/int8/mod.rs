@@ -134,6 +134,7 @@ pub(crate) fn nth(n: &crate::onnx::Node, i: usize) -> Result<&str, crate::onnx::
 }
 
 /// A named constant of the graph, or an error naming it.
+#[allow(dead_code)]
 pub(crate) fn constant<'g>(
     g: &'g crate::onnx::Graph,
     name: &str,

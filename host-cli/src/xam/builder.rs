@@ -79,15 +79,19 @@ pub struct ModelSpec {
 impl ModelSpec {
     /// The lowest minor version that holds this model, never above the reader's own
     /// [`VERSION_MINOR`]: 1.3 for the deformable conv and the i16 / u8 outputs it reads (an i16
-    /// conv, a u8 table), 1.2 for the slice and L2-norm ops, 1.1 otherwise. Every older reader
+    /// conv, a u8 table), an FC written as a map and constant add / mul operands, 1.2 for the slice and L2-norm ops, 1.1 otherwise. Every older reader
     /// rejects what a newer minor version adds, so each file names the oldest that reads it.
     pub fn minor_version(&self) -> u16 {
         let out_type = |n: &NodeSpec| self.tensors.get(n.output).map(|t| t.dtype);
         let needs_1_3 = self.nodes.iter().any(|n| {
-            n.op == Op::DeformConv2d
+            matches!(n.op, Op::DeformConv2d | Op::ChannelAttention)
                 || (n.op == Op::Conv2d && out_type(n) == Some(DType::I16))
                 || (n.op == Op::Lut && out_type(n) == Some(DType::U8))
                 || (n.op == Op::FullyConnected && self.reshaped_fc(n))
+                || (matches!(n.op, Op::Add | Op::Mul)
+                    && n.inputs
+                        .iter()
+                        .any(|&i| self.tensors.get(i).is_some_and(|t| t.data.is_some())))
         });
         let needs_1_2 = self
             .nodes

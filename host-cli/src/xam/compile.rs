@@ -33,6 +33,7 @@ mod deform;
 mod l2norm;
 mod pointwise;
 mod slice;
+mod xca;
 
 use super::builder::{ModelSpec, NodeSpec, QuantSpec, TensorSpec};
 use crate::int8::{int8_params, quantize_bias, quantize_weights};
@@ -604,6 +605,12 @@ pub fn lower_into(
             skip[n] = true;
         }
     }
+    let xcas = xca::find(&cx, &normalize);
+    for m in &xcas {
+        for &n in &m.parts_nodes {
+            skip[n] = true;
+        }
+    }
     let deforms = deform::find(&cx);
     for m in &deforms {
         for &n in &m.parts {
@@ -640,13 +647,18 @@ pub fn lower_into(
             lower_attention(&mut cx, m, node)?;
             continue;
         }
+        if let Some(m) = xcas.iter().find(|m| m.pv == i) {
+            xca::lower(&mut cx, node, m, &mut skip)?;
+            continue;
+        }
         if let Some(m) = deforms.iter().find(|m| m.node == i) {
             deform::lower(&mut cx, i, node, m, &mut skip)?;
             continue;
         }
         if let Some(parts) = attention_parts(&cx, i, node) {
             for (m, which) in parts {
-                lower_linear_part(&mut cx, i, node, &mut skip, Some((m, which)))?;
+                let block = attention_block(&cx, m, which);
+                lower_linear_part(&mut cx, i, node, &mut skip, Some(block))?;
             }
             // The whole projection too, if anything besides the attention reads it.
             if !only_read_by_attention(&cx, &node.outputs[0]) {
@@ -872,8 +884,10 @@ fn lower(cx: &mut Ctx<'_>, i: usize, node: &Node, skip: &mut [bool]) -> Result<(
             ))
         }
         "Add" | "Mul" => {
-            let a = cx.input(node, 0)?;
-            let b = cx.input(node, 1)?;
+            // An operand may be a constant of the other's shape (a positional encoding):
+            // an int8 constant in the model's layout, quantized over its own range.
+            let a = binary_operand(cx, node, 0)?;
+            let b = binary_operand(cx, node, 1)?;
             let qo = cx.quant(&out);
             let y = cx.arena(&out, qo).map_err(|e| err(node, e))?;
             let op = if node.op == "Add" { Op::Add } else { Op::Mul };
@@ -1106,6 +1120,51 @@ fn lower(cx: &mut Ctx<'_>, i: usize, node: &Node, skip: &mut [bool]) -> Result<(
     Ok(())
 }
 
+/// Input `k` of a binary op: an activation, or a constant with the other operand's ONNX shape
+/// (one-element and per-channel constants are the pointwise and affine rules').
+fn binary_operand(cx: &mut Ctx<'_>, node: &Node, k: usize) -> Result<usize, Error> {
+    let name = node
+        .inputs
+        .get(k)
+        .ok_or_else(|| err(node, "missing input"))?;
+    let Some(c) = cx.constant_tensor(name).cloned() else {
+        return cx.input(node, k);
+    };
+    let other = cx.input(node, 1 - k)?;
+    let oname = &node.inputs[1 - k];
+    if cx.shape(oname) != Some(c.shape.as_slice()) {
+        return Err(unsupported(
+            node,
+            format!(
+                "constant '{name}' {:?} against {:?}: only a constant of the other operand's shape (or one element, or one per channel)",
+                c.shape,
+                cx.shape(oname).unwrap_or(&[])
+            ),
+        ));
+    }
+    let v: Vec<f32> = c.data.to_f64().into_iter().map(|x| x as f32).collect();
+    // The other operand's model layout: NHWC of an NCHW map, row-major otherwise (tokens kept
+    // as a map, channels-last maps).
+    let dims = cx.spec.tensors[other].dims.clone();
+    let nchw = c.shape.len() == 4
+        && !cx.channel_last.borrow().contains(oname)
+        && dims == [c.shape[0], c.shape[2], c.shape[3], c.shape[1]];
+    let v = if nchw {
+        to_model_layout(&v, &c.shape)
+    } else {
+        v
+    };
+    let (lo, hi) = v
+        .iter()
+        .fold((0f32, 0f32), |(lo, hi), &x| (lo.min(x), hi.max(x)));
+    let (s, z) = int8_params(lo, hi);
+    let q: Vec<u8> = v
+        .iter()
+        .map(|&x| ((x / s).round() as i32 + z).clamp(-128, 127) as i8 as u8)
+        .collect();
+    Ok(cx.constant(name, DType::I8, dims, q, QuantSpec::PerTensor(s, z)))
+}
+
 /// Ops that keep a channels-last `[N, H, W, C]` value channels-last and read it correctly:
 /// elementwise ops and those over the last axis.
 fn keeps_channel_last(op: &str) -> bool {
@@ -1293,7 +1352,36 @@ fn lower_attention(cx: &mut Ctx<'_>, m: usize, node: &Node) -> Result<(), Error>
 }
 
 fn lower_linear(cx: &mut Ctx<'_>, i: usize, node: &Node, skip: &mut [bool]) -> Result<(), Error> {
-    lower_linear_part(cx, i, node, skip, None)
+    lower_linear_part(cx, i, node, skip, None).map(|_| ())
+}
+
+/// Output columns `column .. column + width` of a projection, as a tensor of their own.
+#[derive(Debug, Clone)]
+struct Block {
+    column: usize,
+    width: usize,
+    /// The value whose calibrated range the block takes.
+    range_of: String,
+    /// Tensor name.
+    name: String,
+    /// Tensor dims (default: the projection output's, last dim `width`).
+    dims: Option<Vec<usize>>,
+    /// Where the tensor id is recorded: attention `m`'s part `w`.
+    key: Option<(usize, usize)>,
+}
+
+/// Attention `m`'s Q (w = 0), K or V block.
+fn attention_block(cx: &Ctx<'_>, m: usize, w: usize) -> Block {
+    let a = &cx.attention[m];
+    let p = [&a.q, &a.k, &a.v][w];
+    Block {
+        column: p.column,
+        width: a.heads * a.head_dim,
+        range_of: p.range_of.clone(),
+        name: format!("{}/{}", p.source, ["q", "k", "v"][w]),
+        dims: None,
+        key: Some((m, w)),
+    }
 }
 
 /// A Conv / ConvTranspose / Gemm / MatMul with constant weights; with `part = (m, w)`, only the
@@ -1303,8 +1391,8 @@ fn lower_linear_part(
     i: usize,
     node: &Node,
     skip: &mut [bool],
-    part: Option<(usize, usize)>,
-) -> Result<(), Error> {
+    part: Option<Block>,
+) -> Result<Option<usize>, Error> {
     let x = cx.input(node, 0)?;
     let (sx, zx) = cx.tensor_quant(x);
     let mut out = node.outputs[0].clone();
@@ -1340,19 +1428,19 @@ fn lower_linear_part(
     } else {
         None
     };
-    // An attention block: its own name and its calibrated range.
-    let block = part.map(|(m, w)| {
-        let a = &cx.attention[m];
-        let p = [&a.q, &a.k, &a.v][w];
+    // A block of the projection: its own name and its calibrated range.
+    let block = part.map(|b| {
         (
-            p.column,
-            a.heads * a.head_dim,
-            p.range_of.clone(),
-            format!("{}/{}", p.source, ["q", "k", "v"][w]),
+            b.column,
+            b.width,
+            b.range_of.clone(),
+            b.name.clone(),
+            b.dims.clone(),
+            b.key,
         )
     });
     let qo = match &block {
-        Some((_, _, range_of, _)) => cx.quant(range_of),
+        Some((_, _, range_of, ..)) => cx.quant(range_of),
         None => cx.quant(&out),
     };
     let (act_lo, act_hi) = fused_clamp(qo, (lo, hi));
@@ -1460,7 +1548,7 @@ fn lower_linear_part(
     }
     // An attention block keeps only its output rows.
     let (rows_w, ohwi, dims, bias_f) = match &block {
-        Some((col, width, _, _)) => {
+        Some((col, width, ..)) => {
             if op != Op::FullyConnected || col + width > rows_w {
                 return Err(unsupported(node, "attention block outside the projection"));
             }
@@ -1534,10 +1622,13 @@ fn lower_linear_part(
         QuantSpec::None,
     );
     let y = match &block {
-        Some((_, width, _, name)) => {
-            let mut d = cx
-                .dims(&out)
-                .ok_or_else(|| err(node, "projection without a static shape"))?;
+        Some((_, width, _, name, dims, key)) => {
+            let mut d = match dims {
+                Some(d) => d.clone(),
+                None => cx
+                    .dims(&out)
+                    .ok_or_else(|| err(node, "projection without a static shape"))?,
+            };
             if let Some(last) = d.last_mut() {
                 *last = *width;
             }
@@ -1548,8 +1639,8 @@ fn lower_linear_part(
                 quant: QuantSpec::PerTensor(qo.0, qo.1),
                 data: None,
             });
-            if let Some((m, w)) = part {
-                cx.part_ids.insert((m, w), id);
+            if let Some(k) = key {
+                cx.part_ids.insert(*k, id);
             }
             id
         }
@@ -1624,7 +1715,7 @@ fn lower_linear_part(
         params,
         scratch,
     });
-    Ok(())
+    Ok(Some(y))
 }
 
 /// A value that only a Concat reads is quantized as the concat's output, TFLite's rule: the

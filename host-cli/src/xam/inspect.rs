@@ -55,6 +55,15 @@ pub fn macs(m: &Model<'_>, n: usize) -> u64 {
             }
             _ => 0,
         },
+        // S = q̂ᵀk̂ and P·V: 2 · tokens · d² per head, d = C / heads (one β per head).
+        Some(Op::ChannelAttention) => match (t(node.inputs), t(3)) {
+            (Ok(y), Ok(betas)) if y.rank > 0 && y.dims[y.rank - 1] > 0 => {
+                let c = y.dims[y.rank - 1] as u64;
+                let tokens = y.elements() as u64 / c;
+                2 * tokens * c * c / (betas.elements() as u64).max(1)
+            }
+            _ => 0,
+        },
         // Depth × context per kept frustum point.
         Some(Op::VoxelPool) => match (t(1), t(2)) {
             (Ok(ctx), Ok(entries)) if ctx.rank == 4 => (entries.elements() * ctx.dims[3]) as u64,

@@ -55,7 +55,10 @@ fn constant<'a>(
 pub fn origins(g: &Graph, shapes: &HashMap<String, ValueShape>) -> HashMap<String, Origin> {
     let mut out: HashMap<String, Origin> = HashMap::new();
     for node in &g.nodes {
-        if !LAYOUT_OPS.contains(&node.op.as_str()) || node.outputs.len() != 1 {
+        // Slice too (a box of its input: PyTorch's `unbind` of a q/k/v projection), though it is
+        // not a view: the slice op copies it where it is lowered on its own.
+        let followed = LAYOUT_OPS.contains(&node.op.as_str()) || node.op == "Slice";
+        if !followed || node.outputs.len() != 1 {
             continue;
         }
         let Some(data) = node.inputs.first() else {
@@ -210,6 +213,16 @@ fn strip_scalars(
         nodes.push(i);
     }
     (value, factor, nodes)
+}
+
+/// [`part`] of a channel-major value `[.., H, dh, N]` (cross-covariance attention's q, k, v):
+/// `(block, tokens N, heads H, dh)`.
+pub fn head_block(
+    origins: &HashMap<String, Origin>,
+    shapes: &HashMap<String, ValueShape>,
+    value: &str,
+) -> Option<(Part, usize, usize, usize)> {
+    part(origins, shapes, value, true)
 }
 
 /// Checks that `value` (shape `[.., H, N, dh]`, or `[.., H, dh, N]` when `transposed`) is the

@@ -42,10 +42,13 @@ fn row<T: Copy>(
 /// Reference int8 softmax.
 pub fn eval(plan: &SoftmaxPlan, input: &[i8], output: &mut [i8]) -> Result<()> {
     check_io(plan, SoftmaxInput::Int8, input.len(), output.len())?;
-    let d = plan.depth;
+    // (The plan's depth is > 0; `max(1)` and the fallible look-ups keep the reference, which
+    // channel attention runs on every build, free of panic paths.)
+    let d = plan.depth.max(1);
     for (x, y) in input.chunks_exact(d).zip(output.chunks_exact_mut(d)) {
         let max = *x.iter().max().unwrap_or(&0) as i64;
-        row(plan, |c| x[c] as i64 - max, y, -128i8, SoftmaxPlan::output);
+        let at = |c: usize| x.get(c).map_or(max, |&v| v as i64);
+        row(plan, |c| at(c) - max, y, -128i8, SoftmaxPlan::output);
     }
     Ok(())
 }
@@ -53,16 +56,11 @@ pub fn eval(plan: &SoftmaxPlan, input: &[i8], output: &mut [i8]) -> Result<()> {
 /// Reference softmax of i32 score rows into u16 probabilities.
 pub fn eval_scores(plan: &SoftmaxPlan, scores: &[i32], output: &mut [u16]) -> Result<()> {
     check_io(plan, SoftmaxInput::Scores, scores.len(), output.len())?;
-    let d = plan.depth;
+    let d = plan.depth.max(1);
     for (x, y) in scores.chunks_exact(d).zip(output.chunks_exact_mut(d)) {
         let max = *x.iter().max().unwrap_or(&0) as i64;
-        row(
-            plan,
-            |c| x[c] as i64 - max,
-            y,
-            0u16,
-            SoftmaxPlan::output_u16,
-        );
+        let at = |c: usize| x.get(c).map_or(max, |&v| v as i64);
+        row(plan, |c| at(c) - max, y, 0u16, SoftmaxPlan::output_u16);
     }
     Ok(())
 }

@@ -7,7 +7,8 @@
 //!
 //! A constant of one element is a pointwise table instead (`pointwise.rs`), which comes first.
 //! The map must be 4-D in the model: an NCHW map with a constant shaped `[C, 1, 1]` (any leading
-//! ones), or a channels-last `[N, H, W, C]` map with a constant shaped `[C]`.
+//! ones), or a channels-last `[N, H, W, C]` map or tokens `[.., N, C]` kept as a 4-D map with a
+//! constant shaped `[C]`.
 
 use super::{lower_linear, Ctx};
 use crate::onnx::{passes::ValueShape, Attr, Error, Node};
@@ -27,11 +28,17 @@ fn affine(cx: &Ctx<'_>, node: &Node) -> Option<(usize, Vec<f32>, Vec<f32>)> {
     };
     let x = &node.inputs[k];
     let xs = cx.shape(x)?;
-    if xs.len() != 4 || cx.shape(&node.outputs[0])? != xs {
+    if xs.len() < 2 || cx.shape(&node.outputs[0])? != xs {
         return None;
     }
-    let channel_last = cx.channel_last.borrow().contains(x.as_str());
-    let channels = if channel_last { xs[3] } else { xs[1] };
+    // Tokens `[.., N, C]` (kept as a 4-D map in the model) hold their channels last, as a
+    // channels-last map does.
+    let channel_last = xs.len() != 4 || cx.channel_last.borrow().contains(x.as_str());
+    let channels = if channel_last {
+        xs[xs.len() - 1]
+    } else {
+        xs[1]
+    };
     let v: Vec<f32> = c.data.to_f64().iter().map(|&v| v as f32).collect();
     if v.len() != channels || channels < 2 {
         return None;
