@@ -15,7 +15,9 @@ outputs and data sets, as xalign prints it.
     python3 benches/peers/ptq_sqnr.py tests/golden/xam tests/golden/onnx/cases
 
 Prints one row per case: xalign's status and SQNR, ORT's SQNR, and the difference (xalign − ORT,
-dB; > 0: xalign is the more exact)."""
+dB; > 0: xalign is the more exact). The note says where the case holds a DeformConv, which
+ORT has no int8 kernel for and runs in f32 between dequantized inputs, its output unquantized:
+there ORT's column is a mixed int8/f32 model, where xalign's is int8 throughout."""
 import argparse
 import glob
 import os
@@ -114,6 +116,19 @@ def xalign_int8(cases, binary):
     return rows
 
 
+# Ops that compute (not just move data or normalize shapes) and that ORT's QDQ quantizer has no
+# int8 form of: a case holding one runs it in f32 inside ORT's "int8" model, which the note says.
+NOT_COMPUTE = {"Shape", "Constant", "Concat", "Identity", "Expand", "Cast", "Range", "ConstantOfShape"}
+
+
+def ort_float_ops(case):
+    """Computing ops of the case that ORT's QDQ registry leaves in f32."""
+    import onnx
+    from onnxruntime.quantization.registry import QDQRegistry
+    ops = {n.op_type for n in onnx.load(os.path.join(case, "model.onnx")).graph.node}
+    return sorted(ops - set(QDQRegistry) - NOT_COMPUTE)
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("paths", nargs="+", help="case folders, or folders of case folders")
@@ -130,7 +145,9 @@ def main():
         theirs, why = ort_ptq(case)
         fmt = lambda v: f"{v:.1f}" if v is not None else "–"
         delta = f"{db - theirs:+.1f}" if db is not None and theirs is not None else "–"
-        print(f"{name:<40} {status:<12} {fmt(db):>9} {fmt(theirs):>10} {delta:>7}  {detail or why}")
+        floats = [o for o in ort_float_ops(case) if o == "DeformConv"]
+        note = detail or why or (f"ORT keeps {', '.join(floats)} in f32" if floats else "")
+        print(f"{name:<40} {status:<12} {fmt(db):>9} {fmt(theirs):>10} {delta:>7}  {note}")
 
 
 if __name__ == "__main__":

@@ -1212,3 +1212,31 @@ fn l2_norm_nodes_are_validated_at_parse() {
         Model::parse(AlignedBytes::new(&ok).as_slice()).unwrap();
     }
 }
+
+/// A batch-dynamic export (the batch a symbolic dim, PyTorch's `dynamic_shapes`) compiles for
+/// the batch of its calibration samples: the attention fuser exported with a dynamic batch,
+/// given batch-1 samples, is one int8 graph within 30 dB of the f32 engine on a held-out one.
+#[test]
+fn batch_dynamic_export_compiles_at_batch_one() {
+    let d = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("golden/onnx/cases/xalign_attention_fuser_dynamic_batch");
+    let g = load_file(&d.join("model.onnx")).unwrap();
+    let mut rng = common::Rng(5);
+    let mut frame = || -> Vec<(String, Tensor)> {
+        g.inputs
+            .iter()
+            .map(|v| (v.name.clone(), rng.tensor(&[1, 32, 16, 16])))
+            .collect()
+    };
+    let calibration: Vec<_> = (0..4).map(|_| frame()).collect();
+    let held_out = frame();
+    let c = compile(&g, &calibration).unwrap();
+    assert!(c.spec.nodes.iter().any(|n| n.op == Op::Attention));
+    let want = xalign_cli::reference::run(&g, &held_out).unwrap().remove(0);
+    let inputs: Vec<Tensor> = held_out.iter().map(|(_, t)| t.clone()).collect();
+    let got = run_f32(&c.bytes, &inputs).unwrap().remove(0);
+    assert_eq!(got.shape, want.shape);
+    let db = sqnr_db(want.as_f32().unwrap(), got.as_f32().unwrap());
+    println!("dynamic-batch attention fuser at batch 1: {db:.1} dB");
+    assert!(db >= 30.0, "{db:.1} dB");
+}

@@ -55,10 +55,12 @@ fn constant<'a>(
 pub fn origins(g: &Graph, shapes: &HashMap<String, ValueShape>) -> HashMap<String, Origin> {
     let mut out: HashMap<String, Origin> = HashMap::new();
     for node in &g.nodes {
-        // Slice too (a box of its input: PyTorch's `unbind` of a q/k/v projection), though it is
-        // not a view: the slice op copies it where it is lowered on its own.
+        // Slice and Split too (boxes of their input: PyTorch's `unbind` of a q/k/v projection),
+        // though they are not views: the slice op copies them where they are lowered on their
+        // own.
         let followed = LAYOUT_OPS.contains(&node.op.as_str()) || node.op == "Slice";
-        if !followed || node.outputs.len() != 1 {
+        let split = node.op == "Split";
+        if !(followed && node.outputs.len() == 1 || split) {
             continue;
         }
         let Some(data) = node.inputs.first() else {
@@ -99,13 +101,17 @@ pub fn origins(g: &Graph, shapes: &HashMap<String, ValueShape>) -> HashMap<Strin
         let Ok(res) = ops::run(node, g.opset, &args) else {
             continue;
         };
-        let Some(Tensor {
-            data: Data::I64(v), ..
-        }) = res.into_iter().next()
-        else {
-            continue;
-        };
-        out.insert(node.outputs[0].clone(), Origin { source, index: v });
+        for (name, t) in node.outputs.iter().zip(res) {
+            if let (false, Data::I64(v)) = (name.is_empty(), t.data) {
+                out.insert(
+                    name.clone(),
+                    Origin {
+                        source: source.clone(),
+                        index: v,
+                    },
+                );
+            }
+        }
     }
     out
 }

@@ -164,7 +164,7 @@ fn match_at(
         while cur != q.0.source {
             let p = producer(cx, &cur)?;
             let op = g.nodes[p].op.as_str();
-            if !(views::LAYOUT_OPS.contains(&op) || op == "Slice") {
+            if !(views::LAYOUT_OPS.contains(&op) || op == "Slice" || op == "Split") {
                 return None;
             }
             nodes.push(p);
