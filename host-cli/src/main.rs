@@ -65,8 +65,12 @@ enum Command {
         output: PathBuf,
         /// Activation ranges from the P-th and (100 − P)-th percentiles of each value per sample
         /// (e.g. 99.99) instead of min/max: long tails saturate instead of costing resolution.
-        #[arg(long)]
+        #[arg(long, conflicts_with = "mse")]
         percentile: Option<f64>,
+        /// Activation ranges by least int8 quantization error per value and sample (the MSE
+        /// calibration of TensorRT and ONNX Runtime) instead of min/max.
+        #[arg(long)]
+        mse: bool,
     },
     /// Per-layer SQNR of an int8 `.xam` against its f32 ONNX model on given inputs, worst first.
     Check {
@@ -200,6 +204,9 @@ enum Command {
         /// With `--int8`: the SQNR a case must reach to pass.
         #[arg(long, default_value_t = 30.0)]
         min_sqnr: f64,
+        /// With `--int8`: calibrate by least quantization error (as `compile --mse`), not min/max.
+        #[arg(long)]
+        mse: bool,
     },
 }
 
@@ -289,6 +296,7 @@ fn main() -> ExitCode {
             calib,
             output,
             percentile,
+            mse,
         } => match percentile {
             Some(p) if !(50.0..=100.0).contains(&p) => {
                 eprintln!("xalign: --percentile {p} is not in 50..=100");
@@ -298,7 +306,11 @@ fn main() -> ExitCode {
                 &input,
                 &calib,
                 &output,
-                p.map(xalign_cli::xam::compile::RangeRule::Percentile),
+                if mse {
+                    Some(xalign_cli::xam::compile::RangeRule::Mse)
+                } else {
+                    p.map(xalign_cli::xam::compile::RangeRule::Percentile)
+                },
             ),
         },
         Command::Inspect { file } => {
@@ -321,13 +333,20 @@ fn main() -> ExitCode {
             save,
             int8: true,
             min_sqnr,
+            mse,
             ..
         } => match onnx_test::collect_cases(&paths) {
             Ok(cases) => {
-                let (_, failed, _) = xalign_cli::xam::onnx_int8::run_all(
+                let rule = if mse {
+                    xalign_cli::xam::compile::RangeRule::Mse
+                } else {
+                    xalign_cli::xam::compile::RangeRule::MinMax
+                };
+                let (_, failed, _) = xalign_cli::xam::onnx_int8::run_all_with(
                     &cases,
                     save.as_deref(),
                     min_sqnr,
+                    rule,
                     &mut std::io::stdout().lock(),
                 );
                 if failed == 0 {

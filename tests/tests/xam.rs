@@ -1240,3 +1240,48 @@ fn batch_dynamic_export_compiles_at_batch_one() {
     println!("dynamic-batch attention fuser at batch 1: {db:.1} dB");
     assert!(db >= 30.0, "{db:.1} dB");
 }
+
+/// The MSE range rule never has more int8 round-trip error than min/max on the values it was
+/// chosen on (min/max is one of its candidates), clips a long tail where that pays, includes
+/// zero, and ignores non-finite values.
+#[test]
+fn mse_range_rule_minimizes_the_round_trip_error() {
+    use xalign_cli::int8::int8_params;
+    use xalign_cli::xam::compile::{value_range, RangeRule};
+    let error = |v: &[f32], (lo, hi): (f32, f32)| -> f64 {
+        let (s, z) = int8_params(lo, hi);
+        v.iter()
+            .filter(|x| x.is_finite())
+            .map(|&x| {
+                let q = ((x / s).round() as i32 + z).clamp(-128, 127);
+                (x as f64 - (s * (q - z) as f32) as f64).powi(2)
+            })
+            .sum()
+    };
+    let mut rng = common::Rng(3);
+    let uniform: Vec<f32> = (0..10_000).map(|k| k as f32 / 5_000.0 - 1.0).collect();
+    let gauss: Vec<f32> = (0..100_000).map(|_| rng.normal()).collect();
+    // A long, sparse tail (LSS's camera BEV): |x|^3 of Gaussians.
+    let tail: Vec<f32> = gauss.iter().map(|x| x * x * x).collect();
+    for (name, v) in [("uniform", &uniform), ("gauss", &gauss), ("tail", &tail)] {
+        let mm = value_range(v, RangeRule::MinMax).unwrap();
+        let mse = value_range(v, RangeRule::Mse).unwrap();
+        let (em, es) = (error(v, mm), error(v, mse));
+        println!("{name}: min/max {mm:?} error {em:.4}, mse {mse:?} error {es:.4}");
+        // The histogram scores bin centres: within 2 % of the exact error.
+        assert!(es <= em * 1.02, "{name}: {es} > {em}");
+        assert!(mse.0 <= 0.0 && mse.1 >= 0.0);
+    }
+    let tmm = value_range(&tail, RangeRule::MinMax).unwrap();
+    let tmse = value_range(&tail, RangeRule::Mse).unwrap();
+    assert!(
+        tmse.1 < 0.9 * tmm.1,
+        "the tail is clipped: {tmse:?} vs {tmm:?}"
+    );
+    assert!(error(&tail, tmse) < 0.9 * error(&tail, tmm));
+    let pos: Vec<f32> = (1..1000).map(|k| k as f32).collect();
+    assert_eq!(value_range(&pos, RangeRule::Mse).unwrap().0, 0.0);
+    assert_eq!(value_range(&[0.0; 8], RangeRule::Mse), Some((0.0, 0.0)));
+    assert_eq!(value_range(&[f32::NAN], RangeRule::Mse), None);
+    assert!(value_range(&[1.0, f32::INFINITY, -2.0], RangeRule::Mse).is_some());
+}

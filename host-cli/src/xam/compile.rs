@@ -84,6 +84,68 @@ pub enum RangeRule {
     /// range is the widest over the samples. Rare outliers saturate instead of costing every
     /// other value its resolution (LSS sums and attention logits are long-tailed).
     Percentile(f64),
+    /// Per sample, the range whose int8 quantization of the sample's values has the least mean
+    /// squared error (the MSE rule of TensorRT and ONNX Runtime's calibrators), scored on a
+    /// [`MSE_BINS`]-bin histogram: from the min/max range, each end in turn takes the best of
+    /// [`MSE_STEPS`] shrinking factors 1, 0.99, … with the other end fixed, twice over; the range
+    /// is the widest over the samples.
+    Mse,
+}
+
+/// Candidate ranges of [`RangeRule::Mse`].
+pub const MSE_STEPS: usize = 100;
+/// Histogram bins of [`RangeRule::Mse`] (eight per int8 step at the full range).
+pub const MSE_BINS: usize = 2048;
+
+/// The MSE rule on finite values `v` whose min/max is `(lo, hi)`.
+fn mse_range(v: &[f32], lo: f32, hi: f32) -> (f32, f32) {
+    let (lo, hi) = (lo.min(0.0), hi.max(0.0));
+    if hi <= lo {
+        return (lo, hi);
+    }
+    let width = (hi - lo) as f64 / MSE_BINS as f64;
+    let mut hist = vec![0u64; MSE_BINS];
+    for &x in v {
+        let b = (((x - lo) as f64 / width) as usize).min(MSE_BINS - 1);
+        hist[b] += 1;
+    }
+    let bins: Vec<(f64, f64)> = hist
+        .iter()
+        .enumerate()
+        .filter(|(_, &n)| n > 0)
+        .map(|(b, &n)| (lo as f64 + (b as f64 + 0.5) * width, n as f64))
+        .collect();
+    // Squared error of the int8 round trip of every bin centre under the range's parameters.
+    let error = |clo: f32, chi: f32| -> f64 {
+        let (s, z) = int8_params(clo, chi);
+        let (s, z) = (s as f64, z as f64);
+        bins.iter()
+            .map(|&(c, n)| {
+                let q = ((c / s).round() + z).clamp(-128.0, 127.0);
+                (c - s * (q - z)).powi(2) * n
+            })
+            .sum()
+    };
+    let (mut best_lo, mut best_hi) = (lo, hi);
+    let mut best = error(lo, hi);
+    for _ in 0..2 {
+        for end in [1, 0] {
+            for k in 1..MSE_STEPS {
+                let a = 1.0 - k as f32 / MSE_STEPS as f32;
+                let (clo, chi) = if end == 1 {
+                    (best_lo, hi * a)
+                } else {
+                    (lo * a, best_hi)
+                };
+                let e = error(clo, chi);
+                // Ties keep the wider range.
+                if e < best {
+                    (best, best_lo, best_hi) = (e, clo, chi);
+                }
+            }
+        }
+    }
+    (best_lo, best_hi)
 }
 
 /// Calibrated ranges of every value over `samples` (each one set of graph inputs), by min/max.
@@ -109,6 +171,14 @@ pub fn value_range(v: &[f32], rule: RangeRule) -> Option<(f32, f32)> {
                     (a.min(x), b.max(x))
                 }),
         ),
+        RangeRule::Mse => {
+            let (lo, hi) = finite
+                .iter()
+                .fold((f32::INFINITY, f32::NEG_INFINITY), |(a, b), &x| {
+                    (a.min(x), b.max(x))
+                });
+            Some(mse_range(&finite, lo, hi))
+        }
         RangeRule::Percentile(p) => {
             let n = finite.len();
             let q = |frac: f64| ((n - 1) as f64 * frac).round() as usize;

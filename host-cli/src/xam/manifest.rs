@@ -91,6 +91,8 @@ struct BevSection {
 struct CalibrationSection {
     /// Activation ranges from the P-th / (100 − P)-th percentiles (absent: min/max).
     percentile: Option<f64>,
+    /// `"mse"`: ranges by least int8 quantization error (not with `percentile`).
+    method: Option<String>,
 }
 
 #[derive(Debug, Clone, Deserialize)]
@@ -167,6 +169,22 @@ impl Manifest {
                 ));
             }
         }
+        if let Some(c) = &file.calibration {
+            match c.method.as_deref() {
+                None | Some("minmax") | Some("percentile") => {}
+                Some("mse") if c.percentile.is_none() => {}
+                Some("mse") => {
+                    return Err(format!(
+                        "{}: calibration.method \"mse\" takes no percentile",
+                        path.display()
+                    ))
+                }
+                Some(m) => return Err(format!(
+                    "{}: calibration.method \"{m}\" is not \"minmax\", \"percentile\" or \"mse\"",
+                    path.display()
+                )),
+            }
+        }
         if file.model.classes.is_empty() {
             return Err(format!("{}: model.classes is empty", path.display()));
         }
@@ -179,7 +197,11 @@ impl Manifest {
 
     /// The manifest's activation-range rule (`[calibration] percentile`, else min/max).
     pub fn range_rule(&self) -> RangeRule {
-        match self.file.calibration.as_ref().and_then(|c| c.percentile) {
+        let c = self.file.calibration.as_ref();
+        if c.and_then(|c| c.method.as_deref()) == Some("mse") {
+            return RangeRule::Mse;
+        }
+        match c.and_then(|c| c.percentile) {
             Some(p) => RangeRule::Percentile(p),
             None => RangeRule::MinMax,
         }

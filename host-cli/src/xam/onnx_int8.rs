@@ -10,7 +10,7 @@
 //! TensorProto files in the ONNX layout, as in f32 mode.
 
 use super::check::output_sqnr;
-use super::compile::{compile, run_f32_layouts, CompileError};
+use super::compile::{compile_with, run_f32_layouts, CompileError, RangeRule};
 use super::samples::load_samples;
 use crate::onnx::load;
 use crate::tensor::Tensor;
@@ -69,8 +69,18 @@ fn sets(dir: &Path) -> Vec<PathBuf> {
         .collect()
 }
 
-/// Runs one case.
+/// Runs one case, calibrated by min/max.
 pub fn run_case(dir: &Path, save: Option<&Path>, min_sqnr: f64) -> Int8Result {
+    run_case_with(dir, save, min_sqnr, RangeRule::MinMax)
+}
+
+/// Runs one case with the calibration `rule`.
+pub fn run_case_with(
+    dir: &Path,
+    save: Option<&Path>,
+    min_sqnr: f64,
+    rule: RangeRule,
+) -> Int8Result {
     let name = dir
         .file_name()
         .map(|n| n.to_string_lossy().to_string())
@@ -82,7 +92,7 @@ pub fn run_case(dir: &Path, save: Option<&Path>, min_sqnr: f64) -> Int8Result {
         max_lsb: 0.0,
         invoke_ms: f64::NAN,
     };
-    if let Err(e) = run_inner(dir, save, &name, min_sqnr, &mut r) {
+    if let Err(e) = run_inner(dir, save, &name, min_sqnr, rule, &mut r) {
         r.status = match e {
             CompileError::Unsupported(s) => Int8Status::Unsupported(s),
             CompileError::Failed(s) => Int8Status::Fail(s),
@@ -96,6 +106,7 @@ fn run_inner(
     save: Option<&Path>,
     name: &str,
     min_sqnr: f64,
+    rule: RangeRule,
     r: &mut Int8Result,
 ) -> Result<(), CompileError> {
     let min_sqnr = match case_floor(dir)? {
@@ -105,7 +116,7 @@ fn run_inner(
     let graph = load::load_file(&dir.join("model.onnx"))?;
     let set_dirs = sets(dir);
     let samples = load_samples(&graph, &set_dirs)?;
-    let compiled = compile(&graph, &samples)?;
+    let compiled = compile_with(&graph, &samples, rule, |_| {})?;
     let mut times = Vec::new();
     for (si, (set, sample)) in set_dirs.iter().zip(&samples).enumerate() {
         let inputs: Vec<Tensor> = sample.iter().map(|(_, t)| t.clone()).collect();
@@ -166,9 +177,20 @@ pub fn run_all(
     min_sqnr: f64,
     out: &mut impl Write,
 ) -> (usize, usize, usize) {
+    run_all_with(cases, save, min_sqnr, RangeRule::MinMax, out)
+}
+
+/// [`run_all`] with the calibration `rule`.
+pub fn run_all_with(
+    cases: &[PathBuf],
+    save: Option<&Path>,
+    min_sqnr: f64,
+    rule: RangeRule,
+    out: &mut impl Write,
+) -> (usize, usize, usize) {
     let (mut p, mut f, mut u) = (0, 0, 0);
     for c in cases {
-        let r = run_case(c, save, min_sqnr);
+        let r = run_case_with(c, save, min_sqnr, rule);
         let mut figures = format!(
             "SQNR {:6.1} dB  max err {:7.2} LSB  invoke {:8.3} ms",
             r.sqnr_db, r.max_lsb, r.invoke_ms
