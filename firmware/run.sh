@@ -27,6 +27,8 @@ xalign compile $d/model.onnx --calib $d/test_data_set_0 -o target/sdta_fuser.xam
 xalign firmware-case --model target/sdta_fuser.xam --onnx $d/model.onnx --inputs $d/test_data_set_0 --out "$cases/sdta_fuser" >/dev/null
 xalign synth --out target/fw-frame --frames 1 --seed 2 >/dev/null
 xalign firmware-case --model "$model" --frame target/fw-frame/frame_000000 --out "$cases/reference" >/dev/null
+# The whole model with the SDTA fuser (channel attention inside the BEV segment).
+xalign firmware-case --model weights/sdta/model.xam --frame target/fw-frame/frame_000000 --out "$cases/sdta_model" >/dev/null
 
 export XALIGN_FW_CASES=$cases
 export CARGO_TARGET_DIR=$PWD/target/firmware
@@ -48,5 +50,5 @@ run() { # name, expected-files..., -- qemu command...
 }
 run m7 "$cases"/{small_bev,small_head,small_tokens,small_depth,small_split,small_stem,small_normalize,small_deform,pose_dcn_fuser,sdta_fuser}/expected.txt -- \
   qemu-system-arm -M mps2-an500 -nographic -semihosting -kernel target/firmware/thumbv7em-none-eabihf/release/m7
-run a72 "$cases"/{reference,small_split,small_stem,small_normalize,small_deform,pose_dcn_fuser,sdta_fuser}/expected.txt -- \
+run a72 "$cases"/{reference,sdta_model,small_split,small_stem,small_normalize,small_deform,pose_dcn_fuser,sdta_fuser}/expected.txt -- \
   qemu-system-aarch64 -M virt -cpu cortex-a72 -m 256M -nographic -semihosting -kernel target/firmware/aarch64-unknown-none/release/a72

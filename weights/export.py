@@ -64,7 +64,7 @@ def main():
                     help="activation-range percentile for `xalign compile` (absent: min/max)")
     args = ap.parse_args()
     ck = torch.load(args.checkpoint, map_location="cpu")
-    fuser = "attention" if ck["variant"] == "all" else "concat"
+    fuser = ck.get("fuser") or ("attention" if ck["variant"] == "all" else "concat")
     model = XAlignTiny(fuser)
     model.load_state_dict(ck["state"])
     model.eval()

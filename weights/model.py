@@ -8,7 +8,9 @@ Inference graph (what xalign compiles, docs/frames.md and weights/README.md):
   BEV segment (`bev.onnx`): camera / LiDAR BEV convs -> fuser -> SECOND-style encoder + FPN
   -> head -> 6 logits at 1 m -> bilinear x2 -> 200 x 200 at 0.5 m -> sigmoid.
 Fusers: `concat` (BEVFusion: concat + conv), `attention` (X-FF self-attention: 4x4 patch
-tokens, multi-head self-attention, transposed-conv block back to the BEV size).
+tokens, multi-head self-attention, transposed-conv block back to the BEV size), `sdta` (X-FF
+SDTA: the same patch tokens through EdgeNeXt's split-depth-transpose-attention block, whose
+cross-covariance attention runs between channels).
 Training only: X-FA (cosine alignment of camera and LiDAR BEV), X-SA (PV decoder on PV labels
 and the PV probabilities splatted to BEV by the same LSS).
 """
@@ -88,6 +90,59 @@ class AttentionFuser(nn.Module):
         return self.local(x) + self.up(t)
 
 
+class CrossCovarianceAttention(nn.Module):
+    """XCA (XCiT; EdgeNeXt's SDTA): attention between each head's channels, q and k
+    L2-normalized along the tokens, a learned temperature per head."""
+
+    def __init__(self, dim, heads):
+        super().__init__()
+        self.heads = heads
+        self.temperature = nn.Parameter(torch.ones(heads, 1, 1))
+        self.qkv = nn.Linear(dim, 3 * dim)
+        self.proj = nn.Linear(dim, dim)
+
+    def forward(self, t):
+        b, n, c = t.shape
+        qkv = self.qkv(t).reshape(b, n, 3, self.heads, c // self.heads).permute(2, 0, 3, 4, 1)
+        q, k, v = qkv.unbind(0)
+        q, k = F.normalize(q, dim=-1), F.normalize(k, dim=-1)
+        attn = ((q @ k.transpose(-2, -1)) * self.temperature).softmax(dim=-1)
+        return self.proj((attn @ v).permute(0, 3, 1, 2).reshape(b, n, c))
+
+
+class SdtaFuser(nn.Module):
+    """X-FF variant 2 at tiny size: a split-depth-transpose-attention block (EdgeNeXt's SDTA:
+    half the channels through a depthwise 3x3, LayerNorm, cross-covariance attention, a GELU
+    MLP, layer scales) on 4x4 patch tokens, a transposed conv back, plus the local conv path."""
+
+    def __init__(self, cin, cout, dim=64, heads=4):
+        super().__init__()
+        self.embed = nn.Conv2d(cin, dim, 4, 4)
+        self.dw = nn.Conv2d(dim // 2, dim // 2, 3, padding=1, groups=dim // 2)
+        self.norm1 = nn.LayerNorm(dim)
+        self.xca = CrossCovarianceAttention(dim, heads)
+        self.gamma1 = nn.Parameter(torch.full((dim,), 0.5))
+        self.norm2 = nn.LayerNorm(dim)
+        self.mlp = nn.Sequential(nn.Linear(dim, 2 * dim), nn.GELU(), nn.Linear(2 * dim, dim))
+        self.gamma2 = nn.Parameter(torch.full((dim,), 0.5))
+        self.up = nn.Sequential(nn.ConvTranspose2d(dim, cout, 4, 4, bias=False), nn.BatchNorm2d(cout), nn.ReLU(inplace=True))
+        self.local = cbr(cin, cout)
+
+    def forward(self, x):
+        e = self.embed(x)
+        a, b_ = torch.chunk(e, 2, dim=1)
+        e = torch.cat([self.dw(a), b_], 1)
+        bsz, c, h, w = e.shape
+        t = e.flatten(2).transpose(1, 2)
+        t = t + self.gamma1 * self.xca(self.norm1(t))
+        t = t + self.gamma2 * self.mlp(self.norm2(t))
+        t = t.transpose(1, 2).reshape(bsz, c, h, w)
+        return self.local(x) + self.up(t)
+
+
+FUSERS = {"concat": None, "attention": AttentionFuser, "sdta": SdtaFuser}
+
+
 class BevNet(nn.Module):
     """camera BEV + LiDAR canvas -> logits [1, 6, 200, 200] (the `bev.onnx` segment)."""
 
@@ -96,7 +151,7 @@ class BevNet(nn.Module):
         self.cam = cbr(C_CAM, C_CAM)
         self.lidar = cbr(C_LIDAR, C_LIDAR)
         cin = C_CAM + C_LIDAR
-        self.fuser = cbr(cin, C_BEV) if fuser == "concat" else AttentionFuser(cin, C_BEV)
+        self.fuser = cbr(cin, C_BEV) if fuser == "concat" else FUSERS[fuser](cin, C_BEV)
         self.b1 = cbr(C_BEV, C_BEV)
         self.b2 = nn.Sequential(cbr(C_BEV, 64, s=2), cbr(64, 64))
         self.fpn = cbr(C_BEV + 64, C_BEV, k=1)

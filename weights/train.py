@@ -1,9 +1,11 @@
 """Train X-Align-Tiny on synthesized frames (CPU, a fixed time budget).
 
-  python3 weights/train.py --train DIR --val DIR --variant concat|all --minutes 50 --out weights/concat
+  python3 weights/train.py --train DIR --val DIR --variant concat|all [--fuser concat|attention|sdta]
+      [--minutes 50] [--steps N] --out weights/concat
 
-Variants: `concat` = BEVFusion's concat fuser, focal loss only; `all` = X-Align_all: the
-self-attention X-FF fuser, the X-FA cosine loss and the X-SA PV losses. Writes OUT/model.pt,
+Variants are the losses: `concat` = focal loss only; `all` = X-Align_all: focal, the X-FA cosine
+loss and the X-SA PV losses. The fuser is separate (`--fuser`): BEVFusion's concat + conv, the
+self-attention X-FF or the SDTA X-FF; by default concat for `concat` and attention for `all`. Writes OUT/model.pt,
 OUT/train_log.jsonl (one line per evaluation) and OUT/eval.json.
 """
 import argparse
@@ -91,7 +93,12 @@ def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--train", required=True)
     ap.add_argument("--val", required=True)
-    ap.add_argument("--variant", choices=["concat", "all"], default="concat")
+    ap.add_argument("--variant", choices=["concat", "all"], default="concat",
+                    help="the losses: concat = focal only; all = focal + X-FA + X-SA")
+    ap.add_argument("--fuser", choices=["concat", "attention", "sdta"], default=None,
+                    help="the BEV fuser (default: concat for --variant concat, attention for all)")
+    ap.add_argument("--steps", type=int, default=None,
+                    help="stop after this many steps (and within --minutes)")
     ap.add_argument("--minutes", type=float, default=50)
     ap.add_argument("--lr", type=float, default=2e-3)
     ap.add_argument("--out", required=True)
@@ -106,7 +113,8 @@ def main():
     val = cache_frames(args.val, args.val.rstrip("/") + ".cache.pkl")
     print(f"loaded {len(train['frames'])} train / {len(val['frames'])} val frames in {time.time() - t0:.0f} s", flush=True)
     cells = torch.from_numpy(train["cells"])
-    model = XAlignTiny("attention" if args.variant == "all" else "concat")
+    fuser = args.fuser or ("attention" if args.variant == "all" else "concat")
+    model = XAlignTiny(fuser)
     extras = args.variant == "all"
     opt = torch.optim.AdamW(model.parameters(), lr=args.lr, weight_decay=1e-4)
     budget = args.minutes * 60
@@ -115,14 +123,17 @@ def main():
     start = time.time()
     step, epoch = 0, 0
     ones = None
-    while time.time() - start < budget:
+    while time.time() - start < budget and (args.steps is None or step < args.steps):
         epoch += 1
         for i in rng.permutation(len(train["frames"])):
             elapsed = time.time() - start
-            if elapsed >= budget:
+            if elapsed >= budget or (args.steps is not None and step >= args.steps):
                 break
-            # Cosine schedule over the time budget, with a short warm-up.
+            # Cosine schedule over the time budget (or the step budget, when it ends first), with a
+            # short warm-up.
             frac = elapsed / budget
+            if args.steps is not None:
+                frac = max(frac, step / args.steps)
             lr = args.lr * min(1.0, (step + 1) / 200) * 0.5 * (1 + math.cos(math.pi * frac))
             for g in opt.param_groups:
                 g["lr"] = lr
@@ -170,7 +181,8 @@ def main():
     log.close()
     with open(os.path.join(args.out, "eval.json"), "w") as f:
         json.dump(r, f, indent=2)
-    torch.save({"variant": args.variant, "state": model.state_dict()}, os.path.join(args.out, "model.pt"))
+    torch.save({"variant": args.variant, "fuser": fuser, "state": model.state_dict()},
+               os.path.join(args.out, "model.pt"))
     print("final", json.dumps(r), flush=True)
 
 

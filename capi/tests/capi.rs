@@ -228,3 +228,13 @@ fn fuser_models_run_through_the_c_abi_as_in_rust() {
         c_abi_equals_rust(&compiled(dir));
     }
 }
+
+#[test]
+fn whole_models_run_through_the_c_abi_as_in_rust() {
+    // The shipped X-Align_all model and the whole model with the SDTA fuser (op 20 inside the
+    // BEV segment), on pattern inputs (images, sweep bytes, the byte count).
+    for v in ["all", "sdta"] {
+        let p = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join(format!("../weights/{v}/model.xam"));
+        c_abi_equals_rust(&std::fs::read(p).unwrap());
+    }
+}

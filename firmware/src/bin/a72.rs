@@ -1,9 +1,8 @@
 //! Application-core ECU image: Cortex-A72 on QEMU `virt` (aarch64-unknown-none, EL1, MMU off,
-//! strict alignment as the target requires). Runs the shipped whole reference model on one
-//! recorded frame and the small models that hold the slice, L2-norm and deformable-conv ops,
-//! table chains, and the pose-driven DCN and SDTA fusers;
-//! prints each
-//! output's checksum, the generic-timer ticks of `invoke` and the
+//! strict alignment as the target requires). Runs the shipped whole reference model and the
+//! whole model with the SDTA fuser on one recorded frame, and the small models that hold the
+//! slice, L2-norm and deformable-conv ops, table chains, and the pose-driven DCN and SDTA
+//! fusers; prints each output's checksum, the generic-timer ticks of `invoke` and the
 //! stack it used; exits through semihosting.
 //!
 //! Run: `qemu-system-aarch64 -M virt -cpu cortex-a72 -m 256M -nographic -semihosting -kernel a72`
@@ -48,6 +47,7 @@ macro_rules! case {
 }
 
 static MODEL: &Aligned16<[u8]> = &Aligned16(*case!("reference", "model.xam"));
+static SDTA_MODEL: &Aligned16<[u8]> = &Aligned16(*case!("sdta_model", "model.xam"));
 static SMALL_SPLIT: &Aligned16<[u8]> = &Aligned16(*case!("small_split", "model.xam"));
 static SMALL_STEM: &Aligned16<[u8]> = &Aligned16(*case!("small_stem", "model.xam"));
 static SMALL_NORMALIZE: &Aligned16<[u8]> = &Aligned16(*case!("small_normalize", "model.xam"));
@@ -115,8 +115,13 @@ extern "C" fn main() -> ! {
     let bottom = core::ptr::addr_of!(__stack_bottom) as usize;
     // Leave 4 KiB under this frame for the calls that paint and measure.
     let words = (here - bottom - 4096) / 4 - 1024;
-    let cases: [(&str, &[u8], &[u8]); 7] = [
+    let cases: [(&str, &[u8], &[u8]); 8] = [
         ("reference", &MODEL.0, case!("reference", "input.bin")),
+        (
+            "sdta_model",
+            &SDTA_MODEL.0,
+            case!("sdta_model", "input.bin"),
+        ),
         (
             "small_split",
             &SMALL_SPLIT.0,
