@@ -11,7 +11,7 @@ model=${1:-weights/all/model.xam}
 cases=$PWD/target/fw-cases
 xalign() { cargo run --release -q -p xalign-cli -- "$@"; }
 mkdir -p "$cases"
-for c in small_bev small_head small_tokens small_depth small_split small_stem small_normalize small_deform; do
+for c in small_bev small_head small_tokens small_depth small_split small_stem small_normalize small_deform small_pad; do
   d=tests/golden/xam/$c
   xalign compile $d/model.onnx --calib $d/test_data_set_{0,1,2,3} -o target/$c.xam >/dev/null
   xalign firmware-case --model target/$c.xam --onnx $d/model.onnx --inputs $d/test_data_set_4 --out "$cases/$c" >/dev/null
@@ -48,7 +48,7 @@ run() { # name, expected-files..., -- qemu command...
   fi
   echo "$name: every output checksum equals the host's"
 }
-run m7 "$cases"/{small_bev,small_head,small_tokens,small_depth,small_split,small_stem,small_normalize,small_deform,pose_dcn_fuser,sdta_fuser}/expected.txt -- \
+run m7 "$cases"/{small_bev,small_head,small_tokens,small_depth,small_split,small_stem,small_normalize,small_deform,small_pad,pose_dcn_fuser,sdta_fuser}/expected.txt -- \
   qemu-system-arm -M mps2-an500 -nographic -semihosting -kernel target/firmware/thumbv7em-none-eabihf/release/m7
 run a72 "$cases"/{reference,sdta_model,small_split,small_stem,small_normalize,small_deform,pose_dcn_fuser,sdta_fuser}/expected.txt -- \
   qemu-system-aarch64 -M virt -cpu cortex-a72 -m 256M -nographic -semihosting -kernel target/firmware/aarch64-unknown-none/release/a72

@@ -23,6 +23,7 @@ use xalign_core::kernels::fully_connected::{self, MatMulPlan};
 use xalign_core::kernels::l2_norm::{self, L2NormPlan};
 use xalign_core::kernels::layer_norm::{self, LayerNormPlan};
 use xalign_core::kernels::lut::{self, LutPlan};
+use xalign_core::kernels::pad::{self, PadPlan};
 use xalign_core::kernels::pool::{self, PoolKind, PoolParams, PoolPlan};
 use xalign_core::kernels::resize::{self, ResizeMethod, ResizePlan};
 use xalign_core::kernels::slice::{self, SlicePlan};
@@ -33,7 +34,7 @@ use xalign_core::model::{DType, Interpreter, Model, ModelError, Op};
 use xalign_core::tensor::{QuantParams, Requant};
 use xalign_core::{Padding, Shape4};
 
-const CASES: [&str; 9] = [
+const CASES: [&str; 10] = [
     "small_bev",
     "small_head",
     "small_tokens",
@@ -43,6 +44,7 @@ const CASES: [&str; 9] = [
     "small_convnext",
     "small_normalize",
     "small_deform",
+    "small_pad",
 ];
 
 fn dir(case: &str) -> PathBuf {
@@ -105,6 +107,9 @@ fn int8_models_track_pytorch_on_held_out_inputs() {
         // one without a mask): i16 offset convs, a u8 sigmoid table, op 19 (both exporters).
         ("small_deform", 30.0),
         ("small_deform_legacy", 30.0),
+        // F.pad: asymmetric spatial, on channels, a non-zero fill (both exporters).
+        ("small_pad", 38.0),
+        ("small_pad_legacy", 31.0),
     ] {
         let (c, g) = compiled(case);
         for k in [4, 5] {
@@ -466,6 +471,11 @@ fn run_direct(spec: &ModelSpec, input: &[i8]) -> Vec<Vec<i8>> {
                 let begin = [0, 1, 2, 3].map(|k| p[k] as usize);
                 let plan = SlicePlan::new(s4(n.inputs[0]), begin, s4(o)).unwrap();
                 slice::reference::eval(&plan, &x, &mut out).unwrap();
+            }
+            Op::Pad => {
+                let before = [0, 1, 2, 3].map(|k| p[k] as usize);
+                let plan = PadPlan::new(s4(n.inputs[0]), before, s4(o), p[4] as i8).unwrap();
+                pad::reference::eval(&plan, &x, &mut out).unwrap();
             }
             Op::L2Norm => {
                 let s = s4(n.inputs[0]);

@@ -18,6 +18,7 @@ pub mod grid_sample;
 pub mod l2_norm;
 pub mod layer_norm;
 pub mod lut;
+pub mod pad;
 pub mod pillars;
 pub mod pool;
 pub mod resize;

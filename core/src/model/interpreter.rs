@@ -18,7 +18,8 @@ use super::Model;
 use crate::kernels::concat::MAX_INPUTS;
 use crate::kernels::{
     attention, channel_attention, concat, conv, deform, elementwise, fully_connected, grid_sample,
-    l2_norm, layer_norm, lut, pillars, pool, resize, slice, softmax, transpose_conv, voxel_pool,
+    l2_norm, layer_norm, lut, pad, pillars, pool, resize, slice, softmax, transpose_conv,
+    voxel_pool,
 };
 
 /// Most attention nodes whose exponential tables an interpreter keeps (the rest fill one in
@@ -301,6 +302,7 @@ impl<'m, 'a> Interpreter<'m, 'a> {
             Kind::LayerNorm(p) => layer_norm::eval(p, ins[0], out),
             Kind::GridSample(p) => grid_sample::eval(p, ins[0], out),
             Kind::Slice(p) => slice::eval(p, ins[0], out),
+            Kind::Pad(p) => pad::eval(p, ins[0], out),
             Kind::L2Norm(p) => l2_norm::eval(p, ins[0], out),
             Kind::Attention(p) => {
                 let kept = self.tables.get_mut(..self.table_count).unwrap_or(&mut []);

@@ -19,6 +19,7 @@ use crate::kernels::grid_sample::{GridSamplePlan, GridTap};
 use crate::kernels::l2_norm::L2NormPlan;
 use crate::kernels::layer_norm::LayerNormPlan;
 use crate::kernels::lut::LutPlan;
+use crate::kernels::pad::PadPlan;
 use crate::kernels::pillars::{PaddedPoints, PillarAxis, PillarNet, PillarParams, PillarPlan};
 use crate::kernels::pool::{PoolKind, PoolParams, PoolPlan};
 use crate::kernels::resize::{ResizeMethod, ResizePlan};
@@ -94,6 +95,10 @@ pub enum Op {
     /// f32 bits), multiplier, shift (const i32 [1])] → y [.., C]`: cross-covariance attention
     /// between the channels of each head (XCiT, EdgeNeXt's SDTA); 1 word: heads. Version 1.3.
     ChannelAttention = 20,
+    /// `[x] → y`: `x` placed at `before` in a box of `y`'s dims filled with a constant, same
+    /// quantization as `x` (ONNX `Pad`, mode constant); 5 words: before n, h, w, c of the NHWC
+    /// view, the fill in output steps. Version 1.3.
+    Pad = 21,
 }
 
 impl Op {
@@ -120,6 +125,7 @@ impl Op {
             18 => Op::L2Norm,
             19 => Op::DeformConv2d,
             20 => Op::ChannelAttention,
+            21 => Op::Pad,
             _ => return None,
         })
     }
@@ -136,6 +142,7 @@ impl Op {
             Op::TransposeConv2d | Op::Pillars | Op::DeformConv2d => 12,
             Op::LayerNorm | Op::Attention => 2,
             Op::Slice => 4,
+            Op::Pad => 5,
         }
     }
 
@@ -149,9 +156,13 @@ impl Op {
             Op::LayerNorm => (3, 3),
             Op::VoxelPool => (4, 4),
             Op::Add | Op::Mul | Op::Lut | Op::GridSample => (2, 2),
-            Op::MaxPool | Op::AveragePool | Op::Resize | Op::Softmax | Op::Slice | Op::L2Norm => {
-                (1, 1)
-            }
+            Op::MaxPool
+            | Op::AveragePool
+            | Op::Resize
+            | Op::Softmax
+            | Op::Slice
+            | Op::L2Norm
+            | Op::Pad => (1, 1),
             Op::Concat => (1, MAX_INPUTS),
         }
     }
@@ -179,6 +190,7 @@ impl Op {
             Op::L2Norm => "l2_norm",
             Op::DeformConv2d => "deform_conv2d",
             Op::ChannelAttention => "channel_attention",
+            Op::Pad => "pad",
         }
     }
 
@@ -227,6 +239,7 @@ pub(crate) enum Kind<'m> {
     Pillars(PillarPlan<'m>),
     Attention(AttentionPlan<'m>),
     Slice(SlicePlan),
+    Pad(PadPlan),
     L2Norm(L2NormPlan),
 }
 
@@ -534,6 +547,19 @@ pub(crate) fn bind<'m>(
             let plan = SlicePlan::new(x.shape4(), [u(0)?, u(1)?, u(2)?, u(3)?], out.shape4())
                 .map_err(kernel)?;
             Kind::Slice(plan)
+        }
+        Op::Pad => {
+            let x = typed_input(0, DType::I8, false)?;
+            // A copy: the output must read the same real values.
+            if activation(&x) != Some((so, zo)) {
+                return Err(fault(Fault::Quant));
+            }
+            let u = |k| uword(p, k, fault(Fault::Params));
+            let fill = word(p, 4);
+            let fill = i8::try_from(fill).map_err(|_| fault(Fault::Params))?;
+            let plan = PadPlan::new(x.shape4(), [u(0)?, u(1)?, u(2)?, u(3)?], out.shape4(), fill)
+                .map_err(kernel)?;
+            Kind::Pad(plan)
         }
         Op::L2Norm => {
             let x = typed_input(0, DType::I8, false)?;

@@ -1,6 +1,6 @@
 //! Safety-MCU image: Cortex-M7 on QEMU `mps2-an500` (thumbv7em-none-eabihf). Runs the small
 //! committed PyTorch-export models (BEV block, segmentation head, tokens, depth, channel split
-//! and slices, a GELU / SiLU / hard-swish stem, L2 normalization, modulated deformable convs,
+//! and slices, a GELU / SiLU / hard-swish stem, L2 normalization, modulated deformable convs, constant padding,
 //! the pose-driven DCN and SDTA fusers) from flash over
 //! an arena in PSRAM; prints each output's checksum, the SysTick cycles of `invoke` and the
 //! stack it used; exits through semihosting.
@@ -30,6 +30,7 @@ static SMALL_SPLIT: &Aligned16<[u8]> = &Aligned16(*case!("small_split", "model.x
 static SMALL_STEM: &Aligned16<[u8]> = &Aligned16(*case!("small_stem", "model.xam"));
 static SMALL_NORMALIZE: &Aligned16<[u8]> = &Aligned16(*case!("small_normalize", "model.xam"));
 static SMALL_DEFORM: &Aligned16<[u8]> = &Aligned16(*case!("small_deform", "model.xam"));
+static SMALL_PAD: &Aligned16<[u8]> = &Aligned16(*case!("small_pad", "model.xam"));
 static POSE_DCN: &Aligned16<[u8]> = &Aligned16(*case!("pose_dcn_fuser", "model.xam"));
 static SDTA: &Aligned16<[u8]> = &Aligned16(*case!("sdta_fuser", "model.xam"));
 
@@ -85,7 +86,7 @@ fn main() -> ! {
     let arena: &mut [u8] =
         unsafe { core::slice::from_raw_parts_mut(ARENA_ADDR as *mut u8, ARENA_BYTES) };
     let bottom = core::ptr::addr_of!(_stack_end) as usize;
-    let cases: [(&str, &[u8], &[u8]); 10] = [
+    let cases: [(&str, &[u8], &[u8]); 11] = [
         ("small_bev", &SMALL_BEV.0, case!("small_bev", "input.bin")),
         (
             "small_head",
@@ -122,6 +123,7 @@ fn main() -> ! {
             &SMALL_DEFORM.0,
             case!("small_deform", "input.bin"),
         ),
+        ("small_pad", &SMALL_PAD.0, case!("small_pad", "input.bin")),
         (
             "pose_dcn_fuser",
             &POSE_DCN.0,

@@ -84,7 +84,7 @@ impl ModelSpec {
     pub fn minor_version(&self) -> u16 {
         let out_type = |n: &NodeSpec| self.tensors.get(n.output).map(|t| t.dtype);
         let needs_1_3 = self.nodes.iter().any(|n| {
-            matches!(n.op, Op::DeformConv2d | Op::ChannelAttention)
+            matches!(n.op, Op::DeformConv2d | Op::ChannelAttention | Op::Pad)
                 || (n.op == Op::Conv2d && out_type(n) == Some(DType::I16))
                 || (n.op == Op::Lut && out_type(n) == Some(DType::U8))
                 || (n.op == Op::FullyConnected && self.reshaped_fc(n))

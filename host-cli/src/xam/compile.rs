@@ -826,6 +826,7 @@ fn lower(cx: &mut Ctx<'_>, i: usize, node: &Node, skip: &mut [bool]) -> Result<(
         }
         "Conv" | "Gemm" | "MatMul" | "ConvTranspose" => lower_linear(cx, i, node, skip)?,
         "Slice" => slice::lower_slice(cx, node)?,
+        "Pad" => slice::lower_pad(cx, node)?,
         "DeformConv" => {
             return Err(unsupported(
                 node,
@@ -1238,7 +1239,7 @@ fn binary_operand(cx: &mut Ctx<'_>, node: &Node, k: usize) -> Result<usize, Erro
 /// Ops that keep a channels-last `[N, H, W, C]` value channels-last and read it correctly:
 /// elementwise ops and those over the last axis.
 fn keeps_channel_last(op: &str) -> bool {
-    pointwise::POINTWISE.contains(&op) || matches!(op, "LayerNormalization" | "MatMul")
+    pointwise::POINTWISE.contains(&op) || matches!(op, "LayerNormalization" | "MatMul" | "Pad")
 }
 
 /// Marks `node`'s rank-4 outputs channels-last when it reads a channels-last value, and refuses

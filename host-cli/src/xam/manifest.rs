@@ -179,10 +179,12 @@ impl Manifest {
                         path.display()
                     ))
                 }
-                Some(m) => return Err(format!(
+                Some(m) => {
+                    return Err(format!(
                     "{}: calibration.method \"{m}\" is not \"minmax\", \"percentile\" or \"mse\"",
                     path.display()
-                )),
+                ))
+                }
             }
         }
         if file.model.classes.is_empty() {

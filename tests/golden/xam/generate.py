@@ -26,6 +26,9 @@ small_deform  modulated deformable convs as mmcv's ModulatedDeformConv2dPack wri
               the offsets, sigmoid the mask, torchvision deform_conv2d (2 offset groups) + ReLU;
               then a stride-2 deform_conv2d without a mask whose offsets are a conv's output.
 small_deform_legacy  the same through torch.onnx.export(dynamo=False), opset 19.
+small_pad     F.pad as exporters write it (ONNX Pad, constant mode): asymmetric H/W padding before
+              a conv, padding of the channels, a non-zero fill after a ReLU.
+small_pad_legacy  the same through torch.onnx.export(dynamo=False).
 small_stem_legacy  the same module through torch.onnx.export(dynamo=False), opset 17 (GELU as
               Div/Erf/Add/Mul/Mul, hard-swish as HardSwish).
 
@@ -218,6 +221,20 @@ class SmallDeform(nn.Module):
         return torchvision.ops.deform_conv2d(h, self.off2(h), self.w2, stride=2, padding=1)
 
 
+class SmallPad(nn.Module):
+    """Constant padding: asymmetric spatial, on channels, with a non-zero value."""
+
+    def __init__(self):
+        super().__init__()
+        self.a = nn.Conv2d(4, 6, 3)
+        self.b = nn.Conv2d(8, 5, 1)
+
+    def forward(self, x):
+        y = F.relu(self.a(F.pad(x, (1, 2, 0, 3))))
+        y = F.pad(y, (0, 0, 0, 0, 1, 1))
+        return self.b(F.pad(y, (2, 1, 1, 0), value=0.5))
+
+
 def register_legacy_deform_conv():
     """torchvision has no TorchScript-exporter symbolic for deform_conv2d: the one a user of
     torch.onnx.export(dynamo=False) registers, writing ONNX DeformConv (opset 19)."""
@@ -286,6 +303,8 @@ CASES = {
     "small_normalize_legacy": (9, SmallNormalize, (1, 6, 8, 10), False),
     "small_deform": (10, SmallDeform, (1, 4, 12, 14), True),
     "small_deform_legacy": (10, SmallDeform, (1, 4, 12, 14), False),
+    "small_pad": (11, SmallPad, (1, 4, 10, 9), True),
+    "small_pad_legacy": (11, SmallPad, (1, 4, 10, 9), False),
     "small_stem": (6, SmallStem, (1, 3, 32, 48), True),
     "small_stem_legacy": (6, SmallStem, (1, 3, 32, 48), False),
 }

@@ -1,5 +1,6 @@
 //! Boxes of an activation: ONNX `Slice` with unit steps and `Split` (PyTorch's `narrow`,
-//! `chunk`, `split` and `x[:, a:b]`), each output one core slice op ([`Op::Slice`]). The copy
+//! `chunk`, `split` and `x[:, a:b]`), each output one core slice op ([`Op::Slice`]), and the
+//! reverse, ONNX `Pad` with a constant (`F.pad`), one core pad op ([`Op::Pad`]). The copy
 //! keeps the input's quantization, so it is exact.
 //!
 //! ONNX axes map onto the model's NHWC view: an NCHW map's axes `[N, C, H, W]` are the view's
@@ -178,5 +179,96 @@ pub(super) fn lower_split(cx: &mut Ctx<'_>, node: &Node) -> Result<(), Error> {
         }
         start += len;
     }
+    Ok(())
+}
+
+/// ONNX `Pad`, mode `constant` (pads and the value as inputs from opset 11, attributes before;
+/// opset 18's `axes`): the core pad op, the fill the constant in the input's quantization
+/// (exact: a constant between two int8 steps is refused). Negative pads (crops) and the
+/// reflect / edge / wrap modes are refused.
+pub(super) fn lower_pad(cx: &mut Ctx<'_>, node: &Node) -> Result<(), Error> {
+    node.check_attrs(&["mode", "pads", "value"])?;
+    let mode = node.string("mode", "constant")?;
+    if mode != "constant" {
+        return Err(unsupported(
+            node,
+            format!("Pad mode {mode} (only constant)"),
+        ));
+    }
+    let shape = cx
+        .shape(&node.inputs[0])
+        .ok_or_else(|| err(node, "input has no static shape"))?
+        .to_vec();
+    let rank = shape.len();
+    let from_inputs = node.inputs.len() > 1;
+    let pads = if from_inputs {
+        const_ints(cx, node, 1).ok_or_else(|| unsupported(node, "pads must be a constant"))?
+    } else {
+        node.ints("pads")?.ok_or_else(|| err(node, "no pads"))?
+    };
+    let value = if from_inputs {
+        match node.inputs.get(2).filter(|n| !n.is_empty()) {
+            None => 0.0,
+            Some(n) => cx
+                .const_scalar(n)
+                .ok_or_else(|| unsupported(node, format!("'{n}' must be a constant")))?,
+        }
+    } else {
+        node.float("value", 0.0)?
+    };
+    let axes: Vec<usize> = match const_ints(cx, node, 3) {
+        Some(a) => a
+            .iter()
+            .map(|&v| axis_of(node, v, rank))
+            .collect::<Result<_, _>>()?,
+        None => (0..rank).collect(),
+    };
+    if pads.len() != 2 * axes.len() {
+        return Err(err(
+            node,
+            format!("{} pads for {} axes", pads.len(), axes.len()),
+        ));
+    }
+    if pads.iter().any(|&p| p < 0) {
+        return Err(unsupported(node, "negative pads (a crop)"));
+    }
+    let x = cx.input(node, 0)?;
+    let model_rank = cx.spec.tensors[x].dims.len();
+    let channel_last = cx.channel_last.borrow().contains(&node.inputs[0]);
+    let mut before = [0usize; 4];
+    for (k, &a) in axes.iter().enumerate() {
+        if pads[k] == 0 && pads[k + axes.len()] == 0 {
+            continue;
+        }
+        // A channels-last map's model dims are its ONNX dims.
+        let view = if channel_last && rank == 4 {
+            a
+        } else {
+            view_axis(node, a, rank, model_rank)?
+        };
+        before[view] = pads[k] as usize;
+    }
+    let (s, z) = cx.tensor_quant(x);
+    let q = ((value / s).round() as i32 + z).clamp(-128, 127);
+    if ((q - z) as f32 * s - value).abs() > 0.5 * s {
+        return Err(unsupported(
+            node,
+            format!("pad value {value} outside the input's int8 range"),
+        ));
+    }
+    cx.inherit_channel_last(&node.inputs[0], &node.outputs[0]);
+    let y = cx
+        .arena(&node.outputs[0], (s, z))
+        .map_err(|e| err(node, e))?;
+    let mut params: Vec<i32> = before.iter().map(|&b| b as i32).collect();
+    params.push(q);
+    cx.spec.nodes.push(NodeSpec {
+        second_output: None,
+        op: Op::Pad,
+        inputs: vec![x],
+        output: y,
+        params,
+        scratch: 0,
+    });
     Ok(())
 }
