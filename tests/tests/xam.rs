@@ -1150,7 +1150,8 @@ fn channels_last_values_are_read_only_by_ops_over_their_last_axis() {
         vec![("kernel_shape".into(), Attr::Ints(vec![2, 2]))],
     );
     match compile(&pool, std::slice::from_ref(&sample)) {
-        Err(CompileError::Unsupported(why)) => {
+        Err(e @ CompileError::Unsupported(_)) => {
+            let why = e.to_string();
             assert!(
                 why.contains("reader") && why.contains("channels-last"),
                 "{why}"

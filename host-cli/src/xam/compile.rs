@@ -500,19 +500,40 @@ fn le_bytes_i32(v: &[i32]) -> Vec<u8> {
     v.iter().flat_map(|x| x.to_le_bytes()).collect()
 }
 
-/// Why a compile failed.
-#[derive(Debug, Clone, PartialEq, Eq)]
+/// Why a compile failed: typed, up to the CLI.
+#[derive(Debug, Clone, PartialEq)]
 pub enum CompileError {
-    /// The graph uses an op or attribute with no int8 kernel.
-    Unsupported(String),
-    /// Anything else (bad graph, bad calibration data, a kernel plan refusing the shapes).
+    /// A node the int8 lowering (or the f32 engine it calibrates on) has no rule for: the ONNX
+    /// error naming the node, the op and the reason ([`Error::UnsupportedOp`],
+    /// [`Error::UnsupportedAttribute`], an unsupported opset or tensor form).
+    Unsupported(Error),
+    /// A graph the ONNX side rejects: import, validation, shape inference, a calibration run.
+    Onnx(Error),
+    /// No calibration sample was given.
+    NoCalibration,
+    /// The written model is one the core refuses (a quantization it cannot represent).
+    Model(xalign_core::model::ModelError),
+    /// Anything else (a manifest, a frame, a sensor stage), described.
     Failed(String),
+}
+
+impl CompileError {
+    /// Whether the graph needs a rule the compiler does not have (UNSUPPORTED in
+    /// `onnx-test --int8`), rather than being wrong.
+    pub fn is_unsupported(&self) -> bool {
+        matches!(self, CompileError::Unsupported(_))
+    }
 }
 
 impl std::fmt::Display for CompileError {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         match self {
-            CompileError::Unsupported(s) | CompileError::Failed(s) => f.write_str(s),
+            CompileError::Unsupported(e) | CompileError::Onnx(e) => write!(f, "{e}"),
+            CompileError::NoCalibration => {
+                f.write_str("compile needs at least one calibration sample")
+            }
+            CompileError::Model(e) => write!(f, "the compiled model does not parse: {e}"),
+            CompileError::Failed(s) => f.write_str(s),
         }
     }
 }
@@ -528,9 +549,9 @@ impl From<String> for CompileError {
 impl From<Error> for CompileError {
     fn from(e: Error) -> Self {
         if e.is_unsupported() {
-            CompileError::Unsupported(e.to_string())
+            CompileError::Unsupported(e)
         } else {
-            CompileError::Failed(e.to_string())
+            CompileError::Onnx(e)
         }
     }
 }
@@ -557,9 +578,7 @@ pub fn compile_with(
     progress: impl FnMut(usize),
 ) -> Result<Compiled, CompileError> {
     if samples.is_empty() {
-        return Err(CompileError::Failed(
-            "compile needs at least one calibration sample".into(),
-        ));
+        return Err(CompileError::NoCalibration);
     }
     let prepared = prepare(graph, &samples[0])?;
     let ranges = calibrate_with(&prepared.graph, samples, rule, progress)?;
@@ -583,7 +602,7 @@ pub fn check_written(bytes: &[u8]) -> Result<(), CompileError> {
     let owned = super::builder::AlignedBytes::new(bytes);
     xalign_core::model::Model::parse(owned.as_slice())
         .map(|_| ())
-        .map_err(|e| CompileError::Failed(format!("the compiled model does not parse: {e}")))
+        .map_err(CompileError::Model)
 }
 
 /// A graph ready to lower: constants and BatchNormalization folded, shapes inferred for the

@@ -94,8 +94,8 @@ pub fn run_case_with(
     };
     if let Err(e) = run_inner(dir, save, &name, min_sqnr, rule, &mut r) {
         r.status = match e {
-            CompileError::Unsupported(s) => Int8Status::Unsupported(s),
-            CompileError::Failed(s) => Int8Status::Fail(s),
+            e @ CompileError::Unsupported(_) => Int8Status::Unsupported(e.to_string()),
+            e => Int8Status::Fail(e.to_string()),
         };
     }
     r
