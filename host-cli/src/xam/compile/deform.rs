@@ -583,8 +583,9 @@ pub(super) fn lower(
         inputs,
         output: y,
         params: words,
-        // With the AMX tile's bytes, where the build has AMX (the same file everywhere).
-        scratch: plan.scratch_bytes + plan.amx_bytes,
+        // The portable paths' scratch: the AMX tile's extra bytes would grow every target's
+        // arena (15 KiB for a 3×3×32 kernel on a Cortex-M7) for one host ISA.
+        scratch: plan.scratch_bytes,
     });
     Ok(())
 }
