@@ -1,7 +1,8 @@
 //! `xalign check MODEL.xam --onnx MODEL.onnx INPUTS...`: the quantization debugger. Runs the
 //! int8 model in the core interpreter and the ONNX model on the f32 reference engine on the
 //! same inputs, and reports every node's output SQNR (int8 dequantized against f32, matched by
-//! value name), worst first, with the max error in output LSB.
+//! value name), worst first, with each output's stored precision (int8, or the uint8 / int16
+//! tensors some ops write) and the max error in output LSB.
 
 use super::builder::AlignedBytes;
 use super::compile::to_model_layout;
@@ -22,9 +23,12 @@ pub struct LayerError {
     pub op: &'static str,
     /// Output value name.
     pub name: String,
+    /// The output's precision as stored: `int8`, `uint8` (a mask, a u8 softmax) or `int16` (a
+    /// deformable conv's offsets).
+    pub precision: &'static str,
     /// SQNR in dB over all inputs (signal and noise summed).
     pub sqnr_db: f64,
-    /// Largest |int8 − f32| in output steps.
+    /// Largest |quantized − f32| in output steps.
     pub max_lsb: f64,
     /// Whether the f32 model has a value of that name and size (the compiler's own tensors,
     /// e.g. the Q, K, V blocks it cuts from one projection, have none).
@@ -143,10 +147,18 @@ pub fn check(
         .map(|n| {
             let node = m.node(n).map_err(|e| e.to_string())?;
             let (signal, noise, max_lsb) = acc[n];
+            let out = m.node_tensor(&node, node.inputs);
+            let precision = match m.tensor(out).map(|t| t.dtype) {
+                Ok(DType::U8) => "uint8",
+                Ok(DType::I16) => "int16",
+                Ok(DType::I32) => "int32",
+                _ => "int8",
+            };
             Ok(LayerError {
                 node: n,
                 op: Op::from_code(node.op).map_or("?", |o| o.name()),
-                name: m.tensor_name(m.node_tensor(&node, node.inputs)).to_string(),
+                name: m.tensor_name(out).to_string(),
+                precision,
                 sqnr_db: if noise == 0.0 {
                     f64::INFINITY
                 } else {
@@ -170,20 +182,20 @@ pub fn report(layers: &[LayerError], samples: usize) -> String {
     );
     let _ = writeln!(
         r,
-        "  node  op               SQNR dB   max err (LSB)  output"
+        "  node  op                 type   SQNR dB   max err (LSB)  output"
     );
     for l in &sorted {
         let _ = writeln!(
             r,
-            "  {:>4}  {:<16} {:>7.1}   {:>13.2}  {}",
-            l.node, l.op, l.sqnr_db, l.max_lsb, l.name
+            "  {:>4}  {:<18} {:<6} {:>7.1}   {:>13.2}  {}",
+            l.node, l.op, l.precision, l.sqnr_db, l.max_lsb, l.name
         );
     }
     for l in layers.iter().filter(|l| !l.compared) {
         let _ = writeln!(
             r,
-            "  {:>4}  {:<16} (no f32 value of that name: made by the compiler)  {}",
-            l.node, l.op, l.name
+            "  {:>4}  {:<18} {:<6} (no f32 value of that name: made by the compiler)  {}",
+            l.node, l.op, l.precision, l.name
         );
     }
     r
