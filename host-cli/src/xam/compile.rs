@@ -323,6 +323,45 @@ impl Ctx<'_> {
         })
     }
 
+    /// A layer's int8 weights (symmetric per output channel, `scales`), int32 bias and
+    /// per-channel requantization as the four constants conv2d, fully_connected and
+    /// deform_conv2d read, named `{name}/weights`, `/bias`, `/multipliers`, `/shifts`.
+    #[allow(clippy::too_many_arguments)]
+    fn layer_constants(
+        &mut self,
+        name: &str,
+        dims: Vec<usize>,
+        weights: &[i8],
+        scales: Vec<f32>,
+        bias: &[i32],
+        multipliers: &[i32],
+        shifts: &[i32],
+    ) -> [usize; 4] {
+        let rows = bias.len();
+        let w = self.constant(
+            &format!("{name}/weights"),
+            DType::I8,
+            dims,
+            weights.iter().map(|&v| v as u8).collect(),
+            QuantSpec::PerChannel { axis: 0, scales },
+        );
+        let mut words = |what: &str, v: &[i32]| {
+            self.constant(
+                &format!("{name}/{what}"),
+                DType::I32,
+                vec![rows],
+                le_bytes_i32(v),
+                QuantSpec::None,
+            )
+        };
+        [
+            w,
+            words("bias", bias),
+            words("multipliers", multipliers),
+            words("shifts", shifts),
+        ]
+    }
+
     fn input(&mut self, node: &Node, k: usize) -> Result<usize, Error> {
         let name = node
             .inputs
@@ -1680,37 +1719,7 @@ fn lower_linear_part(
         shift[c] = q.shift;
     }
     let name = &block.as_ref().map_or(node.name.clone(), |b| b.3.clone());
-    let wid = cx.constant(
-        &format!("{name}/weights"),
-        DType::I8,
-        dims.clone(),
-        wq.iter().map(|&v| v as u8).collect(),
-        QuantSpec::PerChannel {
-            axis: 0,
-            scales: ws,
-        },
-    );
-    let bid = cx.constant(
-        &format!("{name}/bias"),
-        DType::I32,
-        vec![rows_w],
-        le_bytes_i32(&bq),
-        QuantSpec::None,
-    );
-    let mid = cx.constant(
-        &format!("{name}/multipliers"),
-        DType::I32,
-        vec![rows_w],
-        le_bytes_i32(&mult),
-        QuantSpec::None,
-    );
-    let sid = cx.constant(
-        &format!("{name}/shifts"),
-        DType::I32,
-        vec![rows_w],
-        le_bytes_i32(&shift),
-        QuantSpec::None,
-    );
+    let [wid, bid, mid, sid] = cx.layer_constants(name, dims.clone(), &wq, ws, &bq, &mult, &shift);
     let y = match &block {
         Some((_, width, _, name, dims, key)) => {
             let mut d = match dims {

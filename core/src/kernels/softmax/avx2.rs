@@ -18,7 +18,7 @@ pub fn exponentials_from_table(
     threshold: i32,
     table: &[i32],
 ) -> Option<i64> {
-    if !super::simd::gather_reaches(max, threshold, table) {
+    if !super::gather_reaches(max, threshold, table) {
         return None;
     }
     // SAFETY: AVX2 is enabled for the whole build (this module's cfg); `look_up8` bounds its
@@ -37,7 +37,7 @@ fn look_up8(s: __m256i, live: __m256i, threshold: i32, max: i32, table: &[i32]) 
     let at = _mm256_sub_epi32(_mm256_set1_epi32(max), s);
     // The bound is checked here too, so no lane can read outside the table whatever the caller
     // passed: kept lanes have `0 ≤ at`, so a signed `at < len` is the unsigned one.
-    let len = super::simd::gather_len(table) as i32;
+    let len = super::gather_len(table) as i32;
     let inside = _mm256_and_si256(keep, _mm256_cmpgt_epi32(_mm256_set1_epi32(len), at));
     // SAFETY: only the `inside` lanes are read (the mask's sign bits); each has
     // `0 ≤ max − s < len ≤ table.len()` (`threshold ≤ s ≤ max` keeps the i32 difference exact

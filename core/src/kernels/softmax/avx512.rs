@@ -155,7 +155,7 @@ pub fn exponentials_from_table(
     threshold: i32,
     table: &[i32],
 ) -> Option<i64> {
-    if !super::simd::gather_reaches(max, threshold, table) {
+    if !super::gather_reaches(max, threshold, table) {
         return None;
     }
     // SAFETY: AVX-512 F is enabled for the whole build (as in `exponentials_in_place`);
@@ -172,7 +172,7 @@ fn look_up16(s: Lanes, live: u16, threshold: i32, max: i32, table: &[i32]) -> La
     let at = _mm512_sub_epi32(splat(max), s);
     // The bound is checked here too, so no lane can read outside the table whatever the caller
     // passed (the caller's span check makes it true for every kept lane).
-    let len = super::simd::gather_len(table) as i32;
+    let len = super::gather_len(table) as i32;
     let inside = _mm512_mask_cmplt_epu32_mask(keep & live, at, splat(len));
     // SAFETY: only the `inside` lanes are read; each has `0 ≤ max − s < len ≤ table.len()`
     // (`threshold ≤ s ≤ max` keeps the i32 difference exact and non-negative), and

@@ -399,28 +399,6 @@ fn exponentials_from_table(x: &mut [i32], max: i32, threshold: i32, table: &[i32
     Some(sum)
 }
 
-/// Whether a gathered look-up of a row may run: every kept index `max − s` (with
-/// `threshold ≤ s ≤ max`) is inside `table`, whose length also keeps the gathers' i32 byte
-/// offsets from overflowing. Else kept lanes would be dropped (not misread: the gathers bound
-/// their own lanes too). Shared by `avx2.rs` and `avx512.rs`.
-#[cfg(all(
-    target_arch = "x86_64",
-    any(target_feature = "avx512f", target_feature = "avx2")
-))]
-pub(super) fn gather_reaches(max: i32, threshold: i32, table: &[i32]) -> bool {
-    let span = (max as i64 - threshold as i64).max(0) as u64;
-    span < gather_len(table) as u64
-}
-
-/// The prefix of `table` a gather may index: at most `i32::MAX / 4` entries.
-#[cfg(all(
-    target_arch = "x86_64",
-    any(target_feature = "avx512f", target_feature = "avx2")
-))]
-pub(super) fn gather_len(table: &[i32]) -> usize {
-    table.len().min(i32::MAX as usize / 4)
-}
-
 #[cfg(all(
     target_arch = "x86_64",
     target_feature = "avx2",

@@ -14,7 +14,7 @@
 //! Output rows of a convolution are independent, so splitting it is exact. The original conv,
 //! its slices and the sigmoid are not computed when nothing else reads them.
 
-use super::{err, fused_clamp, le_bytes_i32, no_auto_pad, unsupported, Ctx};
+use super::{err, fused_clamp, no_auto_pad, unsupported, Ctx};
 use crate::int8::{oihw_to_ohwi, quantize_bias, quantize_weights, symmetric_scale};
 use crate::onnx::{Error, Node};
 use crate::xam::builder::{NodeSpec, QuantSpec, TensorSpec};
@@ -299,37 +299,8 @@ fn emit_rows(cx: &mut Ctx<'_>, rows: &Rows, dtype: DType, q: (f32, i32)) -> Resu
     .map_err(|e| err(conv, e.to_string()))?;
     let out = plan.output;
     let name = format!("{}/{}..{}", conv.name, rows.c0, rows.c1);
-    let wid = cx.constant(
-        &format!("{name}/weights"),
-        DType::I8,
-        vec![n, kh, kw, ci],
-        wq.iter().map(|&v| v as u8).collect(),
-        QuantSpec::PerChannel {
-            axis: 0,
-            scales: ws,
-        },
-    );
-    let bid = cx.constant(
-        &format!("{name}/bias"),
-        DType::I32,
-        vec![n],
-        le_bytes_i32(&bq),
-        QuantSpec::None,
-    );
-    let mid = cx.constant(
-        &format!("{name}/multipliers"),
-        DType::I32,
-        vec![n],
-        le_bytes_i32(&mult),
-        QuantSpec::None,
-    );
-    let sid = cx.constant(
-        &format!("{name}/shifts"),
-        DType::I32,
-        vec![n],
-        le_bytes_i32(&shift),
-        QuantSpec::None,
-    );
+    let [wid, bid, mid, sid] =
+        cx.layer_constants(&name, vec![n, kh, kw, ci], &wq, ws, &bq, &mult, &shift);
     // Named as the ONNX value for `inspect` and `check`, but not bound to it: no other op
     // reads an i16 tensor or the logits of a replaced cut.
     let y = cx.spec.add(TensorSpec {
@@ -527,37 +498,8 @@ pub(super) fn lower(
     )
     .map_err(|e| err(node, e.to_string()))?;
     let name = node.name.clone();
-    let wid = cx.constant(
-        &format!("{name}/weights"),
-        DType::I8,
-        vec![mo, kh, kw, cg],
-        wq.iter().map(|&v| v as u8).collect(),
-        QuantSpec::PerChannel {
-            axis: 0,
-            scales: ws,
-        },
-    );
-    let bid = cx.constant(
-        &format!("{name}/bias"),
-        DType::I32,
-        vec![mo],
-        le_bytes_i32(&bq),
-        QuantSpec::None,
-    );
-    let mid = cx.constant(
-        &format!("{name}/multipliers"),
-        DType::I32,
-        vec![mo],
-        le_bytes_i32(&mult),
-        QuantSpec::None,
-    );
-    let sid = cx.constant(
-        &format!("{name}/shifts"),
-        DType::I32,
-        vec![mo],
-        le_bytes_i32(&shift),
-        QuantSpec::None,
-    );
+    let [wid, bid, mid, sid] =
+        cx.layer_constants(&name, vec![mo, kh, kw, cg], &wq, ws, &bq, &mult, &shift);
     let y = cx.arena(&out, qo).map_err(|e| err(node, e))?;
     let mut inputs = vec![x, off, wid, bid, mid, sid];
     inputs.extend(mask);
