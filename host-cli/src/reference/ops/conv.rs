@@ -13,6 +13,7 @@ use crate::tensor::{strides, Tensor};
 const IM2COL_VALUES: usize = 1 << 19;
 
 /// Spatial geometry of a convolution-like op after resolving `auto_pad`.
+#[derive(Debug)]
 pub struct Geometry {
     pub kernel: Vec<usize>,
     pub strides: Vec<usize>,
@@ -227,18 +228,18 @@ pub fn conv(cx: &Ctx) -> Result<Tensor, Error> {
     super::shape::checked_count(cx, &taps)?;
     let xv = cx.floats(0)?;
     let wv = cx.floats(1)?;
-    let maps = tap_maps(&g, in_sp);
     let (isz, osz) = (
         in_sp.iter().product::<usize>(),
         g.out.iter().product::<usize>(),
     );
-    let (cg, mg, taps) = (c / groups, m / groups, maps.len());
+    let taps = g.kernel.iter().product::<usize>();
+    let gather = Gather::new(&g, in_sp);
+    let (cg, mg) = (c / groups, m / groups);
     // Per image and group: out[mg × osz] = W[mg × cg·taps] · cols[cg·taps × osz] + bias, the
     // columns gathered (im2col) a bounded tile of output positions at a time. A 1×1 kernel with
     // stride 1 and no padding reads the input itself as the columns.
     let depth = cg * taps;
-    let direct =
-        osz == isz && maps.len() == 1 && maps[0].iter().enumerate().all(|(i, p)| *p == Some(i));
+    let direct = gather.is_identity(osz, isz);
     let tile = (IM2COL_VALUES / depth.max(1)).clamp(1, osz.max(1));
     let mut cols = if direct {
         Vec::new()
@@ -263,11 +264,9 @@ pub fn conv(cx: &Ctx) -> Result<Tensor, Error> {
                 let len = tile.min(osz - p0);
                 for ic in 0..cg {
                     let src = &x_g[ic * isz..][..isz];
-                    for (t, map) in maps.iter().enumerate() {
+                    for t in 0..taps {
                         let row = &mut cols[(ic * taps + t) * len..][..len];
-                        for (d, p) in row.iter_mut().zip(&map[p0..p0 + len]) {
-                            *d = p.map_or(0.0, |q| src[q]);
-                        }
+                        gather.tap(t, src, p0, row);
                     }
                 }
                 let x = RowMajor::dense(&cols[..depth * len], depth, len);
@@ -285,6 +284,164 @@ pub fn conv(cx: &Ctx) -> Result<Tensor, Error> {
     let mut shape = vec![n, m];
     shape.extend_from_slice(&g.out);
     Ok(float_tensor(x.dtype(), shape, &out))
+}
+
+/// One kernel tap's reads along one spatial axis: the output coordinates `lo..hi` read input
+/// `o · stride + offset`; those outside fall in the padding and read zero.
+#[derive(Clone, Copy, Debug, PartialEq)]
+struct AxisTap {
+    lo: usize,
+    hi: usize,
+    stride: usize,
+    offset: isize,
+}
+
+impl AxisTap {
+    fn new(out: usize, input: usize, stride: usize, k: usize, dilation: usize, pad: usize) -> Self {
+        let offset = (k * dilation) as isize - pad as isize;
+        let reads = |o: usize| {
+            let p = (o * stride) as isize + offset;
+            p >= 0 && p < input as isize
+        };
+        // The coordinates read grow with `o`, so the ones inside the input are one run.
+        let lo = (0..out).find(|&o| reads(o)).unwrap_or(out);
+        let hi = (lo..out).find(|&o| !reads(o)).unwrap_or(out);
+        AxisTap {
+            lo,
+            hi,
+            stride,
+            offset,
+        }
+    }
+
+    /// The input coordinate output `o` reads (only for `lo ≤ o < hi`).
+    fn at(&self, o: usize) -> usize {
+        ((o * self.stride) as isize + self.offset) as usize
+    }
+}
+
+/// The im2col gather of one conv: which input value each (tap, output position) reads.
+///
+/// One- and two-dimensional convs (every conv of the models here) keep one [`AxisTap`] per
+/// axis and tap and copy whole runs of an input row; other ranks keep the flat index of every
+/// (tap, position) pair ([`tap_maps`]). Both read the same values, so the columns, and the
+/// products over them, are the same bits.
+enum Gather {
+    Plane {
+        rows: Vec<AxisTap>,
+        cols: Vec<AxisTap>,
+        in_w: usize,
+        out_w: usize,
+    },
+    Maps(Vec<Vec<Option<usize>>>),
+}
+
+impl Gather {
+    fn new(g: &Geometry, in_sp: &[usize]) -> Self {
+        let axis = |a: usize| -> Vec<AxisTap> {
+            (0..g.kernel[a])
+                .map(|k| {
+                    AxisTap::new(
+                        g.out[a],
+                        in_sp[a],
+                        g.strides[a],
+                        k,
+                        g.dilations[a],
+                        g.pad_begin[a],
+                    )
+                })
+                .collect()
+        };
+        match in_sp.len() {
+            1 => Gather::Plane {
+                rows: vec![AxisTap::new(1, 1, 1, 0, 1, 0)],
+                cols: axis(0),
+                in_w: in_sp[0],
+                out_w: g.out[0],
+            },
+            2 => Gather::Plane {
+                rows: axis(0),
+                cols: axis(1),
+                in_w: in_sp[1],
+                out_w: g.out[1],
+            },
+            _ => Gather::Maps(tap_maps(g, in_sp)),
+        }
+    }
+
+    /// Whether output position `p` reads input `p` through the one tap: the input itself is
+    /// then the columns.
+    fn is_identity(&self, osz: usize, isz: usize) -> bool {
+        if osz != isz {
+            return false;
+        }
+        match self {
+            Gather::Plane { rows, cols, .. } => {
+                let identity = |t: &[AxisTap], n: usize| {
+                    t.len() == 1 && t[0].lo == 0 && t[0].hi == n && (0..n).all(|o| t[0].at(o) == o)
+                };
+                let out_h = osz / self.out_w().max(1);
+                identity(rows, out_h) && identity(cols, self.out_w())
+            }
+            Gather::Maps(maps) => {
+                maps.len() == 1 && maps[0].iter().enumerate().all(|(i, p)| *p == Some(i))
+            }
+        }
+    }
+
+    fn out_w(&self) -> usize {
+        match self {
+            Gather::Plane { out_w, .. } => *out_w,
+            Gather::Maps(_) => 1,
+        }
+    }
+
+    /// Writes into `dst` the values tap `t` reads from one channel `src` for the output
+    /// positions `p0..p0 + dst.len()` (zero in the padding).
+    fn tap(&self, t: usize, src: &[f64], p0: usize, dst: &mut [f64]) {
+        match self {
+            Gather::Maps(maps) => {
+                for (d, p) in dst.iter_mut().zip(&maps[t][p0..]) {
+                    *d = p.map_or(0.0, |q| src[q]);
+                }
+            }
+            Gather::Plane {
+                rows,
+                cols,
+                in_w,
+                out_w,
+            } => {
+                let (ty, tx) = (rows[t / cols.len()], cols[t % cols.len()]);
+                let mut p = p0;
+                let mut rest = dst;
+                while !rest.is_empty() {
+                    let (oy, ox0) = (p / out_w, p % out_w);
+                    let n = (out_w - ox0).min(rest.len());
+                    let (seg, tail) = rest.split_at_mut(n);
+                    if oy < ty.lo || oy >= ty.hi {
+                        seg.fill(0.0);
+                    } else {
+                        let row = &src[ty.at(oy) * in_w..][..*in_w];
+                        // Output columns ox0..ox0+n: padding, the run inside the row, padding.
+                        let lo = tx.lo.clamp(ox0, ox0 + n);
+                        let hi = tx.hi.clamp(lo, ox0 + n);
+                        seg[..lo - ox0].fill(0.0);
+                        let run = &mut seg[lo - ox0..hi - ox0];
+                        if tx.stride == 1 && !run.is_empty() {
+                            run.copy_from_slice(&row[tx.at(lo)..][..run.len()]);
+                        } else {
+                            for (j, d) in run.iter_mut().enumerate() {
+                                *d = row[tx.at(lo + j)];
+                            }
+                        }
+                        seg[hi - ox0..].fill(0.0);
+                    }
+                    rest = tail;
+                    p += n;
+                }
+            }
+        }
+    }
 }
 
 fn bias_of(cx: &Ctx, i: usize, m: usize) -> Result<Vec<f64>, Error> {
@@ -743,6 +900,90 @@ mod tests {
         );
         assert_eq!(got.shape, shape);
         assert!(error_to_peak(&got, &want) < 1e-6);
+    }
+
+    /// The row-run gather of 1-D and 2-D convs reads, for every tap and output position, the
+    /// value the per-position maps read (zero in the padding), on geometries with strides,
+    /// dilations, asymmetric and oversized padding, kernels wider than the input, tiles that
+    /// start mid-row and single-column outputs; and it finds the identity exactly where the maps do.
+    #[test]
+    fn plane_gather_reads_what_the_maps_read() {
+        let mut checked = 0;
+        for (h, w) in [(1, 1), (1, 7), (5, 1), (6, 9), (7, 4)] {
+            for (kh, kw) in [(1, 1), (1, 3), (3, 3), (2, 5), (4, 2)] {
+                for (sy, sx) in [(1, 1), (2, 1), (1, 3), (3, 2)] {
+                    for (dy, dx) in [(1, 1), (2, 1), (1, 2)] {
+                        for pads in [[0, 0, 0, 0], [1, 0, 2, 1], [3, 4, 0, 5]] {
+                            let in_sp = [h, w];
+                            let span = |k: usize, d: usize| d * (k - 1) + 1;
+                            let (th, tw) = (h + pads[0] + pads[2], w + pads[1] + pads[3]);
+                            if th < span(kh, dy) || tw < span(kw, dx) {
+                                continue;
+                            }
+                            let g = Geometry {
+                                kernel: vec![kh, kw],
+                                strides: vec![sy, sx],
+                                dilations: vec![dy, dx],
+                                pad_begin: vec![pads[0], pads[1]],
+                                pad_end: vec![pads[2], pads[3]],
+                                out: vec![
+                                    (th - span(kh, dy)) / sy + 1,
+                                    (tw - span(kw, dx)) / sx + 1,
+                                ],
+                            };
+                            let src: Vec<f64> = (0..h * w).map(|i| i as f64 + 1.0).collect();
+                            let maps = tap_maps(&g, &in_sp);
+                            let plane = Gather::new(&g, &in_sp);
+                            assert!(matches!(plane, Gather::Plane { .. }));
+                            let osz = g.out[0] * g.out[1];
+                            for (t, map) in maps.iter().enumerate() {
+                                let want: Vec<f64> =
+                                    map.iter().map(|p| p.map_or(0.0, |q| src[q])).collect();
+                                // Whole, and in tiles of 3 starting mid-row.
+                                let mut got = vec![f64::NAN; osz];
+                                plane.tap(t, &src, 0, &mut got);
+                                assert_eq!(got, want, "{g:?} tap {t}");
+                                for p0 in (0..osz).step_by(3) {
+                                    let len = 3.min(osz - p0);
+                                    let mut part = vec![f64::NAN; len];
+                                    plane.tap(t, &src, p0, &mut part);
+                                    assert_eq!(part, want[p0..p0 + len], "{g:?} tap {t} at {p0}");
+                                }
+                            }
+                            let isz = h * w;
+                            assert_eq!(
+                                plane.is_identity(osz, isz),
+                                Gather::Maps(maps).is_identity(osz, isz),
+                                "{g:?}"
+                            );
+                            checked += 1;
+                        }
+                    }
+                }
+            }
+        }
+        assert!(checked > 500, "{checked} geometries");
+    }
+
+    #[test]
+    fn conv1d_gathers_as_a_plane_of_one_row() {
+        let g = Geometry {
+            kernel: vec![3],
+            strides: vec![2],
+            dilations: vec![2],
+            pad_begin: vec![3],
+            pad_end: vec![1],
+            out: vec![4],
+        };
+        let src: Vec<f64> = (0..9).map(|i| i as f64 + 1.0).collect();
+        let maps = tap_maps(&g, &[9]);
+        let plane = Gather::new(&g, &[9]);
+        for (t, map) in maps.iter().enumerate() {
+            let want: Vec<f64> = map.iter().map(|p| p.map_or(0.0, |q| src[q])).collect();
+            let mut got = vec![f64::NAN; 4];
+            plane.tap(t, &src, 0, &mut got);
+            assert_eq!(got, want, "tap {t}");
+        }
     }
 
     #[test]
