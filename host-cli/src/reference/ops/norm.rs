@@ -158,24 +158,54 @@ pub fn softmax(cx: &Ctx) -> Result<Tensor, Error> {
             x.shape[a + 1..].iter().product::<usize>(),
         )
     };
+    // A row along the last axis is contiguous; along another axis its values are `inner` apart
+    // and are copied out and back.
     let mut out = vec![0.0; xv.len()];
-    for o in 0..outer {
+    let (mut xs, mut es) = match inner {
+        1 => (Vec::new(), Vec::new()),
+        _ => (vec![0.0; dim], vec![0.0; dim]),
+    };
+    for o in (0..outer).filter(|_| dim > 0) {
+        let (x_o, out_o) = (
+            &xv[o * dim * inner..][..dim * inner],
+            &mut out[o * dim * inner..][..dim * inner],
+        );
+        if inner == 1 {
+            softmax_row(x_o, out_o, log);
+            continue;
+        }
         for i in 0..inner {
-            let at = |k: usize| (o * dim + k) * inner + i;
-            let max = (0..dim)
-                .map(|k| xv[at(k)])
-                .fold(f64::NEG_INFINITY, f64::max);
-            let sum: f64 = (0..dim).map(|k| (xv[at(k)] - max).exp()).sum();
-            for k in 0..dim {
-                out[at(k)] = if log {
-                    xv[at(k)] - max - sum.ln()
-                } else {
-                    (xv[at(k)] - max).exp() / sum
-                };
+            for (k, v) in xs.iter_mut().enumerate() {
+                *v = x_o[k * inner + i];
+            }
+            softmax_row(&xs, &mut es, log);
+            for (k, &e) in es.iter().enumerate() {
+                out_o[k * inner + i] = e;
             }
         }
     }
     Ok(float_tensor(x.dtype(), x.shape.clone(), &out))
+}
+
+/// Softmax (or LogSoftmax) of one contiguous row: the max, each `exp(x − max)` once, their sum
+/// in row order, then each divided by the sum (LogSoftmax: `x − max − ln sum`).
+fn softmax_row(x: &[f64], out: &mut [f64], log: bool) {
+    let max = x.iter().fold(f64::NEG_INFINITY, |m, &v| m.max(v));
+    let mut sum = 0.0f64;
+    for (e, &v) in out.iter_mut().zip(x) {
+        *e = (v - max).exp();
+        sum += *e;
+    }
+    if log {
+        let ln_sum = sum.ln();
+        for (e, &v) in out.iter_mut().zip(x) {
+            *e = v - max - ln_sum;
+        }
+    } else {
+        for e in out.iter_mut() {
+            *e /= sum;
+        }
+    }
 }
 
 /// Normalizes each of `groups` blocks of `len` contiguous values to zero mean, unit variance
