@@ -213,6 +213,12 @@ pub fn resize(cx: &Ctx) -> Result<crate::tensor::Tensor, Error> {
                 )
             }));
         }
+        // A tap of weight zero adds nothing: every product it is part of is zero, and the sum
+        // below skips zero products. Dropping it here leaves the same terms in the same order
+        // (same bits) and halves the combinations per axis of a linear resize at scale 1.
+        for t in axis_taps.iter_mut().flatten() {
+            t.retain(|&(_, w)| w != 0.0);
+        }
         taps.push(axis_taps);
     }
     let xv = cx.floats(0)?;
@@ -221,6 +227,39 @@ pub fn resize(cx: &Ctx) -> Result<crate::tensor::Tensor, Error> {
     // allocation per element).
     let n_out: usize = out_shape.iter().product();
     let mut out = Vec::with_capacity(n_out);
+    if let ([a0, a1, a2, a3], &[s0, s1, s2, s3]) = (&taps[..], &in_st[..]) {
+        // Four axes as nested loops over the output in row-major order, each axis's taps looked
+        // up once per coordinate: the same combinations in the same order (the last axis
+        // fastest), the same products `w3·w2·w1·w0`, so the same bits as the loop below.
+        for t0 in a0 {
+            for t1 in a1 {
+                for t2 in a2 {
+                    for t3 in a3 {
+                        let (Some(t0), Some(t1), Some(t2), Some(t3)) = (t0, t1, t2, t3) else {
+                            out.push(extrapolation);
+                            continue;
+                        };
+                        let mut acc = 0.0;
+                        for &(i0, w0) in t0 {
+                            for &(i1, w1) in t1 {
+                                for &(i2, w2) in t2 {
+                                    let base = i0 * s0 + i1 * s1 + i2 * s2;
+                                    for &(i3, w3) in t3 {
+                                        let w = w3 * w2 * w1 * w0;
+                                        if w != 0.0 {
+                                            acc += w * xv[base + i3 * s3];
+                                        }
+                                    }
+                                }
+                            }
+                        }
+                        out.push(acc);
+                    }
+                }
+            }
+        }
+        return Ok(float_tensor(x.dtype(), out_shape, &out));
+    }
     let mut idx = vec![0usize; r];
     let mut per_axis: Vec<&Taps> = Vec::with_capacity(r);
     for _ in 0..n_out {
@@ -228,25 +267,6 @@ pub fn resize(cx: &Ctx) -> Result<crate::tensor::Tensor, Error> {
         per_axis.extend((0..r).map_while(|a| taps[a][idx[a]].as_ref()));
         if per_axis.len() < r {
             out.push(extrapolation);
-        } else if let [t0, t1, t2, t3] = per_axis[..] {
-            // The 4-D case of the loop below as nested loops: the same combinations in the
-            // same order (the last axis fastest), the same products `w3·w2·w1·w0`, so the same
-            // bits, without the mixed-radix divisions.
-            let mut acc = 0.0;
-            for &(i0, w0) in t0 {
-                for &(i1, w1) in t1 {
-                    for &(i2, w2) in t2 {
-                        for &(i3, w3) in t3 {
-                            let w = w3 * w2 * w1 * w0;
-                            if w != 0.0 {
-                                acc += w * xv
-                                    [i0 * in_st[0] + i1 * in_st[1] + i2 * in_st[2] + i3 * in_st[3]];
-                            }
-                        }
-                    }
-                }
-            }
-            out.push(acc);
         } else {
             // Sum over the product of every axis's taps.
             let mut acc = 0.0;
