@@ -228,26 +228,48 @@ pub fn resize(cx: &Ctx) -> Result<crate::tensor::Tensor, Error> {
     let n_out: usize = out_shape.iter().product();
     let mut out = Vec::with_capacity(n_out);
     if let ([a0, a1, a2, a3], &[s0, s1, s2, s3]) = (&taps[..], &in_st[..]) {
-        // Four axes as nested loops over the output in row-major order, each axis's taps looked
-        // up once per coordinate: the same combinations in the same order (the last axis
-        // fastest), the same products `w3·w2·w1·w0`, so the same bits as the loop below.
+        // Four axes (NCHW) as nested loops over the output in row-major order, each axis's taps
+        // looked up once per coordinate: the same combinations in the same order (the last axis
+        // fastest) and the same products `w3·w2·w1·w0` evaluated left to right, so the same
+        // bits as the loop below. Where N and C have one tap of weight exactly 1 (a spatial
+        // resize), the two factors of 1 are exact and are not multiplied.
         for t0 in a0 {
             for t1 in a1 {
+                let (Some(t0), Some(t1)) = (t0, t1) else {
+                    out.extend(std::iter::repeat_n(extrapolation, a2.len() * a3.len()));
+                    continue;
+                };
+                let unit = match (&t0[..], &t1[..]) {
+                    (&[(i0, w0)], &[(i1, w1)]) if w0 == 1.0 && w1 == 1.0 => Some(i0 * s0 + i1 * s1),
+                    _ => None,
+                };
                 for t2 in a2 {
                     for t3 in a3 {
-                        let (Some(t0), Some(t1), Some(t2), Some(t3)) = (t0, t1, t2, t3) else {
+                        let (Some(t2), Some(t3)) = (t2, t3) else {
                             out.push(extrapolation);
                             continue;
                         };
                         let mut acc = 0.0;
-                        for &(i0, w0) in t0 {
-                            for &(i1, w1) in t1 {
-                                for &(i2, w2) in t2 {
-                                    let base = i0 * s0 + i1 * s1 + i2 * s2;
-                                    for &(i3, w3) in t3 {
-                                        let w = w3 * w2 * w1 * w0;
-                                        if w != 0.0 {
-                                            acc += w * xv[base + i3 * s3];
+                        if let Some(base) = unit {
+                            for &(i2, w2) in t2 {
+                                let row = base + i2 * s2;
+                                for &(i3, w3) in t3 {
+                                    let w = w3 * w2;
+                                    if w != 0.0 {
+                                        acc += w * xv[row + i3 * s3];
+                                    }
+                                }
+                            }
+                        } else {
+                            for &(i0, w0) in t0 {
+                                for &(i1, w1) in t1 {
+                                    for &(i2, w2) in t2 {
+                                        let row = i0 * s0 + i1 * s1 + i2 * s2;
+                                        for &(i3, w3) in t3 {
+                                            let w = w3 * w2 * w1 * w0;
+                                            if w != 0.0 {
+                                                acc += w * xv[row + i3 * s3];
+                                            }
                                         }
                                     }
                                 }
