@@ -45,6 +45,8 @@ fn random_inputs(g: &Graph) -> Vec<(String, Tensor)> {
 }
 
 fn bench_reference(c: &mut Criterion) {
+    // As the CLI runs the engine: freed blocks stay in the heap (host-cli/src/heap.rs).
+    xalign_cli::heap::retain_freed_blocks();
     if let Some(n) = std::env::var("XALIGN_BENCH_THREADS")
         .ok()
         .and_then(|v| v.parse().ok())

@@ -5,6 +5,7 @@ pub mod amx;
 pub mod app;
 pub mod firmware;
 pub mod frames;
+pub mod heap;
 pub mod int8;
 pub mod npy;
 pub mod onnx;

@@ -213,6 +213,9 @@ enum Command {
 fn main() -> ExitCode {
     let cli = Cli::parse();
     xalign_cli::reference::set_threads(cli.threads);
+    // Freed op outputs stay in the heap for the next op instead of being unmapped and faulted in
+    // again (host-cli/src/heap.rs).
+    xalign_cli::heap::retain_freed_blocks();
     // The core's AMX conv tile, where the CPU and OS have it (`XALIGN_NO_AMX=1`: off).
     xalign_cli::amx::request();
     match cli.command.unwrap_or(Command::Demo {
