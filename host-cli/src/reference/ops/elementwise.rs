@@ -241,7 +241,6 @@ pub fn arithmetic(cx: &Ctx) -> Result<Tensor, Error> {
             b.dtype()
         )));
     }
-    let (shape, idx) = broadcast_all(cx, &[a, b])?;
     let dtype = a.dtype();
     if dtype.is_float() {
         let (x, y) = (a.data.to_f64(), b.data.to_f64());
@@ -252,13 +251,30 @@ pub fn arithmetic(cx: &Ctx) -> Result<Tensor, Error> {
             "Div" => |p, q| p / q,
             _ => f64::powf,
         };
-        let out: Vec<f64> = idx[0]
-            .iter()
-            .zip(&idx[1])
-            .map(|(&i, &j)| f(x[i], y[j]))
-            .collect();
+        // Equal shapes (a residual add) and a single value on the side of lower or equal rank
+        // pair the elements without the general broadcast's per-element index lists; the
+        // output then has the other side's shape.
+        let (shape, out): (Vec<usize>, Vec<f64>) = if a.shape == b.shape {
+            (
+                a.shape.clone(),
+                x.iter().zip(&y).map(|(&p, &q)| f(p, q)).collect(),
+            )
+        } else if y.len() == 1 && b.rank() <= a.rank() {
+            (a.shape.clone(), x.iter().map(|&p| f(p, y[0])).collect())
+        } else if x.len() == 1 && a.rank() <= b.rank() {
+            (b.shape.clone(), y.iter().map(|&q| f(x[0], q)).collect())
+        } else {
+            let (shape, idx) = broadcast_all(cx, &[a, b])?;
+            let out = idx[0]
+                .iter()
+                .zip(&idx[1])
+                .map(|(&i, &j)| f(x[i], y[j]))
+                .collect();
+            (shape, out)
+        };
         return Ok(float_tensor(dtype, shape, &out));
     }
+    let (shape, idx) = broadcast_all(cx, &[a, b])?;
     if dtype == DType::Bool {
         return Err(cx.err("arithmetic on BOOL"));
     }
