@@ -10,7 +10,10 @@
 //! the depths here; after the one rounding to f32 this changes an output only when it lies
 //! within that distance of an f32 rounding boundary. faer splits work across threads by blocks
 //! of the output, never along the depth, so the bytes do not depend on the thread count (tested
-//! below and in `tests/tests/reference_threads.rs`).
+//! below and in `tests/tests/reference_threads.rs`). They can depend on the CPU: faer picks its
+//! microkernel at run time (AVX-512 or AVX2 + FMA) and its depth blocking from the cache sizes,
+//! which can regroup the f64 sums. The shipped models recompile byte for byte on the AVX2 and
+//! the AVX-512 hosts measured in docs/performance.md; CI checks it on whichever it runs on.
 
 use crate::onnx::Error;
 use faer::{Accum, MatMut, MatRef, Par};
