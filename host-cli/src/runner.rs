@@ -38,6 +38,131 @@ pub struct FrameResult {
     pub prepare_ms: f64,
 }
 
+/// Why a `.xam` cannot be run as a whole model.
+#[derive(Debug, Clone, PartialEq)]
+pub enum RunnerError {
+    /// `xalign.meta` is missing or does not parse.
+    Meta(String),
+    /// Not the three inputs (images, sweep, point count) and two outputs (probabilities, LiDAR
+    /// statistics) of a whole model.
+    NotWholeModel { inputs: usize, outputs: usize },
+    /// `xalign.meta` disagrees with the graph, or holds a value no frame can use: `field` names
+    /// the metadata field (or the tensor) and `reason` says how.
+    MetaMismatch { field: &'static str, reason: String },
+    /// The core refused the model or the arena.
+    Core(xalign_core::model::ModelError),
+}
+
+impl std::fmt::Display for RunnerError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            RunnerError::Meta(e) => write!(f, "{e}"),
+            RunnerError::NotWholeModel { inputs, outputs } => write!(
+                f,
+                "not a whole-model .xam: {inputs} inputs and {outputs} outputs (3 and 2 expected)"
+            ),
+            RunnerError::MetaMismatch { field, reason } => {
+                write!(
+                    f,
+                    "xalign.meta field {field} disagrees with the model: {reason}"
+                )
+            }
+            RunnerError::Core(e) => write!(f, "{e}"),
+        }
+    }
+}
+
+impl std::error::Error for RunnerError {}
+
+impl From<xalign_core::model::ModelError> for RunnerError {
+    fn from(e: xalign_core::model::ModelError) -> Self {
+        RunnerError::Core(e)
+    }
+}
+
+impl From<RunnerError> for String {
+    fn from(e: RunnerError) -> Self {
+        e.to_string()
+    }
+}
+
+/// The most classes a model may have: ground-truth masks carry one bit per class in a byte.
+pub const MAX_CLASSES: usize = 8;
+
+/// Checks `xalign.meta` against the graph it travels with, so that no later step indexes past a
+/// tensor: the image input holds the six cameras at the stated size, the sweep input the stated
+/// capacity of points, the count input one i32, the probability output `cells² × classes` int8
+/// values and the statistics output whole i32s; the normalization, grid and class count are
+/// usable.
+fn check_meta(meta: &ModelMeta, interp: &Interpreter<'_, '_>) -> Result<(), RunnerError> {
+    let bad =
+        |field: &'static str, reason: String| Err(RunnerError::MetaMismatch { field, reason });
+    let cams = crate::synth::rig::CAMERA_NAMES.len();
+    if meta.rig.cameras.len() != cams {
+        return bad(
+            "rig",
+            format!("{} cameras, {cams} expected", meta.rig.cameras.len()),
+        );
+    }
+    if meta.classes.is_empty() || meta.classes.len() > MAX_CLASSES {
+        return bad(
+            "classes",
+            format!("{} classes (1 to {MAX_CLASSES})", meta.classes.len()),
+        );
+    }
+    if !meta.mean.iter().all(|m| m.is_finite())
+        || !meta.std.iter().all(|s| s.is_finite() && *s > 0.0)
+    {
+        return bad(
+            "mean/std",
+            format!("{:?} / {:?}: finite, std > 0", meta.mean, meta.std),
+        );
+    }
+    let [lo, hi, step] = meta.output_grid;
+    if !(lo.is_finite() && hi.is_finite() && step.is_finite() && step > 0.0 && hi > lo) {
+        return bad("output_grid", format!("{:?}", meta.output_grid));
+    }
+    let bytes = |info: Result<xalign_core::model::TensorInfo, _>| info.map(|i| i.bytes);
+    let expect = |field: &'static str, have: usize, want: Option<usize>| match want {
+        Some(w) if w == have => Ok(()),
+        Some(w) => bad(
+            field,
+            format!("it implies {w} bytes, the tensor holds {have}"),
+        ),
+        None => bad(field, "its size overflows".into()),
+    };
+    let image = cams
+        .checked_mul(3)
+        .and_then(|n| n.checked_mul(meta.image_width))
+        .and_then(|n| n.checked_mul(meta.image_height))
+        .filter(|&n| n > 0);
+    expect(
+        "image_width/image_height",
+        bytes(interp.input_info(0))?,
+        image,
+    )?;
+    expect(
+        "lidar_capacity",
+        bytes(interp.input_info(1))?,
+        meta.lidar_capacity.checked_mul(POINT_BYTES),
+    )?;
+    expect("point count input", bytes(interp.input_info(2))?, Some(4))?;
+    let probs = meta
+        .output_cells
+        .checked_mul(meta.output_cells)
+        .and_then(|n| n.checked_mul(meta.classes.len()))
+        .filter(|&n| n > 0);
+    expect("output_cells/classes", bytes(interp.output_info(0))?, probs)?;
+    let stats = bytes(interp.output_info(1))?;
+    if stats % 4 != 0 {
+        return bad(
+            "LiDAR statistics output",
+            format!("{stats} bytes, not whole i32s"),
+        );
+    }
+    Ok(())
+}
+
 /// A whole-model interpreter with its input and output conventions.
 pub struct Int8Runner<'m, 'a> {
     interp: Interpreter<'m, 'a>,
@@ -49,18 +174,24 @@ pub struct Int8Runner<'m, 'a> {
 }
 
 impl<'m, 'a> Int8Runner<'m, 'a> {
-    pub fn new(model: Model<'m>, arena: &'a mut [u8]) -> Result<Self, String> {
-        let meta = read_meta(&model)?;
+    pub fn new(model: Model<'m>, arena: &'a mut [u8]) -> Result<Self, RunnerError> {
+        let meta = read_meta(&model).map_err(RunnerError::Meta)?;
         if model.header().input_count != 3 || model.header().output_count != 2 {
-            return Err("not a whole-model .xam (3 inputs, 2 outputs)".into());
+            return Err(RunnerError::NotWholeModel {
+                inputs: model.header().input_count,
+                outputs: model.header().output_count,
+            });
         }
-        let interp = Interpreter::new(model, arena).map_err(|e| e.to_string())?;
-        let q = |info: xalign_core::model::TensorInfo| {
-            info.per_tensor()
-                .ok_or("tensor without quantization".to_string())
+        let interp = Interpreter::new(model, arena).map_err(RunnerError::Core)?;
+        check_meta(&meta, &interp)?;
+        let q = |info: xalign_core::model::TensorInfo, what: &'static str| {
+            info.per_tensor().ok_or(RunnerError::MetaMismatch {
+                field: what,
+                reason: "the tensor has no per-tensor quantization".into(),
+            })
         };
-        let image_q = q(interp.input_info(0).map_err(|e| e.to_string())?)?;
-        let probs_q = q(interp.output_info(0).map_err(|e| e.to_string())?)?;
+        let image_q = q(interp.input_info(0)?, "image input")?;
+        let probs_q = q(interp.output_info(0)?, "probability output")?;
         let mut lut = [[0i8; 256]; 3];
         for (c, table) in lut.iter_mut().enumerate() {
             for (p, v) in table.iter_mut().enumerate() {
@@ -75,6 +206,12 @@ impl<'m, 'a> Int8Runner<'m, 'a> {
             probs_q,
             lut,
         })
+    }
+
+    /// The bytes of `lidar.bin` the model's sweep input holds: what to load of a frame
+    /// ([`crate::frames::load_bounded`]).
+    pub fn lidar_bytes(&self) -> u64 {
+        (self.meta.lidar_capacity * POINT_BYTES) as u64
     }
 
     /// Whether `frame` fits the model: image size and the rig the geometry was compiled for.
@@ -231,7 +368,9 @@ impl<'m, 'a> Int8Runner<'m, 'a> {
         }
         let capacity = self.meta.lidar_capacity * POINT_BYTES;
         let used = frame.lidar.len().min(capacity);
-        let over_capacity = ((frame.lidar.len() - used) / POINT_BYTES) as i32;
+        // Points past the capacity: those read and not used, and those never read.
+        let past = (frame.lidar.len() - used) as u64 + frame.lidar_unread;
+        let over_capacity = i32::try_from(past / POINT_BYTES as u64).unwrap_or(i32::MAX);
         let points = self.interp.input_mut(1).map_err(|e| e.to_string())?;
         points[..used].copy_from_slice(&frame.lidar[..used]);
         // Bytes past the count are not read; zero them so the input is the same bytes every time.
@@ -248,15 +387,19 @@ fn quantize(x: f32, (s, z): (f32, i32)) -> i8 {
     ((x / s).round() as i32 + z).clamp(-128, 127) as i8
 }
 
-/// Ground truth in the model's `(ix, iy)` order from the front-up PNG: `[cells, cells]` masks.
-pub fn gt_model_order(png: &[u8], cells: usize) -> Vec<u8> {
+/// Ground truth in the model's `(ix, iy)` order from the front-up PNG: `[cells, cells]` masks;
+/// `None` when the picture is not `cells × cells` (a model on another output grid).
+pub fn gt_model_order(png: &[u8], cells: usize) -> Option<Vec<u8>> {
+    if cells.checked_mul(cells) != Some(png.len()) {
+        return None;
+    }
     let mut out = vec![0u8; cells * cells];
     for ix in 0..cells {
         for iy in 0..cells {
             out[ix * cells + iy] = png[(cells - 1 - ix) * cells + (cells - 1 - iy)];
         }
     }
-    out
+    Some(out)
 }
 
 /// BEVFusion's map-segmentation metric: intersection and union per class and threshold, summed

@@ -120,7 +120,7 @@ fn the_manifest_compiles_at_the_lower_bound_and_the_shipped_int8_tracks_f32() {
     assert!(agree >= 0.99, "{agree}");
     assert!(mad <= 0.02, "{mad}");
     // Same decisions nearly everywhere, and the same LiDAR statistics.
-    let gt = gt_model_order(held_out.gt_bev.as_ref().unwrap(), cells);
+    let gt = gt_model_order(held_out.gt_bev.as_ref().unwrap(), cells).unwrap();
     let (mut a, mut b) = (IouMeter::new(k), IouMeter::new(k));
     a.add(&r.probs, &gt);
     b.add(&want, &gt);
