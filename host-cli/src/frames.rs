@@ -70,23 +70,59 @@ pub struct RecordedFrame {
     pub calib: Calibration,
     /// RGB8 row-major, one per camera in `CAMERA_NAMES` order.
     pub images: Vec<Vec<u8>>,
-    /// The raw `.pcd.bin` bytes.
+    /// The raw `.pcd.bin` bytes (up to the limit the frame was loaded with).
     pub lidar: Vec<u8>,
+    /// Bytes of `lidar.bin` past that limit, not read.
+    pub lidar_unread: u64,
     /// `gt_bev.png` if present: 200×200 bit masks, row 0 = front.
     pub gt_bev: Option<Vec<u8>>,
 }
 
-fn read(path: &Path) -> Result<Vec<u8>, FrameError> {
-    std::fs::read(path).map_err(|e| FrameError::Read {
+/// The most bytes read of a `calib.json`: a six-camera calibration is a few kilobytes.
+pub const MAX_CALIB_BYTES: u64 = 1 << 20;
+/// The most bytes read of a PNG (a 1600 × 900 RGB camera image is about 4 MiB uncompressed).
+pub const MAX_PNG_BYTES: u64 = 64 << 20;
+/// The most bytes of `lidar.bin` read when the caller gives no capacity: 3.3 M points of
+/// 20 bytes, ten times a 10-sweep nuScenes aggregate.
+pub const MAX_LIDAR_BYTES: u64 = 64 << 20;
+
+/// Opens `path` only if it is a regular file (a FIFO or a device would block or never end),
+/// and reads at most `limit` bytes of it; returns the bytes and how many were left unread.
+fn read_bounded(path: &Path, limit: u64) -> Result<(Vec<u8>, u64), FrameError> {
+    use std::io::Read;
+    let fail = |reason: String| FrameError::Read {
         path: path.to_path_buf(),
-        reason: e.to_string(),
-    })
+        reason,
+    };
+    let meta = std::fs::metadata(path).map_err(|e| fail(e.to_string()))?;
+    if !meta.is_file() {
+        return Err(fail("not a regular file".into()));
+    }
+    let file = std::fs::File::open(path).map_err(|e| fail(e.to_string()))?;
+    let mut bytes = Vec::with_capacity(meta.len().min(limit) as usize);
+    file.take(limit)
+        .read_to_end(&mut bytes)
+        .map_err(|e| fail(e.to_string()))?;
+    let unread = meta.len().saturating_sub(bytes.len() as u64);
+    Ok((bytes, unread))
+}
+
+/// [`read_bounded`] for a file that must fit whole: past `limit` is an error, not a cut.
+fn read(path: &Path, limit: u64) -> Result<Vec<u8>, FrameError> {
+    let (bytes, left) = read_bounded(path, limit)?;
+    if left > 0 {
+        return Err(FrameError::Read {
+            path: path.to_path_buf(),
+            reason: format!("larger than the {limit} bytes such a file may have"),
+        });
+    }
+    Ok(bytes)
 }
 
 /// Decodes an 8-bit PNG to `(width, height, channels, bytes)` with channels 1 or 3 (alpha
 /// dropped).
 pub fn decode_png(path: &Path) -> Result<(usize, usize, usize, Vec<u8>), FrameError> {
-    decode_png_bytes(path, read(path)?)
+    decode_png_bytes(path, read(path, MAX_PNG_BYTES)?)
 }
 
 /// [`decode_png`] of bytes already read (`path` only names them in errors).
@@ -186,9 +222,20 @@ pub fn parse_calibration(path: &Path, bytes: &[u8]) -> Result<Calibration, Frame
 }
 
 /// Loads the frame in `dir`. `image_size` checks every camera against the model's size.
+/// `lidar.bin` is read up to [`MAX_LIDAR_BYTES`].
 pub fn load(dir: &Path, image_size: Option<(usize, usize)>) -> Result<RecordedFrame, FrameError> {
+    load_bounded(dir, image_size, MAX_LIDAR_BYTES)
+}
+
+/// [`load`] reading at most `lidar_bytes` of `lidar.bin` (what the model's input holds); the
+/// rest is counted in [`RecordedFrame::lidar_unread`], not read.
+pub fn load_bounded(
+    dir: &Path,
+    image_size: Option<(usize, usize)>,
+    lidar_bytes: u64,
+) -> Result<RecordedFrame, FrameError> {
     let calib_path = dir.join("calib.json");
-    let calib = parse_calibration(&calib_path, &read(&calib_path)?)?;
+    let calib = parse_calibration(&calib_path, &read(&calib_path, MAX_CALIB_BYTES)?)?;
     let expected = image_size.unwrap_or((calib.image_width, calib.image_height));
     let mut images = Vec::with_capacity(6);
     for name in CAMERA_NAMES {
@@ -210,8 +257,8 @@ pub fn load(dir: &Path, image_size: Option<(usize, usize)>) -> Result<RecordedFr
         images.push(data);
     }
     let lidar_path = dir.join("lidar.bin");
-    let lidar = read(&lidar_path)?;
-    if lidar.is_empty() {
+    let (lidar, lidar_unread) = read_bounded(&lidar_path, lidar_bytes)?;
+    if lidar.is_empty() && lidar_unread == 0 {
         return Err(FrameError::EmptySweep { path: lidar_path });
     }
     let gt_path = dir.join("gt_bev.png");
@@ -236,12 +283,16 @@ pub fn load(dir: &Path, image_size: Option<(usize, usize)>) -> Result<RecordedFr
         calib,
         images,
         lidar,
+        lidar_unread,
         gt_bev,
     })
 }
 
 /// The frame folders under `paths`: a path holding `calib.json` is a frame; any other folder
 /// contributes its sub-folders that are frames or look like one (`frame_*`), sorted by name.
+/// Every path named accounts for at least one entry: one that is not a folder, cannot be listed
+/// or holds no frame is itself listed, so that loading it reports why (a missing `calib.json`,
+/// a dangling symlink, a loop) instead of the path vanishing from the batch.
 pub fn list(paths: &[PathBuf]) -> Vec<PathBuf> {
     let mut out = Vec::new();
     for p in paths {
@@ -249,9 +300,11 @@ pub fn list(paths: &[PathBuf]) -> Vec<PathBuf> {
             out.push(p.clone());
             continue;
         }
-        let mut subs: Vec<PathBuf> = std::fs::read_dir(p)
-            .into_iter()
-            .flatten()
+        let Ok(entries) = std::fs::read_dir(p) else {
+            out.push(p.clone());
+            continue;
+        };
+        let mut subs: Vec<PathBuf> = entries
             .flatten()
             .map(|e| e.path())
             .filter(|d| {
@@ -261,6 +314,10 @@ pub fn list(paths: &[PathBuf]) -> Vec<PathBuf> {
                             .is_some_and(|n| n.to_string_lossy().starts_with("frame_")))
             })
             .collect();
+        if subs.is_empty() {
+            out.push(p.clone());
+            continue;
+        }
         subs.sort();
         out.extend(subs);
     }
