@@ -4,12 +4,12 @@
 //! report mIoU and latency).
 
 use crate::frames::{self, RecordedFrame};
+use crate::outputs::{self, Existing, OutputDir};
 use crate::runner::{bev_picture, gt_model_order, load_model, FrameResult, Int8Runner, IouMeter};
 use crate::synth::rig::CAMERA_NAMES;
 use crate::synth::rng::Rng;
 use crate::xam::manifest::{F32Pipeline, Manifest};
 use serde_json::json;
-use std::io::Write;
 use std::path::{Path, PathBuf};
 use xalign_core::model::Model;
 
@@ -24,8 +24,10 @@ pub struct RunSummary {
     pub ok: usize,
     /// Ran, with warnings (partial LiDAR record, NaN points, points past capacity).
     pub degraded: Vec<(String, Vec<String>)>,
-    /// Could not run: `(frame, reason)`.
+    /// Could not run, or its outputs could not be written: `(frame, reason)`.
     pub failed: Vec<(String, String)>,
+    /// Skipped because a resumed run had already finished them.
+    pub resumed: usize,
     /// Invoke times (ms) of the frames that ran.
     pub invoke_ms: Vec<f64>,
     pub iou: Option<IouMeter>,
@@ -96,12 +98,15 @@ fn class_summary(meta: &crate::xam::manifest::ModelMeta, probs: &[f32]) -> serde
     out.into()
 }
 
-/// `xalign run`: every frame under `frames` through the model; `OUT/<frame>.png` and one line
-/// of `OUT/results.jsonl` per frame. Bad frames are reported on `log` and skipped.
+/// `xalign run`: every frame under `frames` through the model; `OUT/<name>.png` and one line
+/// of `OUT/results.jsonl` per frame (names and writes as in [`crate::outputs`]). Bad frames, and
+/// frames whose outputs cannot be written, are reported on `log` and counted as failed; the
+/// batch goes on. `existing` says what to do with an `OUT` that already holds a run.
 pub fn run(
     model_path: &Path,
     frame_paths: &[PathBuf],
     out: &Path,
+    existing: Existing,
     log: &mut dyn FnMut(&str),
     progress: &dyn Fn(),
 ) -> Result<RunSummary, String> {
@@ -109,39 +114,51 @@ pub fn run(
     let model = Model::parse(model_bytes.as_slice()).map_err(|e| e.to_string())?;
     let mut arena = crate::xam::builder::AlignedBytes::zeroed(arena_len);
     let mut runner = Int8Runner::new(model, arena.as_mut_slice())?;
-    std::fs::create_dir_all(out).map_err(|e| format!("{}: {e}", out.display()))?;
-    let jsonl_path = out.join("results.jsonl");
-    let mut jsonl =
-        std::fs::File::create(&jsonl_path).map_err(|e| format!("{}: {e}", jsonl_path.display()))?;
+    let mut outdir = OutputDir::open(out, existing)?;
     let size = (runner.meta.image_width, runner.meta.image_height);
     let cells = runner.meta.output_cells;
     let classes = runner.meta.classes.len();
     let mut summary = RunSummary::default();
     let mut meter = IouMeter::new(classes);
-    for dir in frames::list(frame_paths) {
-        let name = dir.file_name().map_or_else(
-            || dir.display().to_string(),
-            |n| n.to_string_lossy().into_owned(),
-        );
-        let loaded = frames::load(&dir, Some(size))
+    let dirs = frames::list(frame_paths);
+    for (dir, name) in dirs.iter().zip(outputs::names(&dirs)) {
+        if outdir.is_done(dir) {
+            summary.resumed += 1;
+            progress();
+            continue;
+        }
+        let loaded = frames::load_bounded(dir, Some(size), runner.lidar_bytes())
             .map_err(|e| e.to_string())
             .and_then(|f| {
                 runner.check_frame(&f).map_err(|e| e.to_string())?;
                 Ok(f)
             });
         let result = loaded.and_then(|f| runner.run(&f, None, &[]).map(|r| (f, r)));
-        let line = match result {
+        let written = result.and_then(|(frame, r)| {
+            let mut warn = warnings(&r);
+            let gt = frame.gt_bev.as_ref().and_then(|g| gt_model_order(g, cells));
+            if frame.gt_bev.is_some() && gt.is_none() {
+                warn.push(format!(
+                    "gt_bev.png is not on the model's {cells}x{cells} grid: not scored"
+                ));
+            }
+            let (w, h, rgb) = bev_picture(&r.probs, classes, cells, gt.as_deref());
+            let png = crate::synth::encode_png(w, h, 3, &rgb).map_err(|e| e.to_string())?;
+            let png_path = outdir.png_path(&name);
+            outputs::write_atomic(&png_path, &png)
+                .map_err(|e| format!("writing {}: {e}", png_path.display()))?;
+            Ok((frame, r, warn, gt))
+        });
+        let line = match written {
             Err(reason) => {
                 log(&format!("frame {name}: {reason}"));
                 summary.failed.push((name.clone(), reason.clone()));
-                json!({"frame": name, "status": "error", "error": reason})
+                json!({"frame": name, "path": outputs::frame_key(dir), "status": "error", "error": reason})
             }
-            Ok((frame, r)) => {
-                let warn = warnings(&r);
+            Ok((_, r, warn, gt)) => {
                 for w in &warn {
                     log(&format!("frame {name}: {w}"));
                 }
-                let gt = frame.gt_bev.as_ref().map(|g| gt_model_order(g, cells));
                 let mut frame_iou = None;
                 if let Some(g) = &gt {
                     meter.add(&r.probs, g);
@@ -149,9 +166,6 @@ pub fn run(
                     one.add(&r.probs, g);
                     frame_iou = Some(one.miou() * 100.0);
                 }
-                let (w, h, rgb) = bev_picture(&r.probs, classes, cells, gt.as_deref());
-                crate::synth::write_png(&out.join(format!("{name}.png")), w, h, 3, &rgb)
-                    .map_err(|e| e.to_string())?;
                 summary.invoke_ms.push(r.invoke_ms);
                 let status = if warn.is_empty() { "ok" } else { "degraded" };
                 if warn.is_empty() {
@@ -161,6 +175,7 @@ pub fn run(
                 }
                 json!({
                     "frame": name,
+                    "path": outputs::frame_key(dir),
                     "status": status,
                     "warnings": warn,
                     "timing_ms": {"prepare": r.prepare_ms, "invoke": r.invoke_ms},
@@ -170,7 +185,17 @@ pub fn run(
                 })
             }
         };
-        writeln!(jsonl, "{line}").map_err(|e| format!("{}: {e}", jsonl_path.display()))?;
+        if let Err(e) = outdir.line(&line) {
+            // The frame's line is lost, so the frame counts as failed whatever it was.
+            let reason = format!("writing {}: {e}", outdir.results_path().display());
+            log(&format!("frame {name}: {reason}"));
+            if line["status"] == "ok" {
+                summary.ok -= 1;
+            } else if line["status"] == "degraded" {
+                summary.degraded.pop();
+            }
+            summary.failed.push((name.clone(), reason));
+        }
         progress();
     }
     if meter.frames > 0 {
@@ -270,7 +295,8 @@ pub fn eval(
     let mut used = 0;
     for (k, dir) in dirs.iter().enumerate() {
         let name = dir.display().to_string();
-        let frame: RecordedFrame = match frames::load(dir, Some(size)) {
+        let frame: RecordedFrame = match frames::load_bounded(dir, Some(size), runner.lidar_bytes())
+        {
             Ok(f) if f.gt_bev.is_some() => f,
             Ok(_) => {
                 skipped.push((name, "no gt_bev.png".into()));
@@ -285,7 +311,13 @@ pub fn eval(
             skipped.push((name, e.to_string()));
             continue;
         }
-        let gt = gt_model_order(frame.gt_bev.as_deref().unwrap_or(&[]), cells);
+        let Some(gt) = gt_model_order(frame.gt_bev.as_deref().unwrap_or(&[]), cells) else {
+            skipped.push((
+                name,
+                format!("gt_bev.png is not on the model's {cells}x{cells} grid"),
+            ));
+            continue;
+        };
         for (r, row) in rows.iter_mut().enumerate() {
             // The same noise for int8 and f32, different per frame and row.
             let stream = (opt.seed ^ (k as u64) << 8) ^ r as u64;
@@ -429,7 +461,8 @@ pub fn profile(model_path: &Path, frame_paths: &[PathBuf]) -> Result<String, Str
     let size = (runner.meta.image_width, runner.meta.image_height);
     let mut per_node: Vec<Vec<f64>> = vec![Vec::new(); nodes];
     for dir in frames::list(frame_paths) {
-        let f = frames::load(&dir, Some(size)).map_err(|e| e.to_string())?;
+        let f = frames::load_bounded(&dir, Some(size), runner.lidar_bytes())
+            .map_err(|e| e.to_string())?;
         for (k, t) in runner.profile(&f)?.into_iter().enumerate() {
             per_node[k].push(t);
         }

@@ -10,6 +10,7 @@ pub mod int8;
 pub mod npy;
 pub mod onnx;
 pub mod onnx_test;
+pub mod outputs;
 pub mod pipeline;
 pub mod reference;
 pub mod runner;

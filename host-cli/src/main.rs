@@ -122,6 +122,13 @@ enum Command {
         /// Output folder.
         #[arg(long)]
         out: PathBuf,
+        /// OUT already holds a run: skip its finished frames (status ok or degraded, PNG
+        /// present) and append the rest.
+        #[arg(long, conflicts_with = "overwrite")]
+        resume: bool,
+        /// OUT already holds a run: remove its results.jsonl and the PNGs it names first.
+        #[arg(long)]
+        overwrite: bool,
     },
     /// Median time of every node of a whole-model `.xam` over frames, by op and by node, with
     /// MACs and achieved GMAC/s.
@@ -239,7 +246,20 @@ fn main() -> ExitCode {
             }
             ExitCode::SUCCESS
         }
-        Command::Run { model, frames, out } => run_frames(&model, &frames, &out),
+        Command::Run {
+            model,
+            frames,
+            out,
+            resume,
+            overwrite,
+        } => {
+            let existing = match (resume, overwrite) {
+                (true, _) => xalign_cli::outputs::Existing::Resume,
+                (_, true) => xalign_cli::outputs::Existing::Overwrite,
+                _ => xalign_cli::outputs::Existing::Refuse,
+            };
+            run_frames(&model, &frames, &out, existing)
+        }
         Command::Profile { model, frames } => match xalign_cli::app::profile(&model, &frames) {
             Ok(r) => {
                 print!("{r}");
@@ -468,6 +488,8 @@ fn run_demo(frames: usize, seed: u64, out: &std::path::Path) -> ExitCode {
         &model,
         std::slice::from_ref(&dir),
         out,
+        // The demo's folder is its own: each demo replaces the last one's pictures.
+        xalign_cli::outputs::Existing::Overwrite,
         &mut |m| lines.push(m.to_string()),
         &|| {},
     );
@@ -568,11 +590,23 @@ fn bar(len: usize, what: &str) -> indicatif::ProgressBar {
     bar
 }
 
-fn run_frames(model: &std::path::Path, frames: &[PathBuf], out: &std::path::Path) -> ExitCode {
+fn run_frames(
+    model: &std::path::Path,
+    frames: &[PathBuf],
+    out: &std::path::Path,
+    existing: xalign_cli::outputs::Existing,
+) -> ExitCode {
     let total = xalign_cli::frames::list(frames).len();
     let bar = bar(total, "run");
     let started = std::time::Instant::now();
-    let result = xalign_cli::app::run(model, frames, out, &mut |m| bar.println(m), &|| bar.inc(1));
+    let result = xalign_cli::app::run(
+        model,
+        frames,
+        out,
+        existing,
+        &mut |m| bar.println(m),
+        &|| bar.inc(1),
+    );
     bar.finish_and_clear();
     match result {
         Ok(s) => {
@@ -583,8 +617,13 @@ fn run_frames(model: &std::path::Path, frames: &[PathBuf], out: &std::path::Path
                     m.frames
                 )
             });
+            let resumed = if s.resumed > 0 {
+                format!(", {} already done", s.resumed)
+            } else {
+                String::new()
+            };
             println!(
-                "run: {} ok, {} degraded, {} failed of {total} frames in {:.1} s; median invoke {:.1} ms{miou}; wrote {}",
+                "run: {} ok, {} degraded, {} failed{resumed} of {total} frames in {:.1} s; median invoke {:.1} ms{miou}; wrote {}",
                 s.ok,
                 s.degraded.len(),
                 s.failed.len(),
@@ -595,7 +634,7 @@ fn run_frames(model: &std::path::Path, frames: &[PathBuf], out: &std::path::Path
             for (f, why) in &s.failed {
                 println!("  failed {f}: {why}");
             }
-            if s.ok + s.degraded.len() == 0 {
+            if s.ok + s.degraded.len() + s.resumed == 0 {
                 ExitCode::from(2)
             } else if s.all_good() {
                 ExitCode::SUCCESS

@@ -71,6 +71,27 @@ fn io_err(path: &Path) -> impl FnOnce(io::Error) -> SynthError + '_ {
     }
 }
 
+/// An 8-bit PNG (`channels` 1 or 3) in memory.
+pub fn encode_png(
+    width: usize,
+    height: usize,
+    channels: usize,
+    data: &[u8],
+) -> Result<Vec<u8>, png::EncodingError> {
+    let mut bytes = Vec::new();
+    let mut enc = png::Encoder::new(&mut bytes, width as u32, height as u32);
+    enc.set_color(if channels == 3 {
+        png::ColorType::Rgb
+    } else {
+        png::ColorType::Grayscale
+    });
+    enc.set_depth(png::BitDepth::Eight);
+    let mut w = enc.write_header()?;
+    w.write_image_data(data)?;
+    w.finish()?;
+    Ok(bytes)
+}
+
 /// Writes an 8-bit PNG (`channels` 1 or 3).
 pub fn write_png(
     path: &Path,
