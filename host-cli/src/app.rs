@@ -112,7 +112,7 @@ pub fn run(
 ) -> Result<RunSummary, String> {
     let (model_bytes, arena_len) = load_model(model_path)?;
     let model = Model::parse(model_bytes.as_slice()).map_err(|e| e.to_string())?;
-    let mut arena = crate::xam::builder::AlignedBytes::zeroed(arena_len);
+    let mut arena = crate::xam::builder::AlignedBytes::try_zeroed(arena_len)?;
     let mut runner = Int8Runner::new(model, arena.as_mut_slice())?;
     let mut outdir = OutputDir::open(out, existing)?;
     let size = (runner.meta.image_width, runner.meta.image_height);
@@ -244,7 +244,7 @@ pub fn eval(
 ) -> Result<EvalReport, String> {
     let (model_bytes, arena_len) = load_model(model_path)?;
     let model = Model::parse(model_bytes.as_slice()).map_err(|e| e.to_string())?;
-    let mut arena = crate::xam::builder::AlignedBytes::zeroed(arena_len);
+    let mut arena = crate::xam::builder::AlignedBytes::try_zeroed(arena_len)?;
     let mut runner = Int8Runner::new(model, arena.as_mut_slice())?;
     let pipeline = match &opt.manifest {
         Some(m) => Some(F32Pipeline::new(Manifest::load(m)?)?),
@@ -456,7 +456,7 @@ pub fn profile(model_path: &Path, frame_paths: &[PathBuf]) -> Result<String, Str
             (op, crate::xam::inspect::macs(&model, n), name)
         })
         .collect();
-    let mut arena = crate::xam::builder::AlignedBytes::zeroed(arena_len);
+    let mut arena = crate::xam::builder::AlignedBytes::try_zeroed(arena_len)?;
     let mut runner = Int8Runner::new(model, arena.as_mut_slice())?;
     let size = (runner.meta.image_width, runner.meta.image_height);
     let mut per_node: Vec<Vec<f64>> = vec![Vec::new(); nodes];

@@ -439,7 +439,7 @@ fn firmware_case(
             let (owned, arena_len) = xalign_cli::runner::load_model(model)?;
             let m =
                 xalign_core::model::Model::parse(owned.as_slice()).map_err(|e| e.to_string())?;
-            let mut arena = xalign_cli::xam::builder::AlignedBytes::zeroed(arena_len);
+            let mut arena = xalign_cli::xam::builder::AlignedBytes::try_zeroed(arena_len)?;
             let mut runner = xalign_cli::runner::Int8Runner::new(m, arena.as_mut_slice())?;
             let f = xalign_cli::frames::load(
                 dir,

@@ -346,3 +346,25 @@ fn oversized_files_are_bounded() {
     assert_eq!(l1["lidar"]["over_capacity"], 10_000, "{l1}");
     std::fs::remove_dir_all(&root).unwrap();
 }
+
+/// A header that declares an arena past the host's limit is refused with a typed error before
+/// anything is allocated, not an abort.
+#[test]
+fn an_oversized_arena_is_an_error_not_an_abort() {
+    let root = tmp("arena");
+    frames(&root.join("ds"), 1, 96);
+    let mut bytes = std::fs::read(shipped()).unwrap();
+    bytes[16..20].copy_from_slice(&0xC000_0000u32.to_le_bytes());
+    let crc = xalign_core::model::format::crc32(&bytes[16..]);
+    bytes[12..16].copy_from_slice(&crc.to_le_bytes());
+    let model = root.join("big.xam");
+    std::fs::write(&model, bytes).unwrap();
+    let o = run(&model, &root.join("out"), &[&root.join("ds")], &[]);
+    let t = text(&o);
+    assert_eq!(o.status.code(), Some(2), "{t}");
+    assert!(
+        t.contains("arena of 3221225") && t.contains("cannot be allocated"),
+        "{t}"
+    );
+    std::fs::remove_dir_all(&root).unwrap();
+}

@@ -301,6 +301,35 @@ impl ModelSpec {
     }
 }
 
+/// The largest arena the host allocates (1 GiB): a `.xam` may declare up to 4 GiB, far past any
+/// model this engine runs (the shipped ones need under 2 MiB), and the host does not take a
+/// file's word for that much memory.
+pub const MAX_HOST_ARENA: usize = 1 << 30;
+
+/// An arena the host could not, or would not, allocate.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct ArenaAllocError {
+    pub bytes: usize,
+}
+
+impl std::fmt::Display for ArenaAllocError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "the model's arena of {} bytes cannot be allocated (the host's limit is {} bytes)",
+            self.bytes, MAX_HOST_ARENA
+        )
+    }
+}
+
+impl std::error::Error for ArenaAllocError {}
+
+impl From<ArenaAllocError> for String {
+    fn from(e: ArenaAllocError) -> Self {
+        e.to_string()
+    }
+}
+
 /// Owned model bytes on a 16-byte boundary (what `Model::parse` requires): a `Vec<u128>`
 /// backing store viewed as bytes.
 pub struct AlignedBytes {
@@ -318,6 +347,20 @@ impl AlignedBytes {
             len: bytes.len(),
         }
     }
+    /// A zeroed aligned buffer of `len` bytes, or [`ArenaAllocError`] where the memory cannot
+    /// be had: for an arena whose size a model file declares, which must not abort the process.
+    pub fn try_zeroed(len: usize) -> Result<Self, ArenaAllocError> {
+        if len > MAX_HOST_ARENA {
+            return Err(ArenaAllocError { bytes: len });
+        }
+        let mut words = Vec::new();
+        words
+            .try_reserve_exact(len.div_ceil(16))
+            .map_err(|_| ArenaAllocError { bytes: len })?;
+        words.resize(len.div_ceil(16), 0u128);
+        Ok(AlignedBytes { words, len })
+    }
+
     /// A zeroed aligned buffer (an arena).
     pub fn zeroed(len: usize) -> Self {
         AlignedBytes {
