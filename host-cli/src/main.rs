@@ -690,7 +690,7 @@ fn run_eval(
     let j = report.json();
     if let Some(path) = json {
         let text = serde_json::to_string_pretty(&j).unwrap_or_default();
-        if let Err(e) = std::fs::write(&path, text + "\n") {
+        if let Err(e) = xalign_cli::outputs::write_atomic(&path, (text + "\n").as_bytes()) {
             eprintln!("xalign: {}: {e}", path.display());
             return ExitCode::FAILURE;
         }
@@ -750,7 +750,8 @@ fn run_compile_manifest(
     let compiled = compile_manifest(&pipeline, &frames, rule, |k| bar.set_position(k as u64))
         .map_err(|e| e.to_string())?;
     bar.finish_and_clear();
-    std::fs::write(output, &compiled.bytes).map_err(|e| format!("{}: {e}", output.display()))?;
+    xalign_cli::outputs::write_atomic(output, &compiled.bytes)
+        .map_err(|e| format!("{}: {e}", output.display()))?;
     Ok(format!(
         "wrote {}: {} bytes, {} nodes, arena {} bytes (lower bound {}), calibrated on {} frames",
         output.display(),
@@ -794,7 +795,7 @@ fn run_compile(
         })
         .map_err(|e| e.to_string())?;
         bar.finish_and_clear();
-        std::fs::write(output, &compiled.bytes)
+        xalign_cli::outputs::write_atomic(output, &compiled.bytes)
             .map_err(|e| format!("{}: {e}", output.display()))?;
         Ok(format!(
             "wrote {}: {} bytes, {} nodes, arena {} bytes (lower bound {})",

@@ -3,8 +3,8 @@
 
 use super::planner::{plan, Buffer, Plan};
 use xalign_core::model::format::{
-    crc32, ALIGN, HEADER_BYTES, MAGIC, NODE_BYTES, SECTIONS, TENSOR_BYTES, VERSION_MAJOR,
-    VERSION_MINOR,
+    crc32, ALIGN, HEADER_BYTES, MAGIC, MAX_GRAPH_IO, MAX_NODES, MAX_TENSORS, NODE_BYTES, SECTIONS,
+    TENSOR_BYTES, VERSION_MAJOR, VERSION_MINOR,
 };
 use xalign_core::model::{DType, Op};
 
@@ -161,8 +161,53 @@ impl ModelSpec {
             .collect()
     }
 
-    /// Plans memory and writes the file.
+    /// Plans memory and writes the file. The format's limits are checked before anything is
+    /// written (a count past them would wrap in its 16-bit field), and the result is parsed
+    /// with the core's reader: a file the reader would refuse is an error here, never output.
     pub fn write(&self) -> Result<(Vec<u8>, Plan), String> {
+        let limits = [
+            ("tensors", self.tensors.len(), 1, MAX_TENSORS),
+            ("nodes", self.nodes.len(), 0, MAX_NODES),
+            ("graph inputs", self.inputs.len(), 1, MAX_GRAPH_IO),
+            ("graph outputs", self.outputs.len(), 1, MAX_GRAPH_IO),
+        ];
+        for (what, n, lo, hi) in limits {
+            if !(lo..=hi).contains(&n) {
+                return Err(format!(
+                    "the graph has {n} {what}; a .xam holds {lo} to {hi}"
+                ));
+            }
+        }
+        if let Some(n) = self
+            .nodes
+            .iter()
+            .find(|n| n.inputs.len() > u8::MAX as usize)
+        {
+            return Err(format!("{}: {} inputs", n.op.name(), n.inputs.len()));
+        }
+        let ids = self.nodes.iter().flat_map(|n| {
+            n.inputs
+                .iter()
+                .chain(std::iter::once(&n.output))
+                .chain(&n.second_output)
+        });
+        if let Some(id) = ids
+            .chain(&self.inputs)
+            .chain(&self.outputs)
+            .find(|&&id| id >= self.tensors.len())
+        {
+            return Err(format!(
+                "tensor id {id} named, the graph has {} tensors",
+                self.tensors.len()
+            ));
+        }
+        let (file, p) = self.write_unchecked()?;
+        xalign_core::model::Model::parse(AlignedBytes::new(&file).as_slice())
+            .map_err(|e| format!("the written model does not read back: {e}"))?;
+        Ok((file, p))
+    }
+
+    fn write_unchecked(&self) -> Result<(Vec<u8>, Plan), String> {
         let scratch = self.nodes.iter().map(|n| n.scratch).max().unwrap_or(0);
         let buffers = self.buffers();
         let p = plan(&buffers, scratch, self.nodes.len() + 1);
@@ -375,5 +420,66 @@ impl AlignedBytes {
     /// The bytes, mutable.
     pub fn as_mut_slice(&mut self) -> &mut [u8] {
         &mut bytemuck::cast_slice_mut(&mut self.words)[..self.len]
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn spec(tensors: usize) -> ModelSpec {
+        let mut m = ModelSpec {
+            tensors: Vec::new(),
+            nodes: Vec::new(),
+            inputs: Vec::new(),
+            outputs: Vec::new(),
+        };
+        // Tensor 0 is the arena input and output; the others are constants.
+        for k in 0..tensors {
+            m.add(TensorSpec {
+                name: format!("t{k}"),
+                dtype: DType::I8,
+                dims: vec![1],
+                quant: QuantSpec::None,
+                data: (k > 0).then(|| vec![0]),
+            });
+        }
+        m.inputs.push(0);
+        m.outputs.push(0);
+        m
+    }
+
+    #[test]
+    fn counts_past_the_format_are_refused_before_they_wrap() {
+        // 4097 tensors would be written as 1 in the u16 field.
+        let e = spec(MAX_TENSORS + 1).write().unwrap_err();
+        assert!(e.contains("4097 tensors") && e.contains("1 to 4096"), "{e}");
+        let mut m = spec(1);
+        m.outputs = vec![0; MAX_GRAPH_IO + 1];
+        let e = m.write().unwrap_err();
+        assert!(e.contains("17 graph outputs"), "{e}");
+    }
+
+    #[test]
+    fn what_the_reader_refuses_is_never_written() {
+        // Per-channel scales along an axis the tensor does not have: the writer lays it out,
+        // the reader refuses it, so write() returns the reader's error instead of the bytes.
+        let mut m = spec(2);
+        m.tensors[1].quant = QuantSpec::PerChannel {
+            axis: 3,
+            scales: vec![1.0],
+        };
+        let e = m.write().unwrap_err();
+        assert!(e.contains("the written model does not read back"), "{e}");
+        let plain = spec(2).write();
+        assert!(plain.is_ok(), "{plain:?}");
+        // A graph input naming a tensor that does not exist is refused before the layout.
+        let mut m = spec(2);
+        m.inputs = vec![9];
+        let e = m.write().unwrap_err();
+        assert!(
+            e.contains("tensor id 9 named, the graph has 2 tensors"),
+            "{e}"
+        );
     }
 }
