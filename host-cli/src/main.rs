@@ -20,6 +20,10 @@ struct Cli {
     /// of `eval`, `check`, `onnx-test`); 0 = one per core. Every count gives the same bytes.
     #[arg(long, global = true, default_value_t = 1)]
     threads: usize,
+    /// Most MiB the f32 reference engine's live values may hold at once (a graph past it ends
+    /// with an error naming the node).
+    #[arg(long, global = true, default_value_t = xalign_cli::reference::DEFAULT_MEMORY_LIMIT >> 20)]
+    max_memory: usize,
 }
 
 #[derive(Subcommand)]
@@ -220,6 +224,7 @@ enum Command {
 fn main() -> ExitCode {
     let cli = Cli::parse();
     xalign_cli::reference::set_threads(cli.threads);
+    xalign_cli::reference::set_memory_limit(cli.max_memory.saturating_mul(1 << 20));
     // Freed op outputs stay in the heap for the next op instead of being unmapped and faulted in
     // again (host-cli/src/heap.rs).
     xalign_cli::heap::retain_freed_blocks();

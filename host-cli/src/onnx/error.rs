@@ -45,6 +45,14 @@ pub enum Error {
     },
     /// A graph input that the caller did not give or gave with the wrong type or shape.
     Input { name: String, detail: String },
+    /// The values alive after `node` would hold more bytes than the engine's memory limit
+    /// (`reference::set_memory_limit`, `--max-memory`).
+    Memory {
+        node: String,
+        op: String,
+        live_bytes: usize,
+        limit: usize,
+    },
 }
 
 impl fmt::Display for Error {
@@ -88,6 +96,16 @@ impl fmt::Display for Error {
             }
             Error::Op { node, op, detail } => write!(f, "node '{node}' ({op}): {detail}"),
             Error::Input { name, detail } => write!(f, "graph input '{name}': {detail}"),
+            Error::Memory {
+                node,
+                op,
+                live_bytes,
+                limit,
+            } => write!(
+                f,
+                "node '{node}' ({op}): the values alive would take {live_bytes} bytes, past the \
+                 reference engine's limit of {limit} bytes (--max-memory)"
+            ),
         }
     }
 }

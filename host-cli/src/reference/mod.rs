@@ -5,13 +5,40 @@
 //! ([`ops::gemm`]), so that calibration and every f32 column run at GEMM speed; everything else
 //! is plain loops. It shares no code with the int8 core it judges.
 //!
-//! Values are dropped after their last reader, so peak memory is the live set, not the graph.
+//! Values are dropped after their last reader, so peak memory is the live set, not the graph;
+//! the live set is capped ([`set_memory_limit`], 4 GiB by default) with a typed error.
 
 pub mod lss;
 pub mod ops;
 pub mod pillars;
 
 pub use ops::gemm::{set_threads, threads};
+
+use std::sync::atomic::{AtomicUsize, Ordering};
+
+/// The default of [`set_memory_limit`]: 4 GiB of live values, a sixth of the machines this runs
+/// on and over 60 times what the shipped model's calibration keeps alive (under 64 MiB:
+/// `xalign --max-memory 64 compile weights/all/manifest.toml …` passes). One op's own working
+/// copies come on top, bounded per op by `ops::shape::MAX_ELEMENTS`.
+pub const DEFAULT_MEMORY_LIMIT: usize = 4 << 30;
+
+static MEMORY_LIMIT: AtomicUsize = AtomicUsize::new(DEFAULT_MEMORY_LIMIT);
+
+/// Sets the most bytes the values alive at once may hold in every later [`run`] (graph
+/// inputs and computed values; initializers are the model's own and not counted). A node whose
+/// outputs would take the live set past it ends the run with [`Error::Memory`].
+pub fn set_memory_limit(bytes: usize) {
+    MEMORY_LIMIT.store(bytes, Ordering::Relaxed);
+}
+
+/// The limit [`set_memory_limit`] last set.
+pub fn memory_limit() -> usize {
+    MEMORY_LIMIT.load(Ordering::Relaxed)
+}
+
+fn bytes_of(t: &Tensor) -> usize {
+    t.len().saturating_mul(t.dtype().size())
+}
 
 use crate::onnx::{Error, Graph};
 use crate::tensor::Tensor;
@@ -23,6 +50,15 @@ use std::collections::HashMap;
 /// graph fixes a dimension, that dimension. Extra inputs are an error (a misspelt name would
 /// otherwise be silently ignored). An initializer may be overridden by an input of the same name.
 pub fn run(graph: &Graph, inputs: &[(String, Tensor)]) -> Result<Vec<Tensor>, Error> {
+    run_within(graph, inputs, memory_limit())
+}
+
+/// [`run`] with its own cap on the live values' bytes instead of [`memory_limit`].
+pub fn run_within(
+    graph: &Graph,
+    inputs: &[(String, Tensor)],
+    limit: usize,
+) -> Result<Vec<Tensor>, Error> {
     let mut values: HashMap<&str, Tensor> = HashMap::new();
     for (name, t) in inputs {
         let declared = graph.inputs.iter().find(|v| &v.name == name);
@@ -47,6 +83,7 @@ pub fn run(graph: &Graph, inputs: &[(String, Tensor)]) -> Result<Vec<Tensor>, Er
         }
     }
 
+    let mut live: usize = values.values().map(bytes_of).sum();
     let mut remaining = graph.use_counts();
     for node in &graph.nodes {
         let mut args: Vec<Option<&Tensor>> = Vec::with_capacity(node.inputs.len());
@@ -73,13 +110,26 @@ pub fn run(graph: &Graph, inputs: &[(String, Tensor)]) -> Result<Vec<Tensor>, Er
             if let Some(c) = remaining.get_mut(name.as_str()) {
                 *c -= 1;
                 if *c == 0 {
-                    values.remove(name.as_str());
+                    if let Some(t) = values.remove(name.as_str()) {
+                        live -= bytes_of(&t);
+                    }
                 }
             }
         }
         for (name, t) in node.outputs.iter().zip(outs) {
             if !name.is_empty() && remaining.get(name.as_str()).copied().unwrap_or(0) > 0 {
-                values.insert(name.as_str(), t);
+                live = live.saturating_add(bytes_of(&t));
+                if live > limit {
+                    return Err(Error::Memory {
+                        node: node.name.clone(),
+                        op: node.op.clone(),
+                        live_bytes: live,
+                        limit,
+                    });
+                }
+                if let Some(old) = values.insert(name.as_str(), t) {
+                    live -= bytes_of(&old);
+                }
             }
         }
     }
@@ -142,4 +192,64 @@ fn check_input(v: &crate::onnx::ValueInfo, t: &Tensor) -> Result<(), Error> {
         }
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::onnx::{Node, ValueInfo};
+
+    fn add(a: &str, b: &str, out: &str) -> Node {
+        Node {
+            name: out.into(),
+            op: "Add".into(),
+            domain: String::new(),
+            inputs: vec![a.into(), b.into()],
+            outputs: vec![out.into()],
+            attrs: Default::default(),
+        }
+    }
+
+    /// A chain that keeps its intermediates alive (each read again at the end) grows the live
+    /// set by 4 MiB per node; a 10 MiB cap stops it at the node that would pass it, by name,
+    /// and the same graph runs under the default cap.
+    #[test]
+    fn the_live_set_is_capped_with_a_typed_error() {
+        let x = Tensor::f32(vec![1024, 1024], vec![1.0; 1 << 20]);
+        let g = Graph {
+            name: "chain".into(),
+            opset: 17,
+            inputs: vec![ValueInfo {
+                name: "x".into(),
+                dtype: None,
+                shape: None,
+            }],
+            outputs: vec![ValueInfo {
+                name: "e".into(),
+                dtype: None,
+                shape: None,
+            }],
+            initializers: Default::default(),
+            nodes: vec![
+                add("x", "x", "a"),
+                add("a", "x", "b"),
+                add("b", "a", "c"),
+                add("c", "b", "d"),
+                add("d", "x", "e"),
+            ],
+        };
+        let ins = [("x".to_string(), x)];
+        match run_within(&g, &ins, 10 << 20) {
+            Err(Error::Memory {
+                node, live_bytes, ..
+            }) => {
+                assert_eq!(node, "b");
+                assert_eq!(live_bytes, 12 << 20);
+            }
+            other => panic!("{other:?}"),
+        }
+        let out = run_within(&g, &ins, DEFAULT_MEMORY_LIMIT).unwrap();
+        // a = 2, b = 3, c = 5, d = 8, e = 9.
+        assert!(out[0].as_f32().unwrap().iter().all(|&v| v == 9.0));
+    }
 }
