@@ -12,7 +12,7 @@
 //! - **An output folder that already holds `results.jsonl`** is refused unless the run is told
 //!   to resume (frames whose line, found by the frame's canonical path, says `ok` or `degraded`
 //!   and whose PNG is present are skipped; new lines are appended) or to overwrite (the old lines and the PNGs they name are removed
-//!   first).
+//!   first). Both remove the temporary files a killed run left behind.
 
 use std::collections::{HashMap, HashSet};
 use std::io::Write;
@@ -169,6 +169,25 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
     result
 }
 
+/// Whether `name` is one of [`write_atomic`]'s temporary files (`.NAME.tmp-PID`).
+fn is_temporary(name: &str) -> bool {
+    name.starts_with('.')
+        && name
+            .rsplit_once(".tmp-")
+            .is_some_and(|(_, pid)| !pid.is_empty() && pid.bytes().all(|b| b.is_ascii_digit()))
+}
+
+/// Removes the temporary files a killed run left in `dir`.
+fn remove_temporaries(dir: &Path) -> Result<(), OutputError> {
+    for entry in std::fs::read_dir(dir).map_err(io(dir))?.flatten() {
+        if is_temporary(&entry.file_name().to_string_lossy()) {
+            let p = entry.path();
+            std::fs::remove_file(&p).map_err(io(&p))?;
+        }
+    }
+    Ok(())
+}
+
 /// The output folder of a run, opened under an [`Existing`] rule.
 pub struct OutputDir {
     dir: PathBuf,
@@ -231,6 +250,9 @@ impl OutputDir {
                 std::fs::remove_file(&results).map_err(io(&results))?;
             }
         }
+        if existing != Existing::Refuse {
+            remove_temporaries(dir)?;
+        }
         let results = std::fs::OpenOptions::new()
             .create(true)
             .append(true)
@@ -286,6 +308,14 @@ mod tests {
             names(&dirs),
             ["a__frame_1", "b__frame_1", "a__frame_1-2", "frame_2"]
         );
+    }
+
+    #[test]
+    fn temporaries_are_recognized_by_their_form() {
+        assert!(is_temporary(".frame_1.png.tmp-4242"));
+        assert!(!is_temporary("frame_1.png"));
+        assert!(!is_temporary(".frame_1.png.tmp-"));
+        assert!(!is_temporary(".x.tmp-12a"));
     }
 
     #[test]

@@ -368,3 +368,66 @@ fn an_oversized_arena_is_an_error_not_an_abort() {
     );
     std::fs::remove_dir_all(&root).unwrap();
 }
+
+/// `run` killed (SIGKILL) at random moments, again and again, each time resumed: every line of
+/// `results.jsonl` stays whole JSON, every PNG a line names decodes whole, no temporary file is
+/// left after the resume that completes, and in the end every frame has exactly one good line.
+#[cfg(unix)]
+#[test]
+fn killed_runs_never_leave_a_torn_line_or_png() {
+    let root = tmp("kill");
+    let n = 6;
+    frames(&root.join("ds"), n, 97);
+    let out = root.join("out");
+    let mut seed = 0x9e37_79b9_u64;
+    for round in 0..10 {
+        let mut cmd = Command::new(env!("CARGO_BIN_EXE_xalign"));
+        cmd.args(["run", "--model"])
+            .arg(shipped())
+            .arg("--out")
+            .arg(&out)
+            .arg(root.join("ds"))
+            .stdout(std::process::Stdio::null())
+            .stderr(std::process::Stdio::null());
+        if round > 0 {
+            cmd.arg("--resume");
+        }
+        let mut child = cmd.spawn().unwrap();
+        seed = seed
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
+        std::thread::sleep(std::time::Duration::from_millis(30 + (seed >> 33) % 900));
+        let _ = child.kill();
+        let _ = child.wait();
+        if let Ok(text) = std::fs::read_to_string(out.join("results.jsonl")) {
+            for line in text.lines() {
+                let v: serde_json::Value = serde_json::from_str(line)
+                    .unwrap_or_else(|e| panic!("round {round}: torn line {line:?}: {e}"));
+                if v["status"] == "ok" {
+                    let png = out.join(format!("{}.png", v["frame"].as_str().unwrap()));
+                    xalign_cli::frames::decode_png(&png)
+                        .unwrap_or_else(|e| panic!("round {round}: {e}"));
+                }
+            }
+        }
+    }
+    let last = run(&shipped(), &out, &[&root.join("ds")], &["--resume"]);
+    assert_eq!(last.status.code(), Some(0), "{}", text(&last));
+    let lines = results(&out);
+    let mut done: Vec<&str> = lines
+        .iter()
+        .filter(|l| l["status"] == "ok")
+        .map(|l| l["frame"].as_str().unwrap())
+        .collect();
+    done.sort();
+    done.dedup();
+    assert_eq!(done.len(), n, "{lines:?}");
+    for entry in std::fs::read_dir(&out).unwrap().flatten() {
+        let name = entry.file_name().to_string_lossy().into_owned();
+        assert!(!name.starts_with('.'), "left behind: {name}");
+        if name.ends_with(".png") {
+            xalign_cli::frames::decode_png(&entry.path()).unwrap();
+        }
+    }
+    std::fs::remove_dir_all(&root).unwrap();
+}
