@@ -68,6 +68,13 @@ fn warnings(r: &FrameResult) -> Vec<String> {
             l.non_finite
         ));
     }
+    if l.points > 0 && l.kept == 0 {
+        w.push(format!(
+            "none of the sweep's {} LiDAR points fell inside the model's grid: the LiDAR branch \
+             saw an empty sweep",
+            l.points
+        ));
+    }
     if l.over_capacity > 0 {
         w.push(format!(
             "{} LiDAR points past the model's capacity dropped",

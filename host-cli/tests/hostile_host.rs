@@ -431,3 +431,35 @@ fn killed_runs_never_leave_a_torn_line_or_png() {
     }
     std::fs::remove_dir_all(&root).unwrap();
 }
+
+/// A sweep whose every point lies outside the model's grid runs, but is reported `degraded`
+/// with the reason, not `ok` with nothing kept.
+#[test]
+fn a_sweep_that_keeps_nothing_is_degraded() {
+    let root = tmp("farsweep");
+    frames(&root.join("ds"), 1, 98);
+    let f = root.join("ds").join(synth::frame_dir_name(0));
+    let lidar = f.join("lidar.bin");
+    let mut bytes = std::fs::read(&lidar).unwrap();
+    for rec in bytes.chunks_exact_mut(20) {
+        let x = f32::from_le_bytes(rec[0..4].try_into().unwrap());
+        rec[0..4].copy_from_slice(&(x + 1000.0).to_le_bytes());
+    }
+    std::fs::write(&lidar, bytes).unwrap();
+    let out = root.join("out");
+    let o = run(&shipped(), &out, &[&f], &[]);
+    let t = text(&o);
+    assert_eq!(o.status.code(), Some(1), "{t}");
+    let lines = results(&out);
+    assert_eq!(lines[0]["status"], "degraded", "{t}");
+    assert_eq!(lines[0]["lidar"]["kept"], 0);
+    assert!(
+        lines[0]["warnings"][0]
+            .as_str()
+            .unwrap()
+            .contains("fell inside the model's grid"),
+        "{}",
+        lines[0]
+    );
+    std::fs::remove_dir_all(&root).unwrap();
+}
