@@ -4,14 +4,85 @@
 //! report mIoU and latency).
 
 use crate::frames::{self, RecordedFrame};
-use crate::outputs::{self, Existing, OutputDir};
+use crate::outputs::{self, Existing, OutputDir, OutputError};
+use crate::runner::RunnerError;
 use crate::runner::{bev_picture, gt_model_order, load_model, FrameResult, Int8Runner, IouMeter};
 use crate::synth::rig::CAMERA_NAMES;
 use crate::synth::rng::Rng;
+use crate::xam::builder::ArenaAllocError;
 use crate::xam::manifest::{F32Pipeline, Manifest};
 use serde_json::json;
 use std::path::{Path, PathBuf};
 use xalign_core::model::Model;
+
+/// Why `run`, `eval` or `profile` could not start (a frame's own failure is reported in its
+/// line or the skipped list instead, and the batch goes on).
+#[derive(Debug)]
+pub enum AppError {
+    /// The model file, its metadata or its arena.
+    Runner(RunnerError),
+    /// The arena could not be allocated.
+    Arena(ArenaAllocError),
+    /// The output folder.
+    Output(OutputError),
+    /// The manifest or the f32 pipeline it names (`eval --manifest`).
+    Manifest(String),
+    /// A frame `profile` needs could not be read.
+    Frame(crate::frames::FrameError),
+    /// `eval` found no frame it could score: `skipped` say why each was left out.
+    NothingToEvaluate { skipped: Vec<(String, String)> },
+}
+
+impl std::fmt::Display for AppError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            AppError::Runner(e) => write!(f, "{e}"),
+            AppError::Arena(e) => write!(f, "{e}"),
+            AppError::Output(e) => write!(f, "{e}"),
+            AppError::Manifest(e) => write!(f, "{e}"),
+            AppError::Frame(e) => write!(f, "{e}"),
+            AppError::NothingToEvaluate { skipped } => {
+                write!(f, "no frame with ground truth could be evaluated")?;
+                for (frame, why) in skipped {
+                    write!(f, "\n  skipped {frame}: {why}")?;
+                }
+                Ok(())
+            }
+        }
+    }
+}
+
+impl std::error::Error for AppError {}
+
+impl From<RunnerError> for AppError {
+    fn from(e: RunnerError) -> Self {
+        AppError::Runner(e)
+    }
+}
+
+impl From<xalign_core::model::ModelError> for AppError {
+    fn from(e: xalign_core::model::ModelError) -> Self {
+        AppError::Runner(RunnerError::Core(e))
+    }
+}
+
+impl From<ArenaAllocError> for AppError {
+    fn from(e: ArenaAllocError) -> Self {
+        AppError::Arena(e)
+    }
+}
+
+impl From<OutputError> for AppError {
+    fn from(e: OutputError) -> Self {
+        AppError::Output(e)
+    }
+}
+
+impl From<AppError> for String {
+    fn from(e: AppError) -> Self {
+        e.to_string()
+    }
+}
 
 /// The model `xalign demo` runs, built into the binary so the demo needs no files.
 pub const DEMO_MODEL: &[u8] = include_bytes!("../../weights/all/model.xam");
@@ -116,9 +187,9 @@ pub fn run(
     existing: Existing,
     log: &mut dyn FnMut(&str),
     progress: &dyn Fn(),
-) -> Result<RunSummary, String> {
+) -> Result<RunSummary, AppError> {
     let (model_bytes, arena_len) = load_model(model_path)?;
-    let model = Model::parse(model_bytes.as_slice()).map_err(|e| e.to_string())?;
+    let model = Model::parse(model_bytes.as_slice())?;
     let mut arena = crate::xam::builder::AlignedBytes::try_zeroed(arena_len)?;
     let mut runner = Int8Runner::new(model, arena.as_mut_slice())?;
     let mut outdir = OutputDir::open(out, existing)?;
@@ -140,7 +211,12 @@ pub fn run(
                 runner.check_frame(&f).map_err(|e| e.to_string())?;
                 Ok(f)
             });
-        let result = loaded.and_then(|f| runner.run(&f, None, &[]).map(|r| (f, r)));
+        let result = loaded.and_then(|f| {
+            runner
+                .run(&f, None, &[])
+                .map(|r| (f, r))
+                .map_err(|e| e.to_string())
+        });
         let written = result.and_then(|(frame, r)| {
             let mut warn = warnings(&r);
             let gt = frame.gt_bev.as_ref().and_then(|g| gt_model_order(g, cells));
@@ -248,13 +324,17 @@ pub fn eval(
     frame_paths: &[PathBuf],
     opt: &EvalOptions,
     progress: &dyn Fn(usize, usize),
-) -> Result<EvalReport, String> {
+) -> Result<EvalReport, AppError> {
     let (model_bytes, arena_len) = load_model(model_path)?;
-    let model = Model::parse(model_bytes.as_slice()).map_err(|e| e.to_string())?;
+    let model = Model::parse(model_bytes.as_slice())?;
     let mut arena = crate::xam::builder::AlignedBytes::try_zeroed(arena_len)?;
     let mut runner = Int8Runner::new(model, arena.as_mut_slice())?;
     let pipeline = match &opt.manifest {
-        Some(m) => Some(F32Pipeline::new(Manifest::load(m)?)?),
+        Some(m) => Some(
+            Manifest::load(m)
+                .and_then(F32Pipeline::new)
+                .map_err(AppError::Manifest)?,
+        ),
         None => None,
     };
     let classes = runner.meta.classes.clone();
@@ -325,33 +405,63 @@ pub fn eval(
             ));
             continue;
         };
-        for (r, row) in rows.iter_mut().enumerate() {
+        // Every row of the frame first, then into the meters: a frame that fails in one row
+        // (an invoke error, the f32 engine's memory limit) is skipped whole, by name.
+        let mut scored: Vec<(Vec<f32>, Option<Vec<f32>>)> = Vec::with_capacity(rows.len());
+        let mut failure = None;
+        for (r, row) in rows.iter().enumerate() {
             // The same noise for int8 and f32, different per frame and row.
             let stream = (opt.seed ^ (k as u64) << 8) ^ r as u64;
             let mut rng = Rng::for_frame(stream, 1);
             let noise = (row.sigma > 0.0).then_some(row.sigma);
-            let res = runner.run(&frame, noise.map(|s| (s, &mut rng)), &row.dropped)?;
+            let res = match runner.run(&frame, noise.map(|s| (s, &mut rng)), &row.dropped) {
+                Ok(res) => res,
+                Err(e) => {
+                    failure = Some(format!("{}: int8: {e}", row.label));
+                    break;
+                }
+            };
             if r == 0 {
                 invoke_ms.push(res.invoke_ms);
             }
-            row.int8.add(&res.probs, &gt);
-            if let (Some(meter), Some(p)) = (row.f32.as_mut(), pipeline.as_ref()) {
+            let mut f32_probs = None;
+            if let (Some(_), Some(p)) = (row.f32.as_ref(), pipeline.as_ref()) {
                 let mut rng = Rng::for_frame(stream, 2);
                 let images = p.images(&frame, noise.map(|s| (s, &mut rng)), &row.dropped);
-                let out = p.run(images, &frame.lidar)?;
+                let out = match p.run(images, &frame.lidar) {
+                    Ok(out) => out,
+                    Err(e) => {
+                        failure = Some(format!("{}: f32: {e}", row.label));
+                        break;
+                    }
+                };
                 // [1, classes, cells, cells] → (ix, iy, class), the int8 output's order.
-                let probs = crate::xam::compile::to_model_layout(
-                    out.probs.as_f32().ok_or("probs are not f32")?,
+                let Some(probs) = out.probs.as_f32() else {
+                    failure = Some(format!("{}: f32: probabilities are not f32", row.label));
+                    break;
+                };
+                f32_probs = Some(crate::xam::compile::to_model_layout(
+                    probs,
                     &out.probs.shape,
-                );
-                meter.add(&probs, &gt);
+                ));
+            }
+            scored.push((res.probs, f32_probs));
+        }
+        if let Some(why) = failure {
+            skipped.push((name, why));
+            continue;
+        }
+        for (row, (int8, f32_probs)) in rows.iter_mut().zip(&scored) {
+            row.int8.add(int8, &gt);
+            if let (Some(meter), Some(p)) = (row.f32.as_mut(), f32_probs) {
+                meter.add(p, &gt);
             }
         }
         used += 1;
         progress(k + 1, dirs.len());
     }
     if used == 0 {
-        return Err("no frame with ground truth could be evaluated".into());
+        return Err(AppError::NothingToEvaluate { skipped });
     }
     Ok(EvalReport {
         rows,
@@ -444,10 +554,10 @@ impl EvalReport {
 }
 
 /// `xalign profile`: the median time of every node over `frames`, by op and by node, with MACs.
-pub fn profile(model_path: &Path, frame_paths: &[PathBuf]) -> Result<String, String> {
+pub fn profile(model_path: &Path, frame_paths: &[PathBuf]) -> Result<String, AppError> {
     use std::fmt::Write as _;
     let (model_bytes, arena_len) = load_model(model_path)?;
-    let model = Model::parse(model_bytes.as_slice()).map_err(|e| e.to_string())?;
+    let model = Model::parse(model_bytes.as_slice())?;
     let nodes = model.header().node_count;
     let info: Vec<(&'static str, u64, String)> = (0..nodes)
         .map(|n| {
@@ -469,7 +579,7 @@ pub fn profile(model_path: &Path, frame_paths: &[PathBuf]) -> Result<String, Str
     let mut per_node: Vec<Vec<f64>> = vec![Vec::new(); nodes];
     for dir in frames::list(frame_paths) {
         let f = frames::load_bounded(&dir, Some(size), runner.lidar_bytes())
-            .map_err(|e| e.to_string())?;
+            .map_err(AppError::Frame)?;
         for (k, t) in runner.profile(&f)?.into_iter().enumerate() {
             per_node[k].push(t);
         }

@@ -49,8 +49,21 @@ pub enum RunnerError {
     /// `xalign.meta` disagrees with the graph, or holds a value no frame can use: `field` names
     /// the metadata field (or the tensor) and `reason` says how.
     MetaMismatch { field: &'static str, reason: String },
-    /// The core refused the model or the arena.
+    /// The core refused the model or the arena, or failed an invoke.
     Core(xalign_core::model::ModelError),
+    /// The model file could not be read (`kind` and the OS's message).
+    ModelFile {
+        path: std::path::PathBuf,
+        kind: std::io::ErrorKind,
+        message: String,
+    },
+    /// The model file is not a `.xam` the core reads.
+    ModelParse {
+        path: std::path::PathBuf,
+        error: xalign_core::model::ModelError,
+    },
+    /// The frame does not fit the model (image size, rig).
+    Frame(FrameError),
 }
 
 impl std::fmt::Display for RunnerError {
@@ -68,6 +81,11 @@ impl std::fmt::Display for RunnerError {
                 )
             }
             RunnerError::Core(e) => write!(f, "{e}"),
+            RunnerError::ModelFile { path, message, .. } => {
+                write!(f, "{}: {message}", path.display())
+            }
+            RunnerError::ModelParse { path, error } => write!(f, "{}: {error}", path.display()),
+            RunnerError::Frame(e) => write!(f, "{e}"),
         }
     }
 }
@@ -77,6 +95,12 @@ impl std::error::Error for RunnerError {}
 impl From<xalign_core::model::ModelError> for RunnerError {
     fn from(e: xalign_core::model::ModelError) -> Self {
         RunnerError::Core(e)
+    }
+}
+
+impl From<FrameError> for RunnerError {
+    fn from(e: FrameError) -> Self {
+        RunnerError::Frame(e)
     }
 }
 
@@ -258,24 +282,22 @@ impl<'m, 'a> Int8Runner<'m, 'a> {
         frame: &RecordedFrame,
         noise: Option<(f32, &mut Rng)>,
         dropped: &[usize],
-    ) -> Result<FrameResult, String> {
+    ) -> Result<FrameResult, RunnerError> {
         let t0 = std::time::Instant::now();
         let over_capacity = self.prepare(frame, noise, dropped)?;
         let t1 = std::time::Instant::now();
-        self.interp.invoke().map_err(|e| e.to_string())?;
+        self.interp.invoke()?;
         let t2 = std::time::Instant::now();
         let (s, z) = self.probs_q;
         let probs = self
             .interp
-            .output(0)
-            .map_err(|e| e.to_string())?
+            .output(0)?
             .iter()
             .map(|&b| s * (b as i8 as i32 - z) as f32)
             .collect();
         let st: Vec<i32> = self
             .interp
-            .output(1)
-            .map_err(|e| e.to_string())?
+            .output(1)?
             .chunks_exact(4)
             .map(|b| i32::from_le_bytes([b[0], b[1], b[2], b[3]]))
             .collect();
@@ -299,25 +321,23 @@ impl<'m, 'a> Int8Runner<'m, 'a> {
     }
 
     /// Runs `frame` node by node and returns each node's wall time in ms (`xalign run --profile`).
-    pub fn profile(&mut self, frame: &RecordedFrame) -> Result<Vec<f64>, String> {
+    pub fn profile(&mut self, frame: &RecordedFrame) -> Result<Vec<f64>, RunnerError> {
         self.prepare(frame, None, &[])?;
         let mut times = Vec::new();
         let mut last = std::time::Instant::now();
-        self.interp
-            .invoke_with(|_, _| {
-                let now = std::time::Instant::now();
-                times.push((now - last).as_secs_f64() * 1e3);
-                last = now;
-            })
-            .map_err(|e| e.to_string())?;
+        self.interp.invoke_with(|_, _| {
+            let now = std::time::Instant::now();
+            times.push((now - last).as_secs_f64() * 1e3);
+            last = now;
+        })?;
         Ok(times)
     }
 
     /// The model's inputs' bytes, concatenated in order (what the firmware images load).
-    pub fn input_bytes(&mut self) -> Result<Vec<u8>, String> {
+    pub fn input_bytes(&mut self) -> Result<Vec<u8>, RunnerError> {
         let mut out = Vec::new();
         for i in 0..3 {
-            out.extend_from_slice(self.interp.input_mut(i).map_err(|e| e.to_string())?);
+            out.extend_from_slice(self.interp.input_mut(i)?);
         }
         Ok(out)
     }
@@ -328,14 +348,21 @@ impl<'m, 'a> Int8Runner<'m, 'a> {
         frame: &RecordedFrame,
         noise: Option<(f32, &mut Rng)>,
         dropped: &[usize],
-    ) -> Result<i32, String> {
-        self.check_frame(frame).map_err(|e| e.to_string())?;
+    ) -> Result<i32, RunnerError> {
+        self.check_frame(frame)?;
         let (w, h) = (self.meta.image_width, self.meta.image_height);
         let zero = quantize(0.0, self.image_q);
         {
-            let input = self.interp.input_mut(0).map_err(|e| e.to_string())?;
+            let input = self.interp.input_mut(0)?;
             if input.len() != frame.images.len() * h * w * 3 {
-                return Err(format!("the image input holds {} bytes", input.len()));
+                return Err(RunnerError::MetaMismatch {
+                    field: "image_width/image_height",
+                    reason: format!(
+                        "{} images of {w}x{h} for an input of {} bytes",
+                        frame.images.len(),
+                        input.len()
+                    ),
+                });
             }
             match noise {
                 None => {
@@ -371,13 +398,12 @@ impl<'m, 'a> Int8Runner<'m, 'a> {
         // Points past the capacity: those read and not used, and those never read.
         let past = (frame.lidar.len() - used) as u64 + frame.lidar_unread;
         let over_capacity = i32::try_from(past / POINT_BYTES as u64).unwrap_or(i32::MAX);
-        let points = self.interp.input_mut(1).map_err(|e| e.to_string())?;
+        let points = self.interp.input_mut(1)?;
         points[..used].copy_from_slice(&frame.lidar[..used]);
         // Bytes past the count are not read; zero them so the input is the same bytes every time.
         points[used..].fill(0);
         self.interp
-            .input_mut(2)
-            .map_err(|e| e.to_string())?
+            .input_mut(2)?
             .copy_from_slice(&(used as i32).to_le_bytes());
         Ok(over_capacity)
     }
@@ -533,11 +559,18 @@ pub fn bev_picture(
 /// fills its tables in the scratch).
 pub fn load_model(
     path: &std::path::Path,
-) -> Result<(crate::xam::builder::AlignedBytes, usize), String> {
-    let bytes = std::fs::read(path).map_err(|e| format!("{}: {e}", path.display()))?;
+) -> Result<(crate::xam::builder::AlignedBytes, usize), RunnerError> {
+    let bytes = std::fs::read(path).map_err(|e| RunnerError::ModelFile {
+        path: path.to_path_buf(),
+        kind: e.kind(),
+        message: e.to_string(),
+    })?;
     let owned = crate::xam::builder::AlignedBytes::new(&bytes);
     let arena = {
-        let m = Model::parse(owned.as_slice()).map_err(|e| format!("{}: {e}", path.display()))?;
+        let m = Model::parse(owned.as_slice()).map_err(|error| RunnerError::ModelParse {
+            path: path.to_path_buf(),
+            error,
+        })?;
         let tables = match std::env::var_os("XALIGN_NO_TABLES") {
             Some(v) if v == "1" => 0,
             _ => Interpreter::table_bytes(&m),
