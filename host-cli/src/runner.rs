@@ -110,6 +110,21 @@ impl From<RunnerError> for String {
     }
 }
 
+/// Parses `json` as an `xalign.meta` and checks it against `model`'s graph as
+/// [`Int8Runner::new`] does (the metadata fuzz target's entry point). `arena` must hold the
+/// model's arena.
+pub fn meta_checked(
+    model: Model<'_>,
+    arena: &mut [u8],
+    json: &[u8],
+) -> Result<ModelMeta, RunnerError> {
+    let meta: ModelMeta =
+        serde_json::from_slice(json).map_err(|e| RunnerError::Meta(e.to_string()))?;
+    let interp = Interpreter::new(model, arena)?;
+    check_meta(&meta, &interp)?;
+    Ok(meta)
+}
+
 /// The most classes a model may have: ground-truth masks carry one bit per class in a byte.
 pub const MAX_CLASSES: usize = 8;
 

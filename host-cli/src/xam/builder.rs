@@ -161,9 +161,10 @@ impl ModelSpec {
             .collect()
     }
 
-    /// Plans memory and writes the file. The format's limits are checked before anything is
-    /// written (a count past them would wrap in its 16-bit field), and the result is parsed
-    /// with the core's reader: a file the reader would refuse is an error here, never output.
+    /// Plans memory and writes the file. The format's limits and every tensor id are checked
+    /// before anything is written (a count past them would wrap in its 16-bit field). The
+    /// compilers then parse the result with the core's reader (`compile::check_written`), so a
+    /// file the reader would refuse is an error, never output.
     pub fn write(&self) -> Result<(Vec<u8>, Plan), String> {
         let limits = [
             ("tensors", self.tensors.len(), 1, MAX_TENSORS),
@@ -201,13 +202,6 @@ impl ModelSpec {
                 self.tensors.len()
             ));
         }
-        let (file, p) = self.write_unchecked()?;
-        xalign_core::model::Model::parse(AlignedBytes::new(&file).as_slice())
-            .map_err(|e| format!("the written model does not read back: {e}"))?;
-        Ok((file, p))
-    }
-
-    fn write_unchecked(&self) -> Result<(Vec<u8>, Plan), String> {
         let scratch = self.nodes.iter().map(|n| n.scratch).max().unwrap_or(0);
         let buffers = self.buffers();
         let p = plan(&buffers, scratch, self.nodes.len() + 1);
@@ -461,18 +455,18 @@ mod tests {
     }
 
     #[test]
-    fn what_the_reader_refuses_is_never_written() {
+    fn what_the_reader_refuses_is_caught_by_the_compilers_check() {
         // Per-channel scales along an axis the tensor does not have: the writer lays it out,
-        // the reader refuses it, so write() returns the reader's error instead of the bytes.
+        // the reader refuses it, and check_written (which both compilers call) says so.
         let mut m = spec(2);
         m.tensors[1].quant = QuantSpec::PerChannel {
             axis: 3,
             scales: vec![1.0],
         };
-        let e = m.write().unwrap_err();
-        assert!(e.contains("the written model does not read back"), "{e}");
-        let plain = spec(2).write();
-        assert!(plain.is_ok(), "{plain:?}");
+        let (bytes, _) = m.write().unwrap();
+        assert!(crate::xam::compile::check_written(&bytes).is_err());
+        let (plain, _) = spec(2).write().unwrap();
+        assert!(crate::xam::compile::check_written(&plain).is_ok());
         // A graph input naming a tensor that does not exist is refused before the layout.
         let mut m = spec(2);
         m.inputs = vec![9];
