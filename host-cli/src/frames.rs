@@ -125,10 +125,27 @@ pub fn decode_png(path: &Path) -> Result<(usize, usize, usize, Vec<u8>), FrameEr
     decode_png_bytes(path, read(path, MAX_PNG_BYTES)?)
 }
 
+/// [`decode_png`] of an image that must be `expected` pixels: the size is checked from the
+/// header, before any pixel is decoded or its buffer allocated.
+pub fn decode_png_sized(
+    path: &Path,
+    expected: (usize, usize),
+) -> Result<(usize, usize, usize, Vec<u8>), FrameError> {
+    decode_png_checked(path, read(path, MAX_PNG_BYTES)?, Some(expected))
+}
+
 /// [`decode_png`] of bytes already read (`path` only names them in errors).
 pub fn decode_png_bytes(
     path: &Path,
     bytes: Vec<u8>,
+) -> Result<(usize, usize, usize, Vec<u8>), FrameError> {
+    decode_png_checked(path, bytes, None)
+}
+
+fn decode_png_checked(
+    path: &Path,
+    bytes: Vec<u8>,
+    expected: Option<(usize, usize)>,
 ) -> Result<(usize, usize, usize, Vec<u8>), FrameError> {
     let bad = |reason: String| FrameError::Image {
         path: path.to_path_buf(),
@@ -140,6 +157,13 @@ pub fn decode_png_bytes(
     let (w, h) = (reader.info().width as usize, reader.info().height as usize);
     if w == 0 || h == 0 || w > 8192 || h > 8192 {
         return Err(bad(format!("size {w}x{h} is out of range")));
+    }
+    if let Some(expected) = expected.filter(|&e| e != (w, h)) {
+        return Err(FrameError::ImageSize {
+            path: path.to_path_buf(),
+            expected,
+            actual: (w, h),
+        });
     }
     let mut buf = vec![0; reader.output_buffer_size()];
     let info = reader
@@ -240,7 +264,7 @@ pub fn load_bounded(
     let mut images = Vec::with_capacity(6);
     for name in CAMERA_NAMES {
         let path = dir.join(format!("{name}.png"));
-        let (w, h, channels, data) = decode_png(&path)?;
+        let (w, h, channels, data) = decode_png_sized(&path, expected)?;
         if (w, h) != expected {
             return Err(FrameError::ImageSize {
                 path,
@@ -263,7 +287,17 @@ pub fn load_bounded(
     }
     let gt_path = dir.join("gt_bev.png");
     let gt_bev = if gt_path.exists() {
-        let (w, h, channels, data) = decode_png(&gt_path)?;
+        let (w, h, channels, data) =
+            decode_png_sized(&gt_path, (200, 200)).map_err(|e| match e {
+                FrameError::ImageSize { path, actual, .. } => FrameError::Image {
+                    path,
+                    reason: format!(
+                        "ground truth is {}x{}, expected 200x200 gray",
+                        actual.0, actual.1
+                    ),
+                },
+                other => other,
+            })?;
         if (w, h, channels) != (200, 200, 1) {
             return Err(FrameError::Image {
                 path: gt_path,

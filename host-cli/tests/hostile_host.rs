@@ -463,3 +463,34 @@ fn a_sweep_that_keeps_nothing_is_degraded() {
     );
     std::fs::remove_dir_all(&root).unwrap();
 }
+
+/// A camera PNG whose header claims 8000 × 8000 pixels (its data a single pixel's) is refused
+/// by its header's size, before any pixel is decoded or a buffer for them allocated.
+#[test]
+fn a_camera_image_is_sized_from_its_header_before_decoding() {
+    let root = tmp("pngsize");
+    frames(&root.join("ds"), 1, 99);
+    let f = root.join("ds").join(synth::frame_dir_name(0));
+    let mut png = xalign_cli::synth::encode_png(1, 1, 3, &[1, 2, 3]).unwrap();
+    // IHDR: length (4) "IHDR" (4) width (4) height (4) … CRC over type and data.
+    assert_eq!(&png[12..16], b"IHDR");
+    png[16..20].copy_from_slice(&8000u32.to_be_bytes());
+    png[20..24].copy_from_slice(&8000u32.to_be_bytes());
+    let crc = xalign_core::model::format::crc32(&png[12..29]);
+    png[29..33].copy_from_slice(&crc.to_be_bytes());
+    std::fs::write(f.join("CAM_FRONT.png"), png).unwrap();
+    let out = root.join("out");
+    let o = run(&shipped(), &out, &[&f], &[]);
+    let t = text(&o);
+    assert_eq!(o.status.code(), Some(2), "{t}");
+    let lines = results(&out);
+    assert!(
+        lines[0]["error"]
+            .as_str()
+            .unwrap()
+            .contains("CAM_FRONT.png: image is 8000x8000, the model takes 176x96"),
+        "{}",
+        lines[0]
+    );
+    std::fs::remove_dir_all(&root).unwrap();
+}
