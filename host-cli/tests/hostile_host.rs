@@ -494,3 +494,31 @@ fn a_camera_image_is_sized_from_its_header_before_decoding() {
     );
     std::fs::remove_dir_all(&root).unwrap();
 }
+
+/// A frame whose PNG cannot be written (a folder stands at its name) fails alone, with the
+/// write's reason; the frames after it in the batch still run and write.
+#[test]
+fn a_failed_write_fails_that_frame_not_the_batch() {
+    let root = tmp("writefail");
+    frames(&root.join("ds"), 3, 100);
+    let out = root.join("out");
+    std::fs::create_dir_all(out.join(format!("{}.png", synth::frame_dir_name(0)))).unwrap();
+    std::fs::write(out.join("results.jsonl"), b"").unwrap();
+    let o = run(&shipped(), &out, &[&root.join("ds")], &["--resume"]);
+    let t = text(&o);
+    assert_eq!(o.status.code(), Some(1), "{t}");
+    let lines = results(&out);
+    assert_eq!(lines.len(), 3, "{t}");
+    let bad = line_for(&lines, &synth::frame_dir_name(0));
+    assert_eq!(bad["status"], "error");
+    assert!(
+        bad["error"].as_str().unwrap().starts_with("writing "),
+        "{bad}"
+    );
+    for k in [1, 2] {
+        let name = synth::frame_dir_name(k);
+        assert_eq!(line_for(&lines, &name)["status"], "ok", "{t}");
+        xalign_cli::frames::decode_png(&out.join(format!("{name}.png"))).unwrap();
+    }
+    std::fs::remove_dir_all(&root).unwrap();
+}
