@@ -553,8 +553,88 @@ impl EvalReport {
     }
 }
 
-/// `xalign profile`: the median time of every node over `frames`, by op and by node, with MACs.
-pub fn profile(model_path: &Path, frame_paths: &[PathBuf]) -> Result<String, AppError> {
+/// `xalign profile`: the median time of every node over `frames`, by op and by node, with MACs;
+/// with `manifest`, also the f32 reference pipeline's time per ONNX op type on the same frames.
+pub fn profile(
+    model_path: &Path,
+    frame_paths: &[PathBuf],
+    manifest: Option<&Path>,
+) -> Result<String, AppError> {
+    let mut r = profile_int8(model_path, frame_paths)?;
+    if let Some(m) = manifest {
+        r += &profile_f32(m, frame_paths)?;
+    }
+    Ok(r)
+}
+
+/// The f32 pipeline of `manifest` on `frames`, per ONNX op type (median over frames of each
+/// type's summed time), and the time outside the ONNX segments (LSS pooling, pillars, layout).
+fn profile_f32(manifest: &Path, frame_paths: &[PathBuf]) -> Result<String, AppError> {
+    use std::fmt::Write as _;
+    let m = Manifest::load(manifest).map_err(AppError::Manifest)?;
+    let size = m.image_size();
+    let pipeline = F32Pipeline::new(m).map_err(AppError::Manifest)?;
+    let mut per_op: Vec<(String, Vec<f64>, usize)> = Vec::new();
+    let (mut totals, mut outside) = (Vec::new(), Vec::new());
+    for dir in frames::list(frame_paths) {
+        let f = frames::load(&dir, Some(size)).map_err(AppError::Frame)?;
+        let started = std::time::Instant::now();
+        let (out, times) = crate::reference::with_op_times(|| {
+            let images = pipeline.images(&f, None, &[]);
+            pipeline.run(images, &f.lidar)
+        });
+        out.map_err(AppError::Manifest)?;
+        let total = started.elapsed().as_secs_f64() * 1e3;
+        let in_ops: f64 = times.iter().map(|t| t.1).sum();
+        totals.push(total);
+        outside.push(total - in_ops);
+        let mut frame: Vec<(String, f64, usize)> = Vec::new();
+        for (op, ms) in times {
+            match frame.iter_mut().find(|e| e.0 == op) {
+                Some(e) => {
+                    e.1 += ms;
+                    e.2 += 1;
+                }
+                None => frame.push((op, ms, 1)),
+            }
+        }
+        for (op, ms, n) in frame {
+            match per_op.iter_mut().find(|e| e.0 == op) {
+                Some(e) => e.1.push(ms),
+                None => per_op.push((op, vec![ms], n)),
+            }
+        }
+    }
+    let mut rows: Vec<(String, f64, usize)> = per_op
+        .into_iter()
+        .map(|(op, v, n)| (op, median(&v), n))
+        .collect();
+    rows.sort_by(|a, b| b.1.total_cmp(&a.1));
+    let total = median(&totals);
+    let mut r = format!(
+        "f32 reference pipeline ({} thread(s)), median over {} frames: {total:.1} ms per frame\n",
+        crate::reference::threads(),
+        totals.len()
+    );
+    let _ = writeln!(r, "  {:<20} {:>9} {:>6} {:>6}", "op", "ms", "%", "nodes");
+    for (op, ms, n) in &rows {
+        let _ = writeln!(
+            r,
+            "  {op:<20} {ms:>9.2} {:>5.1}% {n:>6}",
+            100.0 * ms / total
+        );
+    }
+    let rest = median(&outside);
+    let _ = writeln!(
+        r,
+        "  {:<20} {rest:>9.2} {:>5.1}%",
+        "(LSS, pillars, rest)",
+        100.0 * rest / total
+    );
+    Ok(r)
+}
+
+fn profile_int8(model_path: &Path, frame_paths: &[PathBuf]) -> Result<String, AppError> {
     use std::fmt::Write as _;
     let (model_bytes, arena_len) = load_model(model_path)?;
     let model = Model::parse(model_bytes.as_slice())?;

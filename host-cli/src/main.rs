@@ -140,6 +140,10 @@ enum Command {
         /// The compiled model.
         #[arg(long)]
         model: PathBuf,
+        /// Also time the f32 reference pipeline of this manifest on the same frames, per ONNX
+        /// op type.
+        #[arg(long)]
+        manifest: Option<PathBuf>,
         /// Frame folders, or folders of frame folders.
         #[arg(required = true)]
         frames: Vec<PathBuf>,
@@ -265,7 +269,11 @@ fn main() -> ExitCode {
             };
             run_frames(&model, &frames, &out, existing)
         }
-        Command::Profile { model, frames } => match xalign_cli::app::profile(&model, &frames) {
+        Command::Profile {
+            model,
+            frames,
+            manifest,
+        } => match xalign_cli::app::profile(&model, &frames, manifest.as_deref()) {
             Ok(r) => {
                 print!("{r}");
                 ExitCode::SUCCESS

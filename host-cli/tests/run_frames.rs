@@ -193,6 +193,28 @@ fn a_clean_run_exits_zero_and_a_model_that_is_not_one_exits_two() {
         text.contains("ms per invoke") && text.contains("voxel_pool") && text.contains("pillars"),
         "{text}"
     );
+    // With the manifest, the f32 reference pipeline's time per ONNX op type too.
+    let prof = Command::new(env!("CARGO_BIN_EXE_xalign"))
+        .args(["profile", "--model"])
+        .arg(&model)
+        .arg("--manifest")
+        .arg(model.with_file_name("manifest.toml"))
+        .arg(&root)
+        .output()
+        .unwrap();
+    let text = String::from_utf8_lossy(&prof.stdout);
+    assert!(
+        prof.status.success(),
+        "{}",
+        String::from_utf8_lossy(&prof.stderr)
+    );
+    let f32_part = text.split("f32 reference pipeline").nth(1).unwrap_or("");
+    assert!(
+        f32_part.contains("median over 2 frames")
+            && f32_part.contains("Conv")
+            && f32_part.contains("(LSS, pillars, rest)"),
+        "{text}"
+    );
     let junk = root.join("junk.xam");
     std::fs::write(&junk, b"XAM\x01 not really").unwrap();
     let bad = run(&junk);

@@ -36,6 +36,21 @@ pub fn memory_limit() -> usize {
     MEMORY_LIMIT.load(Ordering::Relaxed)
 }
 
+thread_local! {
+    /// The op times of the runs on this thread while [`with_op_times`] records.
+    static OP_TIMES: std::cell::RefCell<Option<Vec<(String, f64)>>> =
+        const { std::cell::RefCell::new(None) };
+}
+
+/// Runs `body` and returns, beside its result, the op type and wall time (ms) of every node
+/// that [`run`] executed on this thread meanwhile, in order (`xalign profile --manifest`).
+pub fn with_op_times<R>(body: impl FnOnce() -> R) -> (R, Vec<(String, f64)>) {
+    let outer = OP_TIMES.with(|t| t.borrow_mut().replace(Vec::new()));
+    let r = body();
+    let times = OP_TIMES.with(|t| std::mem::replace(&mut *t.borrow_mut(), outer));
+    (r, times.unwrap_or_default())
+}
+
 fn bytes_of(t: &Tensor) -> usize {
     t.len().saturating_mul(t.dtype().size())
 }
@@ -98,7 +113,13 @@ pub fn run_within(
                 .ok_or_else(|| node.op_error(format!("input '{name}' has no value")))?;
             args.push(Some(t));
         }
+        let started = std::time::Instant::now();
         let outs = ops::run(node, graph.opset, &args)?;
+        OP_TIMES.with(|t| {
+            if let Some(times) = t.borrow_mut().as_mut() {
+                times.push((node.op.clone(), started.elapsed().as_secs_f64() * 1e3));
+            }
+        });
         if outs.len() < node.outputs.iter().filter(|o| !o.is_empty()).count() {
             return Err(node.op_error(format!(
                 "declares {} outputs, the op makes {}",
