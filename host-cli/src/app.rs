@@ -232,34 +232,22 @@ pub fn run(
                 .map_err(|e| format!("writing {}: {e}", png_path.display()))?;
             Ok((frame, r, warn, gt))
         });
-        let line = match written {
+        // The frame's line first; the summary and the IoU count the frame only once its line
+        // is written (a lost line makes the frame a failure, whatever it was).
+        let line = match &written {
             Err(reason) => {
-                log(&format!("frame {name}: {reason}"));
-                summary.failed.push((name.clone(), reason.clone()));
                 json!({"frame": name, "path": outputs::frame_key(dir), "status": "error", "error": reason})
             }
             Ok((_, r, warn, gt)) => {
-                for w in &warn {
-                    log(&format!("frame {name}: {w}"));
-                }
-                let mut frame_iou = None;
-                if let Some(g) = &gt {
-                    meter.add(&r.probs, g);
+                let frame_iou = gt.as_ref().map(|g| {
                     let mut one = IouMeter::new(classes);
                     one.add(&r.probs, g);
-                    frame_iou = Some(one.miou() * 100.0);
-                }
-                summary.invoke_ms.push(r.invoke_ms);
-                let status = if warn.is_empty() { "ok" } else { "degraded" };
-                if warn.is_empty() {
-                    summary.ok += 1;
-                } else {
-                    summary.degraded.push((name.clone(), warn.clone()));
-                }
+                    one.miou() * 100.0
+                });
                 json!({
                     "frame": name,
                     "path": outputs::frame_key(dir),
-                    "status": status,
+                    "status": if warn.is_empty() { "ok" } else { "degraded" },
                     "warnings": warn,
                     "timing_ms": {"prepare": r.prepare_ms, "invoke": r.invoke_ms},
                     "lidar": r.lidar,
@@ -268,16 +256,28 @@ pub fn run(
                 })
             }
         };
-        if let Err(e) = outdir.line(&line) {
-            // The frame's line is lost, so the frame counts as failed whatever it was.
-            let reason = format!("writing {}: {e}", outdir.results_path().display());
-            log(&format!("frame {name}: {reason}"));
-            if line["status"] == "ok" {
-                summary.ok -= 1;
-            } else if line["status"] == "degraded" {
-                summary.degraded.pop();
+        let lined = outdir
+            .line(&line)
+            .map_err(|e| format!("writing {}: {e}", outdir.results_path().display()));
+        match written.and_then(|frame| lined.map(|()| frame)) {
+            Err(reason) => {
+                log(&format!("frame {name}: {reason}"));
+                summary.failed.push((name.clone(), reason));
             }
-            summary.failed.push((name.clone(), reason));
+            Ok((_, r, warn, gt)) => {
+                for w in &warn {
+                    log(&format!("frame {name}: {w}"));
+                }
+                if let Some(g) = &gt {
+                    meter.add(&r.probs, g);
+                }
+                summary.invoke_ms.push(r.invoke_ms);
+                if warn.is_empty() {
+                    summary.ok += 1;
+                } else {
+                    summary.degraded.push((name.clone(), warn));
+                }
+            }
         }
         progress();
     }
