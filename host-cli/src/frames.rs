@@ -264,14 +264,7 @@ pub fn load_bounded(
     let mut images = Vec::with_capacity(6);
     for name in CAMERA_NAMES {
         let path = dir.join(format!("{name}.png"));
-        let (w, h, channels, data) = decode_png_sized(&path, expected)?;
-        if (w, h) != expected {
-            return Err(FrameError::ImageSize {
-                path,
-                expected,
-                actual: (w, h),
-            });
-        }
+        let (_, _, channels, data) = decode_png_sized(&path, expected)?;
         if channels != 3 {
             return Err(FrameError::Image {
                 path,
@@ -298,7 +291,7 @@ pub fn load_bounded(
                 },
                 other => other,
             })?;
-        if (w, h, channels) != (200, 200, 1) {
+        if channels != 1 {
             return Err(FrameError::Image {
                 path: gt_path,
                 reason: format!("ground truth is {w}x{h}x{channels}, expected 200x200 gray"),

@@ -218,14 +218,15 @@ pub fn conv(cx: &Ctx) -> Result<Tensor, Error> {
     let mut out_shape = vec![n, m];
     out_shape.extend_from_slice(&g.out);
     super::shape::checked_count(cx, &out_shape)?;
-    // The tap tables hold one 16-byte `Option<usize>` per tap and output position: a quarter of
-    // the element bound keeps them within the same bytes as the largest f32 output.
-    let taps = [
+    // The tap tables of convs of rank 3 and up hold one 16-byte `Option<usize>` per tap and
+    // output position: a quarter of the element bound keeps them within the same bytes as the
+    // largest f32 output. Every rank keeps the bound on taps × positions, the gather's work.
+    let tap_table = [
         g.kernel.iter().product::<usize>(),
         g.out.iter().product(),
         4,
     ];
-    super::shape::checked_count(cx, &taps)?;
+    super::shape::checked_count(cx, &tap_table)?;
     let xv = cx.floats(0)?;
     let wv = cx.floats(1)?;
     let (isz, osz) = (
