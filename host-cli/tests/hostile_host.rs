@@ -3,6 +3,9 @@
 //! collide by name or name an escape, and non-regular files. Each case asserts the exact status
 //! and message, and that the good frames of the same batch still get their PNG and JSON line.
 
+mod common;
+
+use common::results;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 use xalign_cli::synth::{self, SynthConfig};
@@ -42,14 +45,6 @@ fn text(o: &Output) -> String {
         String::from_utf8_lossy(&o.stdout),
         String::from_utf8_lossy(&o.stderr)
     )
-}
-
-fn results(out: &Path) -> Vec<serde_json::Value> {
-    std::fs::read_to_string(out.join("results.jsonl"))
-        .unwrap()
-        .lines()
-        .map(|l| serde_json::from_str(l).unwrap())
-        .collect()
 }
 
 /// The shipped model with its `xalign.meta` JSON edited by `edit`, rewritten in place (padded
@@ -136,6 +131,17 @@ fn run(model: &Path, out: &Path, paths: &[&Path], extra: &[&str]) -> Output {
     args.extend(extra.iter().map(|a| std::ffi::OsStr::new(*a)));
     args.extend(paths.iter().map(|p| p.as_os_str()));
     xalign(&args)
+}
+
+/// The names of the entries of `dir`, sorted.
+fn names_in(dir: &Path) -> Vec<String> {
+    let mut names: Vec<String> = std::fs::read_dir(dir)
+        .unwrap()
+        .flatten()
+        .map(|e| e.file_name().to_string_lossy().into_owned())
+        .collect();
+    names.sort();
+    names
 }
 
 fn line_for<'a>(lines: &'a [serde_json::Value], frame: &str) -> &'a serde_json::Value {
@@ -231,13 +237,10 @@ fn output_names_cannot_escape_or_collide() {
     );
     let t = text(&o);
     assert_eq!(o.status.code(), Some(0), "{t}");
-    let mut pngs: Vec<String> = std::fs::read_dir(&out)
-        .unwrap()
-        .flatten()
-        .map(|e| e.file_name().to_string_lossy().into_owned())
+    let pngs: Vec<String> = names_in(&out)
+        .into_iter()
         .filter(|n| n.ends_with(".png"))
         .collect();
-    pngs.sort();
     // `a/frame/..` is the data set `a`: its one frame again, under its own name.
     assert_eq!(
         pngs,
@@ -250,13 +253,7 @@ fn output_names_cannot_escape_or_collide() {
         "{t}"
     );
     // Nothing was written beside `--out`.
-    let mut beside: Vec<String> = std::fs::read_dir(&root)
-        .unwrap()
-        .flatten()
-        .map(|e| e.file_name().to_string_lossy().into_owned())
-        .collect();
-    beside.sort();
-    assert_eq!(beside, [".odd name", "a", "b", "out"]);
+    assert_eq!(names_in(&root), [".odd name", "a", "b", "out"]);
     assert_eq!(results(&out).len(), 4);
     std::fs::remove_dir_all(&root).unwrap();
 }
@@ -290,15 +287,8 @@ fn a_rerun_resumes_overwrites_or_is_refused() {
     assert_eq!(names.len(), 3, "{lines:?}");
     let over = run(&shipped(), &out, &[&f(2)], &["--overwrite"]);
     assert_eq!(over.status.code(), Some(0), "{}", text(&over));
-    let left: Vec<String> = std::fs::read_dir(&out)
-        .unwrap()
-        .flatten()
-        .map(|e| e.file_name().to_string_lossy().into_owned())
-        .collect();
-    let mut left = left;
-    left.sort();
     assert_eq!(
-        left,
+        names_in(&out),
         [
             format!("{}.png", synth::frame_dir_name(2)),
             "results.jsonl".into()

@@ -2,6 +2,9 @@
 //! line, every bad one is reported by name with its reason, nothing else is lost, and the exit
 //! status says that something failed. Uses the shipped model (`weights/concat/model.xam`).
 
+mod common;
+
+use common::results;
 use std::path::{Path, PathBuf};
 use std::process::Command;
 use xalign_cli::synth::{self, SynthConfig};
@@ -14,14 +17,6 @@ fn tmp(name: &str) -> PathBuf {
 
 fn frame(root: &Path, k: usize) -> PathBuf {
     root.join(synth::frame_dir_name(k))
-}
-
-fn results(out: &Path) -> Vec<serde_json::Value> {
-    std::fs::read_to_string(out.join("results.jsonl"))
-        .unwrap()
-        .lines()
-        .map(|l| serde_json::from_str(l).unwrap())
-        .collect()
 }
 
 #[test]
@@ -176,38 +171,28 @@ fn a_clean_run_exits_zero_and_a_model_that_is_not_one_exits_two() {
         String::from_utf8_lossy(&ok.stderr)
     );
     assert_eq!(results(&out).len(), 2);
-    // The per-node profile of the same model on the same frames.
-    let prof = Command::new(env!("CARGO_BIN_EXE_xalign"))
-        .args(["profile", "--model"])
-        .arg(&model)
-        .arg(&root)
-        .output()
-        .unwrap();
-    let text = String::from_utf8_lossy(&prof.stdout);
-    assert!(
-        prof.status.success(),
-        "{}",
-        String::from_utf8_lossy(&prof.stderr)
-    );
+    // The per-node profile of the same model on the same frames; with the manifest, the f32
+    // reference pipeline's time per ONNX op type too.
+    let profile = |manifest: Option<PathBuf>| {
+        let mut cmd = Command::new(env!("CARGO_BIN_EXE_xalign"));
+        cmd.args(["profile", "--model"]).arg(&model).arg(&root);
+        if let Some(m) = manifest {
+            cmd.arg("--manifest").arg(m);
+        }
+        let prof = cmd.output().unwrap();
+        assert!(
+            prof.status.success(),
+            "{}",
+            String::from_utf8_lossy(&prof.stderr)
+        );
+        String::from_utf8_lossy(&prof.stdout).into_owned()
+    };
+    let text = profile(None);
     assert!(
         text.contains("ms per invoke") && text.contains("voxel_pool") && text.contains("pillars"),
         "{text}"
     );
-    // With the manifest, the f32 reference pipeline's time per ONNX op type too.
-    let prof = Command::new(env!("CARGO_BIN_EXE_xalign"))
-        .args(["profile", "--model"])
-        .arg(&model)
-        .arg("--manifest")
-        .arg(model.with_file_name("manifest.toml"))
-        .arg(&root)
-        .output()
-        .unwrap();
-    let text = String::from_utf8_lossy(&prof.stdout);
-    assert!(
-        prof.status.success(),
-        "{}",
-        String::from_utf8_lossy(&prof.stderr)
-    );
+    let text = profile(Some(model.with_file_name("manifest.toml")));
     let f32_part = text.split("f32 reference pipeline").nth(1).unwrap_or("");
     assert!(
         f32_part.contains("median over 2 frames")
